@@ -1,0 +1,14 @@
+#![doc = include_str!("../README.md")]
+
+mod error;
+pub mod geometry;
+pub mod hand;
+pub mod kinematics;
+pub mod repr;
+pub mod robots;
+pub mod rotation6d;
+
+pub use error::Error;
+
+/// Results of this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
