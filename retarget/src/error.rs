@@ -4,13 +4,13 @@ use std::path::PathBuf;
 /// record or file at fault and carries the offending value.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    #[error("cannot read the URDF {}: {source}", path.display())]
+    #[error("cannot read the URDF {}", path.display())]
     UrdfFile {
         path: PathBuf,
         #[source]
         source: urdf_rs::UrdfError,
     },
-    #[error("cannot parse the URDF of {what}: {source}")]
+    #[error("cannot parse the URDF of {what}")]
     UrdfText {
         what: String,
         #[source]

@@ -1,0 +1,70 @@
+//! The command line: every subcommand and its arguments.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+/// The controller of the capture-and-teleoperation rig (xArm6 + Allegro hand, 16 cameras, mocap
+/// gloves), on real hardware or on the simulated rig.
+#[derive(Debug, Parser)]
+#[command(name = "rig", version, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the demo on the simulated rig: everything the rig can do so far, end to end.
+    Demo(DemoArgs),
+    /// Robot kinematics from the URDF models.
+    #[command(subcommand)]
+    Kinematics(KinematicsCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {}
+
+#[derive(Debug, Subcommand)]
+pub enum KinematicsCommand {
+    /// Forward kinematics: the xArm6 flange pose, or the Allegro fingertips, as JSON.
+    ///
+    /// xarm6 prints {"position": [x, y, z], "rpy": [roll, pitch, yaw], "quaternion": [w, x, y, z]}
+    /// for the flange in the base frame (metres, radians; R = Rz(yaw)·Ry(pitch)·Rx(roll)).
+    /// allegro-right / allegro-left print {"fingertips": {"index": [x, y, z], ...}}: tip-sphere
+    /// centres in the palm frame (metres).
+    Fk(FkArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RobotKind {
+    /// UFACTORY xArm6: 6 joints, J1 … J6.
+    Xarm6,
+    /// Allegro V4 right hand: 16 joints in CAN order (index, middle, ring, thumb).
+    AllegroRight,
+    /// Allegro V4 left hand: 16 joints in CAN order.
+    AllegroLeft,
+}
+
+#[derive(Debug, Args)]
+pub struct FkArgs {
+    /// The robot.
+    #[arg(long, value_enum)]
+    pub robot: RobotKind,
+    /// Joint angles in radians, comma-separated, in the controller's joint order.
+    #[arg(
+        long,
+        required = true,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        value_name = "Q1,Q2,..."
+    )]
+    pub joints: Vec<String>,
+    /// Compute even where a joint is outside its URDF limits (for example the Allegro's all-zero
+    /// pose, whose thumb rotation is below its lower limit).
+    #[arg(long)]
+    pub ignore_limits: bool,
+    /// Load the robot model from this URDF instead of the built-in one.
+    #[arg(long, value_name = "FILE")]
+    pub urdf: Option<PathBuf>,
+}

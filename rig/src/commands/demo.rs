@@ -1,0 +1,237 @@
+//! `rig demo`: the main job on the simulated rig.
+//!
+//! Today the rig has its robot models, kinematics, the human hand model and the paper's motion
+//! records, so the demo shows those: forward kinematics of the arm and both hands, fingertip
+//! distances of the human hand model in its named postures, and a short demonstration trajectory
+//! (O, H, R) stacked into the time × channel matrices the learned retargeter will train on. Each
+//! later capability (devices, cameras, teleoperation, physics, learning) extends it.
+
+use std::f64::consts::FRAC_PI_3;
+use std::io::Write;
+
+use anyhow::Context;
+use nalgebra::Vector3;
+use retarget::geometry::{Rpy, Transform};
+use retarget::hand::{HandPoint, HandPose, HandShape, HumanHand};
+use retarget::repr::{
+    ChannelMatrix, FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame, Trajectory,
+};
+use retarget::robots::{AllegroHand, AllegroJoints, Finger, HandSide, XArm6, XArm6Joints};
+
+use crate::cli::DemoArgs;
+
+/// Rate of the demonstration trajectory, as the capture system records.
+const CAPTURE_RATE_HZ: f64 = 30.0;
+
+pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    writeln!(out, "rig demo: the simulated rig")?;
+    writeln!(
+        out,
+        "Runs today: robot models and kinematics, the human hand model, and the O / H / R records.\n"
+    )?;
+    arm_kinematics(out)?;
+    hand_kinematics(out)?;
+    human_hand(out)?;
+    demonstration(out)?;
+    writeln!(out, "demo finished")?;
+    Ok(())
+}
+
+fn arm_kinematics(out: &mut dyn Write) -> anyhow::Result<()> {
+    let arm = XArm6::builtin()?;
+    let names: Vec<&str> = arm.tree().joint_names().collect();
+    writeln!(
+        out,
+        "xArm6 (built-in model, {} joints {} .. {}): flange pose in the base frame",
+        names.len(),
+        names.first().copied().unwrap_or_default(),
+        names.last().copied().unwrap_or_default()
+    )?;
+    writeln!(
+        out,
+        "  {:<10} {:<38} {:<26} {:<26} manipulability",
+        "pose", "joints (rad)", "position (m)", "rpy (rad)"
+    )?;
+    let poses = [
+        ("zero", [0.0; 6]),
+        ("J1 = 60°", [FRAC_PI_3, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        ("ready", [0.0, -0.3, -1.2, 0.0, 1.5, 0.0]),
+        ("reach", [0.5, 0.4, -1.0, 0.3, 0.7, -0.4]),
+    ];
+    for (name, q) in poses {
+        let q = XArm6Joints(q);
+        arm.check_limits(&q)
+            .with_context(|| format!("demo pose {name}"))?;
+        let pose = arm.flange_pose(&q)?;
+        let jac = arm.flange_jacobian(&q)?;
+        // Yoshikawa's measure: zero at a singularity.
+        let manipulability = (jac * jac.transpose()).determinant().max(0.0).sqrt();
+        writeln!(
+            out,
+            "  {:<10} {:<38} {:<26} {:<26} {:.4}",
+            name,
+            fmt_values(&q.0, 2),
+            fmt_values(pose.translation().as_slice(), 4),
+            fmt_values(&pose.rpy().to_array(), 4),
+            manipulability
+        )?;
+    }
+    writeln!(out)?;
+    Ok(())
+}
+
+fn hand_kinematics(out: &mut dyn Write) -> anyhow::Result<()> {
+    let home = AllegroJoints::home();
+    writeln!(
+        out,
+        "Allegro V4 hands at the drivers' home pose: fingertips (tip-sphere centres) in the palm frame (m)"
+    )?;
+    for side in [HandSide::Right, HandSide::Left] {
+        let hand = AllegroHand::builtin(side)?;
+        hand.check_limits(&home)?;
+        let tips = hand.fingertips(&home)?;
+        let cells: Vec<String> = Finger::ALL
+            .iter()
+            .map(|f| {
+                format!(
+                    "{} {}",
+                    f.name(),
+                    fmt_values(tips.get(*f).coords.as_slice(), 4)
+                )
+            })
+            .collect();
+        writeln!(out, "  {:<6} {}", side.name(), cells.join("  "))?;
+    }
+    writeln!(out)?;
+    Ok(())
+}
+
+fn human_hand(out: &mut dyn Write) -> anyhow::Result<()> {
+    let hand = HumanHand::new(HandSide::Right, HandShape::default());
+    writeln!(
+        out,
+        "Human hand model (right, adult): fingertip distances (m) in named postures"
+    )?;
+    writeln!(
+        out,
+        "  {:<14} {:>12} {:>12} {:>14} {:>16}",
+        "posture", "thumb-index", "thumb-little", "index-little", "wrist-middle tip"
+    )?;
+    let postures = [
+        ("flat", HandPose::flat()),
+        ("relaxed", HandPose::relaxed()),
+        ("pinch", HandPose::pinch()),
+        ("power grasp", HandPose::power_grasp(1.0)),
+    ];
+    for (name, pose) in postures {
+        let p = hand.points(&pose);
+        writeln!(
+            out,
+            "  {:<14} {:>12.4} {:>12.4} {:>14.4} {:>16.4}",
+            name,
+            p.distance(HandPoint::FirstTip, HandPoint::SecondTip),
+            p.distance(HandPoint::FirstTip, HandPoint::FifthTip),
+            p.distance(HandPoint::SecondTip, HandPoint::FifthTip),
+            p.get(HandPoint::ThirdTip).coords.norm()
+        )?;
+    }
+    writeln!(out)?;
+    Ok(())
+}
+
+/// A one-second synthetic demonstration: the human hand closes from relaxed to a pinch while the
+/// wrist moves toward an object; the robot's action follows the arm's flange along a J1 sweep.
+fn demonstration(out: &mut dyn Write) -> anyhow::Result<()> {
+    let hand = HumanHand::new(HandSide::Right, HandShape::default());
+    let arm = XArm6::builtin()?;
+    let allegro = AllegroHand::builtin(HandSide::Right)?;
+    let frames = CAPTURE_RATE_HZ as usize;
+    let (mut o, mut h, mut r) = (Vec::new(), Vec::new(), Vec::new());
+    for t in 0..frames {
+        let s = t as f64 / (frames - 1) as f64;
+        let relaxed = HandPose::relaxed().to_array();
+        let pinch = HandPose::pinch().to_array();
+        let mut angles = [0.0; 20];
+        for i in 0..20 {
+            angles[i] = relaxed[i] + s * (pinch[i] - relaxed[i]);
+        }
+        o.push(ObjectFrame {
+            pose: Transform::from_rpy(Vector3::new(0.5, 0.0, 0.05 + 0.1 * s), Rpy::default()),
+        });
+        h.push(HumanHandFrame {
+            wrist: Transform::from_rpy(
+                Vector3::new(0.35 + 0.1 * s, -0.2, 0.25),
+                Rpy::new(0.0, 0.3 * s, 0.0),
+            ),
+            fingers: hand.points(&HandPose::from_array(&angles)),
+        });
+        let q = XArm6Joints([0.4 * s, -0.3, -1.2, 0.0, 1.5, 0.0]);
+        let flange = arm.flange_pose(&q)?;
+        // The hand's wrist sits on the flange in this demo (no mounting plate).
+        r.push(RobotActionFrame {
+            wrist: flange.relabel(),
+            hand: AllegroJoints::home(),
+        });
+    }
+    let o = Trajectory::new(CAPTURE_RATE_HZ, o)?;
+    let h = Trajectory::new(CAPTURE_RATE_HZ, h)?;
+    let r = Trajectory::new(CAPTURE_RATE_HZ, r)?;
+    let (mo, mh, mr) = (o.to_matrix()?, h.to_matrix()?, r.to_matrix()?);
+    let ohr = ChannelMatrix::hstack(&[&mo, &mh, &mr])?;
+    writeln!(
+        out,
+        "Demonstration records ({:.2} s at {CAPTURE_RATE_HZ} Hz): O {} x {}, H {} x {}, R {} x {}; O|H|R stacked {} x {}",
+        h.duration(),
+        mo.frames(),
+        mo.channels(),
+        mh.frames(),
+        mh.channels(),
+        mr.frames(),
+        mr.channels(),
+        ohr.frames(),
+        ohr.channels()
+    )?;
+    // Round trip through the flat f32 layout, as a dataset or a model would store it.
+    let back = Trajectory::<HumanHandFrame>::from_matrix(&mh, CAPTURE_RATE_HZ)?;
+    let worst = back
+        .frames()
+        .iter()
+        .zip(h.frames())
+        .flat_map(|(a, b)| a.fingers.0.iter().zip(b.fingers.0.iter()))
+        .map(|(a, b)| (a - b).norm())
+        .fold(0.0, f64::max);
+    let first = h
+        .frames()
+        .first()
+        .map(|f| *f.fingers.get(HandPoint::FirstTip));
+    let last = h
+        .frames()
+        .last()
+        .map(|f| *f.fingers.get(HandPoint::FirstTip));
+    if let (Some(first), Some(last)) = (first, last) {
+        writeln!(
+            out,
+            "  thumb tip moves {:.4} m in the wrist frame; f32 round trip of H: worst point error {:.2e} m",
+            (last - first).norm(),
+            worst
+        )?;
+    }
+    let tips = allegro.fingertips(&AllegroJoints::home())?;
+    let spread = (tips.thumb - tips.index).norm();
+    writeln!(
+        out,
+        "  R channels: {} (wrist pose + {} Allegro joints); thumb-index distance at the home pose {:.4} m\n",
+        RobotActionFrame::CHANNELS,
+        AllegroHand::JOINT_NAMES.len(),
+        spread
+    )?;
+    Ok(())
+}
+
+fn fmt_values(values: &[f64], decimals: usize) -> String {
+    let cells: Vec<String> = values
+        .iter()
+        .map(|v| format!("{:.*}", decimals, v))
+        .collect();
+    format!("[{}]", cells.join(", "))
+}

@@ -1,0 +1,5 @@
+//! The subcommands. Each takes its parsed arguments and the stream to print on, so that tests can
+//! run them in-process.
+
+pub mod demo;
+pub mod kinematics;
