@@ -44,16 +44,26 @@ fn failure(args: &[&str]) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()
 }
 
+/// The arguments of `rig kinematics fk --robot ROBOT --joints JOINTS EXTRA...`.
+fn fk_args<'a>(robot: &'a str, joints: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["kinematics", "fk", "--robot", robot, "--joints", joints];
+    args.extend_from_slice(extra);
+    args
+}
+
+/// `rig kinematics fk ...`, expected to succeed: its JSON output.
+fn fk_json(robot: &str, joints: &str, extra: &[&str]) -> serde_json::Value {
+    stdout_json(&rig(&fk_args(robot, joints, extra)))
+}
+
+/// `rig kinematics fk ...`, expected to fail: its stderr.
+fn fk_failure(robot: &str, joints: &str, extra: &[&str]) -> String {
+    failure(&fk_args(robot, joints, extra))
+}
+
 #[test]
 fn xarm6_fk_prints_the_flange_pose() {
-    let v = stdout_json(&rig(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "0,0,0,0,0,0",
-    ]));
+    let v = fk_json("xarm6", "0,0,0,0,0,0", &[]);
     assert_close(&array(&v, "position"), &[0.207, 0.0, 0.112], 1e-4);
     let rpy = array(&v, "rpy");
     assert_close(
@@ -67,27 +77,13 @@ fn xarm6_fk_prints_the_flange_pose() {
     assert_close(&[q[0], q[1].abs(), q[2], q[3]], &[0.0, 1.0, 0.0, 0.0], 1e-6);
 
     let j1 = format!("{},0,0,0,0,0", std::f64::consts::FRAC_PI_3);
-    let v = stdout_json(&rig(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        &j1,
-    ]));
+    let v = fk_json("xarm6", &j1, &[]);
     assert_close(&array(&v, "position"), &[0.1035, 0.17927, 0.112], 1e-4);
 }
 
 #[test]
 fn negative_joint_values_are_accepted() {
-    let v = stdout_json(&rig(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "-0.5,-0.2,-0.3,0,0.4,-1",
-    ]));
+    let v = fk_json("xarm6", "-0.5,-0.2,-0.3,0,0.4,-1", &[]);
     assert_eq!(array(&v, "position").len(), 3);
 }
 
@@ -100,14 +96,7 @@ fn allegro_fk_prints_the_fingertips() {
     .iter()
     .map(|d: &f64| d.to_radians().to_string())
     .collect();
-    let v = stdout_json(&rig(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "allegro-right",
-        "--joints",
-        &home.join(","),
-    ]));
+    let v = fk_json("allegro-right", &home.join(","), &[]);
     let tips = &v["fingertips"];
     assert_close(&array(tips, "index"), &[0.03894, 0.05271, 0.10373], 1e-4);
     assert_close(&array(tips, "middle"), &[0.03894, 0.0, 0.10637], 1e-4);
@@ -116,41 +105,19 @@ fn allegro_fk_prints_the_fingertips() {
 
     // The all-zero pose is outside the thumb's limit: refused, unless asked for.
     let zeros = vec!["0"; 16].join(",");
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "allegro-right",
-        "--joints",
-        &zeros,
-    ]);
+    let err = fk_failure("allegro-right", &zeros, &[]);
     assert!(
         err.contains("joint_12.0") && err.contains("[0.263, 1.396]"),
         "{err}"
     );
-    let v = stdout_json(&rig(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "allegro-right",
-        "--joints",
-        &zeros,
-        "--ignore-limits",
-    ]));
+    let v = fk_json("allegro-right", &zeros, &["--ignore-limits"]);
     assert_close(
         &array(&v["fingertips"], "thumb"),
         &[-0.01320, 0.16770, -0.08607],
         1e-4,
     );
 
-    let v = stdout_json(&rig(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "allegro-left",
-        "--joints",
-        &home.join(","),
-    ]));
+    let v = fk_json("allegro-left", &home.join(","), &[]);
     assert_close(
         &array(&v["fingertips"], "index"),
         &[0.03894, -0.05271, 0.10373],
@@ -160,73 +127,39 @@ fn allegro_fk_prints_the_fingertips() {
 
 #[test]
 fn bad_input_is_refused_with_a_message_that_names_it() {
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "0,0,0,0,0",
-    ]);
+    let cases = [
+        (
+            "xarm6",
+            "0,0,0,0,0",
+            "takes 6 joint values (joint1 .. joint6), got 5",
+        ),
+        (
+            "xarm6",
+            "0,2.5,0,0,0,0",
+            "joint2 = 2.5 is outside its limits [-2.059488, 2.094395]",
+        ),
+        ("xarm6", "0,0,NaN,0,0,0", "joint joint3 is NaN"),
+        ("xarm6", "0,0,inf,0,0,0", "joint joint3 is inf"),
+        (
+            "xarm6",
+            "0,0,abc,0,0,0",
+            "value 3 (\"abc\") is not a number",
+        ),
+        (
+            "ur5",
+            "0,0,0,0,0,0",
+            "[possible values: xarm6, allegro-right, allegro-left]",
+        ),
+    ];
+    for (robot, joints, message) in cases {
+        let err = fk_failure(robot, joints, &[]);
+        assert!(err.contains(message), "{robot} {joints}: {err}");
+    }
+    let err = fk_failure("xarm6", "0,0,0,0,0,0", &["--urdf", "/nonexistent/arm.urdf"]);
     assert!(
-        err.contains("takes 6 joint values (joint1 .. joint6), got 5"),
+        err.contains("cannot read the URDF /nonexistent/arm.urdf"),
         "{err}"
     );
-
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "0,2.5,0,0,0,0",
-    ]);
-    assert!(
-        err.contains("joint2 = 2.5 is outside its limits [-2.059488, 2.094395]"),
-        "{err}"
-    );
-
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "0,0,NaN,0,0,0",
-    ]);
-    assert!(err.contains("joint joint3 is NaN"), "{err}");
-
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "0,0,abc,0,0,0",
-    ]);
-    assert!(err.contains("value 3 (\"abc\") is not a number"), "{err}");
-
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "ur5",
-        "--joints",
-        "0,0,0,0,0,0",
-    ]);
-    assert!(err.contains("ur5") && err.contains("xarm6"), "{err}");
-
-    let err = failure(&[
-        "kinematics",
-        "fk",
-        "--robot",
-        "xarm6",
-        "--joints",
-        "0,0,0,0,0,0",
-        "--urdf",
-        "/nonexistent/arm.urdf",
-    ]);
-    assert!(err.contains("/nonexistent/arm.urdf"), "{err}");
 }
 
 #[test]

@@ -231,7 +231,11 @@ fn demonstration(out: &mut dyn Write) -> anyhow::Result<()> {
 fn fmt_values(values: &[f64], decimals: usize) -> String {
     let cells: Vec<String> = values
         .iter()
-        .map(|v| format!("{:.*}", decimals, v))
+        .map(|v| {
+            // Round first so that tiny negatives print as 0, not -0 (-0.0 + 0.0 is +0.0).
+            let scale = 10f64.powi(decimals as i32);
+            format!("{:.*}", decimals, (v * scale).round() / scale + 0.0)
+        })
         .collect();
     format!("[{}]", cells.join(", "))
 }
