@@ -1,3 +1,5 @@
 #![doc = include_str!("../README.md")]
 
+pub mod arm;
+pub mod safety;
 pub mod xarm;

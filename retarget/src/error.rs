@@ -78,6 +78,16 @@ pub enum Error {
     },
     #[error("a trajectory rate must be a positive number of frames per second, got {rate_hz}")]
     InvalidRate { rate_hz: f64 },
+    #[error(
+        "{robot}: inverse kinematics found no solution in {iterations} iterations \
+         (residual {position_error:.2e} m, {orientation_error:.2e} rad)"
+    )]
+    NoIkSolution {
+        robot: String,
+        iterations: usize,
+        position_error: f64,
+        orientation_error: f64,
+    },
     #[error("a rotation matrix must be orthonormal with determinant +1 (error {error:e})")]
     NotARotation { error: f64 },
 }

@@ -45,6 +45,8 @@ frames! {
     /// The xArm6 flange (`link6`), the controller's default tool frame; its z axis points out of
     /// the flange (down at the zero pose).
     Flange = "flange";
+    /// The arm's tool centre point: the flange with the controller's TCP offset applied.
+    Tcp = "tcp";
     /// The robot wrist: where the Allegro hand mounts on the flange (`wrist` in our Allegro URDF,
     /// 0.095 m below `palm_link`). The wrist pose of the action vector R refers to this frame.
     RobotWrist = "robot_wrist";

@@ -455,13 +455,20 @@ impl KinematicTree {
     /// The joint vector with every value clamped into its joint's limits (continuous joints are
     /// left as they are).
     pub fn clamped(&self, q: &[f64]) -> Result<Vec<f64>> {
+        let mut q = q.to_vec();
+        self.clamp_in_place(&mut q)?;
+        Ok(q)
+    }
+
+    /// Clamps a joint vector into the limits where it is.
+    pub fn clamp_in_place(&self, q: &mut [f64]) -> Result<()> {
         self.check_joint_vector(q)?;
-        Ok(self
-            .dofs
-            .iter()
-            .zip(q)
-            .map(|(&j, &v)| self.joints[j].limits.map_or(v, |l| l.clamp(v)))
-            .collect())
+        for (&j, v) in self.dofs.iter().zip(q.iter_mut()) {
+            if let Some(l) = self.joints[j].limits {
+                *v = l.clamp(*v);
+            }
+        }
+        Ok(())
     }
 
     /// The middle of each joint's range (0 for continuous joints).

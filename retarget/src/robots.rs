@@ -7,7 +7,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Matrix3x4, Matrix6, Point3};
+use nalgebra::{Isometry3, Matrix3x4, Matrix6, Point3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{ArmBase, Flange, Palm, RobotWrist, Transform};
@@ -88,11 +88,96 @@ impl XArm6 {
         ))
     }
 
+    /// Joint angles that put the flange at `target`, starting from `seed` (the current or previous
+    /// joints, so that consecutive targets give consecutive solutions). Damped least squares with
+    /// an adaptive damping, within the joint limits; the error carries the residual when it does
+    /// not converge.
+    pub fn inverse_kinematics(
+        &self,
+        target: &Transform<ArmBase, Flange>,
+        seed: &XArm6Joints,
+        options: &IkOptions,
+    ) -> Result<XArm6Joints> {
+        let tree = &self.tree;
+        let mut q: [f64; 6] = seed.0;
+        tree.clamp_in_place(&mut q)?;
+        let goal = target.isometry();
+        let residual = |q: &[f64; 6]| -> Result<Vector6<f64>> {
+            let pose = tree.link_pose(q, self.flange)?;
+            let dp = goal.translation.vector - pose.translation.vector;
+            let dr = (goal.rotation * pose.rotation.inverse()).scaled_axis();
+            Ok(Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z))
+        };
+        let converged = |e: &Vector6<f64>| {
+            e.fixed_rows::<3>(0).norm() < options.position_tolerance
+                && e.fixed_rows::<3>(3).norm() < options.orientation_tolerance
+        };
+        let mut error = residual(&q)?;
+        let mut damping = 1e-3;
+        for _ in 0..options.max_iterations {
+            if converged(&error) {
+                return Ok(XArm6Joints(q));
+            }
+            let jac = self.flange_jacobian(&XArm6Joints(q))?;
+            let jjt = jac * jac.transpose() + Matrix6::identity() * damping * damping;
+            let Some(step) = jjt.cholesky().map(|c| jac.transpose() * c.solve(&error)) else {
+                damping *= 10.0;
+                continue;
+            };
+            let scale = (options.max_step / step.amax()).min(1.0);
+            let mut candidate = q;
+            for (c, s) in candidate.iter_mut().zip(step.iter()) {
+                *c += s * scale;
+            }
+            tree.clamp_in_place(&mut candidate)?;
+            let candidate_error = residual(&candidate)?;
+            if candidate_error.norm() < error.norm() {
+                q = candidate;
+                error = candidate_error;
+                damping = (damping * 0.5).max(1e-6);
+            } else {
+                damping = (damping * 10.0).min(1.0);
+            }
+        }
+        if converged(&error) {
+            return Ok(XArm6Joints(q));
+        }
+        Err(Error::NoIkSolution {
+            robot: tree.name().to_owned(),
+            iterations: options.max_iterations,
+            position_error: error.fixed_rows::<3>(0).norm(),
+            orientation_error: error.fixed_rows::<3>(3).norm(),
+        })
+    }
+
     /// Geometric Jacobian of the flange origin in the base frame: rows 0–2 linear (m/rad), rows
     /// 3–5 angular (rad/rad).
     pub fn flange_jacobian(&self, q: &XArm6Joints) -> Result<Matrix6<f64>> {
         let jac = self.tree.jacobian(&q.0, self.flange, &Point3::origin())?;
         Ok(jac.fixed_columns::<6>(0).into_owned())
+    }
+}
+
+/// Settings of the damped-least-squares inverse kinematics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkOptions {
+    pub max_iterations: usize,
+    /// Converged when the position error is below this (m) ...
+    pub position_tolerance: f64,
+    /// ... and the orientation error below this (rad).
+    pub orientation_tolerance: f64,
+    /// Largest joint change per iteration (rad), so that a far target is approached gradually.
+    pub max_step: f64,
+}
+
+impl Default for IkOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 100,
+            position_tolerance: 1e-6,
+            orientation_tolerance: 1e-6,
+            max_step: 0.3,
+        }
     }
 }
 
@@ -358,6 +443,33 @@ mod tests {
         let rpy = pose.rpy();
         assert_relative_eq!(rpy.roll.abs(), PI, epsilon = 1e-9);
         assert_relative_eq!(rpy.yaw, PI / 3.0, epsilon = 1e-9);
+        Ok(())
+    }
+
+    #[test]
+    fn xarm6_ik_recovers_reachable_poses_from_a_nearby_seed() -> Result<()> {
+        let arm = xarm();
+        let truth = XArm6Joints([0.4, -0.3, -1.0, 0.3, 1.2, -0.5]);
+        let target = arm.flange_pose(&truth)?;
+        let seed = XArm6Joints([0.3, -0.2, -1.1, 0.2, 1.3, -0.4]);
+        let q = arm.inverse_kinematics(&target, &seed, &IkOptions::default())?;
+        let (dp, dr) = arm.flange_pose(&q)?.distance_to(&target);
+        assert!(dp < 1e-6 && dr < 1e-6, "{dp} {dr}");
+        Ok(())
+    }
+
+    #[test]
+    fn xarm6_ik_reports_the_residual_of_an_unreachable_pose() -> Result<()> {
+        let arm = xarm();
+        let far: Transform<ArmBase, Flange> = Transform::from_rpy(
+            Vector3::new(2.0, 0.0, 0.3),
+            crate::geometry::Rpy::new(PI, 0.0, 0.0),
+        );
+        let seed = XArm6Joints([0.0, -0.3, -1.2, 0.0, 1.5, 0.0]);
+        match arm.inverse_kinematics(&far, &seed, &IkOptions::default()) {
+            Err(Error::NoIkSolution { position_error, .. }) => assert!(position_error > 1.0),
+            other => panic!("expected no solution, got {other:?}"),
+        }
         Ok(())
     }
 

@@ -20,6 +20,35 @@ pub enum Command {
     /// Robot kinematics from the URDF models.
     #[command(subcommand)]
     Kinematics(KinematicsCommand),
+    /// Run a device emulator that speaks the device's real wire protocol, until SIGINT / SIGTERM.
+    #[command(subcommand)]
+    Emulate(EmulateCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum EmulateCommand {
+    /// The xArm6 controller: command port and the normal, rich and real-time report ports, as the
+    /// official SDK and our driver expect. Port 0 picks a free port; the addresses are printed.
+    Xarm(XarmEmulateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct XarmEmulateArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: std::net::IpAddr,
+    /// The command port (the controller's is 502).
+    #[arg(long, default_value_t = 502)]
+    pub command_port: u16,
+    /// The rich report port, which the Python SDK reads (the controller's is 30002).
+    #[arg(long, default_value_t = 30002)]
+    pub report_port: u16,
+    /// The normal report port (30001).
+    #[arg(long, default_value_t = 30001)]
+    pub normal_port: u16,
+    /// The real-time report port (30003), which our driver reads.
+    #[arg(long, default_value_t = 30003)]
+    pub realtime_port: u16,
 }
 
 #[derive(Debug, Args)]

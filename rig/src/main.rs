@@ -1,16 +1,26 @@
+use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use clap::Parser;
-use rig::cli::{Cli, Command, KinematicsCommand};
+use rig::cli::{Cli, Command, EmulateCommand, KinematicsCommand};
 use rig::commands;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("RIG_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
     let result = match cli.command {
         Command::Demo(args) => commands::demo::run(&args, &mut std::io::stdout().lock()),
         Command::Kinematics(KinematicsCommand::Fk(args)) => {
             commands::kinematics::fk(&args, &mut std::io::stdout().lock())
         }
+        Command::Emulate(EmulateCommand::Xarm(args)) => commands::emulate::xarm(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -197,7 +197,12 @@ fn header(transaction: u16, protocol: ProtocolId, body_len: usize, out: &mut Vec
 impl RequestFrame {
     pub fn encode(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(HEADER_LEN + 1 + self.params.len());
-        header(self.transaction, self.protocol, 1 + self.params.len(), &mut out);
+        header(
+            self.transaction,
+            self.protocol,
+            1 + self.params.len(),
+            &mut out,
+        );
         out.push(self.register.0);
         out.extend_from_slice(&self.params);
         out
@@ -223,7 +228,12 @@ impl RequestFrame {
 impl ReplyFrame {
     pub fn encode(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(HEADER_LEN + 2 + self.payload.len());
-        header(self.transaction, self.protocol, 2 + self.payload.len(), &mut out);
+        header(
+            self.transaction,
+            self.protocol,
+            2 + self.payload.len(),
+            &mut out,
+        );
         out.push(self.register.0);
         out.push(self.status.0);
         out.extend_from_slice(&self.payload);
@@ -482,7 +492,10 @@ impl Request {
                 only_check,
             } => {
                 put_f32s(&mut out, &joints_wire(joints));
-                put_f32s(&mut out, &[*speed as f32, *acceleration as f32, *move_time as f32]);
+                put_f32s(
+                    &mut out,
+                    &[*speed as f32, *acceleration as f32, *move_time as f32],
+                );
                 out.extend(only_check);
             }
             Request::ServoJ {
@@ -492,7 +505,10 @@ impl Request {
                 move_time,
             } => {
                 put_f32s(&mut out, &joints_wire(joints));
-                put_f32s(&mut out, &[*speed as f32, *acceleration as f32, *move_time as f32]);
+                put_f32s(
+                    &mut out,
+                    &[*speed as f32, *acceleration as f32, *move_time as f32],
+                );
             }
             Request::ServoCart {
                 pose,
@@ -641,7 +657,9 @@ impl Request {
                 _ => Err(bad("36")),
             },
             Register::SET_TCP_OFFSET => match params.len() {
-                24 => Ok(Request::SetTcpOffset(CartesianPose::from_wire(&f32s(params)))),
+                24 => Ok(Request::SetTcpOffset(CartesianPose::from_wire(&f32s(
+                    params,
+                )))),
                 _ => Err(bad("24")),
             },
             Register::SET_COLLIS_SENS => match params {
@@ -701,7 +719,10 @@ impl VersionInfo {
     }
 
     pub fn decode(payload: &[u8]) -> Result<Self, CodecError> {
-        let end = payload.iter().position(|b| *b == 0).unwrap_or(payload.len());
+        let end = payload
+            .iter()
+            .position(|b| *b == 0)
+            .unwrap_or(payload.len());
         let text = String::from_utf8_lossy(&payload[..end]).into_owned();
         let bad = || CodecError::Version(text.clone());
         let fields: Vec<&str> = text.split(',').map(str::trim).collect();
@@ -765,7 +786,9 @@ mod tests {
             hex("00 03 00 03 00 03 13 00 00")
         );
         assert_eq!(
-            Request::SetState(0).frame(4, ProtocolId::PRIVATE_KEEPALIVE).encode(),
+            Request::SetState(0)
+                .frame(4, ProtocolId::PRIVATE_KEEPALIVE)
+                .encode(),
             hex("00 04 00 03 00 02 0C 00")
         );
     }
@@ -861,12 +884,15 @@ mod tests {
         let expected = hex(
             "00 09 00 03 00 25 1E 00009643 00000000 00009643 DB0F4940 00000000 00000000 00000000 00000000 00000000",
         );
-        assert_eq!(request.frame(9, ProtocolId::PRIVATE_KEEPALIVE).encode(), expected);
+        assert_eq!(
+            request.frame(9, ProtocolId::PRIVATE_KEEPALIVE).encode(),
+            expected
+        );
     }
 
     #[test]
     fn move_line_keeps_infinity_for_unspecified_coordinates() -> Result<(), CodecError> {
-        let mut params = f32_bytes(&[f32::INFINITY, 0.0, 300.0, 3.14, 0.0, 0.0, 100.0, 2000.0, 0.0]);
+        let mut params = f32_bytes(&[f32::INFINITY, 0.0, 300.0, 3.0, 0.0, 0.0, 100.0, 2000.0, 0.0]);
         assert_eq!(params.len(), 36);
         let decoded = Request::decode(Register::MOVE_LINE, &params)?;
         let Request::MoveLine { pose, .. } = decoded else {

@@ -111,13 +111,19 @@ mod tests {
 
     #[test]
     fn codes_print_with_their_titles() {
-        assert_eq!(ControllerError::C23.to_string(), "C23 (Joints Angle Exceed Limit)");
+        assert_eq!(
+            ControllerError::C23.to_string(),
+            "C23 (Joints Angle Exceed Limit)"
+        );
         assert_eq!(
             ControllerError(60).to_string(),
             "C60 (Linear speed exceeded limit in servo_j mode.)"
         );
         assert_eq!(ControllerError(99).to_string(), "C99 (unlisted code)");
-        assert_eq!(ControllerWarning::W11.title(), Some("Current controller cache is full"));
+        assert_eq!(
+            ControllerWarning::W11.title(),
+            Some("Current controller cache is full")
+        );
         assert!(!ControllerError(0).is_set());
     }
 }

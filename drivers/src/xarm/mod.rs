@@ -22,7 +22,11 @@ pub const REAL_TIME_REPORT_PORT: u16 = 30003;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CodecError {
     #[error("xArm frame length field {length} is out of range ({min} ..= {max})")]
-    FrameLength { length: usize, min: usize, max: usize },
+    FrameLength {
+        length: usize,
+        min: usize,
+        max: usize,
+    },
     #[error("xArm register {register}: {found} parameter bytes, expected {expected}")]
     ParamSize {
         register: Register,
@@ -39,7 +43,9 @@ pub enum CodecError {
     Version(String),
     #[error("xArm frame ended early")]
     Truncated,
-    #[error("xArm {kind} report of {length} bytes (expected at least {min}, and the same size as the first)")]
+    #[error(
+        "xArm {kind} report of {length} bytes (expected at least {min}, and the same size as the first)"
+    )]
     ReportLength {
         kind: &'static str,
         length: usize,

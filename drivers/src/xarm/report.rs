@@ -382,8 +382,12 @@ impl ReportStream {
         if self.buffer.len() < 4 {
             return Ok(None);
         }
-        let len = u32::from_be_bytes([self.buffer[0], self.buffer[1], self.buffer[2], self.buffer[3]])
-            as usize;
+        let len = u32::from_be_bytes([
+            self.buffer[0],
+            self.buffer[1],
+            self.buffer[2],
+            self.buffer[3],
+        ]) as usize;
         if len < self.kind.min_len() || len > 4096 || self.size.is_some_and(|s| s != len) {
             return Err(CodecError::ReportLength {
                 kind: self.kind.name(),
@@ -508,7 +512,10 @@ mod tests {
         let mut short = packet[..RICH_MIN_LEN].to_vec();
         short[..4].copy_from_slice(&(RICH_MIN_LEN as u32).to_be_bytes());
         stream.push(&short);
-        assert!(matches!(stream.next_report(), Err(CodecError::ReportLength { .. })));
+        assert!(matches!(
+            stream.next_report(),
+            Err(CodecError::ReportLength { .. })
+        ));
         Ok(())
     }
 
@@ -518,7 +525,11 @@ mod tests {
         bytes[131] = 9;
         assert!(matches!(
             Report::decode(&bytes, ReportKind::Normal),
-            Err(CodecError::ReportField { field: "collision sensitivity", value: 9, .. })
+            Err(CodecError::ReportField {
+                field: "collision sensitivity",
+                value: 9,
+                ..
+            })
         ));
         let mut bytes = sample().encode(ReportKind::Normal);
         bytes[4] = 0xC2; // state 2, mode 12

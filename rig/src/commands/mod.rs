@@ -2,4 +2,5 @@
 //! run them in-process.
 
 pub mod demo;
+pub mod emulate;
 pub mod kinematics;
