@@ -169,6 +169,8 @@ fn every_command_has_help() {
         vec!["demo", "--help"],
         vec!["kinematics", "--help"],
         vec!["kinematics", "fk", "--help"],
+        vec!["emulate", "--help"],
+        vec!["emulate", "xarm", "--help"],
     ] {
         let output = rig(&args);
         assert!(output.status.success(), "{args:?}");

@@ -213,6 +213,34 @@ async fn controller_errors_are_typed_and_the_arm_recovers() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn many_clients_share_one_controller() {
+    let emu = emulator().await;
+    let first = driver(&emu).await;
+    let second = driver(&emu).await;
+    ready(&first, ArmMode::Position).await;
+    let target = XArm6Joints([-0.3, -0.2, -1.0, 0.0, 1.2, 0.0]);
+    first
+        .move_joints(&target, 1.5, 15.0)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    // The second client sees the motion the first one commanded.
+    second
+        .wait_until_idle(Duration::from_secs(10))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let seen = second.joints().await.unwrap_or_else(|e| panic!("{e}"));
+    assert!(max_abs_diff(&seen, &target) < 1e-5);
+    tokio::time::sleep(Duration::from_millis(30)).await;
+    for arm in [&first, &second] {
+        let sample = arm
+            .latest_state()
+            .unwrap_or_else(|| panic!("no real-time sample"));
+        assert!(max_abs_diff(&sample.joints, &target) < 1e-5);
+    }
+    emu.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_lost_connection_is_reported_and_reconnect_is_explicit() {
     let emu = emulator().await;
     let addresses = emu.addresses();

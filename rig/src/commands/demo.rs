@@ -27,12 +27,13 @@ pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,
-        "Runs today: robot models and kinematics, the human hand model, and the O / H / R records.\n"
+        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, and the\nxArm6 driver and safety layer against the controller emulator.\n"
     )?;
     arm_kinematics(out)?;
     hand_kinematics(out)?;
     human_hand(out)?;
     demonstration(out)?;
+    arm_on_the_emulator(out)?;
     writeln!(out, "demo finished")?;
     Ok(())
 }
@@ -225,6 +226,124 @@ fn demonstration(out: &mut dyn Write) -> anyhow::Result<()> {
         AllegroHand::JOINT_NAMES.len(),
         spread
     )?;
+    Ok(())
+}
+
+/// The xArm6 driver, behind the safety layer, against the controller emulator over loopback TCP:
+/// the same code and wire protocol as on the real arm.
+fn arm_on_the_emulator(out: &mut dyn Write) -> anyhow::Result<()> {
+    use drivers::arm::{Arm, ArmMode, ArmStateCommand};
+    use drivers::pacer::{LoopPacer, SystemClock};
+    use drivers::safety::{SafeArm, SafetyConfig};
+    use drivers::xarm::driver::{DriverConfig, XArmDriver};
+    use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator, state};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    let emulator = runtime.block_on(XArmEmulator::start(EmulatorConfig::default()))?;
+    let a = emulator.addresses();
+    let driver = runtime.block_on(XArmDriver::connect(DriverConfig {
+        host: a.command.ip(),
+        command_port: a.command.port(),
+        real_time_port: a.real_time.port(),
+        ..DriverConfig::default()
+    }))?;
+    let version = driver.version();
+    let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
+    writeln!(
+        out,
+        "xArm6 on the emulated controller (command {}, real-time reports {}): firmware v{}.{}.{}, arm {}",
+        a.command, a.real_time, version.major, version.minor, version.revision, version.arm_sn
+    )?;
+
+    runtime.block_on(async {
+        arm.motion_enable(true).await?;
+        arm.set_mode(ArmMode::Position).await?;
+        arm.set_state(ArmStateCommand::Run).await
+    })?;
+    let target = XArm6Joints([0.3, -0.2, -1.0, 0.2, 1.2, -0.3]);
+    let started = Instant::now();
+    let joints = runtime.block_on(async {
+        arm.move_joints(&target, 1.0, 10.0).await?;
+        arm.wait_until_idle(Duration::from_secs(20)).await?;
+        arm.joints().await
+    })?;
+    let error = joints
+        .0
+        .iter()
+        .zip(target.0)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    writeln!(
+        out,
+        "  queued joint move: done in {:.2} s, largest joint error {:.1e} rad",
+        started.elapsed().as_secs_f64(),
+        error
+    )?;
+    let start = runtime.block_on(arm.tcp_pose())?;
+    let goal = Transform::from_parts(
+        start.translation() + Vector3::new(0.05, 0.0, -0.03),
+        start.quaternion(),
+    );
+    let started = Instant::now();
+    let reached = runtime.block_on(async {
+        arm.move_line(&goal, 0.1, 1.0).await?;
+        arm.wait_until_idle(Duration::from_secs(20)).await?;
+        arm.tcp_pose().await
+    })?;
+    writeln!(
+        out,
+        "  queued linear move of {:.0} mm: done in {:.2} s, TCP {:.3} mm from the target",
+        (goal.translation() - start.translation()).norm() * 1000.0,
+        started.elapsed().as_secs_f64(),
+        reached.distance_to(&goal).0 * 1000.0
+    )?;
+
+    runtime.block_on(async {
+        arm.set_mode(ArmMode::Servo).await?;
+        arm.set_state(ArmStateCommand::Run).await?;
+        arm.arm_streaming().await
+    })?;
+    let base = runtime.block_on(arm.joints())?;
+    let mut pacer = LoopPacer::new(250.0, SystemClock::default())?;
+    for k in 0..500 {
+        pacer.wait();
+        let mut q = base;
+        q.0[0] += 0.15 * (std::f64::consts::TAU * 0.5 * k as f64 / 250.0).sin();
+        pacer.section("servo", |_| runtime.block_on(arm.servo_joints(&q)))?;
+    }
+    let stats = pacer.stats();
+    writeln!(
+        out,
+        "  servo stream through the safety layer: {} targets at {:.1} Hz, period jitter p99 {:.0} µs, round trip mean {:.0} µs",
+        stats.iterations,
+        stats.achieved_hz,
+        stats.jitter_p99.as_secs_f64() * 1e6,
+        stats
+            .sections
+            .first()
+            .map_or(0.0, |s| s.mean.as_secs_f64() * 1e6)
+    )?;
+    let silent = Instant::now();
+    let paused = loop {
+        if emulator.with_controller(|c| c.state()) == state::PAUSED {
+            break silent.elapsed();
+        }
+        if silent.elapsed() > Duration::from_secs(2) {
+            anyhow::bail!("the watchdog did not pause the emulated arm");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    writeln!(
+        out,
+        "  streaming stopped: the watchdog paused the arm after {:.0} ms (timeout {} ms)\n",
+        paused.as_secs_f64() * 1000.0,
+        arm.config().watchdog_timeout.as_millis()
+    )?;
+    runtime.block_on(arm.stop())?;
+    drop(arm);
+    runtime.block_on(emulator.shutdown());
     Ok(())
 }
 
