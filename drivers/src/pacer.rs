@@ -82,7 +82,7 @@ impl Clock for ManualClock {
 
 /// A histogram of durations at 1 µs resolution up to 100 ms (longer ones in the last bucket).
 #[derive(Debug, Clone)]
-struct Histogram {
+pub(crate) struct Histogram {
     counts: Vec<u32>,
     total: u64,
     max: Duration,
@@ -91,7 +91,7 @@ struct Histogram {
 const HISTOGRAM_BUCKETS: usize = 100_000;
 
 impl Histogram {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             counts: vec![0; HISTOGRAM_BUCKETS + 1],
             total: 0,
@@ -99,7 +99,7 @@ impl Histogram {
         }
     }
 
-    fn record(&mut self, d: Duration) {
+    pub(crate) fn record(&mut self, d: Duration) {
         let bucket = (d.as_micros() as usize).min(HISTOGRAM_BUCKETS);
         self.counts[bucket] = self.counts[bucket].saturating_add(1);
         self.total += 1;
@@ -107,7 +107,7 @@ impl Histogram {
     }
 
     /// The `q` quantile (0–1), to the microsecond.
-    fn quantile(&self, q: f64) -> Duration {
+    pub(crate) fn quantile(&self, q: f64) -> Duration {
         if self.total == 0 {
             return Duration::ZERO;
         }
@@ -322,6 +322,93 @@ impl<C: Clock> LoopPacer<C> {
                     max: s.histogram.max,
                 })
                 .collect(),
+        }
+    }
+}
+
+/// Timing of an event-driven loop (one driven by the arrival of data rather than by a clock):
+/// the same statistics as [`LoopPacer`], recorded by calling [`tick`](Self::tick) on each event.
+#[derive(Debug, Clone)]
+pub struct EventRate {
+    nominal: Duration,
+    first: Option<Instant>,
+    last: Option<Instant>,
+    count: u64,
+    late: u64,
+    periods: Histogram,
+    jitter: Histogram,
+    work: Histogram,
+    work_total: Duration,
+}
+
+impl EventRate {
+    pub fn new(nominal: Duration) -> Self {
+        Self {
+            nominal,
+            first: None,
+            last: None,
+            count: 0,
+            late: 0,
+            periods: Histogram::new(),
+            jitter: Histogram::new(),
+            work: Histogram::new(),
+            work_total: Duration::ZERO,
+        }
+    }
+
+    /// An event at `now`.
+    pub fn tick(&mut self, now: Instant) {
+        if let Some(last) = self.last {
+            let period = now.saturating_duration_since(last);
+            self.periods.record(period);
+            self.jitter.record(period.abs_diff(self.nominal));
+            if period >= 2 * self.nominal {
+                self.late += 1;
+            }
+        }
+        self.first.get_or_insert(now);
+        self.last = Some(now);
+        self.count += 1;
+    }
+
+    /// Time spent handling one event.
+    pub fn work(&mut self, took: Duration) {
+        self.work.record(took);
+        self.work_total += took;
+    }
+
+    pub fn stats(&self) -> LoopStats {
+        let elapsed = match (self.first, self.last) {
+            (Some(a), Some(b)) if b > a => (b - a).as_secs_f64(),
+            _ => 0.0,
+        };
+        let nominal = self.nominal.as_secs_f64();
+        LoopStats {
+            rate_hz: if nominal > 0.0 { 1.0 / nominal } else { 0.0 },
+            iterations: self.count,
+            overruns: self.late,
+            achieved_hz: if elapsed > 0.0 {
+                (self.count - 1) as f64 / elapsed
+            } else {
+                0.0
+            },
+            period_p50: self.periods.quantile(0.5),
+            period_p99: self.periods.quantile(0.99),
+            period_max: self.periods.max,
+            jitter_p50: self.jitter.quantile(0.5),
+            jitter_p99: self.jitter.quantile(0.99),
+            jitter_max: self.jitter.max,
+            sections: if self.work.total > 0 {
+                vec![SectionStats {
+                    name: "work",
+                    count: self.work.total,
+                    mean: self.work_total / self.work.total as u32,
+                    p99: self.work.quantile(0.99),
+                    max: self.work.max,
+                }]
+            } else {
+                Vec::new()
+            },
         }
     }
 }

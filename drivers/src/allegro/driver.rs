@@ -1,0 +1,670 @@
+//! The Allegro hand driver: the official drivers' start-up sequence, then a PD loop on the host
+//! that runs when the four position frames of a period have arrived (333 Hz with the 3 ms
+//! period), not on a timer.
+//!
+//! Each cycle: encoder counts → radians (the hardware profile), a first-order Tustin low-pass on
+//! positions and on the finite-difference velocities (30 Hz by default, as the ROS 2 driver),
+//! τ = Kp·clamp(q* − q) − Kd·q̇ in normalised units, a total-torque clamp, the per-joint PWM
+//! clamps, four SET_TORQUE frames. Safety: position frames missing for more than three periods,
+//! a fault bit in HAND_INFO, a joint over its temperature limit, a bus failure or shutdown → zero
+//! torque and servo off, and the fault is reported by [`Hand::status`] and by every later
+//! [`Hand::set_targets`].
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use retarget::robots::{AllegroHand, AllegroJoints, HandSide};
+
+use crate::allegro::codec::{AllegroMessage, HandInfo, HandProfile, msg};
+use crate::can::CanBus;
+use crate::hand::{Hand, HandError, HandFault, HandState, HandStatus};
+use crate::pacer::EventRate;
+
+/// Settings of the driver. Gains are normalised (duty per rad, duty per rad/s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandConfig {
+    pub side: HandSide,
+    /// 0–3, the low bits of every CAN id.
+    pub device_id: u8,
+    /// Position stream period, ms (3 → 333 Hz).
+    pub period_ms: u16,
+    /// Temperature stream period, ms (0 disables the over-temperature check).
+    pub temperature_period_ms: u16,
+    /// How often HAND_INFO is asked for, to watch its fault bits.
+    pub info_poll: Duration,
+    pub kp: [f64; 16],
+    pub kd: [f64; 16],
+    /// The position error is clamped to ±this before the P term, rad.
+    pub max_error: f64,
+    /// The total normalised torque of a joint is clamped to ±this (before the per-joint PWM
+    /// clamps of the profile).
+    pub max_torque: f64,
+    /// Low-pass cut-off for positions and velocities, Hz.
+    pub filter_cutoff_hz: f64,
+    /// The hand is switched off after this many periods without a complete position set.
+    pub missing_periods: f64,
+    /// °C.
+    pub max_temperature: u8,
+    /// For each start-up reply.
+    pub reply_timeout: Duration,
+}
+
+impl HandConfig {
+    /// The ROS 2 V4 driver's default gains (the ROS 1 fallback gains / 1200).
+    pub fn default_for(side: HandSide) -> Self {
+        let finger_kp = [0.5, 0.5, 0.5, 0.833];
+        let finger_kd = [0.013, 0.017, 0.013, 0.013];
+        let thumb_kp = [0.833, 0.833, 0.833, 0.5];
+        let thumb_kd = [0.025, 0.017, 0.017, 0.013];
+        let mut kp = [0.0; 16];
+        let mut kd = [0.0; 16];
+        for f in 0..4 {
+            let (p, d) = if f == 3 {
+                (thumb_kp, thumb_kd)
+            } else {
+                (finger_kp, finger_kd)
+            };
+            kp[4 * f..4 * f + 4].copy_from_slice(&p);
+            kd[4 * f..4 * f + 4].copy_from_slice(&d);
+        }
+        Self {
+            side,
+            device_id: 0,
+            period_ms: 3,
+            temperature_period_ms: 500,
+            info_poll: Duration::from_millis(100),
+            kp,
+            kd,
+            max_error: 0.5,
+            max_torque: 0.65,
+            filter_cutoff_hz: 30.0,
+            missing_periods: 3.0,
+            max_temperature: 65,
+            reply_timeout: Duration::from_millis(500),
+        }
+    }
+}
+
+/// First-order low-pass, Tustin (bilinear) discretisation.
+#[derive(Debug, Clone, Copy)]
+struct LowPass {
+    a: f64,
+    b: f64,
+    x: f64,
+    y: f64,
+    primed: bool,
+}
+
+impl LowPass {
+    fn new(cutoff_hz: f64, dt: f64) -> Self {
+        let w = 2.0 * std::f64::consts::PI * cutoff_hz * dt;
+        Self {
+            a: (2.0 - w) / (2.0 + w),
+            b: w / (2.0 + w),
+            x: 0.0,
+            y: 0.0,
+            primed: false,
+        }
+    }
+
+    fn update(&mut self, x: f64) -> f64 {
+        if !self.primed {
+            self.x = x;
+            self.y = x;
+            self.primed = true;
+            return x;
+        }
+        self.y = self.a * self.y + self.b * (x + self.x);
+        self.x = x;
+        self.y
+    }
+}
+
+/// The PD controller of one hand: pure computation, no I/O (benchmarked on its own).
+#[derive(Debug, Clone)]
+pub struct PdController {
+    config: HandConfig,
+    profile: HandProfile,
+    position_filters: [LowPass; 16],
+    velocity_filters: [LowPass; 16],
+    previous: Option<[f64; 16]>,
+    dt: f64,
+}
+
+/// One PD cycle's output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PdOutput {
+    pub positions: [f64; 16],
+    pub velocities: [f64; 16],
+    pub torques: [f64; 16],
+    pub pwm: [i16; 16],
+}
+
+impl PdController {
+    pub fn new(config: HandConfig, profile: HandProfile) -> Self {
+        let dt = f64::from(config.period_ms.max(1)) / 1000.0;
+        let filter = LowPass::new(config.filter_cutoff_hz, dt);
+        Self {
+            config,
+            profile,
+            position_filters: [filter; 16],
+            velocity_filters: [filter; 16],
+            previous: None,
+            dt,
+        }
+    }
+
+    /// One cycle from raw encoder counts (CAN order) and the targets.
+    pub fn update(&mut self, counts: &[i16; 16], targets: &[f64; 16]) -> PdOutput {
+        let mut out = PdOutput {
+            positions: [0.0; 16],
+            velocities: [0.0; 16],
+            torques: [0.0; 16],
+            pwm: [0; 16],
+        };
+        for j in 0..16 {
+            let raw = self.profile.counts_to_radians(counts[j]);
+            let q = self.position_filters[j].update(raw);
+            let v_raw = self.previous.map_or(0.0, |p| (q - p[j]) / self.dt);
+            let v = self.velocity_filters[j].update(v_raw);
+            let error = (targets[j] - q).clamp(-self.config.max_error, self.config.max_error);
+            let tau = (self.config.kp[j] * error - self.config.kd[j] * v)
+                .clamp(-self.config.max_torque, self.config.max_torque);
+            let pwm = self.profile.torque_to_pwm(j, tau);
+            out.positions[j] = q;
+            out.velocities[j] = v;
+            out.torques[j] = pwm as f64 / self.profile.pwm_full_scale;
+            out.pwm[j] = pwm;
+        }
+        self.previous = Some(out.positions);
+        out
+    }
+}
+
+#[derive(Debug)]
+struct Shared {
+    targets: AllegroJoints,
+    state: Option<HandState>,
+    fault: Option<HandFault>,
+    running: bool,
+    clamped_targets: u64,
+    bad_frames: u64,
+    ignored_frames: u64,
+    bus: crate::can::BusCounters,
+    timing: EventRate,
+}
+
+/// A running Allegro hand. Dropping it shuts the hand down (zero torque, servo off).
+pub struct AllegroDriver {
+    device: String,
+    info: HandInfo,
+    serial: String,
+    profile: HandProfile,
+    model: AllegroHand,
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl std::fmt::Debug for AllegroDriver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AllegroDriver")
+            .field("device", &self.device)
+            .field("info", &self.info)
+            .finish_non_exhaustive()
+    }
+}
+
+fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    shared.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn side_name(side: HandSide) -> &'static str {
+    side.name()
+}
+
+impl AllegroDriver {
+    /// Runs the start-up sequence on `bus` and starts the PD loop: servo off, HAND_INFO and
+    /// SERIAL (the hardware version selects the profile; an unknown one is refused), the stream
+    /// periods, servo on. Until targets are set the hand holds where it is.
+    pub fn start(mut bus: impl CanBus + 'static, config: HandConfig) -> Result<Self, HandError> {
+        let device = format!(
+            "Allegro {} hand on {}",
+            side_name(config.side),
+            bus.interface()
+        );
+        let bus_error = |source| HandError::Bus {
+            device: device.clone(),
+            source,
+        };
+        if config.period_ms == 0 || config.device_id > 3 {
+            return Err(HandError::Config {
+                device,
+                detail: format!(
+                    "period_ms must be positive and device_id 0–3 (got {} and {})",
+                    config.period_ms, config.device_id
+                ),
+            });
+        }
+        let model = AllegroHand::builtin(config.side).map_err(|e| HandError::Config {
+            device: device.clone(),
+            detail: e.to_string(),
+        })?;
+        let id = config.device_id;
+        // Drain what is queued, then the official sequence.
+        while bus.recv(Duration::ZERO).map_err(bus_error)?.is_some() {}
+        bus.send(&AllegroMessage::SystemOff.encode(id))
+            .map_err(bus_error)?;
+        let info = match request(&mut bus, id, msg::HAND_INFO, config.reply_timeout, &device)? {
+            AllegroMessage::HandInfo(info) => info,
+            _ => unreachable_reply(&device)?,
+        };
+        let profile = HandProfile::for_hardware(info.hardware_version).map_err(|source| {
+            HandError::Codec {
+                device: device.clone(),
+                source,
+            }
+        })?;
+        if info.side != config.side {
+            return Err(HandError::WrongSide {
+                device,
+                expected: side_name(config.side),
+                found: side_name(info.side),
+            });
+        }
+        let serial = match request(&mut bus, id, msg::SERIAL, config.reply_timeout, &device)? {
+            AllegroMessage::Serial(chars) => String::from_utf8_lossy(&chars)
+                .trim_end_matches('\0')
+                .to_string(),
+            _ => unreachable_reply(&device)?,
+        };
+        bus.send(
+            &AllegroMessage::SetPeriod {
+                position_ms: config.period_ms,
+                imu_ms: 0,
+                temperature_ms: config.temperature_period_ms,
+            }
+            .encode(id),
+        )
+        .map_err(bus_error)?;
+        bus.send(&AllegroMessage::SystemOn.encode(id))
+            .map_err(bus_error)?;
+        tracing::info!(
+            "{device}: {} (hardware 0x{:04X}, firmware 0x{:04X}, serial {serial}) running",
+            profile.name,
+            info.hardware_version,
+            info.firmware_version
+        );
+
+        let period = Duration::from_millis(u64::from(config.period_ms));
+        let shared = Arc::new(Mutex::new(Shared {
+            targets: AllegroJoints::default(),
+            state: None,
+            fault: None,
+            running: true,
+            clamped_targets: 0,
+            bad_frames: 0,
+            ignored_frames: 0,
+            bus: bus.counters(),
+            timing: EventRate::new(period),
+        }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let shared = shared.clone();
+            let stop = stop.clone();
+            let name = device.clone();
+            let config = config.clone();
+            std::thread::Builder::new()
+                .name("allegro-pd".into())
+                .spawn(move || control_loop(&mut bus, &config, profile, &shared, &stop, &name))
+                .map_err(|e| HandError::Config {
+                    device: device.clone(),
+                    detail: format!("cannot start the control thread: {e}"),
+                })?
+        };
+        Ok(Self {
+            device,
+            info,
+            serial,
+            profile,
+            model,
+            shared,
+            stop,
+            thread: Mutex::new(Some(thread)),
+        })
+    }
+
+    pub fn profile(&self) -> &HandProfile {
+        &self.profile
+    }
+}
+
+fn unreachable_reply<T>(device: &str) -> Result<T, HandError> {
+    Err(HandError::Config {
+        device: device.to_owned(),
+        detail: "a start-up reply of the wrong kind".into(),
+    })
+}
+
+/// Sends a remote request and waits for the data frame of the same id.
+fn request(
+    bus: &mut impl CanBus,
+    device_id: u8,
+    message: u16,
+    timeout: Duration,
+    device: &str,
+) -> Result<AllegroMessage, HandError> {
+    let what = if message == msg::HAND_INFO {
+        "HAND_INFO"
+    } else {
+        "SERIAL"
+    };
+    bus.send(&AllegroMessage::Request { message }.encode(device_id))
+        .map_err(|source| HandError::Bus {
+            device: device.to_owned(),
+            source,
+        })?;
+    let deadline = Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(HandError::NoReply {
+                device: device.to_owned(),
+                what,
+                waited_ms: timeout.as_millis() as u64,
+            });
+        }
+        let Some(frame) = bus.recv(left).map_err(|source| HandError::Bus {
+            device: device.to_owned(),
+            source,
+        })?
+        else {
+            continue;
+        };
+        if frame.is_remote() || frame.id() >> 2 != message || (frame.id() & 3) as u8 != device_id {
+            continue;
+        }
+        return AllegroMessage::decode(&frame)
+            .map(|(_, m)| m)
+            .map_err(|source| HandError::Codec {
+                device: device.to_owned(),
+                source,
+            });
+    }
+}
+
+fn control_loop(
+    bus: &mut dyn CanBus,
+    config: &HandConfig,
+    profile: HandProfile,
+    shared: &Mutex<Shared>,
+    stop: &AtomicBool,
+    device: &str,
+) {
+    let id = config.device_id;
+    let period = Duration::from_millis(u64::from(config.period_ms));
+    let allowed_silence = period.mul_f64(config.missing_periods);
+    let mut pd = PdController::new(config.clone(), profile);
+    let mut counts = [0i16; 16];
+    let mut mask = 0u8;
+    let mut last_set = Instant::now();
+    let mut last_info = Instant::now();
+    let mut cycle = 0u64;
+    let mut targets_initialised = false;
+
+    let fault = loop {
+        if stop.load(Ordering::SeqCst) {
+            break HandFault::ShutDown;
+        }
+        // Short waits, so that a silent stream is noticed within a fraction of a period.
+        let frame = match bus.recv(period / 4) {
+            Ok(frame) => frame,
+            Err(e) => break HandFault::Bus(e.to_string()),
+        };
+        let now = Instant::now();
+        if let Some(frame) = frame {
+            match AllegroMessage::decode(&frame) {
+                Err(_) => lock(shared).bad_frames += 1,
+                Ok((device_id, _)) if device_id != id => lock(shared).ignored_frames += 1,
+                Ok((_, AllegroMessage::FingerPose { finger, counts: c })) => {
+                    let f = finger as usize;
+                    counts[4 * f..4 * f + 4].copy_from_slice(&c);
+                    mask |= 1 << f;
+                }
+                Ok((_, AllegroMessage::HandInfo(info))) => {
+                    if info.status.high_temperature() || info.status.internal_communication_fault()
+                    {
+                        let mut detail = Vec::new();
+                        if info.status.high_temperature() {
+                            detail.push("high temperature");
+                        }
+                        if info.status.internal_communication_fault() {
+                            detail.push("internal communication fault");
+                        }
+                        break HandFault::HardwareFault {
+                            status: info.status.0,
+                            detail: detail.join(", "),
+                        };
+                    }
+                }
+                Ok((_, AllegroMessage::Temperature { finger, celsius })) => {
+                    if let Some((joint, c)) = celsius
+                        .iter()
+                        .enumerate()
+                        .find(|(_, c)| **c > config.max_temperature)
+                    {
+                        break HandFault::OverTemperature {
+                            finger,
+                            joint: joint as u8,
+                            celsius: *c,
+                            limit: config.max_temperature,
+                        };
+                    }
+                }
+                Ok(_) => lock(shared).ignored_frames += 1,
+            }
+        }
+
+        if mask == 0x0F {
+            mask = 0;
+            let started = Instant::now();
+            let targets = {
+                let mut s = lock(shared);
+                if !targets_initialised {
+                    // Hold where the hand is until told otherwise.
+                    let held: [f64; 16] =
+                        std::array::from_fn(|j| profile.counts_to_radians(counts[j]));
+                    s.targets = AllegroJoints(held);
+                    targets_initialised = true;
+                }
+                s.targets
+            };
+            let out = pd.update(&counts, &targets.0);
+            let mut sent = Ok(());
+            for f in 0..4u8 {
+                let pwm = std::array::from_fn(|j| out.pwm[4 * f as usize + j]);
+                sent = sent.and_then(|_| {
+                    bus.send(&AllegroMessage::SetTorque { finger: f, pwm }.encode(id))
+                });
+            }
+            if let Err(e) = sent {
+                break HandFault::Bus(e.to_string());
+            }
+            cycle += 1;
+            last_set = now;
+            let mut s = lock(shared);
+            s.timing.tick(now);
+            s.timing.work(started.elapsed());
+            s.bus = bus.counters();
+            s.state = Some(HandState {
+                positions: AllegroJoints(out.positions),
+                velocities: out.velocities,
+                torques: out.torques,
+                targets,
+                received: now,
+                cycle,
+            });
+        }
+
+        let silent = now.saturating_duration_since(last_set);
+        if silent > allowed_silence {
+            break HandFault::PositionStreamLost {
+                silent_ms: silent.as_secs_f64() * 1000.0,
+                periods: silent.as_secs_f64() / period.as_secs_f64(),
+                period_ms: config.period_ms,
+            };
+        }
+        if now.saturating_duration_since(last_info) >= config.info_poll {
+            last_info = now;
+            if let Err(e) = bus.send(
+                &AllegroMessage::Request {
+                    message: msg::HAND_INFO,
+                }
+                .encode(id),
+            ) {
+                break HandFault::Bus(e.to_string());
+            }
+        }
+    };
+
+    // Zero torque, streams off, servo off, whatever went wrong.
+    for f in 0..4u8 {
+        let _ = bus.send(
+            &AllegroMessage::SetTorque {
+                finger: f,
+                pwm: [0; 4],
+            }
+            .encode(id),
+        );
+    }
+    let _ = bus.send(
+        &AllegroMessage::SetPeriod {
+            position_ms: 0,
+            imu_ms: 0,
+            temperature_ms: 0,
+        }
+        .encode(id),
+    );
+    let _ = bus.send(&AllegroMessage::SystemOff.encode(id));
+    if fault != HandFault::ShutDown {
+        tracing::error!("{device}: switched off: {fault}");
+    }
+    let mut s = lock(shared);
+    s.running = false;
+    s.fault = Some(fault);
+    s.bus = bus.counters();
+}
+
+impl Hand for AllegroDriver {
+    fn device(&self) -> &str {
+        &self.device
+    }
+
+    fn set_targets(&self, targets: &AllegroJoints) -> Result<AllegroJoints, HandError> {
+        let mut applied = *targets;
+        let mut clamped = 0;
+        for (q, joint) in applied
+            .0
+            .iter_mut()
+            .zip(self.model.tree().actuated_joints())
+        {
+            if !q.is_finite() {
+                return Err(HandError::Config {
+                    device: self.device.clone(),
+                    detail: format!("joint {} target {q} is not a finite number", joint.name()),
+                });
+            }
+            if let Some(l) = joint.limits()
+                && !l.contains(*q)
+            {
+                *q = l.clamp(*q);
+                clamped += 1;
+            }
+        }
+        let mut s = lock(&self.shared);
+        if let Some(fault) = &s.fault {
+            return Err(HandError::Fault {
+                device: self.device.clone(),
+                fault: fault.clone(),
+            });
+        }
+        if clamped > 0 {
+            s.clamped_targets += clamped;
+            tracing::warn!(
+                "{}: {clamped} joint targets clamped into the joint limits ({} so far)",
+                self.device,
+                s.clamped_targets
+            );
+        }
+        s.targets = applied;
+        Ok(applied)
+    }
+
+    fn state(&self) -> Option<HandState> {
+        lock(&self.shared).state
+    }
+
+    fn status(&self) -> HandStatus {
+        let s = lock(&self.shared);
+        HandStatus {
+            running: s.running,
+            info: self.info,
+            serial: self.serial.clone(),
+            profile: self.profile.name,
+            fault: s.fault.clone(),
+            clamped_targets: s.clamped_targets,
+            bad_frames: s.bad_frames,
+            ignored_frames: s.ignored_frames,
+            bus: s.bus,
+            loop_stats: s.timing.stats(),
+        }
+    }
+
+    fn shutdown(&self) -> Result<(), HandError> {
+        self.stop.store(true, Ordering::SeqCst);
+        let handle = self.thread.lock().unwrap_or_else(|p| p.into_inner()).take();
+        if let Some(handle) = handle {
+            let _ = handle.join();
+        }
+        Ok(())
+    }
+}
+
+impl Drop for AllegroDriver {
+    fn drop(&mut self) {
+        let _ = self.shutdown();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_low_pass_settles_on_a_constant() {
+        let mut f = LowPass::new(30.0, 0.003);
+        assert_eq!(f.update(1.0), 1.0);
+        for _ in 0..200 {
+            f.update(2.0);
+        }
+        assert!((f.update(2.0) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn pd_pushes_toward_the_target_within_the_clamps() {
+        let config = HandConfig::default_for(HandSide::Right);
+        let mut pd = PdController::new(config, HandProfile::v4());
+        let counts = [0i16; 16];
+        let mut targets = [0.0; 16];
+        targets[1] = 0.1;
+        targets[2] = -5.0;
+        let out = pd.update(&counts, &targets);
+        // 0.5 duty/rad × 0.1 rad = 0.05 duty = 60 PWM counts.
+        assert_eq!(out.pwm[1], 60);
+        // A huge error is clamped to 0.5 rad: 0.25 duty = −300 counts, within joint 2's 450.
+        assert_eq!(out.pwm[2], -300);
+        assert_eq!(out.pwm[0], 0);
+    }
+}

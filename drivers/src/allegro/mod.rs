@@ -1,0 +1,9 @@
+//! The Allegro hand over CAN: the codec ([`codec`]), the driver with the host-side PD loop
+//! ([`driver`]) behind the [`Hand`](crate::hand::Hand) capability, and an emulator of the hand
+//! on a CAN bus ([`emulator`]).
+//!
+//! Facts and sources: the project's notes `allegro-and-mocap.md` §1.
+
+pub mod codec;
+pub mod driver;
+pub mod emulator;

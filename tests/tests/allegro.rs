@@ -1,0 +1,288 @@
+//! The Allegro driver and its host-side PD loop against the hand emulator on the in-process CAN
+//! bus: start-up, step and sine tracking, and the safety cut-offs.
+
+use std::time::{Duration, Instant};
+
+use drivers::allegro::driver::{AllegroDriver, HandConfig};
+use drivers::allegro::emulator::{
+    AllegroEmulator, DynamicsConfig, EmulatorConfig, SimpleJointDynamics,
+};
+use drivers::can::CanNetwork;
+use drivers::hand::{Hand, HandError, HandFault};
+use retarget::robots::{AllegroJoints, HandSide};
+
+/// The tests run real-time threads (a 1 kHz emulator, the PD loop): one at a time, so that they
+/// do not compete for this machine's two cores.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn emulated_hand(config: EmulatorConfig) -> (CanNetwork, AllegroEmulator) {
+    let network = CanNetwork::new("in-process CAN");
+    let dynamics = DynamicsConfig::allegro_v4(config.side).unwrap_or_else(|e| panic!("{e}"));
+    let emulator = AllegroEmulator::spawn(
+        network.node(),
+        config,
+        Box::new(SimpleJointDynamics::new(dynamics, &AllegroJoints::home())),
+    );
+    (network, emulator)
+}
+
+fn start(network: &CanNetwork) -> AllegroDriver {
+    AllegroDriver::start(network.node(), HandConfig::default_for(HandSide::Right))
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn wait_cycles(hand: &AllegroDriver, cycles: u64) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let first = hand.state().map_or(0, |s| s.cycle);
+    while hand.state().map_or(0, |s| s.cycle) < first + cycles {
+        assert!(
+            Instant::now() < deadline,
+            "the PD loop is not running: {:?}",
+            hand.status()
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn wait_servo_off(emulator: &AllegroEmulator) {
+    let deadline = Instant::now() + Duration::from_secs(1);
+    while emulator.servo_on() {
+        assert!(Instant::now() < deadline, "the servo stayed on");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert_eq!(emulator.applied_pwm(), [0; 16]);
+}
+
+fn max_error(a: &[f64; 16], b: &[f64; 16]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_step_of_0_3_rad_on_every_joint_settles_within_300_ms() {
+    let _serial = one_at_a_time();
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    let status = hand.status();
+    assert_eq!(status.profile, "Allegro V4");
+    assert_eq!(status.serial, "SAH040RE");
+    let home = AllegroJoints::home();
+    hand.set_targets(&home).unwrap_or_else(|e| panic!("{e}"));
+    wait_cycles(&hand, 100);
+    let mut step = home;
+    for q in &mut step.0 {
+        *q += 0.3;
+    }
+    let applied = hand.set_targets(&step).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(applied, step, "the step stays within the joint limits");
+    let started = hand.state().map_or(0, |s| s.cycle);
+    // Settled: every joint within 0.02 rad, for 10 cycles in a row.
+    let mut settled_at = None;
+    let mut inside = 0;
+    while hand.state().map_or(0, |s| s.cycle) < started + 200 {
+        let before = hand.state().map_or(0, |s| s.cycle);
+        let error = max_error(&emulator.positions(), &step.0);
+        if error < 0.02 {
+            inside += 1;
+            if inside == 10 && settled_at.is_none() {
+                settled_at = Some(before - started - 9);
+            }
+        } else {
+            inside = 0;
+            settled_at = None;
+        }
+        wait_cycles(&hand, 1);
+    }
+    let cycles = settled_at.unwrap_or_else(|| {
+        panic!(
+            "not settled: error {:.4} rad",
+            max_error(&emulator.positions(), &step.0)
+        )
+    });
+    let settle_ms = cycles as f64 * 3.0;
+    println!(
+        "step of 0.3 rad: settled within 0.02 rad after {cycles} PD cycles ({settle_ms:.0} ms)"
+    );
+    assert!(settle_ms < 300.0, "settled after {settle_ms} ms");
+}
+
+#[test]
+fn tracks_a_1_hz_sine() {
+    let _serial = one_at_a_time();
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    let home = AllegroJoints::home();
+    hand.set_targets(&home).unwrap_or_else(|e| panic!("{e}"));
+    wait_cycles(&hand, 50);
+    let t0 = Instant::now();
+    let mut squared = 0.0;
+    let mut samples = 0usize;
+    let mut worst = 0.0f64;
+    while t0.elapsed() < Duration::from_secs(3) {
+        let t = t0.elapsed().as_secs_f64();
+        let mut target = home;
+        for q in &mut target.0 {
+            *q += 0.2 * (std::f64::consts::TAU * t).sin();
+        }
+        // Near a limit the applied target is the clamped one: track that.
+        let target = hand.set_targets(&target).unwrap_or_else(|e| panic!("{e}"));
+        wait_cycles(&hand, 1);
+        if t > 1.0 {
+            // After the start-up transient; the error of the true angles against the target.
+            let truth = emulator.positions();
+            for (a, b) in truth.iter().zip(target.0) {
+                squared += (a - b) * (a - b);
+                worst = worst.max((a - b).abs());
+            }
+            samples += 16;
+        }
+    }
+    let rms = (squared / samples as f64).sqrt();
+    println!(
+        "1 Hz sine of ±0.2 rad on every joint: RMS tracking error {rms:.4} rad, worst {worst:.4} rad over {} samples",
+        samples / 16
+    );
+    assert!(rms < 0.08, "RMS error {rms}");
+    let stats = hand.status().loop_stats;
+    println!("PD loop: {stats}");
+}
+
+#[test]
+fn losing_the_position_stream_cuts_torque_and_servo_within_3_periods() {
+    let _serial = one_at_a_time();
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    wait_cycles(&hand, 50);
+    assert!(emulator.servo_on());
+    emulator.pause_position_stream(true);
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while emulator.servo_on() {
+        assert!(Instant::now() < deadline, "the servo stayed on");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let (last_set, off) = emulator.stream_and_servo_off_times();
+    let gap = match (last_set, off) {
+        (Some(a), Some(b)) => b.saturating_duration_since(a),
+        other => panic!("{other:?}"),
+    };
+    println!(
+        "position stream lost: servo off {:.2} ms after the last position set",
+        gap.as_secs_f64() * 1000.0
+    );
+    // More than three missing 3 ms periods trip the cut-off; the detection step is a quarter
+    // period and the emulator reads its bus every millisecond, so allow 2 ms beyond the 9 ms.
+    assert!(gap > Duration::from_millis(9), "cut off early: {gap:?}");
+    assert!(gap <= Duration::from_millis(11), "{gap:?}");
+    assert_eq!(emulator.applied_pwm(), [0; 16]);
+    let status = hand.status();
+    assert!(!status.running);
+    assert!(
+        matches!(status.fault, Some(HandFault::PositionStreamLost { .. })),
+        "{status:?}"
+    );
+    let err = hand.set_targets(&AllegroJoints::home());
+    assert!(matches!(err, Err(HandError::Fault { .. })), "{err:?}");
+    let text = err.err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(text.contains("position frames missing"), "{text}");
+}
+
+#[test]
+fn a_fault_bit_or_an_over_temperature_switches_the_hand_off() {
+    let _serial = one_at_a_time();
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    wait_cycles(&hand, 20);
+    emulator.set_fault_bits(0x04);
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while hand.status().running {
+        assert!(Instant::now() < deadline, "still running");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let fault = hand
+        .status()
+        .fault
+        .map(|f| f.to_string())
+        .unwrap_or_default();
+    assert!(fault.contains("internal communication fault"), "{fault}");
+    wait_servo_off(&emulator);
+    drop(hand);
+    drop(emulator);
+
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    wait_cycles(&hand, 20);
+    emulator.set_temperature(13, 80);
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while hand.status().running {
+        assert!(Instant::now() < deadline, "still running");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let status = hand.status();
+    assert_eq!(
+        status.fault,
+        Some(HandFault::OverTemperature {
+            finger: 3,
+            joint: 1,
+            celsius: 80,
+            limit: 65
+        })
+    );
+    wait_servo_off(&emulator);
+}
+
+#[test]
+fn targets_outside_the_limits_are_clamped_and_counted() {
+    let _serial = one_at_a_time();
+    let (network, _emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    let mut wild = AllegroJoints::home();
+    wild.0[0] = 2.0;
+    wild.0[12] = -1.0;
+    let applied = hand.set_targets(&wild).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(applied.0[0], 0.47);
+    assert_eq!(applied.0[12], 0.263);
+    assert_eq!(hand.status().clamped_targets, 2);
+    let mut nan = AllegroJoints::home();
+    nan.0[5] = f64::NAN;
+    assert!(hand.set_targets(&nan).is_err());
+}
+
+#[test]
+fn start_up_refuses_unknown_hardware_the_wrong_side_and_silence() {
+    let _serial = one_at_a_time();
+    let (network, _emulator) = emulated_hand(EmulatorConfig {
+        hardware_version: 0x0302,
+        ..EmulatorConfig::default()
+    });
+    let err = AllegroDriver::start(network.node(), HandConfig::default_for(HandSide::Right))
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("hardware version 0x0302"), "{err}");
+
+    let (network, _emulator) = emulated_hand(EmulatorConfig {
+        side: HandSide::Left,
+        ..EmulatorConfig::default()
+    });
+    let err = AllegroDriver::start(network.node(), HandConfig::default_for(HandSide::Right))
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        err.contains("is a left hand, the configuration says right"),
+        "{err}"
+    );
+
+    let empty = CanNetwork::new("empty bus");
+    let err = AllegroDriver::start(empty.node(), HandConfig::default_for(HandSide::Right))
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("no HAND_INFO reply within 500 ms"), "{err}");
+    assert!(err.contains("empty bus"), "{err}");
+}
