@@ -153,6 +153,39 @@ impl Default for HandPoints {
     }
 }
 
+/// The Xsens MVN finger segments of one hand, in streaming order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(usize)]
+pub enum FingerSegment {
+    Carpus = 0,
+    FirstMetacarpal,
+    FirstProximal,
+    FirstDistal,
+    SecondMetacarpal,
+    SecondProximal,
+    SecondMiddle,
+    SecondDistal,
+    ThirdMetacarpal,
+    ThirdProximal,
+    ThirdMiddle,
+    ThirdDistal,
+    FourthMetacarpal,
+    FourthProximal,
+    FourthMiddle,
+    FourthDistal,
+    FifthMetacarpal,
+    FifthProximal,
+    FifthMiddle,
+    FifthDistal,
+}
+
+/// A segment's frame: origin at the joint at its base, orientation of its axes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SegmentFrame {
+    pub origin: Point3<f64>,
+    pub rotation: Rotation3<f64>,
+}
+
 /// The rotation from the model's canonical frame to the mocap wrist frame for one side.
 pub fn canonical_to_wrist(side: HandSide) -> Transform<Wrist, HandModel> {
     // Columns: the model's x, y, z axes in wrist coordinates.
@@ -477,30 +510,13 @@ impl HumanHand {
 
     /// The 24 finger points in the model's canonical frame (wrist at the origin).
     pub fn points_canonical(&self, pose: &HandPose) -> HandPoints {
+        let segments = self.segments_canonical(pose);
         let mut points = [Point3::origin(); 24];
-        let set = |points: &mut [Point3<f64>; 24], p: HandPoint, v: Vector3<f64>| {
-            points[p as usize] = Point3::from(v);
-        };
-
-        // Thumb: CMC → MCP (metacarpal) → IP (proximal) → tip (distal).
-        let t = &self.shape.thumb;
-        let a = &pose.thumb;
-        let cmc = Vector3::from(t.cmc);
-        let rest = Rotation3::from_axis_angle(&Vector3::x_axis(), -t.rest_angle);
-        let metacarpal = Rotation3::from_axis_angle(&Vector3::z_axis(), -a.cmc_opposition)
-            * rest
-            * Rotation3::from_axis_angle(&Vector3::y_axis(), a.cmc_abduction);
-        let proximal = metacarpal * Rotation3::from_axis_angle(&Vector3::x_axis(), a.mcp_flexion);
-        let distal = proximal * Rotation3::from_axis_angle(&Vector3::x_axis(), a.ip_flexion);
-        let mcp = cmc + metacarpal * Vector3::z() * t.bones[0];
-        let ip = mcp + proximal * Vector3::z() * t.bones[1];
-        let tip = ip + distal * Vector3::z() * t.bones[2];
-        set(&mut points, HandPoint::FirstCmc, cmc);
-        set(&mut points, HandPoint::FirstMcp, mcp);
-        set(&mut points, HandPoint::FirstIp, ip);
-        set(&mut points, HandPoint::FirstTip, tip);
-
-        // Long fingers: the metacarpal is rigid; the chain starts at the knuckle.
+        let mut set = |p: HandPoint, v: Point3<f64>| points[p as usize] = v;
+        set(HandPoint::FirstCmc, segments[FingerSegment::FirstMetacarpal as usize].origin);
+        set(HandPoint::FirstMcp, segments[FingerSegment::FirstProximal as usize].origin);
+        set(HandPoint::FirstIp, segments[FingerSegment::FirstDistal as usize].origin);
+        set(HandPoint::FirstTip, self.tip(&segments, 0));
         const ORDER: [[HandPoint; 5]; 4] = [
             [
                 HandPoint::SecondCmc,
@@ -531,7 +547,66 @@ impl HumanHand {
                 HandPoint::FifthTip,
             ],
         ];
-        for ((shape, angles), names) in self.shape.fingers.iter().zip(&pose.fingers).zip(ORDER) {
+        for (finger, names) in ORDER.iter().enumerate() {
+            // Segments 4 + 4k … 7 + 4k: metacarpal, proximal, middle, distal.
+            let base = 4 + 4 * finger;
+            for (k, name) in names[..4].iter().enumerate() {
+                set(*name, segments[base + k].origin);
+            }
+            set(names[4], self.tip(&segments, finger + 1));
+        }
+        HandPoints(points)
+    }
+
+    /// The tip of a finger (0 thumb … 4 little): the end of its distal segment.
+    fn tip(&self, segments: &[SegmentFrame; 20], finger: usize) -> Point3<f64> {
+        let (distal, length) = match finger {
+            0 => (FingerSegment::FirstDistal as usize, self.shape.thumb.bones[2]),
+            f => (3 + 4 * f, self.shape.fingers[f - 1].phalanges[2]),
+        };
+        // Bones run along their segment's +z (mirroring keeps z, so the left hand too).
+        let s = &segments[distal];
+        s.origin + s.rotation * Vector3::new(0.0, 0.0, length)
+    }
+
+    /// The 20 finger segments of the Xsens MVN finger model (carpus, then thumb metacarpal,
+    /// proximal, distal, then metacarpal, proximal, middle, distal of each long finger) as
+    /// frames in the canonical frame: each origin is the joint at the segment's base, and each
+    /// segment's +z runs along its bone.
+    pub fn segments_canonical(&self, pose: &HandPose) -> [SegmentFrame; 20] {
+        let identity = SegmentFrame {
+            origin: Point3::origin(),
+            rotation: Rotation3::identity(),
+        };
+        let mut segments = [identity; 20];
+
+        // Thumb: CMC → MCP (metacarpal) → IP (proximal) → tip (distal).
+        let t = &self.shape.thumb;
+        let a = &pose.thumb;
+        let cmc = Vector3::from(t.cmc);
+        let rest = Rotation3::from_axis_angle(&Vector3::x_axis(), -t.rest_angle);
+        let metacarpal = Rotation3::from_axis_angle(&Vector3::z_axis(), -a.cmc_opposition)
+            * rest
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), a.cmc_abduction);
+        let proximal = metacarpal * Rotation3::from_axis_angle(&Vector3::x_axis(), a.mcp_flexion);
+        let distal = proximal * Rotation3::from_axis_angle(&Vector3::x_axis(), a.ip_flexion);
+        let mcp = cmc + metacarpal * Vector3::z() * t.bones[0];
+        let ip = mcp + proximal * Vector3::z() * t.bones[1];
+        segments[FingerSegment::FirstMetacarpal as usize] = SegmentFrame {
+            origin: cmc.into(),
+            rotation: metacarpal,
+        };
+        segments[FingerSegment::FirstProximal as usize] = SegmentFrame {
+            origin: mcp.into(),
+            rotation: proximal,
+        };
+        segments[FingerSegment::FirstDistal as usize] = SegmentFrame {
+            origin: ip.into(),
+            rotation: distal,
+        };
+
+        // Long fingers: the metacarpal is rigid; the chain starts at the knuckle.
+        for (k, (shape, angles)) in self.shape.fingers.iter().zip(&pose.fingers).enumerate() {
             let cmc = Vector3::from(shape.cmc);
             let mcp = Vector3::from(shape.mcp);
             let base = finger_base_frame(&(mcp - cmc));
@@ -544,17 +619,35 @@ impl HumanHand {
                 middle * Rotation3::from_axis_angle(&Vector3::y_axis(), angles.dip_flexion);
             let pip = mcp + proximal * Vector3::z() * shape.phalanges[0];
             let dip = pip + middle * Vector3::z() * shape.phalanges[1];
-            let tip = dip + distal * Vector3::z() * shape.phalanges[2];
-            for (name, v) in names.into_iter().zip([cmc, mcp, pip, dip, tip]) {
-                set(&mut points, name, v);
-            }
+            let i = 4 + 4 * k;
+            segments[i] = SegmentFrame {
+                origin: cmc.into(),
+                rotation: base,
+            };
+            segments[i + 1] = SegmentFrame {
+                origin: mcp.into(),
+                rotation: proximal,
+            };
+            segments[i + 2] = SegmentFrame {
+                origin: pip.into(),
+                rotation: middle,
+            };
+            segments[i + 3] = SegmentFrame {
+                origin: dip.into(),
+                rotation: distal,
+            };
         }
 
-        let points = HandPoints(points);
         match self.side {
-            HandSide::Right => points,
-            // The mirror image about the palm's x–z plane.
-            HandSide::Left => HandPoints(points.0.map(|p| Point3::new(p.x, -p.y, p.z))),
+            HandSide::Right => segments,
+            // The mirror image about the palm's x–z plane: M p and M R M.
+            HandSide::Left => {
+                let m = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, 1.0));
+                segments.map(|s| SegmentFrame {
+                    origin: Point3::new(s.origin.x, -s.origin.y, s.origin.z),
+                    rotation: Rotation3::from_matrix_unchecked(m * s.rotation.matrix() * m),
+                })
+            }
         }
     }
 
