@@ -3,6 +3,7 @@
 pub mod allegro;
 pub mod arm;
 pub mod can;
+pub mod glove;
 pub mod hand;
 pub mod pacer;
 pub mod safety;

@@ -513,9 +513,18 @@ impl HumanHand {
         let segments = self.segments_canonical(pose);
         let mut points = [Point3::origin(); 24];
         let mut set = |p: HandPoint, v: Point3<f64>| points[p as usize] = v;
-        set(HandPoint::FirstCmc, segments[FingerSegment::FirstMetacarpal as usize].origin);
-        set(HandPoint::FirstMcp, segments[FingerSegment::FirstProximal as usize].origin);
-        set(HandPoint::FirstIp, segments[FingerSegment::FirstDistal as usize].origin);
+        set(
+            HandPoint::FirstCmc,
+            segments[FingerSegment::FirstMetacarpal as usize].origin,
+        );
+        set(
+            HandPoint::FirstMcp,
+            segments[FingerSegment::FirstProximal as usize].origin,
+        );
+        set(
+            HandPoint::FirstIp,
+            segments[FingerSegment::FirstDistal as usize].origin,
+        );
         set(HandPoint::FirstTip, self.tip(&segments, 0));
         const ORDER: [[HandPoint; 5]; 4] = [
             [
@@ -561,7 +570,10 @@ impl HumanHand {
     /// The tip of a finger (0 thumb … 4 little): the end of its distal segment.
     fn tip(&self, segments: &[SegmentFrame; 20], finger: usize) -> Point3<f64> {
         let (distal, length) = match finger {
-            0 => (FingerSegment::FirstDistal as usize, self.shape.thumb.bones[2]),
+            0 => (
+                FingerSegment::FirstDistal as usize,
+                self.shape.thumb.bones[2],
+            ),
             f => (3 + 4 * f, self.shape.fingers[f - 1].phalanges[2]),
         };
         // Bones run along their segment's +z (mirroring keeps z, so the left hand too).
