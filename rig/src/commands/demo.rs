@@ -27,13 +27,15 @@ pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,
-        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, and the\nxArm6 driver and safety layer against the controller emulator.\n"
+        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device.\n"
     )?;
     arm_kinematics(out)?;
     hand_kinematics(out)?;
     human_hand(out)?;
     demonstration(out)?;
     arm_on_the_emulator(out)?;
+    hand_on_the_emulator(out)?;
+    glove_stream(out)?;
     writeln!(out, "demo finished")?;
     Ok(())
 }
@@ -345,6 +347,138 @@ fn arm_on_the_emulator(out: &mut dyn Write) -> anyhow::Result<()> {
     drop(arm);
     runtime.block_on(emulator.shutdown());
     Ok(())
+}
+
+/// The Allegro driver with its host-side PD loop against the hand emulator on the in-process CAN
+/// bus (SocketCAN on a real rig).
+fn hand_on_the_emulator(out: &mut dyn Write) -> anyhow::Result<()> {
+    use drivers::allegro::driver::{AllegroDriver, HandConfig};
+    use drivers::allegro::emulator::{
+        AllegroEmulator, DynamicsConfig, EmulatorConfig, SimpleJointDynamics,
+    };
+    use drivers::can::CanNetwork;
+    use drivers::hand::Hand;
+    use std::time::{Duration, Instant};
+
+    let network = CanNetwork::new("in-process CAN");
+    let dynamics = DynamicsConfig::allegro_v4(HandSide::Right)?;
+    let emulator = AllegroEmulator::spawn(
+        network.node(),
+        EmulatorConfig::default(),
+        Box::new(SimpleJointDynamics::new(dynamics, &AllegroJoints::home())),
+    );
+    let hand = AllegroDriver::start(network.node(), HandConfig::default_for(HandSide::Right))?;
+    let status = hand.status();
+    writeln!(
+        out,
+        "Allegro hand on the emulated CAN bus: {} (hardware 0x{:04X}), serial {}",
+        status.profile, status.info.hardware_version, status.serial
+    )?;
+    let home = AllegroJoints::home();
+    hand.set_targets(&home)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let mut step = home;
+    for q in &mut step.0 {
+        *q += 0.3;
+    }
+    hand.set_targets(&step)?;
+    let started = Instant::now();
+    let settled = loop {
+        let error = emulator
+            .positions()
+            .iter()
+            .zip(step.0)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        if error < 0.02 {
+            break Some(started.elapsed());
+        }
+        if started.elapsed() > Duration::from_secs(2) {
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    match settled {
+        Some(t) => writeln!(
+            out,
+            "  step of 0.3 rad on all 16 joints: within 0.02 rad after {:.0} ms",
+            t.as_secs_f64() * 1000.0
+        )?,
+        None => writeln!(out, "  step of 0.3 rad: did not settle within 2 s")?,
+    }
+    let stats = hand.status().loop_stats;
+    writeln!(
+        out,
+        "  PD loop driven by the position frames: {:.1} Hz, period jitter p99 {:.0} µs, compute mean {:.0} µs",
+        stats.achieved_hz,
+        stats.jitter_p99.as_secs_f64() * 1e6,
+        stats
+            .sections
+            .first()
+            .map_or(0.0, |s| s.mean.as_secs_f64() * 1e6)
+    )?;
+    emulator.pause_position_stream(true);
+    let cut = Instant::now();
+    while hand.status().running && cut.elapsed() < Duration::from_secs(1) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let fault = hand
+        .status()
+        .fault
+        .map(|f| f.to_string())
+        .unwrap_or_default();
+    writeln!(
+        out,
+        "  position stream cut: {fault}; servo off, zero torque\n"
+    )?;
+    Ok(())
+}
+
+/// The glove emulator streams the hand model as Xsens MVN datagrams over UDP; the receiver turns
+/// them back into hand samples.
+fn glove_stream(out: &mut dyn Write) -> anyhow::Result<()> {
+    use drivers::glove::GloveReceiver;
+    use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource};
+    use drivers::glove::hands::PositionUnits;
+
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    runtime.block_on(async {
+        let receiver = GloveReceiver::bind(([127, 0, 0, 1], 0).into(), PositionUnits::Auto).await?;
+        let mut samples = receiver.subscribe();
+        let mut config = GloveEmulatorConfig::to(receiver.local_address());
+        config.samples = Some(240);
+        let emulator = GloveEmulator::start(config, Box::new(HandModelSource::default())).await?;
+        let mut closest = f64::MAX;
+        let mut widest = 0.0f64;
+        while let Ok(Ok(sample)) =
+            tokio::time::timeout(std::time::Duration::from_millis(500), samples.recv()).await
+        {
+            if let Some(right) = sample.right {
+                let d = right
+                    .fingers
+                    .distance(HandPoint::FirstTip, HandPoint::SecondTip);
+                closest = closest.min(d);
+                widest = widest.max(d);
+            }
+        }
+        emulator.finish().await?;
+        let stats = receiver.stats();
+        writeln!(
+            out,
+            "Glove stream (MVN over UDP {}): {} samples in {} datagrams, {} lost, {} rejected",
+            receiver.local_address(),
+            stats.samples,
+            stats.datagrams,
+            stats.lost,
+            stats.rejected
+        )?;
+        writeln!(
+            out,
+            "  right thumb-index distance over the grasp: {:.4} .. {:.4} m\n",
+            closest, widest
+        )?;
+        anyhow::Ok(())
+    })
 }
 
 fn fmt_values(values: &[f64], decimals: usize) -> String {
