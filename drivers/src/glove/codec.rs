@@ -548,7 +548,7 @@ mod tests {
             Err(GloveCodecError::BadMagic(_))
         ));
         let mut pose = bytes.clone();
-        pose[5] = b'2';
+        pose[4..6].copy_from_slice(b"02");
         pose[11] = 1; // one item would need 32 bytes
         assert!(matches!(
             Datagram::decode(&pose),
