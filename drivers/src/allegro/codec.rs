@@ -66,6 +66,8 @@ pub struct HandProfile {
     pub pwm_full_scale: f64,
     /// Largest |PWM| per joint, CAN order.
     pub pwm_limits: [i16; 16],
+    /// Per-joint factor on the commanded PWM (V5 type B halves joints 1, 5 and 9).
+    pub pwm_factors: [f64; 16],
 }
 
 const V4_FINGER_PWM: [i16; 4] = [375, 675, 450, 285];
@@ -84,6 +86,7 @@ impl HandProfile {
             radians_per_count: (333.3 / 65536.0f64).to_radians(),
             pwm_full_scale: 1200.0,
             pwm_limits,
+            pwm_factors: [1.0; 16],
         }
     }
 
@@ -94,7 +97,19 @@ impl HandProfile {
             radians_per_count: 0.088f64.to_radians(),
             pwm_full_scale: 1430.0,
             pwm_limits: [240; 16],
+            pwm_factors: [1.0; 16],
         }
+    }
+
+    /// The profile refined by the serial number: a V5 hand whose serial's fourth character is
+    /// 'B' (type B) drives joints 1, 5 and 9 at half the PWM, as the official V5 driver does.
+    pub fn with_serial(mut self, serial: &[u8; 8]) -> Self {
+        if self.name == "Allegro V5" && serial[3] == b'B' {
+            for j in [1, 5, 9] {
+                self.pwm_factors[j] = 0.5;
+            }
+        }
+        self
     }
 
     /// The profile of a hardware version (HAND_INFO bytes 0–1): its high byte is the generation.
@@ -113,7 +128,7 @@ impl HandProfile {
     /// Normalised torque of a joint to PWM counts, clamped to the joint's limit.
     pub fn torque_to_pwm(&self, joint: usize, torque: f64) -> i16 {
         let limit = self.pwm_limits[joint] as f64;
-        let pwm = (torque * self.pwm_full_scale).clamp(-limit, limit);
+        let pwm = (torque * self.pwm_full_scale * self.pwm_factors[joint]).clamp(-limit, limit);
         if pwm.is_finite() {
             pwm.round() as i16
         } else {
@@ -446,6 +461,16 @@ mod tests {
         assert_eq!(v4.torque_to_pwm(0, f64::NAN), 0);
         let v5 = HandProfile::v5();
         assert_eq!(v5.torque_to_pwm(0, 1.0), 240);
+        assert_eq!(v5.torque_to_pwm(1, 0.1), 143);
+        let type_b = HandProfile::v5().with_serial(b"V5RBL001");
+        assert_eq!(type_b.torque_to_pwm(1, 0.1), 72);
+        assert_eq!(type_b.torque_to_pwm(2, 0.1), 143);
+        assert_eq!(
+            HandProfile::v4()
+                .with_serial(b"SAHBxxxx")
+                .torque_to_pwm(1, 0.1),
+            120
+        );
         assert!((v5.counts_to_radians(1000).to_degrees() - 88.0).abs() < 1e-9);
     }
 

@@ -274,12 +274,15 @@ impl AllegroDriver {
                 found: side_name(info.side),
             });
         }
-        let serial = match request(&mut bus, id, msg::SERIAL, config.reply_timeout, &device)? {
-            AllegroMessage::Serial(chars) => String::from_utf8_lossy(&chars)
-                .trim_end_matches('\0')
-                .to_string(),
+        let serial_chars = match request(&mut bus, id, msg::SERIAL, config.reply_timeout, &device)?
+        {
+            AllegroMessage::Serial(chars) => chars,
             _ => unreachable_reply(&device)?,
         };
+        let serial = String::from_utf8_lossy(&serial_chars)
+            .trim_end_matches('\0')
+            .to_string();
+        let profile = profile.with_serial(&serial_chars);
         bus.send(
             &AllegroMessage::SetPeriod {
                 position_ms: config.period_ms,
