@@ -41,6 +41,26 @@ async fn ready(arm: &dyn Arm, mode: ArmMode) {
         .unwrap_or_else(|e| panic!("{e}"));
 }
 
+/// A real-time sample that arrived at least one packet period after this call.
+async fn fresh_sample(arm: &XArmDriver) -> drivers::arm::ArmStateSample {
+    let seen = arm.latest_state().map_or(0, |s| s.sequence);
+    let deadline = Instant::now() + Duration::from_secs(1);
+    loop {
+        match arm.latest_state() {
+            Some(s) if s.sequence >= seen + 2 => return s,
+            _ => assert!(Instant::now() < deadline, "no fresh real-time sample"),
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+}
+
+/// These tests run real-time loops (the emulator's 250 Hz tick, streams, a watchdog): one at a
+/// time, so that they do not compete for this machine's two cores.
+async fn one_at_a_time() -> tokio::sync::MutexGuard<'static, ()> {
+    static LOCK: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    LOCK.lock().await
+}
+
 fn xarm() -> XArm6 {
     XArm6::builtin().unwrap_or_else(|e| panic!("{e}"))
 }
@@ -54,6 +74,7 @@ fn max_abs_diff(a: &XArm6Joints, b: &XArm6Joints) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn enable_move_in_joint_and_cartesian_space_and_read_back() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let arm = driver(&emu).await;
     assert_eq!(arm.version().major, 2);
@@ -89,10 +110,9 @@ async fn enable_move_in_joint_and_cartesian_space_and_read_back() {
     let (dp, dr) = reached.distance_to(&goal);
     assert!(dp < 1e-5 && dr < 1e-4, "linear move: {dp} m, {dr} rad");
 
-    // The real-time report stream keeps the newest state.
-    let sample = arm
-        .latest_state()
-        .unwrap_or_else(|| panic!("no real-time sample"));
+    // The real-time report stream keeps the newest state: a packet sent after the motion ended
+    // carries the final joints.
+    let sample = fresh_sample(&arm).await;
     assert!(sample.received.elapsed() < Duration::from_millis(200));
     assert!(max_abs_diff(&sample.joints, &arm.joints().await.unwrap_or_default()) < 1e-5);
     emu.shutdown().await;
@@ -100,6 +120,7 @@ async fn enable_move_in_joint_and_cartesian_space_and_read_back() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_five_seconds_of_servo_targets_at_250_hz() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let arm = driver(&emu).await;
     ready(&arm, ArmMode::Servo).await;
@@ -111,8 +132,10 @@ async fn streams_five_seconds_of_servo_targets_at_250_hz() {
         interval.tick().await;
         let t = k as f64 * 0.004;
         let mut q = start;
-        q.0[0] += 0.2 * (2.0 * std::f64::consts::PI * 0.5 * t).sin();
-        q.0[4] += 0.1 * (2.0 * std::f64::consts::PI * 0.5 * t).sin();
+        // About 0.1 m/s at the TCP: a scheduling stall that bursts several targets into one
+        // controller tick stays under the 1.2 m/s servo guard.
+        q.0[0] += 0.1 * (2.0 * std::f64::consts::PI * 0.5 * t).sin();
+        q.0[4] += 0.05 * (2.0 * std::f64::consts::PI * 0.5 * t).sin();
         arm.servo_joints(&q)
             .await
             .unwrap_or_else(|e| panic!("target {k}: {e}"));
@@ -147,6 +170,7 @@ async fn streams_five_seconds_of_servo_targets_at_250_hz() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn controller_errors_are_typed_and_the_arm_recovers() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let arm = driver(&emu).await;
     ready(&arm, ArmMode::Position).await;
@@ -214,6 +238,7 @@ async fn controller_errors_are_typed_and_the_arm_recovers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn many_clients_share_one_controller() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let first = driver(&emu).await;
     let second = driver(&emu).await;
@@ -230,11 +255,8 @@ async fn many_clients_share_one_controller() {
         .unwrap_or_else(|e| panic!("{e}"));
     let seen = second.joints().await.unwrap_or_else(|e| panic!("{e}"));
     assert!(max_abs_diff(&seen, &target) < 1e-5);
-    tokio::time::sleep(Duration::from_millis(30)).await;
     for arm in [&first, &second] {
-        let sample = arm
-            .latest_state()
-            .unwrap_or_else(|| panic!("no real-time sample"));
+        let sample = fresh_sample(arm).await;
         assert!(max_abs_diff(&sample.joints, &target) < 1e-5);
     }
     emu.shutdown().await;
@@ -242,6 +264,7 @@ async fn many_clients_share_one_controller() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_lost_connection_is_reported_and_reconnect_is_explicit() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let addresses = emu.addresses();
     let arm = driver(&emu).await;
@@ -281,6 +304,7 @@ fn safe(arm: XArmDriver) -> SafeArm<XArmDriver> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_watchdog_pauses_the_arm_within_150_ms() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let arm = safe(driver(&emu).await);
     ready(&arm, ArmMode::Servo).await;
@@ -335,6 +359,7 @@ async fn the_watchdog_pauses_the_arm_within_150_ms() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unsafe_targets_are_refused_before_anything_is_sent() {
+    let _serial = one_at_a_time().await;
     let emu = emulator().await;
     let arm = safe(driver(&emu).await);
     ready(&arm, ArmMode::Servo).await;
