@@ -88,6 +88,12 @@ pub enum Error {
         position_error: f64,
         orientation_error: f64,
     },
+    #[error("{method} retargeting failed: residual {residual:.4} m (limit {limit} m)")]
+    RetargetFailed {
+        method: &'static str,
+        residual: f64,
+        limit: f64,
+    },
     #[error("a rotation matrix must be orthonormal with determinant +1 (error {error:e})")]
     NotARotation { error: f64 },
 }

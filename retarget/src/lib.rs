@@ -5,6 +5,7 @@ pub mod geometry;
 pub mod hand;
 pub mod kinematics;
 pub mod repr;
+pub mod retargeting;
 pub mod robots;
 pub mod rotation6d;
 
