@@ -22,6 +22,8 @@ pub struct HandState {
     pub targets: AllegroJoints,
     /// When the last position frame of the set arrived.
     pub received: Instant,
+    /// When the torque frames computed from it went out.
+    pub torques_sent: Instant,
     /// Complete position sets since start.
     pub cycle: u64,
 }

@@ -20,9 +20,21 @@ pub enum Command {
     /// Robot kinematics from the URDF models.
     #[command(subcommand)]
     Kinematics(KinematicsCommand),
+    /// Teleoperate the arm and hand from the glove stream (`--sim`: on the simulated rig).
+    Teleop(TeleopArgs),
     /// Run a device emulator that speaks the device's real wire protocol, until SIGINT / SIGTERM.
     #[command(subcommand)]
     Emulate(EmulateCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct TeleopArgs {
+    /// Run against the emulators of every device over their real transports.
+    #[arg(long)]
+    pub sim: bool,
+    /// How long to run, seconds.
+    #[arg(long, default_value_t = 30.0)]
+    pub seconds: f64,
 }
 
 #[derive(Debug, Subcommand)]

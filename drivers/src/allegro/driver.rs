@@ -495,6 +495,7 @@ fn control_loop(
             if let Err(e) = sent {
                 break HandFault::Bus(e.to_string());
             }
+            let torques_sent = Instant::now();
             cycle += 1;
             last_set = now;
             let mut s = lock(shared);
@@ -507,6 +508,7 @@ fn control_loop(
                 torques: out.torques,
                 targets,
                 received: now,
+                torques_sent,
                 cycle,
             });
         }

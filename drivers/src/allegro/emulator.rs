@@ -307,7 +307,12 @@ fn run(
 ) {
     let profile =
         HandProfile::for_hardware(config.hardware_version).unwrap_or_else(|_| HandProfile::v4());
-    let Ok(mut pacer) = LoopPacer::new(1.0 / TICK.as_secs_f64(), SystemClock::default()) else {
+    // No spinning: the emulated hand needs its 1 ms tick, not microsecond precision, and a
+    // spinning thread would starve the rest of a small machine.
+    let clock = SystemClock {
+        spin: Duration::ZERO,
+    };
+    let Ok(mut pacer) = LoopPacer::new(1.0 / TICK.as_secs_f64(), clock) else {
         return;
     };
     let mut ms: u64 = 0;

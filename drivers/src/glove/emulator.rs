@@ -1,9 +1,11 @@
 //! A glove (MVN network streamer) emulator: real UDP datagrams — pose samples split over the MTU
 //! and scale information — from a motion source at a configurable rate.
 
+use std::collections::VecDeque;
 use std::io;
 use std::net::SocketAddr;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use retarget::hand::{FingerSegment, HandPose, HandShape, HumanHand, canonical_to_wrist};
@@ -343,9 +345,13 @@ pub fn sample_datagrams(
 /// The running emulator (a tokio task). Dropping it stops the stream.
 #[derive(Debug)]
 pub struct GloveEmulator {
-    task: Option<JoinHandle<io::Result<u32>>>,
+    task: Mutex<Option<JoinHandle<io::Result<u32>>>>,
     local: SocketAddr,
+    sent: Arc<Mutex<VecDeque<(u32, Instant)>>>,
 }
+
+/// How many send times the emulator remembers.
+const SEND_LOG: usize = 4096;
 
 impl GloveEmulator {
     /// Binds a UDP socket on the target's loopback or any address and starts streaming.
@@ -360,6 +366,8 @@ impl GloveEmulator {
         };
         let socket = UdpSocket::bind(bind).await?;
         let local = socket.local_addr()?;
+        let sent_log: Arc<Mutex<VecDeque<(u32, Instant)>>> = Arc::default();
+        let log = sent_log.clone();
         let task = tokio::spawn(async move {
             let period = Duration::from_secs_f64(1.0 / config.rate_hz.max(1.0));
             let mut interval = tokio::time::interval(period);
@@ -409,18 +417,54 @@ impl GloveEmulator {
                     .drop_every
                     .is_some_and(|n| n > 0 && counter % n == n - 1);
                 if !skip {
+                    let started = Instant::now();
                     for datagram in sample_datagrams(&frame, counter, time_code, &config) {
                         socket.send_to(&datagram, config.target).await?;
                     }
                     sent += 1;
+                    let mut log = log.lock().unwrap_or_else(|p| p.into_inner());
+                    if log.len() == SEND_LOG {
+                        log.pop_front();
+                    }
+                    log.push_back((counter, started));
                 }
                 counter = counter.wrapping_add(1);
             }
         });
         Ok(Self {
-            task: Some(task),
+            task: Mutex::new(Some(task)),
             local,
+            sent: sent_log,
         })
+    }
+
+    /// When the first datagram of a sample left (for the last few thousand samples).
+    pub fn sent_at(&self, sample_counter: u32) -> Option<Instant> {
+        let log = self.sent.lock().unwrap_or_else(|p| p.into_inner());
+        log.iter()
+            .rev()
+            .find(|(c, _)| *c == sample_counter)
+            .map(|(_, t)| *t)
+    }
+
+    /// Stops streaming now (as a cable pull would).
+    pub fn stop(&self) {
+        if let Some(task) = self.take_task() {
+            task.abort();
+        }
+    }
+
+    fn take_task(&self) -> Option<JoinHandle<io::Result<u32>>> {
+        self.task.lock().unwrap_or_else(|p| p.into_inner()).take()
+    }
+
+    /// The newest sample sent and when.
+    pub fn last_sent(&self) -> Option<(u32, Instant)> {
+        self.sent
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .back()
+            .copied()
     }
 
     /// The address the datagrams come from.
@@ -429,8 +473,8 @@ impl GloveEmulator {
     }
 
     /// Waits for a stream of a fixed number of samples to end; returns the samples sent.
-    pub async fn finish(mut self) -> io::Result<u32> {
-        match self.task.take() {
+    pub async fn finish(self) -> io::Result<u32> {
+        match self.take_task() {
             Some(task) => task.await.map_err(io::Error::other)?,
             None => Ok(0),
         }
@@ -439,8 +483,6 @@ impl GloveEmulator {
 
 impl Drop for GloveEmulator {
     fn drop(&mut self) {
-        if let Some(task) = self.task.take() {
-            task.abort();
-        }
+        self.stop();
     }
 }

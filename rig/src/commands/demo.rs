@@ -36,6 +36,7 @@ pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     arm_on_the_emulator(out)?;
     hand_on_the_emulator(out)?;
     glove_stream(out)?;
+    teleoperation(out)?;
     writeln!(out, "demo finished")?;
     Ok(())
 }
@@ -479,6 +480,20 @@ fn glove_stream(out: &mut dyn Write) -> anyhow::Result<()> {
         )?;
         anyhow::Ok(())
     })
+}
+
+/// Three seconds of teleoperation on the simulated rig: the glove emulator's scripted hand drives
+/// the arm and the hand.
+fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
+    let rig = crate::sim::SimRig::start()?;
+    writeln!(
+        out,
+        "Teleoperation on the simulated rig (glove → fingertip IK + wrist clutch → safety → xArm6 + Allegro), 3 s:"
+    )?;
+    let summary = crate::commands::teleop::run_on(&rig, 3.0)?;
+    crate::commands::teleop::print(&summary, out)?;
+    writeln!(out)?;
+    Ok(())
 }
 
 fn fmt_values(values: &[f64], decimals: usize) -> String {
