@@ -76,6 +76,12 @@ pub enum Error {
         channel: String,
         value: f32,
     },
+    #[error("{record} frame {frame}: {detail}")]
+    BadFrame {
+        record: &'static str,
+        frame: usize,
+        detail: String,
+    },
     #[error("a trajectory rate must be a positive number of frames per second, got {rate_hz}")]
     InvalidRate { rate_hz: f64 },
     #[error(

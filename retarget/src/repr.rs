@@ -344,7 +344,16 @@ impl<T: FrameRecord> Trajectory<T> {
     pub fn from_matrix(matrix: &ChannelMatrix, rate_hz: f64) -> Result<Self> {
         check_len(T::NAME, T::CHANNELS, matrix.channels)?;
         let frames = (0..matrix.frames)
-            .map(|t| T::read_channels(matrix.row(t), t))
+            .map(|t| {
+                T::read_channels(matrix.row(t), t).map_err(|e| match e {
+                    Error::DegenerateRotation6d { .. } => Error::BadFrame {
+                        record: T::NAME,
+                        frame: t,
+                        detail: e.to_string(),
+                    },
+                    other => other,
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
         Self::new(rate_hz, frames)
     }

@@ -22,9 +22,27 @@ pub enum Command {
     Kinematics(KinematicsCommand),
     /// Teleoperate the arm and hand from the glove stream (`--sim`: on the simulated rig).
     Teleop(TeleopArgs),
+    /// Replay a robot trajectory R (25 channels: wrist pose in the arm base frame + 16 Allegro
+    /// joints) after a pre-flight check of the whole trajectory.
+    Replay(ReplayArgs),
     /// Run a device emulator that speaks the device's real wire protocol, until SIGINT / SIGTERM.
     #[command(subcommand)]
     Emulate(EmulateCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The trajectory file (JSON: rate_hz, channels, frames of 25 values).
+    pub trajectory: PathBuf,
+    /// Run against the emulators of every device.
+    #[arg(long)]
+    pub sim: bool,
+    /// Check the whole trajectory and print the plan; move nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Replay speed: 1 at the recorded rate, 0.5 at half speed.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
 }
 
 #[derive(Debug, Args)]

@@ -2,5 +2,6 @@
 
 pub mod cli;
 pub mod commands;
+pub mod replay;
 pub mod sim;
 pub mod teleop;

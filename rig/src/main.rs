@@ -21,6 +21,7 @@ fn main() -> ExitCode {
             commands::kinematics::fk(&args, &mut std::io::stdout().lock())
         }
         Command::Emulate(EmulateCommand::Xarm(args)) => commands::emulate::xarm(&args),
+        Command::Replay(args) => commands::replay::replay(&args, &mut std::io::stdout().lock()),
         Command::Teleop(args) => commands::teleop::teleop(&args, &mut std::io::stdout().lock()),
     };
     match result {

@@ -170,6 +170,8 @@ fn every_command_has_help() {
         vec!["kinematics", "--help"],
         vec!["kinematics", "fk", "--help"],
         vec!["emulate", "--help"],
+        vec!["teleop", "--help"],
+        vec!["replay", "--help"],
         vec!["emulate", "xarm", "--help"],
     ] {
         let output = rig(&args);

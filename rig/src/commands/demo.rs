@@ -492,7 +492,19 @@ fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     let summary = crate::commands::teleop::run_on(&rig, 3.0)?;
     crate::commands::teleop::print(&summary, out)?;
-    writeln!(out)?;
+
+    // Then a replay of a 3 s robot trajectory R, checked first over its whole length.
+    use drivers::arm::Arm;
+    let trajectory = crate::replay::demo_trajectory(3.0)?;
+    let config = crate::replay::ReplayConfig::default();
+    let seed = rig.runtime.block_on(rig.arm.joints())?;
+    let plan = crate::replay::preflight(&trajectory, &seed, &config)?;
+    let report = crate::replay::execute(rig.runtime.handle(), &plan, &config, &rig.arm, &rig.hand)?;
+    writeln!(
+        out,
+        "Replay of a {}-frame R trajectory after its pre-flight: arm joint tracking RMS {:.5} rad (max {:.5}), hand joint RMS {:.4} rad\n",
+        report.frames, report.arm_rms, report.arm_max, report.hand_rms
+    )?;
     Ok(())
 }
 

@@ -4,4 +4,5 @@
 pub mod demo;
 pub mod emulate;
 pub mod kinematics;
+pub mod replay;
 pub mod teleop;

@@ -1,0 +1,349 @@
+//! Replay of a robot trajectory R (25 channels per frame: wrist pose in the arm base frame, 16
+//! Allegro joints) on the arm and hand.
+//!
+//! Pre-flight over the whole trajectory before anything moves: IK of every wrist target within the
+//! joint limits (less the safety margin), joint speeds at the replay speed, the workspace box, the
+//! hand's joint limits; any failure names the frame and the joint or axis. Then a slow approach
+//! move (mode 0) to the first pose, time-parametrised servo streaming at 250 Hz interpolating the
+//! IK solutions, hand targets at the trajectory's rate, and tracking monitored every cycle: a
+//! deviation beyond the threshold stops the arm.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use drivers::arm::{Arm, ArmMode, ArmStateCommand};
+use drivers::hand::Hand;
+use drivers::pacer::{LoopPacer, SystemClock};
+use drivers::safety::{SafeArm, SafetyConfig};
+use retarget::geometry::{ArmBase, Flange, Transform};
+use retarget::repr::{ChannelMatrix, FrameRecord, RobotActionFrame, Trajectory};
+use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
+use serde::{Deserialize, Serialize};
+
+/// The file form of an R trajectory: rows of 25 channels (see [`RobotActionFrame`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryFile {
+    pub rate_hz: f64,
+    /// The channel names, in order (checked when present).
+    #[serde(default)]
+    pub channels: Vec<String>,
+    pub frames: Vec<Vec<f32>>,
+}
+
+impl TrajectoryFile {
+    pub fn from_trajectory(t: &Trajectory<RobotActionFrame>) -> anyhow::Result<Self> {
+        let m = t.to_matrix()?;
+        Ok(Self {
+            rate_hz: t.rate_hz(),
+            channels: RobotActionFrame::channel_names(),
+            frames: (0..m.frames()).map(|i| m.row(i).to_vec()).collect(),
+        })
+    }
+
+    pub fn load(path: &Path) -> anyhow::Result<Trajectory<RobotActionFrame>> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let file: TrajectoryFile = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not an R trajectory file", path.display()))?;
+        if !file.channels.is_empty() && file.channels != RobotActionFrame::channel_names() {
+            anyhow::bail!(
+                "{}: the channels are not R's 25 channels in order",
+                path.display()
+            );
+        }
+        if let Some((i, row)) = file
+            .frames
+            .iter()
+            .enumerate()
+            .find(|(_, r)| r.len() != RobotActionFrame::CHANNELS)
+        {
+            anyhow::bail!(
+                "{}: frame {i} has {} channels, R has 25",
+                path.display(),
+                row.len()
+            );
+        }
+        let data: Vec<f32> = file.frames.iter().flatten().copied().collect();
+        let matrix = ChannelMatrix::new(file.frames.len(), RobotActionFrame::CHANNELS, data)?;
+        Trajectory::from_matrix(&matrix, file.rate_hz)
+            .with_context(|| format!("in {}", path.display()))
+    }
+
+    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+        std::fs::write(path, serde_json::to_string(self)?)
+            .with_context(|| format!("cannot write {}", path.display()))
+    }
+}
+
+/// Replay settings.
+#[derive(Debug, Clone)]
+pub struct ReplayConfig {
+    /// 1 plays at the recorded rate; 0.5 at half speed.
+    pub speed: f64,
+    pub stream_hz: f64,
+    pub safety: SafetyConfig,
+    /// Speed of the approach move to the first pose, rad/s.
+    pub approach_speed: f64,
+    /// A measured joint further than this from its command stops the replay, rad.
+    pub abort_deviation: f64,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            speed: 1.0,
+            stream_hz: 250.0,
+            safety: SafetyConfig::default(),
+            approach_speed: 0.3,
+            abort_deviation: 0.1,
+        }
+    }
+}
+
+/// The pre-flight's result: the arm joints of every frame.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub rate_hz: f64,
+    pub arm: Vec<XArm6Joints>,
+    pub hand: Vec<AllegroJoints>,
+    /// The largest joint speed at the replay speed, rad/s.
+    pub peak_joint_speed: f64,
+}
+
+/// Checks the whole trajectory and solves the IK of every wrist target, seeded from `seed` (the
+/// arm's current joints). Errors name the frame and the joint or axis.
+pub fn preflight(
+    trajectory: &Trajectory<RobotActionFrame>,
+    seed: &XArm6Joints,
+    config: &ReplayConfig,
+) -> anyhow::Result<Plan> {
+    anyhow::ensure!(!trajectory.is_empty(), "the trajectory has no frames");
+    anyhow::ensure!(
+        config.speed.is_finite() && config.speed > 0.0,
+        "--speed must be positive, got {}",
+        config.speed
+    );
+    let arm = XArm6::builtin()?;
+    let hand = AllegroHand::builtin(HandSide::Right)?;
+    let margin = config.safety.joint_margin;
+    let dt = 1.0 / (trajectory.rate_hz() * config.speed);
+    let mut plan = Plan {
+        rate_hz: trajectory.rate_hz(),
+        arm: Vec::with_capacity(trajectory.len()),
+        hand: Vec::with_capacity(trajectory.len()),
+        peak_joint_speed: 0.0,
+    };
+    let mut q = *seed;
+    let ws = config.safety.workspace;
+    for (k, frame) in trajectory.frames().iter().enumerate() {
+        let p = frame.wrist.translation();
+        for (i, axis) in ['x', 'y', 'z'].into_iter().enumerate() {
+            anyhow::ensure!(
+                (ws.min[i]..=ws.max[i]).contains(&p[i]),
+                "frame {k}: wrist {axis} = {:.4} m is outside the workspace [{}, {}] m",
+                p[i],
+                ws.min[i],
+                ws.max[i]
+            );
+        }
+        let target: Transform<ArmBase, Flange> = frame.wrist.relabel();
+        let solution = arm.inverse_kinematics(&target, &q, &IkOptions::default());
+        let solved = match solution {
+            Ok(s) => s,
+            Err(e) => {
+                // Name the joint the solver ran into.
+                let stuck = arm.tree().actuated_joints().zip(q.0).find(|(j, v)| {
+                    j.limits()
+                        .is_some_and(|l| (v - l.lower).abs() < 1e-3 || (v - l.upper).abs() < 1e-3)
+                });
+                match stuck {
+                    Some((j, v)) => anyhow::bail!(
+                        "frame {k}: the wrist target needs joint {} beyond its limit (it stops at {v:.4} rad): {e}",
+                        j.name()
+                    ),
+                    None => anyhow::bail!("frame {k}: {e}"),
+                }
+            }
+        };
+        for (joint, v) in arm.tree().actuated_joints().zip(solved.0) {
+            if let Some(l) = joint.limits() {
+                anyhow::ensure!(
+                    v >= l.lower + margin && v <= l.upper - margin,
+                    "frame {k}: joint {} = {v:.4} rad is within {margin} rad of its limit [{}, {}]",
+                    joint.name(),
+                    l.lower,
+                    l.upper
+                );
+            }
+        }
+        if k > 0 {
+            for (i, (a, b)) in solved.0.iter().zip(q.0).enumerate() {
+                let speed = (a - b).abs() / dt;
+                plan.peak_joint_speed = plan.peak_joint_speed.max(speed);
+                anyhow::ensure!(
+                    speed <= config.safety.max_joint_speed,
+                    "frame {k}: joint {} would move at {speed:.3} rad/s (limit {} rad/s at speed {})",
+                    XArm6::JOINT_NAMES[i],
+                    config.safety.max_joint_speed,
+                    config.speed
+                );
+            }
+        }
+        hand.check_limits(&frame.hand)
+            .with_context(|| format!("frame {k}: hand"))?;
+        plan.arm.push(solved);
+        plan.hand.push(frame.hand);
+        q = solved;
+    }
+    Ok(plan)
+}
+
+/// What a replay measured.
+#[derive(Debug, Clone)]
+pub struct ReplayReport {
+    pub frames: usize,
+    pub approach: Duration,
+    pub duration: Duration,
+    /// |measured − commanded| arm joints, rad.
+    pub arm_rms: f64,
+    pub arm_max: f64,
+    /// |measured − target| hand joints at the end of each frame, rad.
+    pub hand_rms: f64,
+    pub loop_summary: String,
+}
+
+fn interpolate(a: &XArm6Joints, b: &XArm6Joints, s: f64) -> XArm6Joints {
+    XArm6Joints(std::array::from_fn(|i| a.0[i] + s * (b.0[i] - a.0[i])))
+}
+
+/// Executes a checked plan on the arm and hand.
+pub fn execute<A: Arm + 'static>(
+    runtime: &tokio::runtime::Handle,
+    plan: &Plan,
+    config: &ReplayConfig,
+    arm: &SafeArm<A>,
+    hand: &dyn Hand,
+) -> anyhow::Result<ReplayReport> {
+    // Approach the first pose slowly with a queued move.
+    let first = plan.arm[0];
+    let started = Instant::now();
+    runtime.block_on(async {
+        arm.set_mode(ArmMode::Position).await?;
+        arm.set_state(ArmStateCommand::Run).await?;
+        arm.move_joints(&first, config.approach_speed, 2.0).await?;
+        arm.wait_until_idle(Duration::from_secs(60)).await?;
+        arm.set_mode(ArmMode::Servo).await?;
+        arm.set_state(ArmStateCommand::Run).await?;
+        arm.arm_streaming().await
+    })?;
+    hand.set_targets(&plan.hand[0])?;
+    let approach = started.elapsed();
+
+    let mut pacer = LoopPacer::new(config.stream_hz, SystemClock::default())?;
+    let total = (plan.arm.len() - 1) as f64 / (plan.rate_hz * config.speed);
+    let start = Instant::now();
+    let mut last_frame = 0usize;
+    let mut squared = 0.0;
+    let mut count = 0usize;
+    let mut worst = 0.0f64;
+    let mut hand_squared = 0.0;
+    let mut hand_count = 0usize;
+    let mut previous_command: Option<XArm6Joints> = None;
+    let period = 1.0 / config.stream_hz;
+    let mut cycle = 0u64;
+    loop {
+        pacer.wait();
+        // Trajectory time advances one period per cycle: after a stall the replay runs late
+        // rather than jumping (the safety layer would refuse the jump).
+        let t = (cycle as f64 * period).min(total);
+        cycle += 1;
+        let x = t * plan.rate_hz * config.speed;
+        let k = (x.floor() as usize).min(plan.arm.len() - 1);
+        let next = (k + 1).min(plan.arm.len() - 1);
+        let command = interpolate(&plan.arm[k], &plan.arm[next], x - k as f64);
+        // Tracking: the state measured now against the previous cycle's command.
+        if let (Some(state), Some(previous)) = (arm.latest_state(), previous_command) {
+            for (i, (m, c)) in state.joints.0.iter().zip(previous.0).enumerate() {
+                let e = (m - c).abs();
+                worst = worst.max(e);
+                squared += e * e;
+                count += 1;
+                if e > config.abort_deviation {
+                    runtime.block_on(arm.stop())?;
+                    anyhow::bail!(
+                        "replay stopped at frame {k}: joint {} is {e:.3} rad from its command (limit {} rad)",
+                        XArm6::JOINT_NAMES[i],
+                        config.abort_deviation
+                    );
+                }
+            }
+        }
+        runtime.block_on(arm.servo_joints(&command))?;
+        previous_command = Some(command);
+        if k != last_frame {
+            if let Some(state) = hand.state() {
+                for (m, c) in state.positions.0.iter().zip(plan.hand[last_frame].0) {
+                    hand_squared += (m - c).powi(2);
+                    hand_count += 1;
+                }
+            }
+            hand.set_targets(&plan.hand[k])?;
+            last_frame = k;
+        }
+        if t >= total {
+            break;
+        }
+    }
+    arm.disarm_streaming();
+    Ok(ReplayReport {
+        frames: plan.arm.len(),
+        approach,
+        duration: start.elapsed(),
+        arm_rms: if count > 0 {
+            (squared / count as f64).sqrt()
+        } else {
+            0.0
+        },
+        arm_max: worst,
+        hand_rms: if hand_count > 0 {
+            (hand_squared / hand_count as f64).sqrt()
+        } else {
+            0.0
+        },
+        loop_summary: pacer.stats().to_string(),
+    })
+}
+
+/// A demonstration trajectory: the arm sweeps J1 and lifts while the hand closes to a grasp and
+/// opens again (R at 30 Hz, `seconds` long).
+pub fn demo_trajectory(seconds: f64) -> anyhow::Result<Trajectory<RobotActionFrame>> {
+    let arm = XArm6::builtin()?;
+    let rate = 30.0;
+    let n = (seconds * rate) as usize + 1;
+    let home = AllegroJoints::home();
+    let mut grasp = home;
+    for j in [1, 2, 3, 5, 6, 7, 9, 10, 11] {
+        grasp.0[j] += 0.5;
+    }
+    let mut frames = Vec::with_capacity(n);
+    for k in 0..n {
+        let s = k as f64 / (n - 1) as f64;
+        let bump = (std::f64::consts::PI * s).sin();
+        let q = XArm6Joints([
+            0.3 * bump,
+            -0.3 - 0.15 * bump,
+            -1.2 + 0.1 * bump,
+            0.0,
+            1.5,
+            0.0,
+        ]);
+        let wrist = arm.flange_pose(&q)?.relabel();
+        let hand = AllegroJoints(std::array::from_fn(|j| {
+            home.0[j] + bump * (grasp.0[j] - home.0[j])
+        }));
+        frames.push(RobotActionFrame { wrist, hand });
+    }
+    Ok(Trajectory::new(rate, frames)?)
+}

@@ -1,0 +1,129 @@
+//! Replay: the pre-flight refuses what leaves the limits (naming the frame and joint), and a
+//! valid trajectory runs on the emulators with its tracking error reported.
+
+use retarget::repr::Trajectory;
+use retarget::robots::{XArm6, XArm6Joints};
+use rig::replay::{self, ReplayConfig, TrajectoryFile};
+use rig::sim::SimRig;
+use rig_tests::asset;
+
+/// The replay on the simulated rig runs real-time loops: one test at a time.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn seed() -> XArm6Joints {
+    XArm6Joints([0.0, -0.3, -1.2, 0.0, 1.5, 0.0])
+}
+
+fn refusal(edit: impl Fn(&mut Vec<retarget::repr::RobotActionFrame>)) -> String {
+    let t = replay::demo_trajectory(3.0).unwrap_or_else(|e| panic!("{e:#}"));
+    let mut frames = t.frames().to_vec();
+    edit(&mut frames);
+    let t = Trajectory::new(t.rate_hz(), frames).unwrap_or_else(|e| panic!("{e}"));
+    match replay::preflight(&t, &seed(), &ReplayConfig::default()) {
+        Ok(_) => panic!("the pre-flight accepted an invalid trajectory"),
+        Err(e) => format!("{e:#}"),
+    }
+}
+
+#[test]
+fn the_preflight_names_the_frame_and_the_joint() {
+    let arm = XArm6::builtin().unwrap_or_else(|e| panic!("{e}"));
+    // Hand joint outside its limits.
+    let err = refusal(|f| f[10].hand.0[12] = 0.0);
+    assert!(
+        err.contains("frame 10") && err.contains("joint_12.0"),
+        "{err}"
+    );
+    // A jump of J1 between two frames: too fast.
+    let err = refusal(|f| {
+        let q = XArm6Joints([0.8, -0.3, -1.2, 0.0, 1.5, 0.0]);
+        f[20].wrist = arm
+            .flange_pose(&q)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .relabel();
+    });
+    assert!(
+        err.contains("frame 20") && err.contains("joint joint1 would move at"),
+        "{err}"
+    );
+    // A wrist target outside the workspace.
+    let err = refusal(|f| {
+        let mut w = f[30].wrist;
+        w = retarget::geometry::Transform::from_parts(
+            w.translation() + nalgebra::Vector3::new(0.0, 0.0, 1.5),
+            w.quaternion(),
+        );
+        f[30].wrist = w;
+    });
+    assert!(err.contains("frame 30") && err.contains("wrist z"), "{err}");
+    // A wrist target whose IK sits at a joint limit.
+    let err = refusal(|f| {
+        // J3 ramps from −1.2 to 0.19 rad (its limit is 0.192) at 0.7 rad/s.
+        for (k, frame) in f.iter_mut().enumerate() {
+            let s = (k as f64 / 60.0).min(1.0);
+            let q = XArm6Joints([0.0, -0.3, -1.2 + s * (1.2 + 0.19), 0.0, 1.5, 0.0]);
+            frame.wrist = arm
+                .flange_pose(&q)
+                .unwrap_or_else(|e| panic!("{e}"))
+                .relabel();
+        }
+    });
+    assert!(err.contains("joint3"), "{err}");
+    assert!(err.contains("frame "), "{err}");
+}
+
+#[test]
+fn the_shipped_trajectory_replays_on_the_emulators() {
+    let _serial = one_at_a_time();
+    let trajectory = TrajectoryFile::load(&asset("trajectories/demo_grasp_r.json"))
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
+    let seed = rig
+        .runtime
+        .block_on(drivers::arm::Arm::joints(&rig.arm))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let config = ReplayConfig::default();
+    let plan = replay::preflight(&trajectory, &seed, &config).unwrap_or_else(|e| panic!("{e:#}"));
+    let report = replay::execute(rig.runtime.handle(), &plan, &config, &rig.arm, &rig.hand)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    println!(
+        "replay: {} frames, arm joint tracking RMS {:.5} rad (max {:.5}), hand RMS {:.4} rad",
+        report.frames, report.arm_rms, report.arm_max, report.hand_rms
+    );
+    assert_eq!(report.frames, 91);
+    assert!(report.arm_max < 0.05, "{report:?}");
+}
+
+#[test]
+fn a_trajectory_file_with_a_bad_row_is_refused_with_its_number() {
+    let dir = std::env::temp_dir().join(format!("rig-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.join("bad.json");
+    let t = replay::demo_trajectory(1.0).unwrap_or_else(|e| panic!("{e:#}"));
+    let mut file = TrajectoryFile::from_trajectory(&t).unwrap_or_else(|e| panic!("{e:#}"));
+    file.frames[7].pop();
+    file.save(&path).unwrap_or_else(|e| panic!("{e:#}"));
+    let err = TrajectoryFile::load(&path)
+        .err()
+        .map(|e| format!("{e:#}"))
+        .unwrap_or_default();
+    assert!(err.contains("frame 7 has 24 channels"), "{err}");
+    file.frames[7].push(0.0);
+    // A wrist rotation that is no rotation.
+    for v in &mut file.frames[7][3..9] {
+        *v = 0.0;
+    }
+    file.save(&path).unwrap_or_else(|e| panic!("{e:#}"));
+    let err = TrajectoryFile::load(&path)
+        .err()
+        .map(|e| format!("{e:#}"))
+        .unwrap_or_default();
+    assert!(
+        err.contains("R frame 7") && err.contains("degenerate"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
