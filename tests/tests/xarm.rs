@@ -126,7 +126,8 @@ async fn streams_five_seconds_of_servo_targets_at_250_hz() {
     ready(&arm, ArmMode::Servo).await;
     let start = arm.joints().await.unwrap_or_else(|e| panic!("{e}"));
     let mut interval = tokio::time::interval(Duration::from_millis(4));
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    // After a stall the stream goes on from where it was: no burst of targets, no jump.
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last = start;
     for k in 0..1250 {
         interval.tick().await;
@@ -149,9 +150,11 @@ async fn streams_five_seconds_of_servo_targets_at_250_hz() {
         max_abs_diff(&joints, &last) < 1e-5,
         "{joints:?} vs {last:?}"
     );
-    // Cartesian streaming too: 1 mm steps down.
+    // Cartesian streaming too: 1 mm steps down, paced afresh (a burst of missed ticks would
+    // send several steps into one controller tick, and the controller's speed guard trips).
     let pose = arm.tcp_pose().await.unwrap_or_else(|e| panic!("{e}"));
     let mut target = pose;
+    interval.reset();
     for k in 1..=50 {
         interval.tick().await;
         target = Transform::from_parts(
