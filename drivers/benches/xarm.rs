@@ -53,14 +53,9 @@ fn round_trip(c: &mut Criterion) {
             .await
             .unwrap_or_else(|e| panic!("{e}"));
         let a = emulator.addresses();
-        let arm = XArmDriver::connect(DriverConfig {
-            host: a.command.ip(),
-            command_port: a.command.port(),
-            real_time_port: a.real_time.port(),
-            ..DriverConfig::default()
-        })
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
+        let arm = XArmDriver::connect(DriverConfig::for_emulator(&a))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         arm.motion_enable(true)
             .await
             .unwrap_or_else(|e| panic!("{e}"));

@@ -179,6 +179,65 @@ pub enum FingerSegment {
     FifthDistal,
 }
 
+impl FingerSegment {
+    /// All 20, in streaming order.
+    pub const ALL: [FingerSegment; 20] = [
+        FingerSegment::Carpus,
+        FingerSegment::FirstMetacarpal,
+        FingerSegment::FirstProximal,
+        FingerSegment::FirstDistal,
+        FingerSegment::SecondMetacarpal,
+        FingerSegment::SecondProximal,
+        FingerSegment::SecondMiddle,
+        FingerSegment::SecondDistal,
+        FingerSegment::ThirdMetacarpal,
+        FingerSegment::ThirdProximal,
+        FingerSegment::ThirdMiddle,
+        FingerSegment::ThirdDistal,
+        FingerSegment::FourthMetacarpal,
+        FingerSegment::FourthProximal,
+        FingerSegment::FourthMiddle,
+        FingerSegment::FourthDistal,
+        FingerSegment::FifthMetacarpal,
+        FingerSegment::FifthProximal,
+        FingerSegment::FifthMiddle,
+        FingerSegment::FifthDistal,
+    ];
+}
+
+/// The points of each long finger from the base: CMC, MCP, PIP, DIP, tip (index, middle, ring,
+/// little).
+pub const FINGER_CHAINS: [[HandPoint; 5]; 4] = [
+    [
+        HandPoint::SecondCmc,
+        HandPoint::SecondMcp,
+        HandPoint::SecondPip,
+        HandPoint::SecondDip,
+        HandPoint::SecondTip,
+    ],
+    [
+        HandPoint::ThirdCmc,
+        HandPoint::ThirdMcp,
+        HandPoint::ThirdPip,
+        HandPoint::ThirdDip,
+        HandPoint::ThirdTip,
+    ],
+    [
+        HandPoint::FourthCmc,
+        HandPoint::FourthMcp,
+        HandPoint::FourthPip,
+        HandPoint::FourthDip,
+        HandPoint::FourthTip,
+    ],
+    [
+        HandPoint::FifthCmc,
+        HandPoint::FifthMcp,
+        HandPoint::FifthPip,
+        HandPoint::FifthDip,
+        HandPoint::FifthTip,
+    ],
+];
+
 /// A segment's frame: origin at the joint at its base, orientation of its axes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SegmentFrame {
@@ -526,37 +585,7 @@ impl HumanHand {
             segments[FingerSegment::FirstDistal as usize].origin,
         );
         set(HandPoint::FirstTip, self.tip(&segments, 0));
-        const ORDER: [[HandPoint; 5]; 4] = [
-            [
-                HandPoint::SecondCmc,
-                HandPoint::SecondMcp,
-                HandPoint::SecondPip,
-                HandPoint::SecondDip,
-                HandPoint::SecondTip,
-            ],
-            [
-                HandPoint::ThirdCmc,
-                HandPoint::ThirdMcp,
-                HandPoint::ThirdPip,
-                HandPoint::ThirdDip,
-                HandPoint::ThirdTip,
-            ],
-            [
-                HandPoint::FourthCmc,
-                HandPoint::FourthMcp,
-                HandPoint::FourthPip,
-                HandPoint::FourthDip,
-                HandPoint::FourthTip,
-            ],
-            [
-                HandPoint::FifthCmc,
-                HandPoint::FifthMcp,
-                HandPoint::FifthPip,
-                HandPoint::FifthDip,
-                HandPoint::FifthTip,
-            ],
-        ];
-        for (finger, names) in ORDER.iter().enumerate() {
+        for (finger, names) in FINGER_CHAINS.iter().enumerate() {
             // Segments 4 + 4k … 7 + 4k: metacarpal, proximal, middle, distal.
             let base = 4 + 4 * finger;
             for (k, name) in names[..4].iter().enumerate() {

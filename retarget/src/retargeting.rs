@@ -20,7 +20,7 @@
 use nalgebra::{Matrix4, SMatrix, SVector, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
-use crate::hand::{HandPoint, HandPoints, canonical_to_wrist};
+use crate::hand::{FINGER_CHAINS, HandPoint, HandPoints, canonical_to_wrist};
 use crate::kinematics::LinkId;
 use crate::robots::{AllegroHand, AllegroJoints, Finger, HandSide};
 use crate::{Error, Result};
@@ -632,31 +632,9 @@ impl Retargeter for DirectMapping {
         let c = &self.config;
         let p = human_in_palm(self.hand.side(), human, 1.0);
         let at = |h: HandPoint| p[h as usize];
-        let fingers = [
-            [
-                HandPoint::SecondCmc,
-                HandPoint::SecondMcp,
-                HandPoint::SecondPip,
-                HandPoint::SecondDip,
-                HandPoint::SecondTip,
-            ],
-            [
-                HandPoint::ThirdCmc,
-                HandPoint::ThirdMcp,
-                HandPoint::ThirdPip,
-                HandPoint::ThirdDip,
-                HandPoint::ThirdTip,
-            ],
-            [
-                HandPoint::FourthCmc,
-                HandPoint::FourthMcp,
-                HandPoint::FourthPip,
-                HandPoint::FourthDip,
-                HandPoint::FourthTip,
-            ],
-        ];
         let mut q = [0.0; 16];
-        for (f, chain) in fingers.iter().enumerate() {
+        // Index, middle, ring: the Allegro has no little finger.
+        for (f, chain) in FINGER_CHAINS[..3].iter().enumerate() {
             let bones: [Vector3<f64>; 4] = std::array::from_fn(|k| at(chain[k + 1]) - at(chain[k]));
             // Flexion turns about the finger's lateral axis, metacarpal × palm normal (+y on
             // both hands: mirroring flips the axis and the sense of rotation together).

@@ -48,12 +48,7 @@ impl SimRig {
             .context("cannot start the async runtime")?;
         let arm_emulator = runtime.block_on(XArmEmulator::start(EmulatorConfig::default()))?;
         let a = arm_emulator.addresses();
-        let driver = runtime.block_on(XArmDriver::connect(DriverConfig {
-            host: a.command.ip(),
-            command_port: a.command.port(),
-            real_time_port: a.real_time.port(),
-            ..DriverConfig::default()
-        }))?;
+        let driver = runtime.block_on(XArmDriver::connect(DriverConfig::for_emulator(&a)))?;
         let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
         runtime.block_on(async {
             arm.motion_enable(true).await?;

@@ -20,12 +20,7 @@ async fn emulator() -> XArmEmulator {
 
 async fn driver(emulator: &XArmEmulator) -> XArmDriver {
     let a = emulator.addresses();
-    let config = DriverConfig {
-        host: a.command.ip(),
-        command_port: a.command.port(),
-        real_time_port: a.real_time.port(),
-        ..DriverConfig::default()
-    };
+    let config = DriverConfig::for_emulator(&a);
     XArmDriver::connect(config)
         .await
         .unwrap_or_else(|e| panic!("{e}"))

@@ -132,29 +132,7 @@ impl HandModelSource {
 }
 
 fn segment_of(i: usize) -> FingerSegment {
-    use FingerSegment::*;
-    [
-        Carpus,
-        FirstMetacarpal,
-        FirstProximal,
-        FirstDistal,
-        SecondMetacarpal,
-        SecondProximal,
-        SecondMiddle,
-        SecondDistal,
-        ThirdMetacarpal,
-        ThirdProximal,
-        ThirdMiddle,
-        ThirdDistal,
-        FourthMetacarpal,
-        FourthProximal,
-        FourthMiddle,
-        FourthDistal,
-        FifthMetacarpal,
-        FifthProximal,
-        FifthMiddle,
-        FifthDistal,
-    ][i % 20]
+    FingerSegment::ALL[i % 20]
 }
 
 /// Body segments other than the pelvis and hands: a plausible standing body (their poses only

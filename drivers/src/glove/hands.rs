@@ -249,27 +249,5 @@ impl HandExtractor {
 }
 
 fn finger_segment(i: usize) -> FingerSegment {
-    const ALL: [FingerSegment; 20] = [
-        FingerSegment::Carpus,
-        FingerSegment::FirstMetacarpal,
-        FingerSegment::FirstProximal,
-        FingerSegment::FirstDistal,
-        FingerSegment::SecondMetacarpal,
-        FingerSegment::SecondProximal,
-        FingerSegment::SecondMiddle,
-        FingerSegment::SecondDistal,
-        FingerSegment::ThirdMetacarpal,
-        FingerSegment::ThirdProximal,
-        FingerSegment::ThirdMiddle,
-        FingerSegment::ThirdDistal,
-        FingerSegment::FourthMetacarpal,
-        FingerSegment::FourthProximal,
-        FingerSegment::FourthMiddle,
-        FingerSegment::FourthDistal,
-        FingerSegment::FifthMetacarpal,
-        FingerSegment::FifthProximal,
-        FingerSegment::FifthMiddle,
-        FingerSegment::FifthDistal,
-    ];
-    ALL[i % 20]
+    FingerSegment::ALL[i % 20]
 }

@@ -56,6 +56,18 @@ impl Default for DriverConfig {
     }
 }
 
+impl DriverConfig {
+    /// The settings that reach an emulator (which may listen on ports chosen at run time).
+    pub fn for_emulator(addresses: &super::emulator::EmulatorAddresses) -> Self {
+        Self {
+            host: addresses.command.ip(),
+            command_port: addresses.command.port(),
+            real_time_port: addresses.real_time.port(),
+            ..Self::default()
+        }
+    }
+}
+
 struct Link {
     stream: TcpStream,
     buffer: Vec<u8>,

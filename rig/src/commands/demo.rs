@@ -246,12 +246,7 @@ fn arm_on_the_emulator(out: &mut dyn Write) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     let emulator = runtime.block_on(XArmEmulator::start(EmulatorConfig::default()))?;
     let a = emulator.addresses();
-    let driver = runtime.block_on(XArmDriver::connect(DriverConfig {
-        host: a.command.ip(),
-        command_port: a.command.port(),
-        real_time_port: a.real_time.port(),
-        ..DriverConfig::default()
-    }))?;
+    let driver = runtime.block_on(XArmDriver::connect(DriverConfig::for_emulator(&a)))?;
     let version = driver.version();
     let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
     writeln!(
