@@ -930,8 +930,9 @@ async fn run_ticks(controller: Arc<Mutex<Controller>>, hz: f64) {
     loop {
         interval.tick().await;
         let now = Instant::now();
-        // A stalled tick (a loaded machine) is integrated as at most 5 periods.
-        let dt = (now - last).as_secs_f64().min(5.0 * period.as_secs_f64());
+        // The real elapsed time, even after a stall of this process: the joints catch up with
+        // the targets at their speed limit, and the TCP speed guard sees the true speed.
+        let dt = (now - last).as_secs_f64();
         last = now;
         lock(&controller).step(dt);
     }

@@ -363,7 +363,13 @@ fn hand_on_the_emulator(out: &mut dyn Write) -> anyhow::Result<()> {
         EmulatorConfig::default(),
         Box::new(SimpleJointDynamics::new(dynamics, &AllegroJoints::home())),
     );
-    let hand = AllegroDriver::start(network.node(), HandConfig::default_for(HandSide::Right))?;
+    // The simulated rig tolerates 10 missing periods before the cut-off (3 on a real hand):
+    // the emulated hand shares a small machine's cores with everything else.
+    let hand_config = HandConfig {
+        missing_periods: 10.0,
+        ..HandConfig::default_for(HandSide::Right)
+    };
+    let hand = AllegroDriver::start(network.node(), hand_config)?;
     let status = hand.status();
     writeln!(
         out,
