@@ -5,7 +5,9 @@
 //! Each cycle: encoder counts → radians (the hardware profile), a first-order Tustin low-pass on
 //! positions and on the finite-difference velocities (30 Hz by default, as the ROS 2 driver),
 //! τ = Kp·clamp(q* − q) − Kd·q̇ in normalised units, a total-torque clamp, the per-joint PWM
-//! clamps, four SET_TORQUE frames. Safety: position frames missing for more than three periods,
+//! clamps, four SET_TORQUE frames. New targets set between two position sets are applied at once
+//! with the latest filtered state (the filters step only on measurements), so a target reaches the
+//! motors within a fraction of a period instead of waiting for the next set. Safety: position frames missing for more than three periods,
 //! a fault bit in HAND_INFO, a joint over its temperature limit, a bus failure or shutdown → zero
 //! torque and servo off, and the fault is reported by [`Hand::status`] and by every later
 //! [`Hand::set_targets`].
@@ -130,6 +132,7 @@ pub struct PdController {
     position_filters: [LowPass; 16],
     velocity_filters: [LowPass; 16],
     previous: Option<[f64; 16]>,
+    velocities: [f64; 16],
     dt: f64,
 }
 
@@ -152,8 +155,34 @@ impl PdController {
             position_filters: [filter; 16],
             velocity_filters: [filter; 16],
             previous: None,
+            velocities: [0.0; 16],
             dt,
         }
+    }
+
+    /// The control law on the latest filtered state (no new measurement: the filters are not
+    /// stepped), for new targets between two position sets. `None` before the first set.
+    pub fn retarget(&self, targets: &[f64; 16]) -> Option<PdOutput> {
+        let positions = self.previous?;
+        let mut out = PdOutput {
+            positions,
+            velocities: self.velocities,
+            torques: [0.0; 16],
+            pwm: [0; 16],
+        };
+        for j in 0..16 {
+            let pwm = self.torque(j, targets[j], positions[j], self.velocities[j]);
+            out.torques[j] = pwm as f64 / self.profile.pwm_full_scale;
+            out.pwm[j] = pwm;
+        }
+        Some(out)
+    }
+
+    fn torque(&self, joint: usize, target: f64, q: f64, v: f64) -> i16 {
+        let error = (target - q).clamp(-self.config.max_error, self.config.max_error);
+        let tau = (self.config.kp[joint] * error - self.config.kd[joint] * v)
+            .clamp(-self.config.max_torque, self.config.max_torque);
+        self.profile.torque_to_pwm(joint, tau)
     }
 
     /// One cycle from raw encoder counts (CAN order) and the targets.
@@ -169,16 +198,14 @@ impl PdController {
             let q = self.position_filters[j].update(raw);
             let v_raw = self.previous.map_or(0.0, |p| (q - p[j]) / self.dt);
             let v = self.velocity_filters[j].update(v_raw);
-            let error = (targets[j] - q).clamp(-self.config.max_error, self.config.max_error);
-            let tau = (self.config.kp[j] * error - self.config.kd[j] * v)
-                .clamp(-self.config.max_torque, self.config.max_torque);
-            let pwm = self.profile.torque_to_pwm(j, tau);
+            let pwm = self.torque(j, targets[j], q, v);
             out.positions[j] = q;
             out.velocities[j] = v;
             out.torques[j] = pwm as f64 / self.profile.pwm_full_scale;
             out.pwm[j] = pwm;
         }
         self.previous = Some(out.positions);
+        self.velocities = out.velocities;
         out
     }
 }
@@ -186,6 +213,8 @@ impl PdController {
 #[derive(Debug)]
 struct Shared {
     targets: AllegroJoints,
+    /// Targets set since the last torques went out.
+    new_targets: bool,
     state: Option<HandState>,
     fault: Option<HandFault>,
     running: bool,
@@ -304,6 +333,7 @@ impl AllegroDriver {
         let period = Duration::from_millis(u64::from(config.period_ms));
         let shared = Arc::new(Mutex::new(Shared {
             targets: AllegroJoints::default(),
+            new_targets: false,
             state: None,
             fault: None,
             running: true,
@@ -482,17 +512,11 @@ fn control_loop(
                     s.targets = AllegroJoints(held);
                     targets_initialised = true;
                 }
+                s.new_targets = false;
                 s.targets
             };
             let out = pd.update(&counts, &targets.0);
-            let mut sent = Ok(());
-            for f in 0..4u8 {
-                let pwm = std::array::from_fn(|j| out.pwm[4 * f as usize + j]);
-                sent = sent.and_then(|_| {
-                    bus.send(&AllegroMessage::SetTorque { finger: f, pwm }.encode(id))
-                });
-            }
-            if let Err(e) = sent {
+            if let Err(e) = send_torques(bus, id, &out.pwm) {
                 break HandFault::Bus(e.to_string());
             }
             let torques_sent = Instant::now();
@@ -511,6 +535,27 @@ fn control_loop(
                 torques_sent,
                 cycle,
             });
+        } else if targets_initialised {
+            // New targets between two position sets: apply them now with the latest filtered
+            // state instead of waiting up to a period for the next set.
+            let fresh = {
+                let mut s = lock(shared);
+                std::mem::take(&mut s.new_targets).then_some(s.targets)
+            };
+            if let Some(targets) = fresh
+                && let Some(out) = pd.retarget(&targets.0)
+            {
+                if let Err(e) = send_torques(bus, id, &out.pwm) {
+                    break HandFault::Bus(e.to_string());
+                }
+                let torques_sent = Instant::now();
+                let mut s = lock(shared);
+                if let Some(state) = s.state.as_mut() {
+                    state.targets = targets;
+                    state.torques = out.torques;
+                    state.torques_sent = torques_sent;
+                }
+            }
         }
 
         let silent = now.saturating_duration_since(last_set);
@@ -562,6 +607,21 @@ fn control_loop(
     s.bus = bus.counters();
 }
 
+/// The four SET_TORQUE frames of one cycle.
+fn send_torques(bus: &mut dyn CanBus, id: u8, pwm: &[i16; 16]) -> Result<(), crate::can::CanError> {
+    for f in 0..4u8 {
+        let finger = std::array::from_fn(|j| pwm[4 * f as usize + j]);
+        bus.send(
+            &AllegroMessage::SetTorque {
+                finger: f,
+                pwm: finger,
+            }
+            .encode(id),
+        )?;
+    }
+    Ok(())
+}
+
 impl Hand for AllegroDriver {
     fn device(&self) -> &str {
         &self.device
@@ -604,6 +664,7 @@ impl Hand for AllegroDriver {
             );
         }
         s.targets = applied;
+        s.new_targets = true;
         Ok(applied)
     }
 
@@ -655,6 +716,30 @@ mod tests {
             f.update(2.0);
         }
         assert!((f.update(2.0) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn new_targets_between_sets_use_the_last_state_without_stepping_the_filters() {
+        let config = HandConfig::default_for(HandSide::Right);
+        let mut pd = PdController::new(config, HandProfile::v4());
+        assert!(
+            pd.retarget(&[0.0; 16]).is_none(),
+            "no state before the first set"
+        );
+        let counts = [1000i16; 16];
+        let held = pd.update(&counts, &[0.0; 16]);
+        let mut targets = held.positions;
+        targets[5] += 0.1;
+        let early = pd
+            .retarget(&targets)
+            .unwrap_or_else(|| panic!("a state exists"));
+        assert_eq!(early.positions, held.positions);
+        assert_eq!(early.pwm[5], 60);
+        // The next measured cycle continues the filters as if nothing happened in between.
+        let mut twin =
+            PdController::new(HandConfig::default_for(HandSide::Right), HandProfile::v4());
+        twin.update(&counts, &[0.0; 16]);
+        assert_eq!(pd.update(&counts, &targets), twin.update(&counts, &targets));
     }
 
     #[test]
