@@ -153,17 +153,25 @@ pub fn preflight(
         let solved = match solution {
             Ok(s) => s,
             Err(e) => {
-                // Name the joint the solver ran into.
-                let stuck = arm.tree().actuated_joints().zip(q.0).find(|(j, v)| {
-                    j.limits()
-                        .is_some_and(|l| (v - l.lower).abs() < 1e-3 || (v - l.upper).abs() < 1e-3)
-                });
-                match stuck {
-                    Some((j, v)) => anyhow::bail!(
-                        "frame {k}: the wrist target needs joint {} beyond its limit (it stops at {v:.4} rad): {e}",
-                        j.name()
+                // Name the joint closest to its limit in the last solved frame: the one the
+                // trajectory was driving into its limit.
+                let closest = arm
+                    .tree()
+                    .actuated_joints()
+                    .zip(q.0)
+                    .filter_map(|(j, v)| {
+                        j.limits()
+                            .map(|l| (j.name(), v, (v - l.lower).min(l.upper - v)))
+                    })
+                    .min_by(|a, b| a.2.total_cmp(&b.2));
+                match closest {
+                    Some((name, v, room)) if k > 0 => anyhow::bail!(
+                        "frame {k}: the wrist target is unreachable within the joint limits ({e}); in frame {} joint {name} was at {v:.4} rad, {room:.4} rad from its limit",
+                        k - 1
                     ),
-                    None => anyhow::bail!("frame {k}: {e}"),
+                    _ => anyhow::bail!(
+                        "frame {k}: the wrist target is unreachable within the joint limits ({e})"
+                    ),
                 }
             }
         };
