@@ -1,1 +1,23 @@
 #![doc = include_str!("../README.md")]
+
+pub mod aniposelib;
+pub mod camera;
+
+use std::path::PathBuf;
+
+/// Errors of the calibration crate, naming the camera, file or value at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("the point {point:?} is not in front of the camera")]
+    BehindCamera { point: [f64; 3] },
+    #[error("the pixel {pixel:?} cannot be undistorted (the distortion does not invert there)")]
+    Undistortion { pixel: [f64; 2] },
+    #[error("{what}: {detail}")]
+    Toml { what: String, detail: String },
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
