@@ -2,6 +2,7 @@
 
 pub mod aniposelib;
 pub mod camera;
+pub mod registration;
 
 use std::path::PathBuf;
 
@@ -12,6 +13,8 @@ pub enum CalibrationError {
     BehindCamera { point: [f64; 3] },
     #[error("the pixel {pixel:?} cannot be undistorted (the distortion does not invert there)")]
     Undistortion { pixel: [f64; 2] },
+    #[error("registration: {detail}")]
+    Registration { detail: String },
     #[error("{what}: {detail}")]
     Toml { what: String, detail: String },
     #[error("{}: {source}", path.display())]
