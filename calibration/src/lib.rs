@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 pub mod aniposelib;
+pub mod board;
 pub mod camera;
 pub mod registration;
 
@@ -13,6 +14,8 @@ pub enum CalibrationError {
     BehindCamera { point: [f64; 3] },
     #[error("the pixel {pixel:?} cannot be undistorted (the distortion does not invert there)")]
     Undistortion { pixel: [f64; 2] },
+    #[error("board {what}: {detail}")]
+    Board { what: String, detail: String },
     #[error("registration: {detail}")]
     Registration { detail: String },
     #[error("{what}: {detail}")]
