@@ -12,3 +12,54 @@ pub fn workspace_root() -> PathBuf {
 pub fn asset(relative: &str) -> PathBuf {
     workspace_root().join("assets").join(relative)
 }
+
+/// target/<profile>/ of the running test binary (test binaries live in target/<profile>/deps/).
+pub fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_else(|e| panic!("{e}"));
+    exe.parent()
+        .and_then(std::path::Path::parent)
+        .map(std::path::Path::to_path_buf)
+        .unwrap_or_else(|| panic!("unexpected test binary location {}", exe.display()))
+}
+
+/// Runs a command and fails the test with its output if it fails.
+pub fn run(cmd: &mut std::process::Command, what: &str) {
+    let output = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+    assert!(
+        output.status.success(),
+        "{what} failed: {}\n{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+/// The Python of a virtualenv under the target folder with `requirement` installed from PyPI,
+/// made once (needs python3 with venv, which `scripts/setup.sh` installs).
+pub fn python_venv(name: &str, requirement: &str) -> PathBuf {
+    let venv = profile_dir().join("python").join(name);
+    let python = venv.join("bin").join("python");
+    let marker = venv.join(".installed");
+    let installed = std::fs::read_to_string(&marker).is_ok_and(|r| r == requirement);
+    if !installed {
+        run(
+            std::process::Command::new("python3")
+                .args(["-m", "venv", "--clear"])
+                .arg(&venv),
+            "python3 -m venv",
+        );
+        run(
+            std::process::Command::new(&python).args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                requirement,
+            ]),
+            &format!("pip install {requirement}"),
+        );
+        std::fs::write(&marker, requirement).unwrap_or_else(|e| panic!("{e}"));
+    }
+    python
+}

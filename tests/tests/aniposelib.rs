@@ -1,53 +1,12 @@
 //! A calibration written by the rig loads in aniposelib (`pip install aniposelib` in a virtualenv
 //! under the target folder, once) and projects points exactly as the rig's camera model does.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use calibration::aniposelib::{Metadata, save};
 use calibration::camera::{Camera, Distortion, Intrinsics};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rig_tests::workspace_root;
-
-fn profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap_or_else(|e| panic!("{e}"));
-    exe.parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| panic!("unexpected test binary location {}", exe.display()))
-}
-
-fn run(cmd: &mut Command, what: &str) {
-    let output = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    assert!(
-        output.status.success(),
-        "{what} failed: {}\n{}",
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
-}
-
-fn aniposelib_python() -> PathBuf {
-    let venv = profile_dir().join("python").join("aniposelib");
-    let python = venv.join("bin").join("python");
-    let marker = venv.join(".installed");
-    if !marker.exists() {
-        run(
-            Command::new("python3")
-                .args(["-m", "venv", "--clear"])
-                .arg(&venv),
-            "python3 -m venv",
-        );
-        run(
-            Command::new(&python).args(["-m", "pip", "install", "--quiet", "aniposelib"]),
-            "pip install aniposelib",
-        );
-        std::fs::write(&marker, "aniposelib").unwrap_or_else(|e| panic!("{e}"));
-    }
-    python
-}
+use rig_tests::{python_venv, workspace_root};
 
 /// Four cameras on a ring around the origin, looking at it, with distortion.
 fn ring() -> Vec<Camera> {
@@ -128,7 +87,7 @@ fn aniposelib_loads_our_calibration_and_projects_like_we_do() {
     std::fs::write(&expected, json).unwrap_or_else(|e| panic!("{e}"));
 
     let script = workspace_root().join("tests/python/aniposelib_loads_calibration.py");
-    let output = Command::new(aniposelib_python())
+    let output = Command::new(python_venv("aniposelib", "aniposelib"))
         .arg(&script)
         .arg(&toml)
         .arg(&expected)

@@ -9,55 +9,12 @@
 
 use std::io::{BufRead, BufReader};
 use std::net::{Ipv4Addr, TcpListener};
-use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use rig_tests::workspace_root;
+use rig_tests::{profile_dir, python_venv, workspace_root};
 
 const SDK: &str = "xarm-python-sdk==1.18.4";
-
-/// target/<profile>/ of this test binary (it lives in target/<profile>/deps/).
-fn profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap_or_else(|e| panic!("{e}"));
-    exe.parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| panic!("unexpected test binary location {}", exe.display()))
-}
-
-fn run(cmd: &mut Command, what: &str) {
-    let output = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    assert!(
-        output.status.success(),
-        "{what} failed: {}\n{}",
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
-}
-
-/// A virtualenv with the SDK, made once per target folder.
-fn sdk_python() -> PathBuf {
-    let venv = profile_dir().join("python").join("xarm-sdk");
-    let python = venv.join("bin").join("python");
-    let marker = venv.join(".installed");
-    if !marker.exists() {
-        run(
-            Command::new("python3")
-                .args(["-m", "venv", "--clear"])
-                .arg(&venv),
-            "python3 -m venv (install python3-venv: scripts/setup.sh does)",
-        );
-        run(
-            Command::new(&python).args(["-m", "pip", "install", "--quiet", SDK]),
-            "pip install xarm-python-sdk",
-        );
-        std::fs::write(&marker, SDK).unwrap_or_else(|e| panic!("{e}"));
-    }
-    python
-}
 
 /// A loopback address of this test's own, with port 30002 free on it.
 fn own_loopback() -> Ipv4Addr {
@@ -89,7 +46,7 @@ fn the_official_python_sdk_drives_the_emulator() {
         "{} is missing: build the workspace (cargo test --workspace builds it)",
         rig.display()
     );
-    let python = sdk_python();
+    let python = python_venv("xarm-sdk", SDK);
     let host = own_loopback();
     let privileged = TcpListener::bind((host, 502)).is_ok();
     let command_port = if privileged { "502" } else { "0" };
