@@ -182,6 +182,82 @@ impl std::fmt::Display for LoopStats {
     }
 }
 
+/// Period and jitter bookkeeping shared by [`LoopPacer`] and [`EventRate`].
+#[derive(Debug, Clone)]
+struct PeriodLog {
+    nominal: Duration,
+    first: Option<Instant>,
+    last: Option<Instant>,
+    count: u64,
+    periods: Histogram,
+    jitter: Histogram,
+}
+
+impl PeriodLog {
+    fn new(nominal: Duration) -> Self {
+        Self {
+            nominal,
+            first: None,
+            last: None,
+            count: 0,
+            periods: Histogram::new(),
+            jitter: Histogram::new(),
+        }
+    }
+
+    /// An iteration or event at `now`; returns the period since the previous one.
+    fn record(&mut self, now: Instant) -> Option<Duration> {
+        let period = self.last.map(|last| now.saturating_duration_since(last));
+        if let Some(period) = period {
+            self.periods.record(period);
+            self.jitter.record(period.abs_diff(self.nominal));
+        }
+        self.first.get_or_insert(now);
+        self.last = Some(now);
+        self.count += 1;
+        period
+    }
+
+    fn stats(&self, overruns: u64, sections: Vec<SectionStats>) -> LoopStats {
+        let elapsed = match (self.first, self.last) {
+            (Some(a), Some(b)) if b > a => (b - a).as_secs_f64(),
+            _ => 0.0,
+        };
+        let nominal = self.nominal.as_secs_f64();
+        LoopStats {
+            rate_hz: if nominal > 0.0 { 1.0 / nominal } else { 0.0 },
+            iterations: self.count,
+            overruns,
+            achieved_hz: if elapsed > 0.0 {
+                (self.count - 1) as f64 / elapsed
+            } else {
+                0.0
+            },
+            period_p50: self.periods.quantile(0.5),
+            period_p99: self.periods.quantile(0.99),
+            period_max: self.periods.max,
+            jitter_p50: self.jitter.quantile(0.5),
+            jitter_p99: self.jitter.quantile(0.99),
+            jitter_max: self.jitter.max,
+            sections,
+        }
+    }
+}
+
+fn section_stats(name: &'static str, histogram: &Histogram, total: Duration) -> SectionStats {
+    SectionStats {
+        name,
+        count: histogram.total,
+        mean: if histogram.total > 0 {
+            total / histogram.total as u32
+        } else {
+            Duration::ZERO
+        },
+        p99: histogram.quantile(0.99),
+        max: histogram.max,
+    }
+}
+
 #[derive(Debug, Clone)]
 struct Section {
     name: &'static str,
@@ -196,12 +272,8 @@ pub struct LoopPacer<C: Clock> {
     period: Duration,
     rate_hz: f64,
     next: Option<Instant>,
-    first: Option<Instant>,
-    last: Option<Instant>,
-    iterations: u64,
     overruns: u64,
-    periods: Histogram,
-    jitter: Histogram,
+    log: PeriodLog,
     sections: Vec<Section>,
 }
 
@@ -215,17 +287,14 @@ impl<C: Clock> LoopPacer<C> {
         if !(rate_hz.is_finite() && rate_hz > 0.0) {
             return Err(InvalidRate(rate_hz));
         }
+        let period = Duration::from_secs_f64(1.0 / rate_hz);
         Ok(Self {
             clock,
-            period: Duration::from_secs_f64(1.0 / rate_hz),
+            period,
             rate_hz,
             next: None,
-            first: None,
-            last: None,
-            iterations: 0,
             overruns: 0,
-            periods: Histogram::new(),
-            jitter: Histogram::new(),
+            log: PeriodLog::new(period),
             sections: Vec::new(),
         })
     }
@@ -247,11 +316,7 @@ impl<C: Clock> LoopPacer<C> {
                 self.clock.now()
             }
         };
-        if let Some(last) = self.last {
-            let period = now - last;
-            self.periods.record(period);
-            self.jitter.record(period.abs_diff(self.period));
-        }
+        self.log.record(now);
         let mut next = self.next.unwrap_or(now) + self.period;
         if now >= next {
             // A whole period late: count it and start afresh instead of bursting to catch up.
@@ -259,9 +324,6 @@ impl<C: Clock> LoopPacer<C> {
             next = now + self.period;
         }
         self.next = Some(next);
-        self.first.get_or_insert(now);
-        self.last = Some(now);
-        self.iterations += 1;
         now
     }
 
@@ -288,41 +350,15 @@ impl<C: Clock> LoopPacer<C> {
     }
 
     pub fn stats(&self) -> LoopStats {
-        let elapsed = match (self.first, self.last) {
-            (Some(a), Some(b)) if b > a => (b - a).as_secs_f64(),
-            _ => 0.0,
-        };
-        LoopStats {
-            rate_hz: self.rate_hz,
-            iterations: self.iterations,
-            overruns: self.overruns,
-            achieved_hz: if elapsed > 0.0 {
-                (self.iterations - 1) as f64 / elapsed
-            } else {
-                0.0
-            },
-            period_p50: self.periods.quantile(0.5),
-            period_p99: self.periods.quantile(0.99),
-            period_max: self.periods.max,
-            jitter_p50: self.jitter.quantile(0.5),
-            jitter_p99: self.jitter.quantile(0.99),
-            jitter_max: self.jitter.max,
-            sections: self
-                .sections
-                .iter()
-                .map(|s| SectionStats {
-                    name: s.name,
-                    count: s.histogram.total,
-                    mean: if s.histogram.total > 0 {
-                        s.total / s.histogram.total as u32
-                    } else {
-                        Duration::ZERO
-                    },
-                    p99: s.histogram.quantile(0.99),
-                    max: s.histogram.max,
-                })
-                .collect(),
-        }
+        let sections = self
+            .sections
+            .iter()
+            .map(|s| section_stats(s.name, &s.histogram, s.total))
+            .collect();
+        let mut stats = self.log.stats(self.overruns, sections);
+        // The configured rate, exactly (not the reciprocal of the rounded period).
+        stats.rate_hz = self.rate_hz;
+        stats
     }
 }
 
@@ -330,13 +366,8 @@ impl<C: Clock> LoopPacer<C> {
 /// the same statistics as [`LoopPacer`], recorded by calling [`tick`](Self::tick) on each event.
 #[derive(Debug, Clone)]
 pub struct EventRate {
-    nominal: Duration,
-    first: Option<Instant>,
-    last: Option<Instant>,
-    count: u64,
+    log: PeriodLog,
     late: u64,
-    periods: Histogram,
-    jitter: Histogram,
     work: Histogram,
     work_total: Duration,
 }
@@ -344,13 +375,8 @@ pub struct EventRate {
 impl EventRate {
     pub fn new(nominal: Duration) -> Self {
         Self {
-            nominal,
-            first: None,
-            last: None,
-            count: 0,
+            log: PeriodLog::new(nominal),
             late: 0,
-            periods: Histogram::new(),
-            jitter: Histogram::new(),
             work: Histogram::new(),
             work_total: Duration::ZERO,
         }
@@ -358,17 +384,13 @@ impl EventRate {
 
     /// An event at `now`.
     pub fn tick(&mut self, now: Instant) {
-        if let Some(last) = self.last {
-            let period = now.saturating_duration_since(last);
-            self.periods.record(period);
-            self.jitter.record(period.abs_diff(self.nominal));
-            if period >= 2 * self.nominal {
-                self.late += 1;
-            }
+        if self
+            .log
+            .record(now)
+            .is_some_and(|period| period >= 2 * self.log.nominal)
+        {
+            self.late += 1;
         }
-        self.first.get_or_insert(now);
-        self.last = Some(now);
-        self.count += 1;
     }
 
     /// Time spent handling one event.
@@ -378,38 +400,12 @@ impl EventRate {
     }
 
     pub fn stats(&self) -> LoopStats {
-        let elapsed = match (self.first, self.last) {
-            (Some(a), Some(b)) if b > a => (b - a).as_secs_f64(),
-            _ => 0.0,
+        let sections = if self.work.total > 0 {
+            vec![section_stats("work", &self.work, self.work_total)]
+        } else {
+            Vec::new()
         };
-        let nominal = self.nominal.as_secs_f64();
-        LoopStats {
-            rate_hz: if nominal > 0.0 { 1.0 / nominal } else { 0.0 },
-            iterations: self.count,
-            overruns: self.late,
-            achieved_hz: if elapsed > 0.0 {
-                (self.count - 1) as f64 / elapsed
-            } else {
-                0.0
-            },
-            period_p50: self.periods.quantile(0.5),
-            period_p99: self.periods.quantile(0.99),
-            period_max: self.periods.max,
-            jitter_p50: self.jitter.quantile(0.5),
-            jitter_p99: self.jitter.quantile(0.99),
-            jitter_max: self.jitter.max,
-            sections: if self.work.total > 0 {
-                vec![SectionStats {
-                    name: "work",
-                    count: self.work.total,
-                    mean: self.work_total / self.work.total as u32,
-                    p99: self.work.quantile(0.99),
-                    max: self.work.max,
-                }]
-            } else {
-                Vec::new()
-            },
-        }
+        self.log.stats(self.late, sections)
     }
 }
 

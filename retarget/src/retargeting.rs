@@ -208,6 +208,11 @@ const MATCHED: [(HandPoint, HandPoint); 4] = [
 /// The Allegro links matched to them: fingertips and the link after the second flexion joint.
 const MID_LINKS: [&str; 4] = ["link_2.0", "link_6.0", "link_10.0", "link_14.0"];
 
+/// The middle of every joint's range: the first frame's starting point.
+fn mid_range(limits: &[(f64, f64); 16]) -> AllegroJoints {
+    AllegroJoints(std::array::from_fn(|j| 0.5 * (limits[j].0 + limits[j].1)))
+}
+
 /// Limits of the Allegro joints, CAN order.
 fn joint_limits(hand: &AllegroHand) -> [(f64, f64); 16] {
     let mut limits = [(-1.0, 1.0); 16];
@@ -302,11 +307,7 @@ impl Retargeter for PositionIk {
 
     fn retarget(&mut self, human: &HandPoints) -> Result<RetargetOutput> {
         let points = human_in_palm(self.hand.side(), human, self.config.scale);
-        let start = self.previous.unwrap_or_else(|| {
-            AllegroJoints(std::array::from_fn(|j| {
-                0.5 * (self.limits[j].0 + self.limits[j].1)
-            }))
-        });
+        let start = self.previous.unwrap_or_else(|| mid_range(&self.limits));
         let mut q = start.0;
         let mut total_iterations = 0;
         let mut squared = 0.0;
@@ -491,11 +492,7 @@ impl Retargeter for DexPilot {
                 weights[v] = 10.0;
             }
         }
-        let start = self.previous.unwrap_or_else(|| {
-            AllegroJoints(std::array::from_fn(|j| {
-                0.5 * (self.limits[j].0 + self.limits[j].1)
-            }))
-        });
+        let start = self.previous.unwrap_or_else(|| mid_range(&self.limits));
         let tree = self.hand.tree();
         let residuals = |q: &[f64; 16]| -> Result<(VectorResiduals, TipJacobians)> {
             let mut pos = [Vector3::zeros(); 5];

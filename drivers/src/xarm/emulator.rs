@@ -322,6 +322,19 @@ impl Controller {
             .map(|q| q.0)
     }
 
+    /// The six arm joints of a 7-joint wire target, or C23 raised when they leave the limits.
+    fn joint_target(&mut self, joints: &[f64; 7]) -> Option<[f64; 6]> {
+        let target = [
+            joints[0], joints[1], joints[2], joints[3], joints[4], joints[5],
+        ];
+        if self.within_limits(&target) {
+            Some(target)
+        } else {
+            self.raise(ControllerError::C23);
+            None
+        }
+    }
+
     fn within_limits(&self, q: &[f64; 6]) -> bool {
         self.arm.check_limits(&XArm6Joints(*q)).is_ok()
     }
@@ -452,13 +465,9 @@ impl Controller {
                 if self.mode != 0 || !self.ready() {
                     return (INVALID, Vec::new());
                 }
-                let target = [
-                    joints[0], joints[1], joints[2], joints[3], joints[4], joints[5],
-                ];
-                if !self.within_limits(&target) {
-                    self.raise(ControllerError::C23);
+                let Some(target) = self.joint_target(joints) else {
                     return (0, Vec::new());
-                }
+                };
                 self.queue.push_back(Queued::Joint {
                     target,
                     speed: speed.clamp(1e-4, self.config.max_joint_speed),
@@ -512,13 +521,9 @@ impl Controller {
                 if self.mode != 1 || !self.ready() {
                     return (INVALID, Vec::new());
                 }
-                let target = [
-                    joints[0], joints[1], joints[2], joints[3], joints[4], joints[5],
-                ];
-                if !self.within_limits(&target) {
-                    self.raise(ControllerError::C23);
+                let Some(target) = self.joint_target(joints) else {
                     return (0, Vec::new());
-                }
+                };
                 self.servo_target = Some(target);
                 (0, Vec::new())
             }
