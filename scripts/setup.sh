@@ -14,7 +14,7 @@ as_root() {
 # its bundled copy otherwise), libudev for serialport, pkg-config, a C toolchain for the -sys crates,
 # and Python's venv for the tests that drive peer tools (the xArm SDK, aniposelib, pyarrow).
 packages=(
-  build-essential pkg-config clang libclang-dev libudev-dev libapriltag-dev
+  build-essential pkg-config clang libclang-dev libudev-dev
   libopencv-dev libopencv-contrib-dev
   python3 python3-venv python3-pip
 )

@@ -64,6 +64,15 @@ pub enum Dictionary {
     AprilTag36h10,
     #[serde(rename = "DICT_APRILTAG_36h11")]
     AprilTag36h11,
+    /// AprilTag 3's own families, detected by the AprilTag library.
+    #[serde(rename = "tag36h11")]
+    Tag36h11,
+    #[serde(rename = "tag25h9")]
+    Tag25h9,
+    #[serde(rename = "tag16h5")]
+    Tag16h5,
+    #[serde(rename = "tagStandard41h12")]
+    TagStandard41h12,
 }
 
 impl Dictionary {
@@ -79,9 +88,79 @@ impl Dictionary {
             AprilTag16h5 => 30,
             AprilTag25h9 => 35,
             AprilTag36h10 => 2320,
-            AprilTag36h11 => 587,
+            AprilTag36h11 | Tag36h11 => 587,
+            Tag25h9 => 35,
+            Tag16h5 => 30,
+            TagStandard41h12 => 2115,
         }
     }
+
+    /// The detector library that reads this dictionary.
+    pub fn backend(self) -> DictionaryBackend {
+        use Dictionary::*;
+        use opencv::aruco::PREDEFINED_DICTIONARY_NAME as P;
+        let cv = |p: P| DictionaryBackend::OpenCv(p as i32);
+        match self {
+            Dict4x4_50 => cv(P::DICT_4X4_50),
+            Dict4x4_100 => cv(P::DICT_4X4_100),
+            Dict4x4_250 => cv(P::DICT_4X4_250),
+            Dict4x4_1000 => cv(P::DICT_4X4_1000),
+            Dict5x5_50 => cv(P::DICT_5X5_50),
+            Dict5x5_100 => cv(P::DICT_5X5_100),
+            Dict5x5_250 => cv(P::DICT_5X5_250),
+            Dict5x5_1000 => cv(P::DICT_5X5_1000),
+            Dict6x6_50 => cv(P::DICT_6X6_50),
+            Dict6x6_100 => cv(P::DICT_6X6_100),
+            Dict6x6_250 => cv(P::DICT_6X6_250),
+            Dict6x6_1000 => cv(P::DICT_6X6_1000),
+            Dict7x7_50 => cv(P::DICT_7X7_50),
+            Dict7x7_100 => cv(P::DICT_7X7_100),
+            Dict7x7_250 => cv(P::DICT_7X7_250),
+            Dict7x7_1000 => cv(P::DICT_7X7_1000),
+            ArucoOriginal => cv(P::DICT_ARUCO_ORIGINAL),
+            AprilTag16h5 => cv(P::DICT_APRILTAG_16h5),
+            AprilTag25h9 => cv(P::DICT_APRILTAG_25h9),
+            AprilTag36h10 => cv(P::DICT_APRILTAG_36h10),
+            AprilTag36h11 => cv(P::DICT_APRILTAG_36h11),
+            Tag36h11 => DictionaryBackend::AprilTag("tag36h11"),
+            Tag25h9 => DictionaryBackend::AprilTag("tag25h9"),
+            Tag16h5 => DictionaryBackend::AprilTag("tag16h5"),
+            TagStandard41h12 => DictionaryBackend::AprilTag("tagStandard41h12"),
+        }
+    }
+
+    /// Parses the name used in board files and on the command line (`DICT_6X6_250`, `tag36h11`).
+    pub fn from_name(name: &str) -> Result<Self, String> {
+        #[derive(Deserialize)]
+        struct Wrapper {
+            d: Dictionary,
+        }
+        toml::from_str::<Wrapper>(&format!("d = {name:?}"))
+            .map(|w| w.d)
+            .map_err(|_| {
+                format!(
+                    "unknown dictionary {name:?}: use an OpenCV name such as DICT_6X6_250 or DICT_APRILTAG_36h11, \
+                     or an AprilTag family: tag36h11, tag25h9, tag16h5, tagStandard41h12"
+                )
+            })
+    }
+
+    /// The name used in board files.
+    pub fn name(self) -> String {
+        toml::Value::try_from(self)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_else(|| format!("{self:?}"))
+    }
+}
+
+/// Which library detects a dictionary's markers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DictionaryBackend {
+    /// OpenCV's contrib ArUco module, with its predefined dictionary number.
+    OpenCv(i32),
+    /// The AprilTag library, with its family name.
+    AprilTag(&'static str),
 }
 
 /// A ChArUco board: a chessboard with a marker in every white square.
@@ -165,6 +244,13 @@ impl Board {
                 }
                 positive("square_length", b.square_length)?;
                 positive("marker_length", b.marker_length)?;
+                if matches!(b.dictionary.backend(), DictionaryBackend::AprilTag(_)) {
+                    return Err(format!(
+                        "a ChArUco board needs an OpenCV dictionary, {} is an AprilTag family \
+                         (use DICT_APRILTAG_36h11, or a marker grid)",
+                        b.dictionary.name()
+                    ));
+                }
                 if b.marker_length >= b.square_length {
                     return Err(format!(
                         "marker_length {} must be smaller than square_length {}",
@@ -226,6 +312,12 @@ impl Board {
             Board::Charuco(b) => b.squares_x * b.squares_y / 2,
             Board::Grid(g) => g.markers_x * g.markers_y,
         }
+    }
+
+    /// Every point a detector reports, indexed by its point id: the ChArUco corners (by corner
+    /// id), or for a grid the four corners of each marker (`4 · (id − first_id) + corner`).
+    pub fn points(&self) -> Vec<Point3<f64>> {
+        self.object_points().into_iter().map(|(_, p)| p).collect()
     }
 
     /// The ChArUco corners (inner chessboard corners, ids row by row from 0) in the board frame,

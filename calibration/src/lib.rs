@@ -1,9 +1,13 @@
 #![doc = include_str!("../README.md")]
 
 pub mod aniposelib;
+mod apriltag_image;
 pub mod board;
 pub mod camera;
+pub mod lie;
+pub mod markers;
 pub mod registration;
+pub mod render;
 
 use std::path::PathBuf;
 
@@ -18,6 +22,8 @@ pub enum CalibrationError {
     Board { what: String, detail: String },
     #[error("registration: {detail}")]
     Registration { detail: String },
+    #[error("{what}: {detail}")]
+    Vision { what: String, detail: String },
     #[error("{what}: {detail}")]
     Toml { what: String, detail: String },
     #[error("{}: {source}", path.display())]

@@ -1,0 +1,560 @@
+//! A synthetic camera renderer with ground truth: planar textured surfaces (boards, markers on
+//! objects, plain occluders) drawn into any calibrated camera.
+//!
+//! Each surface is warped projectively into a supersampled ideal pinhole image (painter's order,
+//! far to near, so nearer surfaces occlude farther ones; surfaces seen from behind are culled),
+//! averaged down to the camera's pixels through its distortion model, then blurred, scaled for
+//! exposure and given Gaussian noise from a seeded generator. Pixel convention: OpenCV's (centre of
+//! the top-left pixel at (0, 0)), so that `Camera::project_world` of a point gives its true pixel.
+
+use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector3};
+use opencv::core::{Mat, Rect, Scalar, Size};
+use opencv::prelude::*;
+use opencv::{core as cvcore, imgproc};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use crate::CalibrationError;
+use crate::board::Board;
+use crate::camera::{Camera, Intrinsics};
+use crate::markers::{cv_error, marker_image};
+
+/// A planar textured surface. Texture pixel `(u, v)` (its centre) lies at
+/// `origin + (u + ½)·texel·ex + (v + ½)·texel·ey` in the surface frame.
+#[derive(Debug)]
+pub struct Surface {
+    /// 8-bit grey.
+    pub texture: Mat,
+    /// Coverage of the texture (255 inside, 0 in a ring around it), same size; `None` until
+    /// the surface is prepared for rendering.
+    mask: Option<Mat>,
+    pub t_world_surface: Isometry3<f64>,
+    /// Metres per texture pixel.
+    pub texel: f64,
+    pub origin: Vector3<f64>,
+    pub ex: Vector3<f64>,
+    pub ey: Vector3<f64>,
+}
+
+impl Surface {
+    /// A board in its own frame (origin at its corner, x along the columns, y along the rows),
+    /// with a white margin of `margin` metres around it; `px_per_square` texture pixels per
+    /// square (per marker for a grid).
+    pub fn board(
+        board: &Board,
+        t_world_board: Isometry3<f64>,
+        px_per_square: u32,
+        margin: f64,
+    ) -> Result<Self, CalibrationError> {
+        let (image, texel, margin_px) = board_image(board, px_per_square, margin)?;
+        let margin = f64::from(margin_px) * texel;
+        Self {
+            texture: image,
+            mask: None,
+            t_world_surface: t_world_board,
+            texel,
+            origin: Vector3::new(-margin, -margin, 0.0),
+            ex: Vector3::x(),
+            ey: Vector3::y(),
+        }
+        .padded()
+    }
+
+    /// One marker in OpenCV's marker frame (centred, x right, y up, z out of the marker),
+    /// `length` metres across its detected square, drawn `cell_px` pixels per cell.
+    pub fn marker(
+        dictionary: crate::board::Dictionary,
+        id: u32,
+        length: f64,
+        t_world_marker: Isometry3<f64>,
+        cell_px: u32,
+    ) -> Result<Self, CalibrationError> {
+        let m = marker_image(dictionary, id, cell_px)?;
+        let texel = length / f64::from(m.side);
+        let half_extent = texel * f64::from(m.offset) + length / 2.0;
+        Self {
+            texture: m.image,
+            mask: None,
+            t_world_surface: t_world_marker,
+            texel,
+            origin: Vector3::new(-half_extent, half_extent, 0.0),
+            ex: Vector3::x(),
+            ey: -Vector3::y(),
+        }
+        .padded()
+    }
+
+    /// A uniform rectangle (`width × height` metres, centred, normal +z), e.g. an occluder or a
+    /// table top.
+    pub fn plain(
+        width: f64,
+        height: f64,
+        level: u8,
+        t_world_surface: Isometry3<f64>,
+    ) -> Result<Self, CalibrationError> {
+        let texture =
+            Mat::new_rows_cols_with_default(8, 8, cvcore::CV_8UC1, Scalar::all(f64::from(level)))
+                .map_err(cv_error("plain surface"))?;
+        Self {
+            texture,
+            mask: None,
+            t_world_surface,
+            texel: 1.0,
+            origin: Vector3::new(-width / 2.0, height / 2.0, 0.0),
+            ex: Vector3::x() * (width / 8.0),
+            ey: -Vector3::y() * (height / 8.0),
+        }
+        .padded()
+    }
+
+    /// The same surface with its texture grown by two replicated texels on every side and a
+    /// coverage mask that falls from 255 to 0 across the texture's true edge, so that the
+    /// interpolated coverage is one half exactly on the edge.
+    fn padded(mut self) -> Result<Self, CalibrationError> {
+        let mut grown = Mat::default();
+        cvcore::copy_make_border(
+            &self.texture,
+            &mut grown,
+            2,
+            2,
+            2,
+            2,
+            cvcore::BORDER_REPLICATE,
+            Scalar::default(),
+        )
+        .map_err(cv_error("texture border"))?;
+        let inside = Mat::new_rows_cols_with_default(
+            self.texture.rows(),
+            self.texture.cols(),
+            cvcore::CV_8UC1,
+            Scalar::all(255.0),
+        )
+        .map_err(cv_error("texture mask"))?;
+        let mut mask = Mat::default();
+        cvcore::copy_make_border(
+            &inside,
+            &mut mask,
+            2,
+            2,
+            2,
+            2,
+            cvcore::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .map_err(cv_error("texture mask"))?;
+        self.texture = grown;
+        self.mask = Some(mask);
+        self.origin -= 2.0 * self.texel * (self.ex + self.ey);
+        Ok(self)
+    }
+
+    fn corners_world(&self) -> [Point3<f64>; 4] {
+        let (w, h) = (self.texture.cols() as f64, self.texture.rows() as f64);
+        let at = |u: f64, v: f64| {
+            self.t_world_surface
+                * Point3::from(self.origin + u * self.texel * self.ex + v * self.texel * self.ey)
+        };
+        [at(0.0, 0.0), at(w, 0.0), at(w, h), at(0.0, h)]
+    }
+}
+
+/// Image formation settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderSettings {
+    /// Supersampling per axis (odd).
+    pub supersample: u32,
+    /// Optical blur, pixels (Gaussian sigma; 0 = none).
+    pub blur_sigma: f64,
+    /// Sensor noise, grey levels (Gaussian sigma).
+    pub noise_sigma: f64,
+    /// Exposure gain applied to the scene radiance.
+    pub gain: f64,
+    /// Grey level where no surface is.
+    pub background: u8,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        Self {
+            supersample: 3,
+            blur_sigma: 0.6,
+            noise_sigma: 2.0,
+            gain: 1.0,
+            background: 90,
+        }
+    }
+}
+
+/// The ideal (undistorted) canvas of a camera and the map from its pixels into it.
+#[derive(Debug)]
+struct Canvas {
+    /// Final-resolution ideal pinhole: pixel = (fx·x + cx, fy·y + cy) of the normalised point.
+    cx: f64,
+    cy: f64,
+    width: i32,
+    height: i32,
+    /// For each camera pixel, where its ray lands in the supersampled canvas (`None` without
+    /// distortion: a plain area resize does).
+    map: Option<(Mat, Mat)>,
+}
+
+/// Renders surfaces into calibrated cameras; keeps each camera's distortion map.
+#[derive(Debug, Default)]
+pub struct Renderer {
+    canvases: Vec<(Intrinsics, Canvas)>,
+}
+
+impl Renderer {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn canvas(&mut self, k: &Intrinsics, ss: u32) -> Result<&Canvas, CalibrationError> {
+        if let Some(i) = self.canvases.iter().position(|(c, _)| c == k) {
+            return Ok(&self.canvases[i].1);
+        }
+        let canvas = build_canvas(k, ss)?;
+        self.canvases.push((*k, canvas));
+        Ok(&self.canvases[self.canvases.len() - 1].1)
+    }
+
+    /// Renders `surfaces` into `camera`. The noise comes from `seed`.
+    pub fn render(
+        &mut self,
+        camera: &Camera,
+        surfaces: &[Surface],
+        settings: &RenderSettings,
+        seed: u64,
+    ) -> Result<Mat, CalibrationError> {
+        let ss = settings.supersample.max(1) | 1;
+        let k = camera.intrinsics;
+        let canvas = self.canvas(&k, ss)?;
+        let (cw, ch) = (canvas.width * ss as i32, canvas.height * ss as i32);
+        let mut ideal = Mat::new_rows_cols_with_default(
+            ch,
+            cw,
+            cvcore::CV_8UC1,
+            Scalar::all(f64::from(settings.background)),
+        )
+        .map_err(cv_error("render canvas"))?;
+        // Final ideal pixel → supersampled pixel.
+        let s = f64::from(ss);
+        let scale = Matrix3::new(
+            s,
+            0.0,
+            (s - 1.0) / 2.0,
+            0.0,
+            s,
+            (s - 1.0) / 2.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let kmat = Matrix3::new(k.fx, 0.0, canvas.cx, 0.0, k.fy, canvas.cy, 0.0, 0.0, 1.0);
+        let centre = camera.centre();
+        let mut order: Vec<(f64, &Surface)> = Vec::new();
+        for surface in surfaces {
+            let corners = surface.corners_world();
+            let normal = surface.t_world_surface.rotation * surface.ex.cross(&surface.ey);
+            if (centre - corners[0]).dot(&normal) >= 0.0 {
+                continue; // seen from behind
+            }
+            if corners.iter().any(|c| (camera.t_cam_world * c).z < 0.02) {
+                continue; // crosses or lies behind the camera plane
+            }
+            let mid = corners.iter().fold(Vector3::zeros(), |a, c| a + c.coords) / 4.0;
+            order.push(((Point3::from(mid) - centre).norm(), surface));
+        }
+        order.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (_, surface) in order {
+            let t = camera.t_cam_world * surface.t_world_surface;
+            let r = t.rotation.to_rotation_matrix();
+            let half = 0.5 * surface.texel * (surface.ex + surface.ey);
+            let m = Matrix3::from_columns(&[
+                r * (surface.ex * surface.texel),
+                r * (surface.ey * surface.texel),
+                r * (surface.origin + half) + t.translation.vector,
+            ]);
+            let h = scale * kmat * m;
+            let (w, hgt) = (surface.texture.cols() as f64, surface.texture.rows() as f64);
+            let mut lo = Point2::new(f64::MAX, f64::MAX);
+            let mut hi = Point2::new(f64::MIN, f64::MIN);
+            for (u, v) in [
+                (-0.5, -0.5),
+                (w - 0.5, -0.5),
+                (w - 0.5, hgt - 0.5),
+                (-0.5, hgt - 0.5),
+            ] {
+                let p = h * Vector3::new(u, v, 1.0);
+                let (x, y) = (p.x / p.z, p.y / p.z);
+                lo = Point2::new(lo.x.min(x), lo.y.min(y));
+                hi = Point2::new(hi.x.max(x), hi.y.max(y));
+            }
+            let x0 = (lo.x.floor() as i32 - 1).max(0);
+            let y0 = (lo.y.floor() as i32 - 1).max(0);
+            let x1 = (hi.x.ceil() as i32 + 2).min(cw);
+            let y1 = (hi.y.ceil() as i32 + 2).min(ch);
+            if x1 <= x0 || y1 <= y0 {
+                continue;
+            }
+            let shift = Matrix3::new(
+                1.0,
+                0.0,
+                -f64::from(x0),
+                0.0,
+                1.0,
+                -f64::from(y0),
+                0.0,
+                0.0,
+                1.0,
+            );
+            let hr = shift * h;
+            let hmat = Mat::from_slice_2d(&[
+                [hr[(0, 0)], hr[(0, 1)], hr[(0, 2)]],
+                [hr[(1, 0)], hr[(1, 1)], hr[(1, 2)]],
+                [hr[(2, 0)], hr[(2, 1)], hr[(2, 2)]],
+            ])
+            .map_err(cv_error("homography"))?;
+            let rect = Rect::new(x0, y0, x1 - x0, y1 - y0);
+            let size = Size::new(rect.width, rect.height);
+            let warp = |src: &Mat, border: i32| -> Result<Mat, CalibrationError> {
+                let mut out = Mat::default();
+                imgproc::warp_perspective(
+                    &src,
+                    &mut out,
+                    &hmat,
+                    size,
+                    imgproc::INTER_LINEAR,
+                    border,
+                    Scalar::all(0.0),
+                )
+                .map_err(cv_error("warping a surface"))?;
+                Ok(out)
+            };
+            let colour = warp(&surface.texture, cvcore::BORDER_REPLICATE)?;
+            let coverage = match &surface.mask {
+                Some(mask) => warp(mask, cvcore::BORDER_CONSTANT)?,
+                None => warp(&surface.texture, cvcore::BORDER_CONSTANT)?,
+            };
+            let mut alpha = Mat::default();
+            coverage
+                .convert_to(&mut alpha, cvcore::CV_32F, 1.0 / 255.0, 0.0)
+                .map_err(cv_error("coverage"))?;
+            let mut beta = Mat::default();
+            cvcore::subtract(
+                &Scalar::all(1.0),
+                &alpha,
+                &mut beta,
+                &cvcore::no_array(),
+                -1,
+            )
+            .map_err(cv_error("coverage"))?;
+            let behind = Mat::roi(&ideal, rect)
+                .map_err(cv_error("render region"))?
+                .try_clone()
+                .map_err(cv_error("render region"))?;
+            let mut roi = Mat::roi_mut(&mut ideal, rect).map_err(cv_error("render region"))?;
+            imgproc::blend_linear(&behind, &colour, &beta, &alpha, &mut roi)
+                .map_err(cv_error("compositing"))?;
+        }
+        // Average the supersamples over each camera pixel.
+        let mut image = Mat::default();
+        match &canvas.map {
+            None => imgproc::resize(
+                &ideal,
+                &mut image,
+                Size::new(k.width as i32, k.height as i32),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )
+            .map_err(cv_error("downsampling"))?,
+            Some((mx, my)) => {
+                let mut boxed = Mat::default();
+                imgproc::blur_def(&ideal, &mut boxed, Size::new(ss as i32, ss as i32))
+                    .map_err(cv_error("downsampling"))?;
+                imgproc::remap(
+                    &boxed,
+                    &mut image,
+                    mx,
+                    my,
+                    imgproc::INTER_LINEAR,
+                    cvcore::BORDER_REPLICATE,
+                    Scalar::default(),
+                )
+                .map_err(cv_error("distorting"))?;
+            }
+        }
+        finish(image, settings, seed)
+    }
+}
+
+/// Blur, exposure and noise.
+fn finish(image: Mat, settings: &RenderSettings, seed: u64) -> Result<Mat, CalibrationError> {
+    let mut blurred = Mat::default();
+    if settings.blur_sigma > 0.0 {
+        imgproc::gaussian_blur(
+            &image,
+            &mut blurred,
+            Size::new(0, 0),
+            settings.blur_sigma,
+            settings.blur_sigma,
+            cvcore::BORDER_REPLICATE,
+        )
+        .map_err(cv_error("blur"))?;
+    } else {
+        blurred = image;
+    }
+    let mut radiance = Mat::default();
+    blurred
+        .convert_to(&mut radiance, cvcore::CV_32F, settings.gain, 0.0)
+        .map_err(cv_error("exposure"))?;
+    if settings.noise_sigma > 0.0 {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let normal = Normal::new(0.0f32, settings.noise_sigma as f32).map_err(|e| {
+            CalibrationError::Vision {
+                what: "noise".into(),
+                detail: e.to_string(),
+            }
+        })?;
+        let data = radiance
+            .data_typed_mut::<f32>()
+            .map_err(cv_error("noise"))?;
+        for v in data.iter_mut() {
+            *v += normal.sample(&mut rng);
+        }
+    }
+    let mut out = Mat::default();
+    radiance
+        .convert_to(&mut out, cvcore::CV_8U, 1.0, 0.0)
+        .map_err(cv_error("quantising"))?;
+    Ok(out)
+}
+
+fn build_canvas(k: &Intrinsics, ss: u32) -> Result<Canvas, CalibrationError> {
+    if k.distortion.to_array().iter().all(|&d| d == 0.0) {
+        return Ok(Canvas {
+            cx: k.cx,
+            cy: k.cy,
+            width: k.width as i32,
+            height: k.height as i32,
+            map: None,
+        });
+    }
+    // Where every camera pixel's ray lands on the ideal image plane (normalised coordinates).
+    let (w, h) = (k.width as usize, k.height as usize);
+    let mut rays = Vec::with_capacity(w * h);
+    let (mut lo, mut hi) = (
+        Point2::new(f64::MAX, f64::MAX),
+        Point2::new(f64::MIN, f64::MIN),
+    );
+    for y in 0..h {
+        for x in 0..w {
+            let n = k.undistort(&Point2::new(x as f64, y as f64))?;
+            lo = Point2::new(lo.x.min(n.x), lo.y.min(n.y));
+            hi = Point2::new(hi.x.max(n.x), hi.y.max(n.y));
+            rays.push(n);
+        }
+    }
+    // An ideal canvas that holds them all, two pixels to spare.
+    let cx = -lo.x * k.fx + 2.0;
+    let cy = -lo.y * k.fy + 2.0;
+    let width = ((hi.x - lo.x) * k.fx).ceil() as i32 + 5;
+    let height = ((hi.y - lo.y) * k.fy).ceil() as i32 + 5;
+    let s = f64::from(ss);
+    let mut mx =
+        Mat::new_rows_cols_with_default(h as i32, w as i32, cvcore::CV_32F, Scalar::default())
+            .map_err(cv_error("distortion map"))?;
+    let mut my = mx.clone();
+    {
+        let dx = mx
+            .data_typed_mut::<f32>()
+            .map_err(cv_error("distortion map"))?;
+        for (i, n) in rays.iter().enumerate() {
+            dx[i] = (s * (k.fx * n.x + cx + 0.5) - 0.5) as f32;
+        }
+    }
+    {
+        let dy = my
+            .data_typed_mut::<f32>()
+            .map_err(cv_error("distortion map"))?;
+        for (i, n) in rays.iter().enumerate() {
+            dy[i] = (s * (k.fy * n.y + cy + 0.5) - 0.5) as f32;
+        }
+    }
+    Ok(Canvas {
+        cx,
+        cy,
+        width,
+        height,
+        map: Some((mx, my)),
+    })
+}
+
+/// The board drawn for printing or rendering: `px_per_square` pixels per square (per marker for
+/// a grid) and a white margin of about `margin` metres; returns the image, metres per pixel and the
+/// margin in pixels.
+pub fn board_image(
+    board: &Board,
+    px_per_square: u32,
+    margin: f64,
+) -> Result<(Mat, f64, i32), CalibrationError> {
+    match board {
+        Board::Charuco(b) => {
+            let texel = b.square_length / f64::from(px_per_square);
+            let margin_px = (margin / texel).round() as i32;
+            let dictionary = crate::markers::opencv_dictionary(b.dictionary)?;
+            let mut cv_board = opencv::aruco::CharucoBoard::create(
+                b.squares_x as i32,
+                b.squares_y as i32,
+                b.square_length as f32,
+                b.marker_length as f32,
+                &dictionary,
+            )
+            .map_err(cv_error("ChArUco board"))?;
+            let size = Size::new(
+                (b.squares_x * px_per_square) as i32 + 2 * margin_px,
+                (b.squares_y * px_per_square) as i32 + 2 * margin_px,
+            );
+            let mut image = Mat::default();
+            cv_board
+                .draw(size, &mut image, margin_px, 1)
+                .map_err(cv_error("drawing the ChArUco board"))?;
+            Ok((image, texel, margin_px))
+        }
+        Board::Grid(g) => {
+            let probe = marker_image(g.dictionary, g.first_id, 1)?;
+            let cell_px = (f64::from(px_per_square) / f64::from(probe.side))
+                .round()
+                .max(1.0) as u32;
+            let side_px = probe.side * cell_px;
+            let texel = g.marker_length / f64::from(side_px);
+            let step_px = ((g.marker_length + g.marker_separation) / texel).round() as i32;
+            let margin_px = (margin / texel).round() as i32;
+            let width = margin_px * 2 + step_px * (g.markers_x as i32 - 1) + side_px as i32;
+            let height = margin_px * 2 + step_px * (g.markers_y as i32 - 1) + side_px as i32;
+            let mut image =
+                Mat::new_rows_cols_with_default(height, width, cvcore::CV_8UC1, Scalar::all(255.0))
+                    .map_err(cv_error("grid image"))?;
+            for y in 0..g.markers_y {
+                for x in 0..g.markers_x {
+                    let id = g.first_id + y * g.markers_x + x;
+                    let m = marker_image(g.dictionary, id, cell_px)?;
+                    let (mw, mh) = (m.image.cols(), m.image.rows());
+                    let left = margin_px + x as i32 * step_px - m.offset as i32;
+                    let top = margin_px + y as i32 * step_px - m.offset as i32;
+                    // AprilTag's outer ring may reach past the margin: clip it.
+                    let (sx, sy) = ((-left).max(0), (-top).max(0));
+                    let (ex, ey) = ((left + mw).min(width) - left, (top + mh).min(height) - top);
+                    let src = Mat::roi(&m.image, Rect::new(sx, sy, ex - sx, ey - sy))
+                        .map_err(cv_error("grid image"))?;
+                    let mut dst =
+                        Mat::roi_mut(&mut image, Rect::new(left + sx, top + sy, ex - sx, ey - sy))
+                            .map_err(cv_error("grid image"))?;
+                    src.copy_to(&mut dst).map_err(cv_error("grid image"))?;
+                }
+            }
+            Ok((image, texel, margin_px))
+        }
+    }
+}
