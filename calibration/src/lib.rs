@@ -4,10 +4,14 @@ pub mod aniposelib;
 mod apriltag_image;
 pub mod board;
 pub mod camera;
+pub mod intrinsics;
 pub mod lie;
 pub mod markers;
+pub mod multicam;
+pub mod pnp;
 pub mod registration;
 pub mod render;
+pub mod synthetic;
 
 use std::path::PathBuf;
 
@@ -22,6 +26,8 @@ pub enum CalibrationError {
     Board { what: String, detail: String },
     #[error("registration: {detail}")]
     Registration { detail: String },
+    #[error("{what}: {detail}")]
+    Calibration { what: String, detail: String },
     #[error("{what}: {detail}")]
     Vision { what: String, detail: String },
     #[error("{what}: {detail}")]

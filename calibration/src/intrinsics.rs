@@ -1,0 +1,264 @@
+//! Intrinsic calibration of one camera from board views (OpenCV's `calibrateCamera`), with
+//! outlier views rejected and the reprojection RMS reported per view and for the camera.
+
+use nalgebra::Isometry3;
+use opencv::calib3d;
+use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
+use opencv::prelude::*;
+
+use crate::CalibrationError;
+use crate::camera::{Distortion, Intrinsics};
+use crate::markers::{BoardPoints, cv_error};
+use crate::pnp::{pose_from_cv, reprojection_rms};
+
+/// One view's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewReport {
+    pub name: String,
+    pub points: usize,
+    /// Reprojection RMS in the final calibration, pixels (per point).
+    pub rms: f64,
+    /// False for views left out (too few points, or rejected as outliers).
+    pub used: bool,
+    /// The board's pose in the camera.
+    pub t_cam_board: Option<Isometry3<f64>>,
+}
+
+/// A camera's intrinsic calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IntrinsicsReport {
+    pub intrinsics: Intrinsics,
+    /// Over the views used, pixels (per point).
+    pub rms: f64,
+    pub views: Vec<ViewReport>,
+}
+
+/// Settings of [`calibrate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IntrinsicsOptions {
+    /// Fewest points a view must have.
+    pub min_points: usize,
+    /// A view is an outlier when its RMS exceeds this many times the median view RMS...
+    pub outlier_factor: f64,
+    /// ... and this many pixels.
+    pub outlier_floor_px: f64,
+    /// Estimate k3 (needs views reaching the image corners).
+    pub k3: bool,
+    /// At most this many views enter the solve, spread evenly over those given (OpenCV's
+    /// dense solver grows with the cube of the view count: 100 views take minutes).
+    pub max_views: usize,
+}
+
+impl Default for IntrinsicsOptions {
+    fn default() -> Self {
+        Self {
+            min_points: 8,
+            outlier_factor: 3.0,
+            outlier_floor_px: 0.5,
+            k3: true,
+            max_views: 40,
+        }
+    }
+}
+
+/// Calibrates one camera of `width × height` from `views` (name, points) of a board whose points
+/// are `board` (by point id). Errors name the camera.
+pub fn calibrate(
+    camera: &str,
+    width: u32,
+    height: u32,
+    board: &[nalgebra::Point3<f64>],
+    views: &[(String, BoardPoints)],
+    options: &IntrinsicsOptions,
+) -> Result<IntrinsicsReport, CalibrationError> {
+    let error = |detail: String| CalibrationError::Calibration {
+        what: format!("camera {camera}"),
+        detail,
+    };
+    let planar_enough = |points: &BoardPoints| {
+        // ChArUco corners on one line carry no homography.
+        let xs: Vec<_> = points.iter().map(|(id, _)| board[*id as usize]).collect();
+        let spread_x = xs.iter().map(|p| p.x).fold(f64::MIN, f64::max)
+            - xs.iter().map(|p| p.x).fold(f64::MAX, f64::min);
+        let spread_y = xs.iter().map(|p| p.y).fold(f64::MIN, f64::max)
+            - xs.iter().map(|p| p.y).fold(f64::MAX, f64::min);
+        spread_x > 1e-9 && spread_y > 1e-9
+    };
+    let mut used: Vec<bool> = views
+        .iter()
+        .map(|(_, p)| {
+            p.len() >= options.min_points
+                && planar_enough(p)
+                && p.iter().all(|(id, _)| (*id as usize) < board.len())
+        })
+        .collect();
+    let usable: Vec<usize> = (0..views.len()).filter(|&i| used[i]).collect();
+    if usable.len() > options.max_views.max(3) {
+        let keep: std::collections::BTreeSet<usize> = (0..options.max_views.max(3))
+            .map(|k| usable[k * usable.len() / options.max_views.max(3)])
+            .collect();
+        for i in usable {
+            used[i] = keep.contains(&i);
+        }
+    }
+    let mut flags = 0;
+    if !options.k3 {
+        flags |= calib3d::CALIB_FIX_K3;
+    }
+    for _round in 0..4 {
+        let chosen: Vec<usize> = (0..views.len()).filter(|&i| used[i]).collect();
+        if chosen.len() < 3 {
+            return Err(error(format!(
+                "{} usable board views (with at least {} points); intrinsics need 3 or more, 15+ for a good result",
+                chosen.len(),
+                options.min_points
+            )));
+        }
+        let mut object: Vector<Vector<Point3f>> = Vector::new();
+        let mut image: Vector<Vector<Point2f>> = Vector::new();
+        for &i in &chosen {
+            let points = &views[i].1;
+            object.push(
+                points
+                    .iter()
+                    .map(|(id, _)| {
+                        let p = board[*id as usize];
+                        Point3f::new(p.x as f32, p.y as f32, p.z as f32)
+                    })
+                    .collect(),
+            );
+            image.push(
+                points
+                    .iter()
+                    .map(|(_, u)| Point2f::new(u.x as f32, u.y as f32))
+                    .collect(),
+            );
+        }
+        let mut matrix = Mat::default();
+        let mut dist = Mat::default();
+        let mut rvecs: Vector<Mat> = Vector::new();
+        let mut tvecs: Vector<Mat> = Vector::new();
+        calib3d::calibrate_camera(
+            &object,
+            &image,
+            Size::new(width as i32, height as i32),
+            &mut matrix,
+            &mut dist,
+            &mut rvecs,
+            &mut tvecs,
+            flags,
+            TermCriteria::new(3, 60, 1e-10).map_err(cv_error("criteria"))?,
+        )
+        .map_err(|e| error(format!("OpenCV calibrateCamera failed: {e}")))?;
+        let at = |m: &Mat, r: i32, c: i32| {
+            m.at_2d::<f64>(r, c)
+                .copied()
+                .map_err(cv_error("camera matrix"))
+        };
+        let d = |i: i32| dist.at::<f64>(i).copied().map_err(cv_error("distortion"));
+        let intrinsics = Intrinsics {
+            width,
+            height,
+            fx: at(&matrix, 0, 0)?,
+            fy: at(&matrix, 1, 1)?,
+            cx: at(&matrix, 0, 2)?,
+            cy: at(&matrix, 1, 2)?,
+            distortion: Distortion {
+                k1: d(0)?,
+                k2: d(1)?,
+                p1: d(2)?,
+                p2: d(3)?,
+                k3: d(4)?,
+            },
+        };
+        if ![intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+        {
+            return Err(error(format!(
+                "calibration diverged (camera matrix {matrix:?}); check the board file's sizes"
+            )));
+        }
+        let mut reports = Vec::with_capacity(views.len());
+        let mut sq = 0.0;
+        let mut count = 0;
+        let mut rms_used = Vec::new();
+        for (i, (name, points)) in views.iter().enumerate() {
+            let pose = chosen
+                .iter()
+                .position(|&c| c == i)
+                .map(|k| -> Result<_, CalibrationError> {
+                    pose_from_cv(
+                        &rvecs.get(k).map_err(cv_error("rvec"))?,
+                        &tvecs.get(k).map_err(cv_error("tvec"))?,
+                    )
+                })
+                .transpose()?;
+            let pose = match pose {
+                Some(p) => Some(p),
+                None => {
+                    let object: Vec<_> = points
+                        .iter()
+                        .filter(|(id, _)| (*id as usize) < board.len())
+                        .map(|(id, _)| board[*id as usize])
+                        .collect();
+                    let image: Vec<_> = points
+                        .iter()
+                        .filter(|(id, _)| (*id as usize) < board.len())
+                        .map(|(_, u)| *u)
+                        .collect();
+                    crate::pnp::planar_pose(&intrinsics, &object, &image, false)?.map(|(p, _)| p)
+                }
+            };
+            let rms = match &pose {
+                Some(p) => {
+                    let object: Vec<_> = points
+                        .iter()
+                        .filter(|(id, _)| (*id as usize) < board.len())
+                        .map(|(id, _)| board[*id as usize])
+                        .collect();
+                    let image: Vec<_> = points
+                        .iter()
+                        .filter(|(id, _)| (*id as usize) < board.len())
+                        .map(|(_, u)| *u)
+                        .collect();
+                    reprojection_rms(&intrinsics, p, &object, &image)
+                }
+                None => f64::INFINITY,
+            };
+            if used[i] {
+                sq += rms * rms * points.len() as f64;
+                count += points.len();
+                rms_used.push(rms);
+            }
+            reports.push(ViewReport {
+                name: name.clone(),
+                points: points.len(),
+                rms,
+                used: used[i],
+                t_cam_board: pose,
+            });
+        }
+        rms_used.sort_by(f64::total_cmp);
+        let median = rms_used[rms_used.len() / 2];
+        let threshold = (options.outlier_factor * median).max(options.outlier_floor_px);
+        let outliers: Vec<usize> = chosen
+            .iter()
+            .copied()
+            .filter(|&i| reports[i].rms > threshold)
+            .collect();
+        if outliers.is_empty() {
+            return Ok(IntrinsicsReport {
+                intrinsics,
+                rms: (sq / count as f64).sqrt(),
+                views: reports,
+            });
+        }
+        for i in outliers {
+            used[i] = false;
+        }
+    }
+    Err(error(
+        "outlier views kept appearing after four rounds of rejection; check the detections".into(),
+    ))
+}

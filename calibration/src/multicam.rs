@@ -1,0 +1,630 @@
+//! Extrinsic calibration of many cameras from simultaneous board views.
+//!
+//! 1. Each view's board pose by PnP in its camera (initial intrinsics from [`crate::intrinsics`]).
+//! 2. A camera graph whose edges carry the corners two cameras saw of the same board pose; the
+//!    maximum spanning tree, rooted at the best-connected camera, chains robust averages of the
+//!    pairwise relative poses into a start for every camera. Cameras the tree cannot reach are
+//!    named in the error.
+//! 3. A bundle adjustment over camera poses, board poses and (optionally) intrinsics: Levenberg–
+//!    Marquardt on the normal equations with the board poses eliminated by a Schur complement
+//!    (each board pose is a 6 × 6 block; the reduced camera system is at most 16 × 15 unknowns,
+//!    solved dense). A Huber-robust pass, then observations beyond `outlier_factor` × the 75th
+//!    percentile are dropped, then a final pass with the plain squared loss.
+//! 4. The gauge (the root camera is held fixed while solving) is then moved so that the board of
+//!    the chosen frame sits at the chosen pose in the world.
+//!
+//! Why our own solver: the problem is a textbook bundle adjustment with a tiny camera block and
+//! thousands of independent 6-DoF board blocks. The Schur complement exploits exactly that
+//! structure with `nalgebra` alone; a general sparse least-squares crate would factorise the same
+//! system without knowing its block structure, and pull in another linear-algebra stack.
+
+use std::collections::BTreeMap;
+
+use indicatif::ProgressBar;
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix6, Point2, Point3, SMatrix, SVector, Vector6};
+
+use crate::CalibrationError;
+use crate::camera::{Camera, Intrinsics};
+use crate::lie::{left_update, robust_mean, skew};
+use crate::markers::BoardPoints;
+use crate::pnp::planar_pose;
+
+/// Parameters per camera in the solver: pose (6) then intrinsics (9, in
+/// [`crate::camera::INTRINSIC_PARAMETERS`] order).
+const CAM: usize = 15;
+
+/// One camera's view of the board at one instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    pub camera: usize,
+    pub frame: usize,
+    pub points: BoardPoints,
+}
+
+/// Which intrinsics the bundle adjustment refines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IntrinsicsRefinement {
+    /// Keep the initial intrinsics.
+    Fixed,
+    /// fx, fy, cx, cy, k1, k2, p1, p2.
+    Standard,
+    /// All nine, k3 included.
+    Full,
+}
+
+/// Settings of [`calibrate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Options {
+    pub intrinsics: IntrinsicsRefinement,
+    /// Huber threshold of the robust pass, pixels.
+    pub robust_px: f64,
+    /// Outliers: beyond this many times the 75th percentile of the residuals...
+    pub outlier_factor: f64,
+    /// ... and beyond this many pixels.
+    pub outlier_floor_px: f64,
+    pub max_iterations: usize,
+    /// The frame whose board defines the world frame...
+    pub world_frame: usize,
+    /// ... placed at this pose in the world (T_world_board).
+    pub t_world_board: Isometry3<f64>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            intrinsics: IntrinsicsRefinement::Standard,
+            robust_px: 1.0,
+            outlier_factor: 5.0,
+            outlier_floor_px: 1.0,
+            max_iterations: 100,
+            world_frame: 0,
+            t_world_board: Isometry3::identity(),
+        }
+    }
+}
+
+/// Per-camera figures of the result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraStats {
+    pub name: String,
+    pub views: usize,
+    pub observations: usize,
+    pub outliers: usize,
+    /// Over its inlier observations, pixels (per point).
+    pub rms: f64,
+}
+
+/// The calibrated rig.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    pub cameras: Vec<Camera>,
+    /// T_world_board per frame (`None` for frames no camera saw well).
+    pub board_poses: Vec<Option<Isometry3<f64>>>,
+    /// Over all inlier observations, pixels (per point).
+    pub rms: f64,
+    /// RMS of the spanning-tree start, pixels.
+    pub initial_rms: f64,
+    pub stats: Vec<CameraStats>,
+    /// Every inlier residual's length, pixels.
+    pub residuals: Vec<f64>,
+    /// The spanning tree: (parent, child, shared corners).
+    pub tree: Vec<(usize, usize, usize)>,
+    pub iterations: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Observation {
+    camera: usize,
+    frame: usize,
+    point: Point3<f64>,
+    pixel: Point2<f64>,
+    inlier: bool,
+}
+
+#[derive(Debug, Clone)]
+struct State {
+    /// T_cam_root.
+    poses: Vec<Isometry3<f64>>,
+    intrinsics: Vec<Intrinsics>,
+    /// T_root_board by frame index (dense over solved frames).
+    boards: Vec<Isometry3<f64>>,
+}
+
+fn calibration_error(detail: String) -> CalibrationError {
+    CalibrationError::Calibration {
+        what: "multi-camera calibration".into(),
+        detail,
+    }
+}
+
+/// Calibrates `initial` cameras (name, intrinsics) from `views` of a board with points `board`.
+pub fn calibrate(
+    board: &[Point3<f64>],
+    initial: &[(String, Intrinsics)],
+    views: &[View],
+    options: &Options,
+    progress: &ProgressBar,
+) -> Result<Calibration, CalibrationError> {
+    let n_cams = initial.len();
+    let n_frames = views.iter().map(|v| v.frame + 1).max().unwrap_or(0);
+    // 1. Board pose per view.
+    progress.set_message("board poses in each view");
+    let mut t_cam_board: Vec<Option<Isometry3<f64>>> = Vec::with_capacity(views.len());
+    for v in views {
+        if v.camera >= n_cams {
+            return Err(calibration_error(format!(
+                "a view names camera {} of {n_cams}",
+                v.camera
+            )));
+        }
+        let (object, image): (Vec<_>, Vec<_>) = v
+            .points
+            .iter()
+            .filter(|(id, _)| (*id as usize) < board.len())
+            .map(|(id, px)| (board[*id as usize], *px))
+            .unzip();
+        let pose = if object.len() >= 6 {
+            planar_pose(&initial[v.camera].1, &object, &image, false)?
+                .filter(|(_, rms)| *rms < 5.0)
+                .map(|(p, _)| p)
+        } else {
+            None
+        };
+        t_cam_board.push(pose);
+    }
+    // 2. Camera graph.
+    let mut by_frame: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (i, v) in views.iter().enumerate() {
+        if t_cam_board[i].is_some() {
+            by_frame.entry(v.frame).or_default().push(i);
+        }
+    }
+    let mut weight = vec![vec![0usize; n_cams]; n_cams];
+    let mut relative: BTreeMap<(usize, usize), Vec<Isometry3<f64>>> = BTreeMap::new();
+    for members in by_frame.values() {
+        for &a in members {
+            for &b in members {
+                let (ca, cb) = (views[a].camera, views[b].camera);
+                if ca == cb {
+                    continue;
+                }
+                let shared = views[a].points.len().min(views[b].points.len());
+                weight[ca][cb] += shared;
+                if let (Some(ta), Some(tb)) = (t_cam_board[a], t_cam_board[b]) {
+                    // T_ca_cb
+                    relative
+                        .entry((ca, cb))
+                        .or_default()
+                        .push(ta * tb.inverse());
+                }
+            }
+        }
+    }
+    let seen: Vec<bool> = (0..n_cams)
+        .map(|c| {
+            views
+                .iter()
+                .zip(&t_cam_board)
+                .any(|(v, t)| v.camera == c && t.is_some())
+        })
+        .collect();
+    let blind: Vec<&str> = (0..n_cams)
+        .filter(|&c| !seen[c])
+        .map(|c| initial[c].0.as_str())
+        .collect();
+    if !blind.is_empty() {
+        return Err(calibration_error(format!(
+            "no usable board view (6+ points with a pose) in camera(s) {}",
+            blind.join(", ")
+        )));
+    }
+    let root = (0..n_cams)
+        .max_by_key(|&c| weight[c].iter().sum::<usize>())
+        .unwrap_or(0);
+    // Prim's maximum spanning tree.
+    let mut in_tree = vec![false; n_cams];
+    in_tree[root] = true;
+    let mut tree = Vec::new();
+    let mut poses = vec![Isometry3::identity(); n_cams];
+    loop {
+        let best = (0..n_cams)
+            .filter(|&p| in_tree[p])
+            .flat_map(|p| (0..n_cams).map(move |c| (p, c)))
+            .filter(|&(p, c)| !in_tree[c] && weight[p][c] > 0)
+            .max_by_key(|&(p, c)| weight[p][c]);
+        let Some((parent, child)) = best else { break };
+        let candidates = &relative[&(child, parent)];
+        let t_child_parent = robust_mean(candidates, 0.1, 0.1, 0.1).ok_or_else(|| {
+            calibration_error(format!(
+                "no relative pose between {} and {}",
+                initial[child].0, initial[parent].0
+            ))
+        })?;
+        poses[child] = t_child_parent * poses[parent];
+        in_tree[child] = true;
+        tree.push((parent, child, weight[parent][child]));
+    }
+    let unreachable: Vec<&str> = (0..n_cams)
+        .filter(|&c| !in_tree[c])
+        .map(|c| initial[c].0.as_str())
+        .collect();
+    if !unreachable.is_empty() {
+        let reached: Vec<&str> = (0..n_cams)
+            .filter(|&c| in_tree[c])
+            .map(|c| initial[c].0.as_str())
+            .collect();
+        return Err(calibration_error(format!(
+            "camera(s) {} share no board view with the group {} (show the board to both at the same instant)",
+            unreachable.join(", "),
+            reached.join(", ")
+        )));
+    }
+    // Board poses in the root frame.
+    let mut frame_index = vec![usize::MAX; n_frames];
+    let mut boards = Vec::new();
+    let mut frames = Vec::new();
+    for (&frame, members) in &by_frame {
+        let candidates: Vec<Isometry3<f64>> = members
+            .iter()
+            .filter_map(|&i| t_cam_board[i].map(|t| poses[views[i].camera].inverse() * t))
+            .collect();
+        if let Some(mean) = robust_mean(&candidates, 0.1, 0.2, 0.2) {
+            frame_index[frame] = boards.len();
+            boards.push(mean);
+            frames.push(frame);
+        }
+    }
+    if options.world_frame >= n_frames || frame_index[options.world_frame] == usize::MAX {
+        return Err(calibration_error(format!(
+            "the world frame is the board of frame {}, but no camera saw that board well enough",
+            options.world_frame
+        )));
+    }
+    let mut observations = Vec::new();
+    for (i, v) in views.iter().enumerate() {
+        if t_cam_board[i].is_none() || frame_index[v.frame] == usize::MAX {
+            continue;
+        }
+        for (id, px) in &v.points {
+            if let Some(p) = board.get(*id as usize) {
+                observations.push(Observation {
+                    camera: v.camera,
+                    frame: frame_index[v.frame],
+                    point: *p,
+                    pixel: *px,
+                    inlier: true,
+                });
+            }
+        }
+    }
+    let mut state = State {
+        poses,
+        intrinsics: initial.iter().map(|(_, k)| *k).collect(),
+        boards,
+    };
+    let mut active = vec![[true; CAM]; n_cams];
+    for (c, mask) in active.iter_mut().enumerate() {
+        for (j, a) in mask.iter_mut().enumerate() {
+            *a = match j {
+                0..6 => c != root,
+                14 => options.intrinsics == IntrinsicsRefinement::Full,
+                _ => options.intrinsics != IntrinsicsRefinement::Fixed,
+            };
+        }
+    }
+    let initial_rms = rms(&state, &observations);
+    // 3. Robust pass, outlier rejection, final pass.
+    let mut iterations = 0;
+    progress.set_length(2 * options.max_iterations as u64);
+    iterations += solve(
+        &mut state,
+        &observations,
+        &active,
+        Some(options.robust_px),
+        options.max_iterations,
+        progress,
+        "robust pass",
+    )?;
+    let mut lengths: Vec<f64> = observations
+        .iter()
+        .map(|o| residual(&state, o).map_or(f64::INFINITY, |r| r.norm()))
+        .collect();
+    let mut sorted = lengths.clone();
+    sorted.sort_by(f64::total_cmp);
+    let p75 = sorted.get(sorted.len() * 3 / 4).copied().unwrap_or(0.0);
+    let threshold = (options.outlier_factor * p75).max(options.outlier_floor_px);
+    for (o, l) in observations.iter_mut().zip(&lengths) {
+        o.inlier = *l <= threshold;
+    }
+    progress.set_position(options.max_iterations as u64);
+    iterations += solve(
+        &mut state,
+        &observations,
+        &active,
+        None,
+        options.max_iterations,
+        progress,
+        "final pass",
+    )?;
+    progress.set_position(2 * options.max_iterations as u64);
+    lengths = observations
+        .iter()
+        .map(|o| residual(&state, o).map_or(f64::INFINITY, |r| r.norm()))
+        .collect();
+    // 4. The world frame.
+    let t_world_root =
+        options.t_world_board * state.boards[frame_index[options.world_frame]].inverse();
+    let t_root_world = t_world_root.inverse();
+    let cameras: Vec<Camera> = (0..n_cams)
+        .map(|c| Camera {
+            name: initial[c].0.clone(),
+            intrinsics: state.intrinsics[c],
+            t_cam_world: state.poses[c] * t_root_world,
+        })
+        .collect();
+    let mut board_poses = vec![None; n_frames];
+    for (k, &frame) in frames.iter().enumerate() {
+        board_poses[frame] = Some(t_world_root * state.boards[k]);
+    }
+    let mut stats: Vec<CameraStats> = initial
+        .iter()
+        .enumerate()
+        .map(|(c, (name, _))| CameraStats {
+            name: name.clone(),
+            views: views
+                .iter()
+                .zip(&t_cam_board)
+                .filter(|(v, t)| v.camera == c && t.is_some())
+                .count(),
+            observations: 0,
+            outliers: 0,
+            rms: 0.0,
+        })
+        .collect();
+    let mut residuals = Vec::new();
+    let (mut sq, mut n) = (0.0, 0usize);
+    for (o, l) in observations.iter().zip(&lengths) {
+        let s = &mut stats[o.camera];
+        if o.inlier {
+            s.observations += 1;
+            s.rms += l * l;
+            sq += l * l;
+            n += 1;
+            residuals.push(*l);
+        } else {
+            s.outliers += 1;
+        }
+    }
+    for s in &mut stats {
+        s.rms = (s.rms / s.observations.max(1) as f64).sqrt();
+    }
+    Ok(Calibration {
+        cameras,
+        board_poses,
+        rms: (sq / n.max(1) as f64).sqrt(),
+        initial_rms,
+        stats,
+        residuals,
+        tree,
+        iterations,
+    })
+}
+
+/// Residual (projected − observed) of one observation; `None` behind the camera.
+fn residual(state: &State, o: &Observation) -> Option<nalgebra::Vector2<f64>> {
+    let p = state.poses[o.camera] * (state.boards[o.frame] * o.point);
+    state.intrinsics[o.camera]
+        .project(&p)
+        .ok()
+        .map(|px| px - o.pixel)
+}
+
+fn rms(state: &State, observations: &[Observation]) -> f64 {
+    let (mut sq, mut n) = (0.0, 0usize);
+    for o in observations.iter().filter(|o| o.inlier) {
+        sq += residual(state, o).map_or(1e6, |r| r.norm_squared());
+        n += 1;
+    }
+    (sq / n.max(1) as f64).sqrt()
+}
+
+/// Robust (Huber) or plain cost of the inliers.
+fn cost(state: &State, observations: &[Observation], huber: Option<f64>) -> f64 {
+    observations
+        .iter()
+        .filter(|o| o.inlier)
+        .map(|o| {
+            let e = residual(state, o).map_or(1e3, |r| r.norm());
+            match huber {
+                Some(d) if e > d => d * (e - d / 2.0),
+                _ => 0.5 * e * e,
+            }
+        })
+        .sum()
+}
+
+/// Levenberg–Marquardt iterations; returns how many steps were taken.
+fn solve(
+    state: &mut State,
+    observations: &[Observation],
+    active: &[[bool; CAM]],
+    huber: Option<f64>,
+    max_iterations: usize,
+    progress: &ProgressBar,
+    stage: &str,
+) -> Result<usize, CalibrationError> {
+    let n_cams = state.poses.len();
+    let n_boards = state.boards.len();
+    // Layout of the reduced camera system.
+    let mut offset = vec![0usize; n_cams + 1];
+    for c in 0..n_cams {
+        offset[c + 1] = offset[c] + active[c].iter().filter(|a| **a).count();
+    }
+    let dim = offset[n_cams];
+    let index: Vec<Vec<usize>> = active
+        .iter()
+        .map(|m| (0..CAM).filter(|&j| m[j]).collect())
+        .collect();
+    let mut lambda = 1e-3;
+    let mut current = cost(state, observations, huber);
+    let start_position = progress.position();
+    let mut steps = 0;
+    for iteration in 0..max_iterations {
+        // Normal equations.
+        let mut h_cc = vec![SMatrix::<f64, CAM, CAM>::zeros(); n_cams];
+        let mut g_c = vec![SVector::<f64, CAM>::zeros(); n_cams];
+        let mut h_bb = vec![Matrix6::<f64>::zeros(); n_boards];
+        let mut g_b = vec![Vector6::<f64>::zeros(); n_boards];
+        let mut h_cb: BTreeMap<(usize, usize), SMatrix<f64, CAM, 6>> = BTreeMap::new();
+        for o in observations.iter().filter(|o| o.inlier) {
+            let p_root = state.boards[o.frame] * o.point;
+            let r_cam = state.poses[o.camera].rotation.to_rotation_matrix();
+            let p_cam = state.poses[o.camera] * p_root;
+            let k = &state.intrinsics[o.camera];
+            let Ok((px, j_point)) = k.project_with_jacobian(&p_cam) else {
+                continue;
+            };
+            let Ok(j_intrinsics) = k.intrinsics_jacobian(&p_cam) else {
+                continue;
+            };
+            let r = px - o.pixel;
+            let w = match huber {
+                Some(d) if r.norm() > d => d / r.norm(),
+                _ => 1.0,
+            };
+            let mut j_c = SMatrix::<f64, 2, CAM>::zeros();
+            j_c.fixed_view_mut::<2, 3>(0, 0)
+                .copy_from(&(-j_point * skew(&p_cam.coords)));
+            j_c.fixed_view_mut::<2, 3>(0, 3).copy_from(&j_point);
+            j_c.fixed_view_mut::<2, 9>(0, 6).copy_from(&j_intrinsics);
+            let j_rot = j_point * r_cam.matrix();
+            let mut j_b = SMatrix::<f64, 2, 6>::zeros();
+            j_b.fixed_view_mut::<2, 3>(0, 0)
+                .copy_from(&(-j_rot * skew(&p_root.coords)));
+            j_b.fixed_view_mut::<2, 3>(0, 3).copy_from(&j_rot);
+            h_cc[o.camera] += w * j_c.transpose() * j_c;
+            g_c[o.camera] += w * j_c.transpose() * r;
+            h_bb[o.frame] += w * j_b.transpose() * j_b;
+            g_b[o.frame] += w * j_b.transpose() * r;
+            *h_cb
+                .entry((o.camera, o.frame))
+                .or_insert_with(SMatrix::zeros) += w * j_c.transpose() * j_b;
+        }
+        let gradient = g_c
+            .iter()
+            .enumerate()
+            .map(|(c, g)| index[c].iter().map(|&j| g[j].abs()).fold(0.0, f64::max))
+            .fold(g_b.iter().map(|g| g.amax()).fold(0.0, f64::max), f64::max);
+        if gradient < 1e-10 {
+            break;
+        }
+        let mut by_board: Vec<Vec<usize>> = vec![Vec::new(); n_boards];
+        for &(c, f) in h_cb.keys() {
+            by_board[f].push(c);
+        }
+        // Try steps until one lowers the cost.
+        let mut accepted = false;
+        for _ in 0..10 {
+            let mut s = DMatrix::<f64>::zeros(dim, dim);
+            let mut rhs = DVector::<f64>::zeros(dim);
+            for c in 0..n_cams {
+                for (a, &ja) in index[c].iter().enumerate() {
+                    rhs[offset[c] + a] = g_c[c][ja];
+                    for (b, &jb) in index[c].iter().enumerate() {
+                        s[(offset[c] + a, offset[c] + b)] = h_cc[c][(ja, jb)];
+                    }
+                    s[(offset[c] + a, offset[c] + a)] += lambda * h_cc[c][(ja, ja)].max(1e-9);
+                }
+            }
+            let mut hbb_inv = Vec::with_capacity(n_boards);
+            for f in 0..n_boards {
+                let mut h = h_bb[f];
+                for d in 0..6 {
+                    h[(d, d)] += lambda * h[(d, d)].max(1e-9);
+                }
+                let inv = h.try_inverse().unwrap_or_else(Matrix6::zeros);
+                for &c1 in &by_board[f] {
+                    let a = h_cb[&(c1, f)] * inv;
+                    let ag = a * g_b[f];
+                    for (i, &ji) in index[c1].iter().enumerate() {
+                        rhs[offset[c1] + i] -= ag[ji];
+                    }
+                    for &c2 in &by_board[f] {
+                        let block = a * h_cb[&(c2, f)].transpose();
+                        for (i, &ji) in index[c1].iter().enumerate() {
+                            for (j, &jj) in index[c2].iter().enumerate() {
+                                s[(offset[c1] + i, offset[c2] + j)] -= block[(ji, jj)];
+                            }
+                        }
+                    }
+                }
+                hbb_inv.push(inv);
+            }
+            let delta_c = match s.clone().cholesky() {
+                Some(ch) => ch.solve(&(-&rhs)),
+                None => match s.lu().solve(&(-&rhs)) {
+                    Some(x) => x,
+                    None => {
+                        lambda *= 10.0;
+                        continue;
+                    }
+                },
+            };
+            let mut candidate = state.clone();
+            for c in 0..n_cams {
+                let mut full = SVector::<f64, CAM>::zeros();
+                for (a, &j) in index[c].iter().enumerate() {
+                    full[j] = delta_c[offset[c] + a];
+                }
+                candidate.poses[c] =
+                    left_update(&state.poses[c], &full.fixed_rows::<6>(0).into_owned());
+                let k = &mut candidate.intrinsics[c];
+                k.fx += full[6];
+                k.fy += full[7];
+                k.cx += full[8];
+                k.cy += full[9];
+                k.distortion.k1 += full[10];
+                k.distortion.k2 += full[11];
+                k.distortion.p1 += full[12];
+                k.distortion.p2 += full[13];
+                k.distortion.k3 += full[14];
+            }
+            for f in 0..n_boards {
+                let mut g = g_b[f];
+                for &c in &by_board[f] {
+                    let mut full = SVector::<f64, CAM>::zeros();
+                    for (a, &j) in index[c].iter().enumerate() {
+                        full[j] = delta_c[offset[c] + a];
+                    }
+                    g += h_cb[&(c, f)].transpose() * full;
+                }
+                let delta_b = -(hbb_inv[f] * g);
+                candidate.boards[f] = left_update(&state.boards[f], &delta_b);
+            }
+            let new_cost = cost(&candidate, observations, huber);
+            if new_cost.is_finite() && new_cost < current {
+                let decrease = (current - new_cost) / current.max(1e-300);
+                *state = candidate;
+                current = new_cost;
+                lambda = (lambda / 3.0).max(1e-12);
+                accepted = true;
+                steps += 1;
+                if decrease < 1e-10 {
+                    return Ok(steps);
+                }
+                break;
+            }
+            lambda *= 4.0;
+        }
+        progress.set_position(start_position + iteration as u64 + 1);
+        progress.set_message(format!(
+            "{stage}: iteration {}, RMS {:.4} px",
+            iteration + 1,
+            rms(state, observations)
+        ));
+        if !accepted {
+            break;
+        }
+    }
+    Ok(steps)
+}

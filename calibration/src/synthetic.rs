@@ -1,0 +1,186 @@
+//! Synthetic rigs and board motions with known truth, for tests, benchmarks and the simulated rig.
+//!
+//! World frame: z up, the table top at z = 0, centred on the origin.
+
+use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+
+use crate::camera::{Camera, Distortion, Intrinsics};
+use crate::markers::BoardPoints;
+use crate::multicam::View;
+
+/// `count` cameras on a ring of `radius` metres around the table, alternately at 1.4 and 1.9 m
+/// height, each looking at a point 0.3 m above the table centre, `width × height` pixels with a
+/// focal length of `focal` pixels; principal points and distortion vary a little per camera.
+pub fn ring_rig(
+    count: usize,
+    radius: f64,
+    width: u32,
+    height: u32,
+    focal: f64,
+    seed: u64,
+) -> Vec<Camera> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    (0..count)
+        .map(|i| {
+            let angle = std::f64::consts::TAU * i as f64 / count as f64;
+            let z = if i % 2 == 0 { 1.4 } else { 1.9 };
+            let centre = Point3::new(radius * angle.cos(), radius * angle.sin(), z);
+            let target = Point3::new(0.0, 0.0, 0.3);
+            // Camera frame: z along the view, x to the right, y down in the image.
+            let forward = (target - centre).normalize();
+            let right = forward.cross(&Vector3::z()).normalize();
+            let down = forward.cross(&right);
+            let r_world_cam = nalgebra::Rotation3::from_basis_unchecked(&[right, down, forward]);
+            let t_world_cam = Isometry3::from_parts(
+                Translation3::from(centre.coords),
+                UnitQuaternion::from_rotation_matrix(&r_world_cam),
+            );
+            let f = focal * rng.random_range(0.97..1.03);
+            Camera {
+                name: format!("cam{i:02}"),
+                intrinsics: Intrinsics {
+                    width,
+                    height,
+                    fx: f,
+                    fy: f * rng.random_range(0.998..1.002),
+                    cx: (f64::from(width) - 1.0) / 2.0 + rng.random_range(-8.0..8.0),
+                    cy: (f64::from(height) - 1.0) / 2.0 + rng.random_range(-8.0..8.0),
+                    distortion: Distortion {
+                        k1: rng.random_range(-0.12..-0.04),
+                        k2: rng.random_range(0.0..0.04),
+                        p1: rng.random_range(-0.0005..0.0005),
+                        p2: rng.random_range(-0.0005..0.0005),
+                        k3: 0.0,
+                    },
+                },
+                t_cam_world: t_world_cam.inverse(),
+            }
+        })
+        .collect()
+}
+
+/// Board poses (T_world_board) for a calibration: the first lies flat in the middle of the
+/// table, printed side up, with its centre at the origin; the others are spread over a
+/// `table_x × table_y` table and up to `max_height` above it, printed side up, tilted up to
+/// 50° and turned freely. `board_size` is the board's extent in its own x and y.
+pub fn board_motion(
+    count: usize,
+    board_size: (f64, f64),
+    table: (f64, f64),
+    max_height: f64,
+    seed: u64,
+) -> Vec<Isometry3<f64>> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    // The board's z points into the board: printed side up means board z = −world z.
+    let face_up = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let centre = Vector3::new(board_size.0 / 2.0, board_size.1 / 2.0, 0.0);
+    let place = |position: Vector3<f64>, rotation: UnitQuaternion<f64>| {
+        Isometry3::from_parts(Translation3::from(position - rotation * centre), rotation)
+    };
+    let mut out = vec![place(Vector3::zeros(), face_up)];
+    while out.len() < count {
+        let position = Vector3::new(
+            rng.random_range(-table.0 / 2.0..table.0 / 2.0),
+            rng.random_range(-table.1 / 2.0..table.1 / 2.0),
+            rng.random_range(0.05..max_height),
+        );
+        let turn = UnitQuaternion::from_axis_angle(
+            &Vector3::z_axis(),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        );
+        let tilt_axis = nalgebra::Unit::new_normalize(Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            0.0,
+        ));
+        let tilt =
+            UnitQuaternion::from_axis_angle(&tilt_axis, rng.random_range(0.0..50f64.to_radians()));
+        out.push(place(position, tilt * turn * face_up));
+    }
+    out
+}
+
+/// Whether a camera sees the printed side of a planar target at `t_world_target` (normal −z of
+/// the target frame) at less than `max_angle` from face-on.
+pub fn faces(camera: &Camera, t_world_target: &Isometry3<f64>, max_angle: f64) -> bool {
+    let face = t_world_target.rotation * -Vector3::z();
+    let to_camera = (camera.centre() - Point3::from(t_world_target.translation.vector)).normalize();
+    face.dot(&to_camera) > max_angle.cos()
+}
+
+/// The views of `board` (points by id) at each pose in each camera: points inside the image (2
+/// pixels from its edge), with the printed side facing the camera within 70°, at least
+/// `min_points` of them; Gaussian noise of `noise_px` per coordinate.
+pub fn project_views(
+    cameras: &[Camera],
+    board: &[Point3<f64>],
+    poses: &[Isometry3<f64>],
+    noise_px: f64,
+    min_points: usize,
+    seed: u64,
+) -> Vec<View> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let normal = Normal::new(0.0, noise_px.max(1e-12)).ok();
+    let mut views = Vec::new();
+    for (frame, pose) in poses.iter().enumerate() {
+        for (c, camera) in cameras.iter().enumerate() {
+            if !faces(camera, pose, 70f64.to_radians()) {
+                continue;
+            }
+            let k = &camera.intrinsics;
+            let mut points: BoardPoints = Vec::new();
+            for (id, p) in board.iter().enumerate() {
+                if let Ok(px) = camera.project_world(&(pose * p)) {
+                    let inside = px.x > 1.5
+                        && px.y > 1.5
+                        && px.x < f64::from(k.width) - 2.5
+                        && px.y < f64::from(k.height) - 2.5;
+                    if inside {
+                        let mut noise = || normal.as_ref().map_or(0.0, |n| n.sample(&mut rng));
+                        let noisy = if noise_px > 0.0 {
+                            Point2::new(px.x + noise(), px.y + noise())
+                        } else {
+                            px
+                        };
+                        points.push((id as u32, noisy));
+                    }
+                }
+            }
+            if points.len() >= min_points {
+                views.push(View {
+                    camera: c,
+                    frame,
+                    points,
+                });
+            }
+        }
+    }
+    views
+}
+
+/// Rigid alignment (Kabsch) of `estimated` points onto `truth`: T with T · estimated ≈ truth.
+pub fn align(estimated: &[Point3<f64>], truth: &[Point3<f64>]) -> Isometry3<f64> {
+    let n = estimated.len().max(1) as f64;
+    let ce = estimated.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let ct = truth.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let mut cov = nalgebra::Matrix3::zeros();
+    for (e, t) in estimated.iter().zip(truth) {
+        cov += (t.coords - ct) * (e.coords - ce).transpose();
+    }
+    let svd = cov.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Isometry3::identity();
+    };
+    let mut d = nalgebra::Matrix3::identity();
+    if (u * v_t).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = nalgebra::Rotation3::from_matrix_unchecked(u * d * v_t);
+    let t = ct - r * ce;
+    Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
