@@ -51,7 +51,7 @@ fn calibrate(
 }
 
 /// (worst centre error m, worst orientation error rad) after the best rigid alignment.
-fn errors(truth: &[Camera], estimate: &[Camera]) -> (f64, f64) {
+fn errors_of(truth: &[Camera], estimate: &[Camera]) -> (f64, f64) {
     let t: Vec<Point3<f64>> = truth.iter().map(Camera::centre).collect();
     let e: Vec<Point3<f64>> = estimate.iter().map(Camera::centre).collect();
     let gauge = align(&e, &t);
@@ -74,7 +74,7 @@ fn sixteen_cameras_from_noisy_corners() -> Result<(), CalibrationError> {
     let noise = 0.3;
     let views = project_views(&truth, &board.points(), &poses, noise, 8, 13);
     let result = calibrate(&truth, &board, &views, poses[0])?;
-    let (centre, angle) = errors(&truth, &result.cameras);
+    let (centre, angle) = errors_of(&truth, &result.cameras);
     let floor = noise * std::f64::consts::SQRT_2;
     println!(
         "{} views; start RMS {:.3} px, final {:.4} px (floor {floor:.4}); worst centre {:.2} mm, orientation {:.4}°; {} iterations",
@@ -101,6 +101,122 @@ fn sixteen_cameras_from_noisy_corners() -> Result<(), CalibrationError> {
         (result.rms - floor).abs() < 0.1 * floor,
         "RMS {} vs floor {floor}",
         result.rms
+    );
+    Ok(())
+}
+
+/// Renders every view of `views` (board at `poses[frame]`) into its camera, then detects.
+fn rendered_views(
+    cameras: &[Camera],
+    board: &Board,
+    poses: &[nalgebra::Isometry3<f64>],
+    views: &[View],
+) -> Result<Vec<View>, CalibrationError> {
+    use calibration::render::{RenderSettings, Renderer, Surface};
+    let settings = RenderSettings {
+        blur_sigma: 0.7,
+        noise_sigma: 2.0,
+        ..Default::default()
+    };
+    let started = std::time::Instant::now();
+    let images: Vec<Result<Vec<opencv::core::Mat>, CalibrationError>> =
+        std::thread::scope(|scope| {
+            let chunks: Vec<&[View]> = views.chunks(views.len().div_ceil(2).max(1)).collect();
+            let handles: Vec<_> = chunks
+                .into_iter()
+                .map(|chunk| {
+                    scope.spawn(move || {
+                        let mut renderer = Renderer::new();
+                        chunk
+                            .iter()
+                            .map(|v| {
+                                let surface = Surface::board(board, poses[v.frame], 60, 0.02)?;
+                                renderer.render(
+                                    &cameras[v.camera],
+                                    &[surface],
+                                    &settings,
+                                    (v.frame * 100 + v.camera) as u64,
+                                )
+                            })
+                            .collect::<Result<Vec<_>, _>>()
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|_| Ok(Vec::new())))
+                .collect()
+        });
+    let mut all = Vec::new();
+    for chunk in images {
+        all.extend(chunk?);
+    }
+    println!(
+        "rendered {} images in {:.1} s",
+        all.len(),
+        started.elapsed().as_secs_f64()
+    );
+    let started = std::time::Instant::now();
+    let detected = calibration::views::detect_board(
+        board,
+        &Default::default(),
+        &all,
+        0,
+        &ProgressBar::hidden(),
+    )?;
+    println!("detected in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(views
+        .iter()
+        .zip(detected)
+        .filter(|(_, p)| p.len() >= 8)
+        .map(|(v, points)| View {
+            camera: v.camera,
+            frame: v.frame,
+            points,
+        })
+        .collect())
+}
+
+#[test]
+fn sixteen_cameras_from_rendered_images() -> Result<(), CalibrationError> {
+    let truth = ring_rig(16, 1.8, 1280, 800, 900.0, 7);
+    let board = rig_board();
+    let poses = board_motion(150, (0.4, 0.56), (1.2, 0.8), 0.8, 11);
+    let expected = project_views(&truth, &board.points(), &poses, 0.0, 8, 13);
+    let views = rendered_views(&truth, &board, &poses, &expected)?;
+    // Corner error of the detector against the truth.
+    let points = board.points();
+    let mut errors: Vec<f64> = Vec::new();
+    for v in &views {
+        for (id, px) in &v.points {
+            errors.push(
+                (truth[v.camera].project_world(&(poses[v.frame] * points[*id as usize]))? - px)
+                    .norm(),
+            );
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    println!(
+        "{} of {} views detected; corner error median {median:.4} px, p95 {:.4} px",
+        views.len(),
+        expected.len(),
+        errors[errors.len() * 95 / 100]
+    );
+    assert!(median < 0.1);
+    let result = calibrate(&truth, &board, &views, poses[0])?;
+    let (centre, angle) = errors_of(&truth, &result.cameras);
+    println!(
+        "RMS {:.4} px; worst centre {:.2} mm, orientation {:.4}°",
+        result.rms,
+        centre * 1e3,
+        angle.to_degrees()
+    );
+    assert!(centre < 1e-3, "camera centres within 1 mm: {centre}");
+    assert!(
+        angle < 0.1f64.to_radians(),
+        "orientations within 0.1°: {}",
+        angle.to_degrees()
     );
     Ok(())
 }
