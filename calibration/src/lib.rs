@@ -12,6 +12,7 @@ pub mod pnp;
 pub mod registration;
 pub mod render;
 pub mod synthetic;
+pub mod tracking;
 pub mod views;
 
 use std::path::PathBuf;
