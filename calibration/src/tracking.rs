@@ -319,7 +319,7 @@ pub fn track(
     cams.dedup();
     cams.sort_unstable();
     cams.dedup();
-    if active.len() < options.min_points || !(rms <= options.max_rms_px) {
+    if active.len() < options.min_points || rms.is_nan() || rms > options.max_rms_px {
         return Ok(Track::Lost {
             reason: format!(
                 "best pose of {} leaves {rms:.2} px RMS over {} corners (limit {} px)",
