@@ -184,3 +184,38 @@ pub fn align(estimated: &[Point3<f64>], truth: &[Point3<f64>]) -> Isometry3<f64>
         UnitQuaternion::from_rotation_matrix(&r),
     )
 }
+
+/// Renders `board` at each of `poses` into every camera that faces it and writes the images as
+/// `dir/<camera name>/<frame:03>.png`, ready for `rig calibrate cameras`. Returns how many
+/// images were written.
+pub fn write_board_images(
+    cameras: &[Camera],
+    board: &crate::board::Board,
+    poses: &[Isometry3<f64>],
+    settings: &crate::render::RenderSettings,
+    dir: &std::path::Path,
+) -> Result<usize, crate::CalibrationError> {
+    use crate::render::{Renderer, Surface};
+    let mut renderer = Renderer::new();
+    let mut written = 0;
+    for (frame, pose) in poses.iter().enumerate() {
+        let surface = [Surface::board(board, *pose, 60, 0.02)?];
+        for (c, camera) in cameras.iter().enumerate() {
+            if !faces(camera, pose, 75f64.to_radians()) {
+                continue;
+            }
+            let image = renderer.render(
+                camera,
+                &surface,
+                settings,
+                (frame * cameras.len() + c) as u64,
+            )?;
+            crate::images::save(
+                &dir.join(&camera.name).join(format!("{frame:03}.png")),
+                &image,
+            )?;
+            written += 1;
+        }
+    }
+    Ok(written)
+}

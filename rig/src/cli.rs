@@ -28,6 +28,126 @@ pub enum Command {
     /// Run a device emulator that speaks the device's real wire protocol, until SIGINT / SIGTERM.
     #[command(subcommand)]
     Emulate(EmulateCommand),
+    /// Find ArUco or AprilTag markers in images.
+    Detect(DetectArgs),
+    /// Calibrate cameras from board images: one camera's intrinsics, or a whole rig.
+    #[command(subcommand)]
+    Calibrate(CalibrateCommand),
+    /// Track a marker-tagged object in multi-camera image sets; one JSON line per frame-set.
+    Track(TrackArgs),
+    /// Calibration boards.
+    #[command(subcommand)]
+    Board(BoardCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct DetectArgs {
+    /// The marker dictionary: an OpenCV name (DICT_4X4_50 … DICT_7X7_1000, DICT_ARUCO_ORIGINAL,
+    /// DICT_APRILTAG_36h11 …) or an AprilTag family (tag36h11, tag25h9, tag16h5,
+    /// tagStandard41h12).
+    #[arg(long)]
+    pub dictionary: String,
+    /// Print JSON: [{"image": path, "markers": [{"id": n, "corners": [[x, y], ...]}]}].
+    #[arg(long)]
+    pub json: bool,
+    /// AprilTag quad decimation (1 = full resolution, the default).
+    #[arg(long, default_value_t = 1.0)]
+    pub decimation: f32,
+    /// AprilTag worker threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: u8,
+    /// ArUco corner refinement: edges (default), subpix, contour, apriltag or none.
+    #[arg(long, default_value = "edges")]
+    pub refinement: String,
+    /// The images.
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CalibrateCommand {
+    /// One camera's intrinsics from a folder of board images (aniposelib layout, one section).
+    Intrinsics(IntrinsicsArgs),
+    /// All cameras into one world frame: DIR holds one folder per camera, and images with the
+    /// same file stem across folders were taken at the same instant.
+    Cameras(CamerasArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct IntrinsicsArgs {
+    /// The board file (TOML).
+    #[arg(long)]
+    pub board: PathBuf,
+    /// The folder of images.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// Where to write the calibration (TOML).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The camera's name in the output (default: the folder's name).
+    #[arg(long)]
+    pub name: Option<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct CamerasArgs {
+    /// The board file (TOML).
+    #[arg(long)]
+    pub board: PathBuf,
+    /// The folder with one sub-folder of images per camera.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// Where to write calibration.toml.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The file stem of the instant whose board defines the world frame (default: the first).
+    #[arg(long)]
+    pub world_frame: Option<String>,
+    /// The pose of that board in the world, `x,y,z,rx,ry,rz` (metres; Rodrigues vector, rad).
+    /// Default: the world origin at the board's origin corner, x along its columns, z up out of
+    /// its printed side (`0,0,0,3.141592653589793,0,0`).
+    #[arg(long, allow_hyphen_values = true)]
+    pub board_pose: Option<String>,
+    /// Keep each camera's own intrinsics instead of refining them in the bundle adjustment.
+    #[arg(long)]
+    pub fix_intrinsics: bool,
+    /// Views per camera for its initial intrinsics.
+    #[arg(long, default_value_t = 25)]
+    pub intrinsics_views: usize,
+}
+
+#[derive(Debug, Args)]
+pub struct TrackArgs {
+    /// The camera calibration (aniposelib calibration.toml).
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// The object model (TOML: markers with their poses on the object).
+    #[arg(long)]
+    pub object: PathBuf,
+    /// One folder per camera, named as in the calibration; same file stem = same instant.
+    #[arg(long)]
+    pub images: PathBuf,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BoardCommand {
+    /// Render a board to a printable PNG.
+    Render(BoardRenderArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BoardRenderArgs {
+    /// The board file (TOML).
+    pub board: PathBuf,
+    /// Printer resolution, dots per inch.
+    #[arg(long, default_value_t = 300)]
+    pub dpi: u32,
+    /// White margin around the board, millimetres.
+    #[arg(long, default_value_t = 10.0)]
+    pub margin_mm: f64,
+    /// The PNG to write.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]

@@ -2,7 +2,7 @@ use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use clap::Parser;
-use rig::cli::{Cli, Command, EmulateCommand, KinematicsCommand};
+use rig::cli::{BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, KinematicsCommand};
 use rig::commands;
 
 fn main() -> ExitCode {
@@ -23,6 +23,17 @@ fn main() -> ExitCode {
         Command::Emulate(EmulateCommand::Xarm(args)) => commands::emulate::xarm(&args),
         Command::Replay(args) => commands::replay::replay(&args, &mut std::io::stdout().lock()),
         Command::Teleop(args) => commands::teleop::teleop(&args, &mut std::io::stdout().lock()),
+        Command::Detect(args) => commands::vision::detect(&args, &mut std::io::stdout().lock()),
+        Command::Calibrate(CalibrateCommand::Intrinsics(args)) => {
+            commands::vision::calibrate_intrinsics(&args, &mut std::io::stdout().lock())
+        }
+        Command::Calibrate(CalibrateCommand::Cameras(args)) => {
+            commands::vision::calibrate_cameras(&args, &mut std::io::stdout().lock())
+        }
+        Command::Track(args) => commands::vision::track(&args, &mut std::io::stdout().lock()),
+        Command::Board(BoardCommand::Render(args)) => {
+            commands::vision::board_render(&args, &mut std::io::stdout().lock())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

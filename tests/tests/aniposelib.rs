@@ -43,13 +43,89 @@ fn ring() -> Vec<Camera> {
 #[test]
 fn aniposelib_loads_our_calibration_and_projects_like_we_do() {
     let cameras = ring();
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let toml = dir.path().join("calibration.toml");
+    save(
+        &toml,
+        &cameras,
+        &Metadata {
+            adjusted: false,
+            error: 0.0,
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    loads_and_projects(&cameras, &toml, dir.path());
+}
+
+/// `rig calibrate cameras` on rendered images of six cameras: the calibration it writes is close
+/// to the truth and loads in aniposelib.
+#[test]
+fn a_rig_calibrated_from_images_loads_in_aniposelib() {
+    let truth = calibration::synthetic::ring_rig(6, 1.8, 1280, 800, 900.0, 3);
+    let board = calibration::board::Board::Charuco(calibration::board::CharucoBoard {
+        squares_x: 5,
+        squares_y: 7,
+        square_length: 0.08,
+        marker_length: 0.06,
+        dictionary: calibration::board::Dictionary::Dict4x4_50,
+    });
+    let poses = calibration::synthetic::board_motion(40, (0.4, 0.56), (1.2, 0.8), 0.8, 5);
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let images = dir.path().join("images");
+    let written = calibration::synthetic::write_board_images(
+        &truth,
+        &board,
+        &poses,
+        &calibration::render::RenderSettings::default(),
+        &images,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(written > 100, "{written} images");
+    let board_file = dir.path().join("board.toml");
+    std::fs::write(
+        &board_file,
+        "kind = \"charuco\"\nsquares_x = 5\nsquares_y = 7\nsquare_length = 0.08\nmarker_length = 0.06\ndictionary = \"DICT_4X4_50\"\n",
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path().join("calibration.toml");
+    let args = rig::cli::CamerasArgs {
+        board: board_file,
+        images,
+        out: out.clone(),
+        world_frame: None,
+        board_pose: Some({
+            let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
+            format!("{},{},{},{},{},{}", t.x, t.y, t.z, r.x, r.y, r.z)
+        }),
+        fix_intrinsics: false,
+        intrinsics_views: 25,
+    };
+    let mut printed = Vec::new();
+    rig::commands::vision::calibrate_cameras(&args, &mut printed)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let printed = String::from_utf8_lossy(&printed);
+    println!("{printed}");
+    assert!(printed.contains("reprojection RMS"), "{printed}");
+    assert!(out.with_extension("report.png").is_file());
+    let (cameras, metadata) = calibration::aniposelib::load(&out).unwrap_or_else(|e| panic!("{e}"));
+    assert!(metadata.adjusted && metadata.error < 0.3, "{metadata:?}");
+    // The world frame is the first board, which lies at poses[0]: compare without alignment.
+    for (c, t) in cameras.iter().zip(&truth) {
+        let error = (c.centre() - t.centre()).norm();
+        assert!(error < 3e-3, "{}: centre off by {error} m", c.name);
+    }
+    loads_and_projects(&cameras, &out, dir.path());
+}
+
+/// aniposelib loads `toml` and projects points around the table as `cameras` do.
+fn loads_and_projects(cameras: &[Camera], toml: &std::path::Path, dir: &std::path::Path) {
     let points: Vec<Point3<f64>> = vec![
         Point3::new(0.0, 0.0, 0.3),
         Point3::new(0.1, -0.05, 0.4),
         Point3::new(-0.12, 0.08, 0.25),
     ];
     let mut pixels = Vec::new();
-    for cam in &cameras {
+    for cam in cameras {
         let per_camera: Vec<[f64; 2]> = points
             .iter()
             .map(|p| {
@@ -66,18 +142,7 @@ fn aniposelib_loads_our_calibration_and_projects_like_we_do() {
             .collect();
         pixels.push(per_camera);
     }
-    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
-    let toml = dir.path().join("calibration.toml");
-    save(
-        &toml,
-        &cameras,
-        &Metadata {
-            adjusted: false,
-            error: 0.0,
-        },
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let expected = dir.path().join("expected.json");
+    let expected = dir.join("expected.json");
     let json = format!(
         "{{\"names\": {:?}, \"points\": {:?}, \"pixels\": {:?}}}",
         cameras.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
@@ -89,7 +154,7 @@ fn aniposelib_loads_our_calibration_and_projects_like_we_do() {
     let script = workspace_root().join("tests/python/aniposelib_loads_calibration.py");
     let output = Command::new(python_venv("aniposelib", "aniposelib"))
         .arg(&script)
-        .arg(&toml)
+        .arg(toml)
         .arg(&expected)
         .output()
         .unwrap_or_else(|e| panic!("{e}"));
@@ -99,5 +164,6 @@ fn aniposelib_loads_our_calibration_and_projects_like_we_do() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    assert!(stdout.contains("4 passed, 0 failed"), "{stdout}");
+    let summary = format!("{} passed, 0 failed", cameras.len());
+    assert!(stdout.contains(&summary), "{stdout}");
 }

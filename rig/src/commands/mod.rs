@@ -6,3 +6,4 @@ pub mod emulate;
 pub mod kinematics;
 pub mod replay;
 pub mod teleop;
+pub mod vision;

@@ -1,0 +1,131 @@
+//! Calibration reports: the residual histogram and per-camera RMS as a PNG, and a text summary.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use crate::CalibrationError;
+use crate::multicam::Calibration;
+
+fn plot_error(path: &Path) -> impl Fn(String) -> CalibrationError + '_ {
+    move |detail| CalibrationError::Calibration {
+        what: format!("plot {}", path.display()),
+        detail,
+    }
+}
+
+/// Writes a PNG with two panels: the histogram of residual lengths over all cameras, and the
+/// reprojection RMS of each camera.
+pub fn write_plot(calibration: &Calibration, path: &Path) -> Result<(), CalibrationError> {
+    let fail = plot_error(path);
+    let root = BitMapBackend::new(path, (1400, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
+    let (left, right) = root.split_horizontally(700);
+    let residuals = &calibration.residuals;
+    let mut sorted = residuals.clone();
+    sorted.sort_by(f64::total_cmp);
+    let top = sorted
+        .get(sorted.len().saturating_sub(1) * 995 / 1000)
+        .copied()
+        .unwrap_or(1.0)
+        .max(1e-3)
+        * 1.05;
+    let bins = 60usize;
+    let width = top / bins as f64;
+    let mut counts = vec![0u32; bins];
+    for r in residuals {
+        let b = ((r / width) as usize).min(bins - 1);
+        counts[b] += 1;
+    }
+    let peak = counts.iter().copied().max().unwrap_or(1).max(1);
+    let mut chart = ChartBuilder::on(&left)
+        .caption(
+            format!(
+                "Reprojection residuals ({} points, RMS {:.3} px)",
+                residuals.len(),
+                calibration.rms
+            ),
+            ("sans-serif", 22),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..top, 0u32..peak + peak / 10 + 1)
+        .map_err(|e| fail(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("residual length, px")
+        .y_desc("points")
+        .draw()
+        .map_err(|e| fail(e.to_string()))?;
+    chart
+        .draw_series(counts.iter().enumerate().map(|(i, &c)| {
+            let x0 = i as f64 * width;
+            Rectangle::new([(x0, 0), (x0 + width, c)], BLUE.mix(0.6).filled())
+        }))
+        .map_err(|e| fail(e.to_string()))?;
+    let stats = &calibration.stats;
+    let worst = stats.iter().map(|s| s.rms).fold(0.0, f64::max).max(1e-3) * 1.15;
+    let mut bars = ChartBuilder::on(&right)
+        .caption("RMS per camera", ("sans-serif", 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d((0..stats.len()).into_segmented(), 0.0..worst)
+        .map_err(|e| fail(e.to_string()))?;
+    bars.configure_mesh()
+        .x_desc("camera")
+        .y_desc("RMS, px")
+        .x_label_formatter(&|v| match v {
+            SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => {
+                stats.get(*i).map(|s| s.name.clone()).unwrap_or_default()
+            }
+            SegmentValue::Last => String::new(),
+        })
+        .draw()
+        .map_err(|e| fail(e.to_string()))?;
+    bars.draw_series(stats.iter().enumerate().map(|(i, s)| {
+        Rectangle::new(
+            [
+                (SegmentValue::Exact(i), 0.0),
+                (SegmentValue::Exact(i + 1), s.rms),
+            ],
+            GREEN.mix(0.7).filled(),
+        )
+    }))
+    .map_err(|e| fail(e.to_string()))?;
+    root.present().map_err(|e| fail(e.to_string()))?;
+    Ok(())
+}
+
+/// A plain-text summary: the spanning tree, per-camera figures, totals.
+pub fn summary(calibration: &Calibration) -> String {
+    let mut out = String::new();
+    let name = |i: usize| calibration.cameras.get(i).map_or("?", |c| c.name.as_str());
+    let _ = writeln!(out, "spanning tree (parent → child, shared corners):");
+    for (p, c, w) in &calibration.tree {
+        let _ = writeln!(out, "  {} → {}  {w}", name(*p), name(*c));
+    }
+    let _ = writeln!(
+        out,
+        "camera     views  points  outliers  RMS px   centre (world, m)"
+    );
+    for (s, cam) in calibration.stats.iter().zip(&calibration.cameras) {
+        let c = cam.centre();
+        let _ = writeln!(
+            out,
+            "{:<10} {:>5}  {:>6}  {:>8}  {:>6.3}   [{:+.3}, {:+.3}, {:+.3}]",
+            s.name, s.views, s.observations, s.outliers, s.rms, c.x, c.y, c.z
+        );
+    }
+    let _ = writeln!(
+        out,
+        "reprojection RMS {:.4} px over {} points (start {:.3} px), {} solver steps",
+        calibration.rms,
+        calibration.residuals.len(),
+        calibration.initial_rms,
+        calibration.iterations
+    );
+    out
+}
