@@ -262,3 +262,56 @@ pub fn calibrate(
         "outlier views kept appearing after four rounds of rejection; check the detections".into(),
     ))
 }
+
+/// One camera's job for [`calibrate_many`]: name, image size and views.
+pub type CameraViews = (String, (u32, u32), Vec<(String, BoardPoints)>);
+
+/// [`calibrate`] for many cameras at once, one per worker thread (0 = one per core); results in
+/// the order of `cameras`.
+pub fn calibrate_many(
+    cameras: &[CameraViews],
+    board: &[nalgebra::Point3<f64>],
+    options: &IntrinsicsOptions,
+    threads: usize,
+) -> Vec<Result<IntrinsicsReport, CalibrationError>> {
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let workers = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        threads
+    };
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<IntrinsicsReport, CalibrationError>>>> =
+        Mutex::new((0..cameras.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..workers.min(cameras.len()) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some((name, (w, h), views)) = cameras.get(i) else {
+                        break;
+                    };
+                    let report = calibrate(name, *w, *h, board, views, options);
+                    if let Ok(mut all) = results.lock() {
+                        all[i] = Some(report);
+                    }
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_default()
+        .into_iter()
+        .zip(cameras)
+        .map(|(r, (name, _, _))| {
+            r.unwrap_or_else(|| {
+                Err(CalibrationError::Calibration {
+                    what: format!("camera {name}"),
+                    detail: "the calibration thread failed".into(),
+                })
+            })
+        })
+        .collect()
+}

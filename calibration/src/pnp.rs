@@ -101,3 +101,40 @@ pub fn planar_pose(
     }
     Ok(best)
 }
+
+/// Both IPPE solutions for a square marker (corners in detection order, marker frame as
+/// [`crate::tracking::MarkerPlacement::corners_marker`]), unrefined: the caller's joint fit
+/// refines the one it keeps.
+pub fn square_poses(
+    k: &Intrinsics,
+    object: &[Point3<f64>; 4],
+    image: &[Point2<f64>; 4],
+) -> Result<Vec<Isometry3<f64>>, CalibrationError> {
+    let (matrix, dist) = cv_intrinsics(k)?;
+    let obj: Vector<Point3d> = object.iter().map(|p| Point3d::new(p.x, p.y, p.z)).collect();
+    let img: Vector<Point2d> = image.iter().map(|p| Point2d::new(p.x, p.y)).collect();
+    let mut rvecs: Vector<Mat> = Vector::new();
+    let mut tvecs: Vector<Mat> = Vector::new();
+    let mut errors = Mat::default();
+    let found = calib3d::solve_pnp_generic(
+        &obj,
+        &img,
+        &matrix,
+        &dist,
+        &mut rvecs,
+        &mut tvecs,
+        false,
+        calib3d::SolvePnPMethod::SOLVEPNP_IPPE_SQUARE,
+        &Mat::default(),
+        &Mat::default(),
+        &mut errors,
+    )
+    .map_err(cv_error("solvePnP"))?;
+    let mut out = Vec::with_capacity(found as usize);
+    for i in 0..found as usize {
+        if let (Ok(rvec), Ok(tvec)) = (rvecs.get(i), tvecs.get(i)) {
+            out.push(pose_from_cv(&rvec, &tvec)?);
+        }
+    }
+    Ok(out)
+}

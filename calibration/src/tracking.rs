@@ -31,7 +31,7 @@ use crate::board::Dictionary;
 use crate::camera::Camera;
 use crate::lie::{left_update, skew};
 use crate::markers::Marker;
-use crate::pnp::planar_pose;
+use crate::pnp::square_poses;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -233,8 +233,9 @@ pub fn track(
     options: &TrackerOptions,
 ) -> Result<Track, CalibrationError> {
     let mut corners = Vec::new();
-    let mut candidates: Vec<Isometry3<f64>> = previous.into_iter().copied().collect();
-    for (c, (camera, markers)) in cameras.iter().zip(detections).enumerate() {
+    // Per camera, its largest marker of the object (the best-conditioned square for IPPE).
+    let mut largest: Vec<Option<(&MarkerPlacement, &Marker)>> = vec![None; cameras.len()];
+    for (c, markers) in detections.iter().enumerate().take(cameras.len()) {
         for m in markers {
             let Some(placement) = model.marker(m.id) else {
                 continue;
@@ -247,17 +248,8 @@ pub fn track(
                     pixel: *px,
                 });
             }
-            if let Some((t_cam_marker, _)) = planar_pose(
-                &camera.intrinsics,
-                &placement.corners_marker(),
-                &m.corners,
-                true,
-            )? {
-                candidates.push(
-                    camera.t_cam_world.inverse()
-                        * t_cam_marker
-                        * placement.t_object_marker.inverse(),
-                );
+            if largest[c].is_none_or(|(_, best)| m.side() > best.side()) {
+                largest[c] = Some((placement, m));
             }
         }
     }
@@ -270,6 +262,30 @@ pub fn track(
                 options.min_points
             ),
         });
+    }
+    // The previous pose starts the fit when it still explains the corners; otherwise each
+    // camera's largest marker proposes poses (both IPPE solutions).
+    let mut candidates: Vec<Isometry3<f64>> = Vec::new();
+    let previous_fits = previous.is_some_and(|p| {
+        let sq: f64 = corners.iter().map(|c| error(cameras, c, p).powi(2)).sum();
+        (sq / corners.len() as f64).sqrt() < options.camera_outlier_px
+    });
+    if let (true, Some(p)) = (previous_fits, previous) {
+        candidates.push(*p);
+    } else {
+        candidates.extend(previous.copied());
+        for (camera, best) in cameras.iter().zip(&largest) {
+            let Some((placement, m)) = best else { continue };
+            for t_cam_marker in
+                square_poses(&camera.intrinsics, &placement.corners_marker(), &m.corners)?
+            {
+                candidates.push(
+                    camera.t_cam_world.inverse()
+                        * t_cam_marker
+                        * placement.t_object_marker.inverse(),
+                );
+            }
+        }
     }
     let start = candidates
         .iter()

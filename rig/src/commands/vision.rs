@@ -107,30 +107,29 @@ fn detect_folder(
     files: &[&Path],
     camera: &str,
 ) -> anyhow::Result<((u32, u32), Vec<BoardPoints>)> {
-    let mut loaded = Vec::with_capacity(files.len());
-    let mut size = None;
-    for file in files {
-        let image = images::load_grey(file)?;
-        let s = images::size(&image);
-        match size {
-            None => size = Some(s),
-            Some(first) if first != s => bail!(
+    let progress = bar(files.len(), camera);
+    let found = calibration::views::detect_board_in_files(
+        board,
+        &DetectorConfig::default(),
+        files,
+        0,
+        &progress,
+    )?;
+    progress.finish_and_clear();
+    let first = found.first().map_or((0, 0), |(size, _)| *size);
+    for (file, (size, _)) in files.iter().zip(&found) {
+        if *size != first {
+            bail!(
                 "camera {camera}: {} is {} × {} but the camera's first image is {} × {}",
                 file.display(),
-                s.0,
-                s.1,
+                size.0,
+                size.1,
                 first.0,
                 first.1
-            ),
-            _ => {}
+            );
         }
-        loaded.push(image);
     }
-    let progress = bar(loaded.len(), camera);
-    let points =
-        calibration::views::detect_board(board, &DetectorConfig::default(), &loaded, 0, &progress)?;
-    progress.finish_and_clear();
-    Ok((size.unwrap_or((0, 0)), points))
+    Ok((first, found.into_iter().map(|(_, p)| p).collect()))
 }
 
 pub fn calibrate_intrinsics(args: &IntrinsicsArgs, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -215,6 +214,7 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
     let points_of_board = board.points();
     let mut views = Vec::new();
     let mut initial = Vec::new();
+    let mut jobs = Vec::new();
     for (c, name) in set.cameras.iter().enumerate() {
         let present: Vec<(usize, &Path)> = set.files[c]
             .iter()
@@ -234,17 +234,6 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
                 own.len()
             );
         }
-        let options = IntrinsicsOptions {
-            max_views: args.intrinsics_views.max(3),
-            ..IntrinsicsOptions::default()
-        };
-        let report = intrinsics::calibrate(name, size.0, size.1, &points_of_board, &own, &options)?;
-        eprintln!(
-            "rig: {name}: {} board views, initial intrinsics RMS {:.3} px",
-            own.iter().filter(|(_, p)| !p.is_empty()).count(),
-            report.rms
-        );
-        initial.push((name.clone(), report.intrinsics));
         for ((f, _), p) in present.iter().zip(points) {
             if p.len() >= 6 {
                 views.push(View {
@@ -254,6 +243,23 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
                 });
             }
         }
+        jobs.push((name.clone(), size, own));
+    }
+    let options = IntrinsicsOptions {
+        max_views: args.intrinsics_views.max(3),
+        ..IntrinsicsOptions::default()
+    };
+    for (report, (name, _, own)) in intrinsics::calibrate_many(&jobs, &points_of_board, &options, 0)
+        .into_iter()
+        .zip(&jobs)
+    {
+        let report = report?;
+        eprintln!(
+            "rig: {name}: {} board views, initial intrinsics RMS {:.3} px",
+            own.iter().filter(|(_, p)| !p.is_empty()).count(),
+            report.rms
+        );
+        initial.push((name.clone(), report.intrinsics));
     }
     let world_frame = match &args.world_frame {
         Some(stem) => set
