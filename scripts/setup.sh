@@ -10,11 +10,13 @@ as_root() {
 }
 
 # Debian packages the build needs: OpenCV 4.6 with the contrib modules (aruco), libclang for the
-# opencv binding generator, AprilTag (apriltag-sys links it when pkg-config finds it, and builds
-# its bundled copy otherwise), libudev for serialport, pkg-config, a C toolchain for the -sys crates,
-# and Python's venv for the tests that drive peer tools (the xArm SDK, aniposelib, pyarrow).
+# opencv binding generator, libudev for serialport, fontconfig and a font for the report plots,
+# pkg-config, a C toolchain for the -sys crates (AprilTag's C source is compiled from the crate,
+# see .cargo/config.toml), and Python's venv for the tests that drive peer tools (the xArm SDK,
+# aniposelib, pyarrow).
 packages=(
   build-essential pkg-config clang libclang-dev libudev-dev
+  libfontconfig1-dev fonts-dejavu-core
   libopencv-dev libopencv-contrib-dev
   python3 python3-venv python3-pip
 )

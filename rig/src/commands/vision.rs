@@ -295,7 +295,9 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
         },
     )?;
     let plot = args.out.with_extension("report.png");
-    calibration::report::write_plot(&result, &plot)?;
+    if let Err(e) = calibration::report::write_plot(&result, &plot) {
+        eprintln!("rig: warning: no report plot: {e}");
+    }
     let summary = calibration::report::summary(&result);
     let text = args.out.with_extension("report.txt");
     std::fs::write(&text, &summary).with_context(|| format!("writing {}", text.display()))?;
