@@ -215,8 +215,12 @@ pub struct DetectorConfig {
     pub refine_edges: bool,
     /// AprilTag Gaussian blur sigma before quad detection (0 = none).
     pub sigma: f32,
-    /// AprilTag bits of error correction accepted.
+    /// AprilTag bits of error correction accepted (tag16h5, with its small Hamming distance,
+    /// always gets none).
     pub max_hamming: u8,
+    /// AprilTag detections with a lower decision margin are dropped (tag16h5 uses at least 40,
+    /// which removes the false positives it is known for).
+    pub min_decision_margin: f32,
 }
 
 impl Default for DetectorConfig {
@@ -230,6 +234,7 @@ impl Default for DetectorConfig {
             refine_edges: true,
             sigma: 0.0,
             max_hamming: 1,
+            min_decision_margin: 0.0,
         }
     }
 }
@@ -419,7 +424,14 @@ impl AprilTagDetector {
             detail: format!("{e:?}"),
         })?;
         let mut detector = apriltag::Detector::builder()
-            .add_family_bits(family, usize::from(config.max_hamming))
+            .add_family_bits(
+                family,
+                if name == "tag16h5" {
+                    0
+                } else {
+                    usize::from(config.max_hamming)
+                },
+            )
             .build()
             .map_err(|e| CalibrationError::Vision {
                 what: format!("AprilTag detector for {name}"),
@@ -465,7 +477,14 @@ impl MarkerDetector for AprilTagDetector {
             bytes[row * stride..row * stride + width].copy_from_slice(src);
         }
         let mut out = Vec::new();
+        let min_margin = match self.dictionary {
+            Dictionary::Tag16h5 => self.config.min_decision_margin.max(40.0),
+            _ => self.config.min_decision_margin,
+        };
         for d in self.detector.detect(&buffer) {
+            if d.decision_margin() < min_margin {
+                continue;
+            }
             // AprilTag wraps its corners counter-clockwise from the tag's bottom-left (tag frame
             // x right, y down): p0 bottom-left, p1 bottom-right, p2 top-right, p3 top-left.
             let c = d.corners();

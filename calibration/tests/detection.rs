@@ -210,3 +210,73 @@ fn noise_images_give_no_markers() -> Result<(), CalibrationError> {
     }
     Ok(())
 }
+
+#[test]
+fn every_apriltag_family_is_found_with_opencv_corners() -> Result<(), CalibrationError> {
+    let settings = RenderSettings {
+        blur_sigma: 0.6,
+        noise_sigma: 1.5,
+        ..Default::default()
+    };
+    for family in [
+        Dictionary::Tag16h5,
+        Dictionary::Tag25h9,
+        Dictionary::TagStandard41h12,
+        Dictionary::AprilTag36h11,
+    ] {
+        let (rms, found) = marker_corner_rms(family, &settings, &DetectorConfig::default())?;
+        println!("{family:?}: corner RMS {rms:.4} px over {found} markers");
+        assert_eq!(found, 3, "{family:?}");
+        assert!(rms < 0.15, "{family:?}: corner RMS {rms} px");
+    }
+    Ok(())
+}
+
+#[test]
+fn an_occluder_hides_corners_without_inventing_any() -> Result<(), CalibrationError> {
+    let board = Board::Charuco(CharucoBoard {
+        squares_x: 5,
+        squares_y: 7,
+        square_length: 0.04,
+        marker_length: 0.03,
+        dictionary: Dictionary::Dict6x6_250,
+    });
+    let cam = camera();
+    let t = pose(-0.1, -0.12, 0.9, 0.3, -0.2, 0.1);
+    // A grey card 10 cm in front of the board covers its upper part.
+    let card = t * Isometry3::from_parts(
+        Translation3::new(0.1, 0.05, -0.1),
+        UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+    );
+    let settings = RenderSettings {
+        blur_sigma: 0.7,
+        noise_sigma: 2.0,
+        ..Default::default()
+    };
+    let image = Renderer::new().render(
+        &cam,
+        &[
+            Surface::board(&board, t, 100, 0.01)?,
+            Surface::plain(0.3, 0.1, 120, card)?,
+        ],
+        &settings,
+        4,
+    )?;
+    let markers = detector(board.dictionary(), &DetectorConfig::default())?.detect(&image)?;
+    let points = board_points(&board, &image, &markers)?;
+    assert!(
+        points.len() >= 6 && points.len() < 24,
+        "{} corners",
+        points.len()
+    );
+    let truth = board.points();
+    for (id, px) in &points {
+        let p = cam.project_world(&(t * truth[*id as usize]))?;
+        assert!(
+            (px - p).norm() < 0.3,
+            "corner {id} off by {} px",
+            (px - p).norm()
+        );
+    }
+    Ok(())
+}

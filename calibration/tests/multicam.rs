@@ -220,3 +220,70 @@ fn sixteen_cameras_from_rendered_images() -> Result<(), CalibrationError> {
     );
     Ok(())
 }
+
+#[test]
+fn a_camera_that_shares_no_view_is_named() {
+    let truth = ring_rig(6, 1.8, 1280, 800, 900.0, 7);
+    let board = rig_board();
+    let poses = board_motion(60, (0.4, 0.56), (1.2, 0.8), 0.8, 11);
+    // cam03 only sees the board at instants when no other camera does.
+    let views: Vec<View> = project_views(&truth, &board.points(), &poses, 0.3, 8, 13)
+        .into_iter()
+        .filter(|v| (v.camera == 3) == (v.frame >= 40))
+        .collect();
+    let initial: Vec<_> = truth
+        .iter()
+        .map(|c| (c.name.clone(), c.intrinsics))
+        .collect();
+    let outcome = multicam::calibrate(
+        &board.points(),
+        &initial,
+        &views,
+        &Options::default(),
+        &ProgressBar::hidden(),
+    );
+    let message = outcome.err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(
+        message.contains("cam03") && message.contains("share no board view"),
+        "{message}"
+    );
+}
+
+#[test]
+fn intrinsic_outlier_views_are_left_out() -> Result<(), CalibrationError> {
+    let truth = ring_rig(1, 1.8, 1280, 800, 900.0, 7);
+    let board = rig_board();
+    let poses = board_motion(60, (0.4, 0.56), (1.2, 0.8), 0.8, 11);
+    let views = project_views(&truth, &board.points(), &poses, 0.2, 8, 13);
+    let mut named: Vec<(String, _)> = views
+        .iter()
+        .map(|v| (format!("frame {}", v.frame), v.points.clone()))
+        .collect();
+    // Two views with badly located corners (a blurred frame, say): up to 3 px off each.
+    for (_, points) in named.iter_mut().take(2) {
+        for (id, p) in points.iter_mut() {
+            p.x += 0.5 * f64::from((*id * 7919) % 13) - 3.0;
+            p.y += 0.5 * f64::from((*id * 104_729) % 13) - 3.0;
+        }
+    }
+    let report = intrinsics::calibrate(
+        "cam00",
+        1280,
+        800,
+        &board.points(),
+        &named,
+        &IntrinsicsOptions::default(),
+    )?;
+    let left_out: Vec<&str> = report
+        .views
+        .iter()
+        .filter(|v| !v.used)
+        .map(|v| v.name.as_str())
+        .collect();
+    assert!(
+        left_out.contains(&named[0].0.as_str()) && left_out.contains(&named[1].0.as_str()),
+        "{left_out:?}"
+    );
+    assert!(report.rms < 0.35, "RMS {}", report.rms);
+    Ok(())
+}
