@@ -3,8 +3,10 @@
 pub mod allegro;
 pub mod arm;
 pub mod can;
+pub mod capture;
 pub mod glove;
 pub mod hand;
 pub mod pacer;
 pub mod safety;
+pub mod trigger;
 pub mod xarm;

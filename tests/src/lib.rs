@@ -38,6 +38,11 @@ pub fn run(cmd: &mut std::process::Command, what: &str) {
 /// The Python of a virtualenv under the target folder with `requirement` installed from PyPI,
 /// made once (needs python3 with venv, which `scripts/setup.sh` installs).
 pub fn python_venv(name: &str, requirement: &str) -> PathBuf {
+    // Tests of one binary run on threads: one makes the virtualenv while the others wait.
+    static MAKING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _making = MAKING
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let venv = profile_dir().join("python").join(name);
     let python = venv.join("bin").join("python");
     let marker = venv.join(".installed");

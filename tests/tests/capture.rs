@@ -1,0 +1,169 @@
+//! Camera sources (a video file through OpenCV's VideoCapture, an image folder, synthetic
+//! cameras) and frame-set assembly driven by the trigger box emulator.
+
+use std::time::{Duration, Instant};
+
+use calibration::render::{RenderSettings, Surface};
+use drivers::capture::sync::{Assembler, Frame, SyncConfig};
+use drivers::capture::{
+    Device, DeviceSettings, FolderSource, FrameSource, SyntheticSource, VideoCaptureSource,
+};
+use drivers::trigger::driver::{PulseEvent, TriggerBox};
+use drivers::trigger::emulator::TriggerEmulator;
+use nalgebra::{Isometry3, Vector3};
+use opencv::prelude::*;
+
+fn synthetic(camera: calibration::camera::Camera, frames: Option<u64>) -> SyntheticSource {
+    SyntheticSource::new(camera, RenderSettings::default(), 30.0, frames, 7, |t| {
+        let s = t.as_secs_f64();
+        let pose = Isometry3::new(Vector3::new(0.1 * s, 0.0, 0.2), Vector3::new(0.0, 0.0, s));
+        vec![
+            Surface::marker(
+                calibration::board::Dictionary::Dict4x4_50,
+                3,
+                0.08,
+                pose,
+                10,
+            )
+            .unwrap_or_else(|e| panic!("{e}")),
+        ]
+    })
+}
+
+#[test]
+fn a_video_file_replays_through_videocapture() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.path().join("cam00.avi");
+    let cameras = calibration::synthetic::ring_rig(1, 1.2, 320, 240, 250.0, 1);
+    let mut source = synthetic(cameras[0].clone(), Some(12));
+    let fourcc =
+        opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap_or_else(|e| panic!("{e}"));
+    let mut writer = opencv::videoio::VideoWriter::new(
+        &path,
+        fourcc,
+        30.0,
+        opencv::core::Size::new(320, 240),
+        false,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        writer.is_opened().unwrap_or(false),
+        "OpenCV cannot write MJPG AVI here"
+    );
+    while let Some(frame) = source.next_frame().unwrap_or_else(|e| panic!("{e}")) {
+        writer.write(&frame.image).unwrap_or_else(|e| panic!("{e}"));
+    }
+    writer.release().unwrap_or_else(|e| panic!("{e}"));
+    let mut replay = VideoCaptureSource::open(
+        "cam00",
+        &Device::Url(path.display().to_string()),
+        &DeviceSettings::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut count = 0;
+    let mut last = None;
+    while let Some(frame) = replay.next_frame().unwrap_or_else(|e| panic!("{e}")) {
+        assert_eq!(frame.sequence, count);
+        assert_eq!((frame.image.cols(), frame.image.rows()), (320, 240));
+        if let (Some(previous), Some(t)) = (last, frame.device_time) {
+            assert!(t > previous, "{t:?} after {previous:?}");
+        }
+        last = frame.device_time;
+        count += 1;
+    }
+    assert_eq!(count, 12);
+    let missing = VideoCaptureSource::open(
+        "cam09",
+        &Device::Url(dir.path().join("none.avi").display().to_string()),
+        &DeviceSettings::default(),
+    );
+    let message = missing.err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(
+        message.contains("cam09") && message.contains("none.avi"),
+        "{message}"
+    );
+}
+
+#[test]
+fn an_image_folder_replays_in_name_order() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let cameras = calibration::synthetic::ring_rig(1, 1.2, 320, 240, 250.0, 1);
+    let mut source = synthetic(cameras[0].clone(), Some(5));
+    while let Some(frame) = source.next_frame().unwrap_or_else(|e| panic!("{e}")) {
+        calibration::images::save(
+            &dir.path().join(format!("{:04}.png", frame.sequence)),
+            &frame.image,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+    }
+    let mut replay =
+        FolderSource::open("cam00", dir.path(), 30.0).unwrap_or_else(|e| panic!("{e}"));
+    let mut times = Vec::new();
+    while let Some(frame) = replay.next_frame().unwrap_or_else(|e| panic!("{e}")) {
+        times.push(frame.device_time.map(|t| t.as_secs_f64()).unwrap_or(-1.0));
+    }
+    assert_eq!(times.len(), 5);
+    assert!((times[4] - 4.0 / 30.0).abs() < 1e-9);
+    let empty = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let message = FolderSource::open("cam01", empty.path(), 30.0)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        message.contains("cam01") && message.contains("no images"),
+        "{message}"
+    );
+}
+
+/// Four synthetic cameras exposed by the emulated trigger box: each pulse takes one frame per
+/// camera, tagged with the pulse number; the assembler delivers every pulse as one full set.
+#[test]
+fn trigger_pulses_assemble_full_frame_sets() {
+    let emulator = TriggerEmulator::start(4).unwrap_or_else(|e| panic!("{e}"));
+    let (mut trigger, _) =
+        TriggerBox::open(&emulator.path().to_string_lossy()).unwrap_or_else(|e| panic!("{e}"));
+    let pulses = trigger
+        .take_pulses()
+        .unwrap_or_else(|| panic!("no pulse stream"));
+    let mut cameras: Vec<SyntheticSource> =
+        calibration::synthetic::ring_rig(4, 1.2, 320, 240, 250.0, 1)
+            .into_iter()
+            .map(|c| synthetic(c, None))
+            .collect();
+    let mut assembler: Assembler<Mat> = Assembler::new(4, SyncConfig::default());
+    trigger.start(30.0).unwrap_or_else(|e| panic!("{e}"));
+    let mut sets = Vec::new();
+    let mut seen = 0;
+    while seen < 15 {
+        let pulse = match pulses.recv_timeout(Duration::from_secs(5)) {
+            Ok(PulseEvent::Pulse(p)) => p,
+            other => panic!("{other:?}"),
+        };
+        seen += 1;
+        for (c, camera) in cameras.iter_mut().enumerate() {
+            let frame = camera
+                .next_frame()
+                .unwrap_or_else(|e| panic!("{e}"))
+                .unwrap_or_else(|| panic!("no frame"));
+            sets.extend(assembler.push(Frame {
+                camera: c,
+                sequence: frame.sequence,
+                pulse: Some(pulse.id),
+                device_time: frame.device_time,
+                received: Instant::now(),
+                payload: frame.image,
+            }));
+        }
+    }
+    trigger.stop().unwrap_or_else(|e| panic!("{e}"));
+    sets.extend(assembler.finish());
+    assert_eq!(sets.len(), 15);
+    assert!(sets.iter().all(|s| !s.is_partial()));
+    assert!(sets.windows(2).all(|w| w[1].key == w[0].key + 1));
+    assert!(
+        assembler
+            .counts()
+            .iter()
+            .all(|c| c.delivered == 15 && c.late == 0 && c.missing == 0)
+    );
+}
