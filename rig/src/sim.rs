@@ -66,10 +66,11 @@ impl SimRig {
             )),
         );
         // The emulated hand shares this machine's cores with everything else, and a virtual
-        // machine's vCPU can stall for tens of milliseconds: the simulated rig allows 20 missing
-        // periods (60 ms) before the cut-off instead of the 3 that protect a real hand.
+        // machine's vCPU can stall for tens of milliseconds (62 ms seen once, right after a
+        // build): the simulated rig allows 50 missing periods (150 ms) before the cut-off instead
+        // of the 3 that protect a real hand.
         let hand_config = HandConfig {
-            missing_periods: 20.0,
+            missing_periods: 50.0,
             ..HandConfig::default_for(HandSide::Right)
         };
         let hand = AllegroDriver::start(can.node(), hand_config)?;
