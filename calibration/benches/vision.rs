@@ -11,10 +11,10 @@ use calibration::markers::{DetectorConfig, board_points, detector};
 use calibration::multicam::{self, Options};
 use calibration::render::{RenderSettings, Renderer, Surface};
 use calibration::synthetic::{board_motion, project_views, ring_rig};
-use calibration::tracking::{MarkerPlacement, ObjectModel, TrackerOptions, track};
+use calibration::tracking::{TrackerOptions, track};
 use criterion::{Criterion, criterion_group, criterion_main};
 use indicatif::ProgressBar;
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 fn camera() -> Camera {
     Camera {
@@ -186,47 +186,10 @@ fn calibration_16(c: &mut Criterion) {
 
 fn tracking(c: &mut Criterion) {
     let cameras = ring_rig(16, 1.8, 1280, 800, 900.0, 7);
-    let faces = [
-        (Vector3::z(), Vector3::x(), Vector3::y()),
-        (Vector3::x(), Vector3::y(), Vector3::z()),
-        (-Vector3::x(), -Vector3::y(), Vector3::z()),
-        (Vector3::y(), -Vector3::x(), Vector3::z()),
-        (-Vector3::y(), Vector3::x(), Vector3::z()),
-    ];
-    let model = ObjectModel {
-        name: "cube".into(),
-        dictionary: Dictionary::Dict4x4_50,
-        markers: faces
-            .iter()
-            .enumerate()
-            .map(|(i, (z, x, y))| MarkerPlacement {
-                id: i as u32 + 1,
-                length: 0.07,
-                t_object_marker: Isometry3::from_parts(
-                    Translation3::from(z * 0.05),
-                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-                        Matrix3::from_columns(&[*x, *y, *z]),
-                    )),
-                ),
-            })
-            .collect(),
-    };
+    let model = calibration::synthetic::marker_cube(0.1, 0.07, Dictionary::Dict4x4_50, 1);
     let pose = Isometry3::new(Vector3::new(0.1, -0.05, 0.2), Vector3::new(0.2, 0.1, 0.7));
-    let mut scene = Vec::new();
-    for m in &model.markers {
-        let face = pose * m.t_object_marker;
-        scene.push(Surface::plain(0.1, 0.1, 245, face).unwrap_or_else(|e| panic!("{e}")));
-        scene.push(
-            Surface::marker(
-                model.dictionary,
-                m.id,
-                m.length,
-                face * Translation3::new(0.0, 0.0, 0.0005),
-                10,
-            )
-            .unwrap_or_else(|e| panic!("{e}")),
-        );
-    }
+    let scene = calibration::synthetic::object_surfaces(&model, 0.1, &pose)
+        .unwrap_or_else(|e| panic!("{e}"));
     let mut renderer = Renderer::new();
     let mut det =
         detector(model.dictionary, &DetectorConfig::default()).unwrap_or_else(|e| panic!("{e}"));

@@ -194,38 +194,14 @@ pub fn calibrate(
                     )
                 })
                 .transpose()?;
+            let (object, image) = correspondences(board, points);
             let pose = match pose {
                 Some(p) => Some(p),
-                None => {
-                    let object: Vec<_> = points
-                        .iter()
-                        .filter(|(id, _)| (*id as usize) < board.len())
-                        .map(|(id, _)| board[*id as usize])
-                        .collect();
-                    let image: Vec<_> = points
-                        .iter()
-                        .filter(|(id, _)| (*id as usize) < board.len())
-                        .map(|(_, u)| *u)
-                        .collect();
-                    crate::pnp::planar_pose(&intrinsics, &object, &image, false)?.map(|(p, _)| p)
-                }
+                None => crate::pnp::planar_pose(&intrinsics, &object, &image)?.map(|(p, _)| p),
             };
-            let rms = match &pose {
-                Some(p) => {
-                    let object: Vec<_> = points
-                        .iter()
-                        .filter(|(id, _)| (*id as usize) < board.len())
-                        .map(|(id, _)| board[*id as usize])
-                        .collect();
-                    let image: Vec<_> = points
-                        .iter()
-                        .filter(|(id, _)| (*id as usize) < board.len())
-                        .map(|(_, u)| *u)
-                        .collect();
-                    reprojection_rms(&intrinsics, p, &object, &image)
-                }
-                None => f64::INFINITY,
-            };
+            let rms = pose.as_ref().map_or(f64::INFINITY, |p| {
+                reprojection_rms(&intrinsics, p, &object, &image)
+            });
             if used[i] {
                 sq += rms * rms * points.len() as f64;
                 count += points.len();
@@ -261,6 +237,17 @@ pub fn calibrate(
     Err(error(
         "outlier views kept appearing after four rounds of rejection; check the detections".into(),
     ))
+}
+
+/// The board points and pixels of a view's points whose ids the board has.
+fn correspondences(
+    board: &[nalgebra::Point3<f64>],
+    points: &BoardPoints,
+) -> (Vec<nalgebra::Point3<f64>>, Vec<nalgebra::Point2<f64>>) {
+    points
+        .iter()
+        .filter_map(|(id, px)| board.get(*id as usize).map(|p| (*p, *px)))
+        .unzip()
 }
 
 /// One camera's job for [`calibrate_many`]: name, image size and views.

@@ -164,7 +164,7 @@ pub fn calibrate(
             .map(|(id, px)| (board[*id as usize], *px))
             .unzip();
         let pose = if object.len() >= 6 {
-            planar_pose(&initial[v.camera].1, &object, &image, false)?
+            planar_pose(&initial[v.camera].1, &object, &image)?
                 .filter(|(_, rms)| *rms < 5.0)
                 .map(|(p, _)| p)
         } else {

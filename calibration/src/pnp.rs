@@ -48,51 +48,77 @@ pub fn reprojection_rms(
     (sq / object.len().max(1) as f64).sqrt()
 }
 
-/// The pose of a planar point set (a board, or a square marker with `square = true`) in a
-/// camera: IPPE (both of its solutions tried), then Levenberg–Marquardt refinement, the
-/// solution with the lower reprojection error kept. `None` with fewer than four points or when
-/// OpenCV finds no pose.
+/// OpenCV's point vectors, camera matrix and distortion for a PnP problem.
+struct PnpInput {
+    obj: Vector<Point3d>,
+    img: Vector<Point2d>,
+    matrix: Mat,
+    dist: Mat,
+}
+
+impl PnpInput {
+    fn new(
+        k: &Intrinsics,
+        object: &[Point3<f64>],
+        image: &[Point2<f64>],
+    ) -> Result<Self, CalibrationError> {
+        let (matrix, dist) = cv_intrinsics(k)?;
+        Ok(Self {
+            obj: object.iter().map(|p| Point3d::new(p.x, p.y, p.z)).collect(),
+            img: image.iter().map(|p| Point2d::new(p.x, p.y)).collect(),
+            matrix,
+            dist,
+        })
+    }
+
+    /// Every solution of an IPPE method, as OpenCV's rotation and translation vectors.
+    fn ippe(&self, method: calib3d::SolvePnPMethod) -> Result<Vec<(Mat, Mat)>, CalibrationError> {
+        let mut rvecs: Vector<Mat> = Vector::new();
+        let mut tvecs: Vector<Mat> = Vector::new();
+        let mut errors = Mat::default();
+        let found = calib3d::solve_pnp_generic(
+            &self.obj,
+            &self.img,
+            &self.matrix,
+            &self.dist,
+            &mut rvecs,
+            &mut tvecs,
+            false,
+            method,
+            &Mat::default(),
+            &Mat::default(),
+            &mut errors,
+        )
+        .map_err(cv_error("solvePnP"))?;
+        Ok((0..found.max(0) as usize)
+            .filter_map(|i| Some((rvecs.get(i).ok()?, tvecs.get(i).ok()?)))
+            .collect())
+    }
+}
+
+/// The pose of a planar point set (a board) in a camera: IPPE (both of its solutions tried), then
+/// Levenberg–Marquardt refinement, the solution with the lower reprojection error kept, with that
+/// error. `None` with fewer than four points or when OpenCV finds no pose.
 pub fn planar_pose(
     k: &Intrinsics,
     object: &[Point3<f64>],
     image: &[Point2<f64>],
-    square: bool,
 ) -> Result<Option<(Isometry3<f64>, f64)>, CalibrationError> {
     if object.len() < 4 || object.len() != image.len() {
         return Ok(None);
     }
-    let (matrix, dist) = cv_intrinsics(k)?;
-    let obj: Vector<Point3d> = object.iter().map(|p| Point3d::new(p.x, p.y, p.z)).collect();
-    let img: Vector<Point2d> = image.iter().map(|p| Point2d::new(p.x, p.y)).collect();
-    let mut rvecs: Vector<Mat> = Vector::new();
-    let mut tvecs: Vector<Mat> = Vector::new();
-    let flag = if square {
-        calib3d::SolvePnPMethod::SOLVEPNP_IPPE_SQUARE
-    } else {
-        calib3d::SolvePnPMethod::SOLVEPNP_IPPE
-    };
-    let mut errors = Mat::default();
-    let found = calib3d::solve_pnp_generic(
-        &obj,
-        &img,
-        &matrix,
-        &dist,
-        &mut rvecs,
-        &mut tvecs,
-        false,
-        flag,
-        &Mat::default(),
-        &Mat::default(),
-        &mut errors,
-    )
-    .map_err(cv_error("solvePnP"))?;
+    let input = PnpInput::new(k, object, image)?;
     let mut best: Option<(Isometry3<f64>, f64)> = None;
-    for i in 0..found as usize {
-        let (Ok(mut rvec), Ok(mut tvec)) = (rvecs.get(i), tvecs.get(i)) else {
-            continue;
-        };
-        calib3d::solve_pnp_refine_lm_def(&obj, &img, &matrix, &dist, &mut rvec, &mut tvec)
-            .map_err(cv_error("solvePnPRefineLM"))?;
+    for (mut rvec, mut tvec) in input.ippe(calib3d::SolvePnPMethod::SOLVEPNP_IPPE)? {
+        calib3d::solve_pnp_refine_lm_def(
+            &input.obj,
+            &input.img,
+            &input.matrix,
+            &input.dist,
+            &mut rvec,
+            &mut tvec,
+        )
+        .map_err(cv_error("solvePnPRefineLM"))?;
         let pose = pose_from_cv(&rvec, &tvec)?;
         let rms = reprojection_rms(k, &pose, object, image);
         if best.as_ref().is_none_or(|(_, e)| rms < *e) {
@@ -110,31 +136,10 @@ pub fn square_poses(
     object: &[Point3<f64>; 4],
     image: &[Point2<f64>; 4],
 ) -> Result<Vec<Isometry3<f64>>, CalibrationError> {
-    let (matrix, dist) = cv_intrinsics(k)?;
-    let obj: Vector<Point3d> = object.iter().map(|p| Point3d::new(p.x, p.y, p.z)).collect();
-    let img: Vector<Point2d> = image.iter().map(|p| Point2d::new(p.x, p.y)).collect();
-    let mut rvecs: Vector<Mat> = Vector::new();
-    let mut tvecs: Vector<Mat> = Vector::new();
-    let mut errors = Mat::default();
-    let found = calib3d::solve_pnp_generic(
-        &obj,
-        &img,
-        &matrix,
-        &dist,
-        &mut rvecs,
-        &mut tvecs,
-        false,
-        calib3d::SolvePnPMethod::SOLVEPNP_IPPE_SQUARE,
-        &Mat::default(),
-        &Mat::default(),
-        &mut errors,
-    )
-    .map_err(cv_error("solvePnP"))?;
-    let mut out = Vec::with_capacity(found as usize);
-    for i in 0..found as usize {
-        if let (Ok(rvec), Ok(tvec)) = (rvecs.get(i), tvecs.get(i)) {
-            out.push(pose_from_cv(&rvec, &tvec)?);
-        }
-    }
-    Ok(out)
+    let input = PnpInput::new(k, object, image)?;
+    input
+        .ippe(calib3d::SolvePnPMethod::SOLVEPNP_IPPE_SQUARE)?
+        .iter()
+        .map(|(rvec, tvec)| pose_from_cv(rvec, tvec))
+        .collect()
 }

@@ -219,3 +219,64 @@ pub fn write_board_images(
     }
     Ok(written)
 }
+
+/// A cube of `side` metres with a `length`-metre marker of `dictionary` on every face but the
+/// bottom (ids from `first_id`: top, +x, −x, +y, −y); the object frame is at the cube's centre.
+/// `assets/objects/marker_cube.toml` is this cube with side 0.1, length 0.07, DICT_4X4_50, ids 1–5.
+pub fn marker_cube(
+    side: f64,
+    length: f64,
+    dictionary: crate::board::Dictionary,
+    first_id: u32,
+) -> crate::tracking::ObjectModel {
+    // (marker z = face normal, marker x, marker y), all in the object frame.
+    let faces = [
+        (Vector3::z(), Vector3::x(), Vector3::y()),
+        (Vector3::x(), Vector3::y(), Vector3::z()),
+        (-Vector3::x(), -Vector3::y(), Vector3::z()),
+        (Vector3::y(), -Vector3::x(), Vector3::z()),
+        (-Vector3::y(), Vector3::x(), Vector3::z()),
+    ];
+    let markers = faces
+        .iter()
+        .enumerate()
+        .map(|(i, (z, x, y))| crate::tracking::MarkerPlacement {
+            id: first_id + i as u32,
+            length,
+            t_object_marker: Isometry3::from_parts(
+                Translation3::from(z * (side / 2.0)),
+                UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                    nalgebra::Matrix3::from_columns(&[*x, *y, *z]),
+                )),
+            ),
+        })
+        .collect();
+    crate::tracking::ObjectModel {
+        name: "marker_cube".into(),
+        dictionary,
+        markers,
+    }
+}
+
+/// The surfaces of a marker-tagged object at `t_world_object` for the renderer: a light
+/// `face × face` square behind each marker, the marker half a millimetre in front of it.
+pub fn object_surfaces(
+    model: &crate::tracking::ObjectModel,
+    face: f64,
+    t_world_object: &Isometry3<f64>,
+) -> Result<Vec<crate::render::Surface>, crate::CalibrationError> {
+    use crate::render::Surface;
+    let mut out = Vec::with_capacity(2 * model.markers.len());
+    for m in &model.markers {
+        let pose = t_world_object * m.t_object_marker;
+        out.push(Surface::plain(face, face, 245, pose)?);
+        out.push(Surface::marker(
+            model.dictionary,
+            m.id,
+            m.length,
+            pose * Translation3::new(0.0, 0.0, 0.0005),
+            10,
+        )?);
+    }
+    Ok(out)
+}

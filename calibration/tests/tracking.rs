@@ -3,66 +3,16 @@
 use calibration::CalibrationError;
 use calibration::board::Dictionary;
 use calibration::markers::{DetectorConfig, detector};
-use calibration::render::{RenderSettings, Renderer, Surface};
-use calibration::synthetic::ring_rig;
-use calibration::tracking::{MarkerPlacement, ObjectModel, Track, TrackerOptions, track};
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
-
-/// A cube of side `side` with a marker of `length` on each face but the bottom.
-fn cube(side: f64, length: f64) -> ObjectModel {
-    let faces = [
-        (Vector3::z(), Vector3::x(), Vector3::y()),
-        (Vector3::x(), Vector3::y(), Vector3::z()),
-        (-Vector3::x(), -Vector3::y(), Vector3::z()),
-        (Vector3::y(), -Vector3::x(), Vector3::z()),
-        (-Vector3::y(), Vector3::x(), Vector3::z()),
-    ];
-    let markers = faces
-        .iter()
-        .enumerate()
-        .map(|(i, (z, x, y))| MarkerPlacement {
-            id: i as u32 + 1,
-            length,
-            t_object_marker: Isometry3::from_parts(
-                Translation3::from(z * (side / 2.0)),
-                UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-                    Matrix3::from_columns(&[*x, *y, *z]),
-                )),
-            ),
-        })
-        .collect();
-    ObjectModel {
-        name: "cube".into(),
-        dictionary: Dictionary::Dict4x4_50,
-        markers,
-    }
-}
-
-fn surfaces(
-    model: &ObjectModel,
-    side: f64,
-    pose: &Isometry3<f64>,
-) -> Result<Vec<Surface>, CalibrationError> {
-    let mut out = Vec::new();
-    for m in &model.markers {
-        let face = pose * m.t_object_marker;
-        out.push(Surface::plain(side, side, 245, face)?);
-        out.push(Surface::marker(
-            model.dictionary,
-            m.id,
-            m.length,
-            face * Translation3::new(0.0, 0.0, 0.0005),
-            10,
-        )?);
-    }
-    Ok(out)
-}
+use calibration::render::{RenderSettings, Renderer};
+use calibration::synthetic::{marker_cube, object_surfaces, ring_rig};
+use calibration::tracking::{ObjectModel, Track, TrackerOptions, track};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 #[test]
 fn a_moving_cube_is_tracked_within_a_millimetre() -> Result<(), CalibrationError> {
     let cameras = ring_rig(16, 1.8, 1280, 800, 900.0, 7);
     let (side, length) = (0.1, 0.07);
-    let model = cube(side, length);
+    let model = marker_cube(side, length, Dictionary::Dict4x4_50, 1);
     let settings = RenderSettings {
         blur_sigma: 0.7,
         noise_sigma: 2.0,
@@ -79,7 +29,7 @@ fn a_moving_cube_is_tracked_within_a_millimetre() -> Result<(), CalibrationError
             Translation3::new(0.3 * t.sin(), 0.2 * t.cos(), 0.15 + 0.1 * (2.0 * t).sin()),
             UnitQuaternion::from_euler_angles(0.3 * t.cos(), 0.2 * t.sin(), 0.5 * t),
         );
-        let scene = surfaces(&model, side, &truth)?;
+        let scene = object_surfaces(&model, side, &truth)?;
         let mut detections = Vec::new();
         for (c, camera) in cameras.iter().enumerate() {
             let image = renderer.render(camera, &scene, &settings, (frame * 16 + c) as u64)?;
@@ -130,7 +80,7 @@ fn a_moving_cube_is_tracked_within_a_millimetre() -> Result<(), CalibrationError
 #[test]
 fn an_unseen_object_is_lost_not_guessed() -> Result<(), CalibrationError> {
     let cameras = ring_rig(4, 1.8, 1280, 800, 900.0, 7);
-    let model = cube(0.1, 0.07);
+    let model = marker_cube(0.1, 0.07, Dictionary::Dict4x4_50, 1);
     let previous = Isometry3::identity();
     let outcome = track(
         &cameras,
@@ -140,5 +90,30 @@ fn an_unseen_object_is_lost_not_guessed() -> Result<(), CalibrationError> {
         &TrackerOptions::default(),
     )?;
     assert!(matches!(outcome, Track::Lost { .. }), "{outcome:?}");
+    Ok(())
+}
+
+#[test]
+fn the_shipped_cube_model_is_the_synthetic_cube() -> Result<(), CalibrationError> {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/objects/marker_cube.toml");
+    let shipped = ObjectModel::load(&path)?;
+    let cube = marker_cube(0.1, 0.07, Dictionary::Dict4x4_50, 1);
+    assert_eq!(shipped.markers.len(), cube.markers.len());
+    for (a, b) in shipped.markers.iter().zip(&cube.markers) {
+        assert_eq!((a.id, a.length), (b.id, b.length));
+        assert!(
+            (a.t_object_marker.translation.vector - b.t_object_marker.translation.vector).norm()
+                < 1e-12
+        );
+        assert!(
+            a.t_object_marker
+                .rotation
+                .angle_to(&b.t_object_marker.rotation)
+                < 1e-9,
+            "marker {}",
+            a.id
+        );
+    }
     Ok(())
 }

@@ -28,6 +28,9 @@ pub enum Command {
     /// Run a device emulator that speaks the device's real wire protocol, until SIGINT / SIGTERM.
     #[command(subcommand)]
     Emulate(EmulateCommand),
+    /// Live capture: trigger, cameras, detection, frame-sets and tracking (`--sim`: 16 synthetic
+    /// cameras and the trigger box emulator).
+    Capture(CaptureArgs),
     /// Find ArUco or AprilTag markers in images.
     Detect(DetectArgs),
     /// Calibrate cameras from board images: one camera's intrinsics, or a whole rig.
@@ -38,6 +41,28 @@ pub enum Command {
     /// Calibration boards.
     #[command(subcommand)]
     Board(BoardCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct CaptureArgs {
+    /// Run on the simulated rig (synthetic cameras looking at the marker cube on a scripted path).
+    #[arg(long)]
+    pub sim: bool,
+    /// Simulated seconds to capture.
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 16)]
+    pub cameras: usize,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Pace to the real clock through the trigger box emulator; cameras that fall behind drop
+    /// frames (counted). Without it every pulse is processed, as fast as the machine allows.
+    #[arg(long)]
+    pub realtime: bool,
 }
 
 #[derive(Debug, Args)]

@@ -23,6 +23,7 @@ fn main() -> ExitCode {
         Command::Emulate(EmulateCommand::Xarm(args)) => commands::emulate::xarm(&args),
         Command::Replay(args) => commands::replay::replay(&args, &mut std::io::stdout().lock()),
         Command::Teleop(args) => commands::teleop::teleop(&args, &mut std::io::stdout().lock()),
+        Command::Capture(args) => rig::capture::command(&args, &mut std::io::stdout().lock()),
         Command::Detect(args) => commands::vision::detect(&args, &mut std::io::stdout().lock()),
         Command::Calibrate(CalibrateCommand::Intrinsics(args)) => {
             commands::vision::calibrate_intrinsics(&args, &mut std::io::stdout().lock())

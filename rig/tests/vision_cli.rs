@@ -7,7 +7,6 @@ use std::process::{Command, Output};
 use calibration::board::{Board, CharucoBoard, Dictionary};
 use calibration::camera::{Camera, Distortion, Intrinsics};
 use calibration::render::{RenderSettings, Renderer, Surface};
-use calibration::tracking::{MarkerPlacement, ObjectModel};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 fn rig(args: &[&str]) -> Output {
@@ -292,33 +291,7 @@ fn an_object_is_tracked_frame_by_frame_and_reported_lost() {
         &Default::default(),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let faces = [
-        (Vector3::z(), Vector3::x(), Vector3::y()),
-        (Vector3::x(), Vector3::y(), Vector3::z()),
-        (-Vector3::x(), -Vector3::y(), Vector3::z()),
-        (Vector3::y(), -Vector3::x(), Vector3::z()),
-        (-Vector3::y(), Vector3::x(), Vector3::z()),
-    ];
-    let model = ObjectModel {
-        name: "cube".into(),
-        dictionary: Dictionary::Dict4x4_50,
-        markers: faces
-            .iter()
-            .enumerate()
-            .map(|(i, (z, x, y))| MarkerPlacement {
-                id: i as u32,
-                length: 0.07,
-                t_object_marker: Isometry3::from_parts(
-                    Translation3::from(z * 0.05),
-                    UnitQuaternion::from_rotation_matrix(
-                        &nalgebra::Rotation3::from_matrix_unchecked(
-                            nalgebra::Matrix3::from_columns(&[*x, *y, *z]),
-                        ),
-                    ),
-                ),
-            })
-            .collect(),
-    };
+    let model = calibration::synthetic::marker_cube(0.1, 0.07, Dictionary::Dict4x4_50, 0);
     let object = dir.path().join("cube.toml");
     std::fs::write(&object, model.to_toml().unwrap_or_else(|e| panic!("{e}")))
         .unwrap_or_else(|e| panic!("{e}"));
@@ -332,21 +305,8 @@ fn an_object_is_tracked_frame_by_frame_and_reported_lost() {
         .collect();
     let mut renderer = Renderer::new();
     for (f, pose) in truth.iter().enumerate() {
-        let mut scene = Vec::new();
-        for m in &model.markers {
-            let face = pose * m.t_object_marker;
-            scene.push(Surface::plain(0.1, 0.1, 245, face).unwrap_or_else(|e| panic!("{e}")));
-            scene.push(
-                Surface::marker(
-                    model.dictionary,
-                    m.id,
-                    m.length,
-                    face * Translation3::new(0.0, 0.0, 0.0005),
-                    10,
-                )
-                .unwrap_or_else(|e| panic!("{e}")),
-            );
-        }
+        let scene = calibration::synthetic::object_surfaces(&model, 0.1, pose)
+            .unwrap_or_else(|e| panic!("{e}"));
         for cam in &cameras {
             let image = renderer
                 .render(cam, &scene, &RenderSettings::default(), f as u64)

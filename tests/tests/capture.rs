@@ -167,3 +167,53 @@ fn trigger_pulses_assemble_full_frame_sets() {
             .all(|c| c.delivered == 15 && c.late == 0 && c.missing == 0)
     );
 }
+
+/// The live pipeline on the simulated rig, every pulse processed: full sets, the cube tracked.
+#[test]
+fn the_simulated_capture_tracks_every_frame_set() {
+    let config = rig::capture::SimCaptureConfig {
+        cameras: 6,
+        width: 640,
+        height: 480,
+        fps: 30.0,
+        seconds: 2.0,
+        realtime: false,
+        queue_depth: 2,
+    };
+    let report = rig::capture::run_sim(&config).unwrap_or_else(|e| panic!("{e:#}"));
+    let mut out = Vec::new();
+    rig::capture::print(&config, &report, &mut out).unwrap_or_else(|e| panic!("{e}"));
+    println!("{}", String::from_utf8_lossy(&out));
+    assert_eq!(report.sets, 60);
+    assert_eq!(report.partial_sets, 0);
+    assert_eq!(report.tracked, 60, "lost {}", report.lost);
+    assert!(report.worker_drops.iter().all(|&d| d == 0));
+    let mut errors = report.position_errors.clone();
+    errors.sort_by(f64::total_cmp);
+    assert!(errors[30] < 2e-3, "median position error {} m", errors[30]);
+    assert!(report.max_queue <= 4 * 6);
+}
+
+/// Paced by the trigger emulator, a machine that cannot keep up drops frames, and every pulse of
+/// every camera is still accounted for: delivered, late or dropped.
+#[test]
+fn the_paced_capture_accounts_for_every_frame() {
+    let config = rig::capture::SimCaptureConfig {
+        cameras: 4,
+        width: 640,
+        height: 480,
+        fps: 30.0,
+        seconds: 1.5,
+        realtime: true,
+        queue_depth: 2,
+    };
+    let report = rig::capture::run_sim(&config).unwrap_or_else(|e| panic!("{e:#}"));
+    let accounted: u64 = report
+        .counts
+        .iter()
+        .zip(&report.worker_drops)
+        .map(|(c, d)| c.delivered + c.late + d)
+        .sum();
+    assert_eq!(accounted, report.pulses * 4, "{report:?}");
+    assert!(report.tracked > 0);
+}

@@ -1,6 +1,7 @@
 //! Cameras: frame sources behind one trait (OpenCV `VideoCapture` devices and streams, video and
 //! image-folder replay, the synthetic renderer), and frame-set assembly ([`sync`]).
 
+pub mod queue;
 pub mod sync;
 
 use std::path::{Path, PathBuf};
@@ -307,6 +308,13 @@ impl SyntheticSource {
             sequence: 0,
             seed,
         }
+    }
+}
+
+impl SyntheticSource {
+    /// An external trigger: the next frame is exposed at pulse `k` (time `k / fps`).
+    pub fn trigger(&mut self, k: u64) {
+        self.sequence = k;
     }
 }
 

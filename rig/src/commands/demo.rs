@@ -513,7 +513,7 @@ fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
 /// Synthetic cameras: calibrate a ring of eight from rendered board images (the same path as
 /// `rig calibrate cameras`), then track the marker cube with the result.
 fn vision(out: &mut dyn Write) -> anyhow::Result<()> {
-    use calibration::render::{RenderSettings, Renderer, Surface};
+    use calibration::render::{RenderSettings, Renderer};
     use calibration::tracking::{ObjectModel, Track, TrackerOptions};
     let dir = std::env::temp_dir().join(format!("rig-demo-vision-{}", std::process::id()));
     let result = (|| -> anyhow::Result<()> {
@@ -594,18 +594,7 @@ fn vision(out: &mut dyn Write) -> anyhow::Result<()> {
                 Vector3::new(0.25 * s.sin(), 0.15 * s.cos(), 0.2),
                 Vector3::new(0.2 * s, 0.1, 0.4 * s),
             );
-            let mut scene = Vec::new();
-            for m in &model.markers {
-                let face = pose * m.t_object_marker;
-                scene.push(Surface::plain(0.1, 0.1, 245, face)?);
-                scene.push(Surface::marker(
-                    model.dictionary,
-                    m.id,
-                    m.length,
-                    face * nalgebra::Translation3::new(0.0, 0.0, 0.0005),
-                    10,
-                )?);
-            }
+            let scene = calibration::synthetic::object_surfaces(&model, 0.1, &pose)?;
             let mut detections = Vec::new();
             for cam in &truth {
                 detections.push(det.detect(&renderer.render(
