@@ -4,7 +4,8 @@
 //! records, so the demo shows those: forward kinematics of the arm and both hands, fingertip
 //! distances of the human hand model in its named postures, and a short demonstration trajectory
 //! (O, H, R) stacked into the time × channel matrices the learned retargeter will train on. Each
-//! later capability (devices, cameras, teleoperation, physics, learning) extends it.
+//! later capability (devices, cameras, teleoperation, physics, learning) extends it: the vision
+//! step calibrates synthetic cameras and tracks with them, the capture step runs the live pipeline.
 
 use std::f64::consts::FRAC_PI_3;
 use std::io::Write;
@@ -38,6 +39,7 @@ pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     glove_stream(out)?;
     teleoperation(out)?;
     vision(out)?;
+    capture(out)?;
     writeln!(out, "demo finished")?;
     Ok(())
 }
@@ -627,6 +629,23 @@ fn vision(out: &mut dyn Write) -> anyhow::Result<()> {
     })();
     let _ = std::fs::remove_dir_all(&dir);
     result
+}
+
+/// Two seconds of live capture on the simulated rig: 8 cameras, every frame processed.
+fn capture(out: &mut dyn Write) -> anyhow::Result<()> {
+    let config = crate::capture::SimCaptureConfig {
+        cameras: 8,
+        seconds: 2.0,
+        ..Default::default()
+    };
+    writeln!(
+        out,
+        "Live capture on the simulated rig (trigger → cameras → detection → frame-sets → tracking):"
+    )?;
+    let report = crate::capture::run_sim(&config)?;
+    crate::capture::print(&config, &report, out)?;
+    writeln!(out)?;
+    Ok(())
 }
 
 fn fmt_values(values: &[f64], decimals: usize) -> String {
