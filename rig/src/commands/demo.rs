@@ -28,7 +28,7 @@ pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,
-        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device.\n"
+        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator.\n"
     )?;
     arm_kinematics(out)?;
     hand_kinematics(out)?;
