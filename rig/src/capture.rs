@@ -58,8 +58,10 @@ pub struct CaptureReport {
     pub pulses: u64,
     /// Per camera: delivered / late / duplicate / missing from the assembler...
     pub counts: Vec<CameraCounts>,
-    /// ... and pulses its worker dropped because it was behind.
+    /// ... and pulses its worker dropped because it was behind...
     pub worker_drops: Vec<u64>,
+    /// ... and detections the tracker's queue dropped because the tracker was behind (all cameras).
+    pub result_drops: u64,
     pub sets: u64,
     pub partial_sets: u64,
     pub tracked: u64,
@@ -240,6 +242,7 @@ pub fn run_sim(config: &SimCaptureConfig) -> anyhow::Result<CaptureReport> {
         pulses: pulses_total,
         counts: Vec::new(),
         worker_drops: Vec::new(),
+        result_drops: 0,
         sets: 0,
         partial_sets: 0,
         tracked: 0,
@@ -317,6 +320,7 @@ pub fn run_sim(config: &SimCaptureConfig) -> anyhow::Result<CaptureReport> {
     }
     report.counts = assembler.counts().to_vec();
     report.worker_drops = pulse_queues.iter().map(|q| q.dropped()).collect();
+    report.result_drops = results.dropped();
     report.wall = started.elapsed();
     Ok(report)
 }
@@ -363,10 +367,11 @@ pub fn print(
         .sum();
     writeln!(
         out,
-        "  frame-sets {} ({} partial); frames delivered {delivered}, dropped by late cameras {}, late {}; every camera accounted for: {}",
+        "  frame-sets {} ({} partial); frames delivered {delivered}, dropped by late cameras {}, by a late tracker {}, late {}; every camera accounted for: {}",
         report.sets,
         report.partial_sets,
         report.worker_drops.iter().sum::<u64>(),
+        report.result_drops,
         report.counts.iter().map(|c| c.late).sum::<u64>(),
         accounted == report.pulses * config.cameras as u64
     )?;

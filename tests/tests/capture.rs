@@ -187,7 +187,7 @@ fn the_simulated_capture_tracks_every_frame_set() {
     assert_eq!(report.sets, 60);
     assert_eq!(report.partial_sets, 0);
     assert_eq!(report.tracked, 60, "lost {}", report.lost);
-    assert!(report.worker_drops.iter().all(|&d| d == 0));
+    assert!(report.worker_drops.iter().all(|&d| d == 0) && report.result_drops == 0);
     let mut errors = report.position_errors.clone();
     errors.sort_by(f64::total_cmp);
     assert!(errors[30] < 2e-3, "median position error {} m", errors[30]);
@@ -213,7 +213,8 @@ fn the_paced_capture_accounts_for_every_frame() {
         .iter()
         .zip(&report.worker_drops)
         .map(|(c, d)| c.delivered + c.late + d)
-        .sum();
+        .sum::<u64>()
+        + report.result_drops;
     assert_eq!(accounted, report.pulses * 4, "{report:?}");
     assert!(report.tracked > 0);
 }

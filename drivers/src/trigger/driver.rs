@@ -93,7 +93,8 @@ impl std::fmt::Debug for TriggerBox {
 }
 
 impl TriggerBox {
-    /// Opens the box's serial port (115200 8N1) and greets it.
+    /// Opens the box's serial port (115200 8N1) and greets it (for up to 3 s: boards that reset
+    /// on open need to boot first).
     pub fn open(port: &str) -> Result<(Self, BoxInfo), TriggerError> {
         let open_error = |e: serialport::Error| TriggerError::Open {
             port: port.to_owned(),
@@ -128,7 +129,14 @@ impl TriggerBox {
             reader: Some(reader),
             reply_timeout: Duration::from_millis(500),
         };
-        let info = this.hello()?;
+        // A USB board that resets when its port opens (DTR) needs a moment before it answers.
+        let mut tries = 0;
+        let info = loop {
+            match this.hello() {
+                Err(TriggerError::Timeout { .. }) if tries < 5 => tries += 1,
+                other => break other?,
+            }
+        };
         Ok((this, info))
     }
 
