@@ -214,6 +214,9 @@ pub fn run_sim(config: &SimCaptureConfig) -> anyhow::Result<CaptureReport> {
                         {
                             std::thread::sleep(Duration::from_micros(200));
                         }
+                        if stop.load(Ordering::Relaxed) {
+                            break;
+                        }
                         queues.iter().for_each(|q| {
                             q.push(k);
                         });
@@ -290,6 +293,11 @@ pub fn run_sim(config: &SimCaptureConfig) -> anyhow::Result<CaptureReport> {
     };
     let workers_done = || workers.iter().all(|w| w.is_finished());
     loop {
+        // A camera that stopped while the trigger still runs has failed: stop the others (its
+        // error comes out of the join below) instead of waiting for it forever.
+        if !trigger_thread.is_finished() && workers.iter().any(|w| w.is_finished()) {
+            stop.store(true, Ordering::Relaxed);
+        }
         report.max_queue = report
             .max_queue
             .max(results.len())
