@@ -31,7 +31,7 @@ pub struct Registration {
 }
 
 /// The nearest rotation to a 3 × 3 matrix (SVD), with a positive determinant.
-fn nearest_rotation(m: &Matrix3<f64>) -> Rotation3<f64> {
+pub(crate) fn nearest_rotation(m: &Matrix3<f64>) -> Rotation3<f64> {
     let svd = m.svd(true, true);
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
         return Rotation3::identity();

@@ -169,15 +169,7 @@ pub fn align(estimated: &[Point3<f64>], truth: &[Point3<f64>]) -> Isometry3<f64>
     for (e, t) in estimated.iter().zip(truth) {
         cov += (t.coords - ct) * (e.coords - ce).transpose();
     }
-    let svd = cov.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return Isometry3::identity();
-    };
-    let mut d = nalgebra::Matrix3::identity();
-    if (u * v_t).determinant() < 0.0 {
-        d[(2, 2)] = -1.0;
-    }
-    let r = nalgebra::Rotation3::from_matrix_unchecked(u * d * v_t);
+    let r = crate::registration::nearest_rotation(&cov);
     let t = ct - r * ce;
     Isometry3::from_parts(
         Translation3::from(t),
