@@ -116,10 +116,7 @@ pub fn save(path: &Path, cameras: &[Camera], metadata: &Metadata) -> Result<(), 
 }
 
 pub fn load(path: &Path) -> Result<(Vec<Camera>, Metadata), CalibrationError> {
-    let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = crate::read_text(path)?;
     from_toml(&text, &path.display().to_string())
 }
 

@@ -203,10 +203,7 @@ pub enum Board {
 impl Board {
     /// Reads and validates a board file; errors name the file and the field.
     pub fn load(path: &Path) -> Result<Self, CalibrationError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = crate::read_text(path)?;
         Self::from_toml(&text, &path.display().to_string())
     }
 

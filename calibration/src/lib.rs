@@ -43,3 +43,11 @@ pub enum CalibrationError {
         source: std::io::Error,
     },
 }
+
+/// A text file's contents; the error names the file.
+pub(crate) fn read_text(path: &std::path::Path) -> Result<String, CalibrationError> {
+    std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
