@@ -272,3 +272,92 @@ pub fn object_surfaces(
     }
     Ok(out)
 }
+
+/// A box of `size` metres (x, y, z; the object frame at its centre) with `length`-metre markers
+/// of `dictionary` on its top and its four sides, as many per face as fit side by side with
+/// 0.4 of a marker between them for their white borders (ids from `first_id`: top, +x, −x, +y, −y, left to right). A face
+/// too small for one marker gets none. The bottom stands on the table and carries none.
+pub fn marker_box(
+    name: &str,
+    size: [f64; 3],
+    length: f64,
+    dictionary: crate::board::Dictionary,
+    first_id: u32,
+) -> crate::tracking::ObjectModel {
+    let [sx, sy, sz] = size;
+    // (normal, marker x, marker y, face extent along x, along y, half-depth along the normal).
+    let faces = [
+        (Vector3::z(), Vector3::x(), Vector3::y(), sx, sy, sz / 2.0),
+        (Vector3::x(), Vector3::y(), Vector3::z(), sy, sz, sx / 2.0),
+        (-Vector3::x(), -Vector3::y(), Vector3::z(), sy, sz, sx / 2.0),
+        (Vector3::y(), -Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
+        (-Vector3::y(), Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
+    ];
+    let pitch = 1.4 * length;
+    let mut markers = Vec::new();
+    for (z, x, y, along, across, depth) in faces {
+        if across < pitch {
+            continue;
+        }
+        let count = (along / pitch).floor() as usize;
+        let rotation =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                nalgebra::Matrix3::from_columns(&[x, y, z]),
+            ));
+        for k in 0..count {
+            let offset = (k as f64 - (count as f64 - 1.0) / 2.0) * pitch;
+            markers.push(crate::tracking::MarkerPlacement {
+                id: first_id + markers.len() as u32,
+                length,
+                // Printed on a sticker half a millimetre thick.
+                t_object_marker: Isometry3::from_parts(
+                    Translation3::from(z * (depth + 0.0005) + x * offset),
+                    rotation,
+                ),
+            });
+        }
+    }
+    crate::tracking::ObjectModel {
+        name: name.into(),
+        dictionary,
+        markers,
+    }
+}
+
+/// The surfaces of a box of `size` with the markers of `model` on it (see [`marker_box`]) at
+/// `t_world_object`: its six faces in a light grey, the markers half a millimetre in front.
+pub fn box_surfaces(
+    model: &crate::tracking::ObjectModel,
+    size: [f64; 3],
+    t_world_object: &Isometry3<f64>,
+) -> Result<Vec<crate::render::Surface>, crate::CalibrationError> {
+    use crate::render::Surface;
+    let [sx, sy, sz] = size;
+    let faces = [
+        (Vector3::z(), Vector3::x(), Vector3::y(), sx, sy, sz / 2.0),
+        (-Vector3::z(), -Vector3::x(), Vector3::y(), sx, sy, sz / 2.0),
+        (Vector3::x(), Vector3::y(), Vector3::z(), sy, sz, sx / 2.0),
+        (-Vector3::x(), -Vector3::y(), Vector3::z(), sy, sz, sx / 2.0),
+        (Vector3::y(), -Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
+        (-Vector3::y(), Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
+    ];
+    let mut out = Vec::with_capacity(6 + model.markers.len());
+    for (z, x, y, w, h, depth) in faces {
+        let rotation =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                nalgebra::Matrix3::from_columns(&[x, y, z]),
+            ));
+        let pose = t_world_object * Isometry3::from_parts(Translation3::from(z * depth), rotation);
+        out.push(Surface::plain(w, h, 235, pose)?);
+    }
+    for m in &model.markers {
+        out.push(Surface::marker(
+            model.dictionary,
+            m.id,
+            m.length,
+            t_world_object * m.t_object_marker,
+            10,
+        )?);
+    }
+    Ok(out)
+}

@@ -41,16 +41,85 @@ pub enum Command {
     /// Calibration boards.
     #[command(subcommand)]
     Board(BoardCommand),
+    /// Record episodes: human mocap demos (O and H), crash-safe.
+    #[command(subcommand)]
+    Record(RecordCommand),
+    /// Export recorded episodes: a LeRobot v3 dataset, or the O / H / R arrays for training.
+    #[command(subcommand)]
+    Export(ExportCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RecordCommand {
+    /// Record a human demo: the cameras' videos, detections, object poses (O) and the glove's
+    /// hand (H) into `OUT/NAME/`. Episodes a crash left unfinished in OUT are recovered first.
+    Mocap(RecordMocapArgs),
 }
 
 #[derive(Debug, Args)]
-pub struct CaptureArgs {
-    /// Run on the simulated rig (synthetic cameras looking at the marker cube on a scripted path).
+pub struct RecordMocapArgs {
+    #[command(flatten)]
+    pub rig: SimRigArgs,
+    /// The directory of episodes.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The episode's name (default: mocap-<unix time>).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Seconds to record (the operator can stop earlier from the console).
+    #[arg(long, default_value_t = 8.0)]
+    pub seconds: f64,
+    /// Stop cleanly when the episode's disk has less than this free, MB.
+    #[arg(long, default_value_t = 500)]
+    pub min_free_mb: u64,
+    /// The episode's outcome, written into its metadata.
+    #[arg(long, value_enum)]
+    pub outcome: Option<OutcomeArg>,
+    /// Print one line per frame-set (for scripts and tests).
+    #[arg(long)]
+    pub progress: bool,
+    /// The operator console (ratatui): rates, drops, the episode; keys to stop, discard and mark.
+    #[arg(long)]
+    pub console: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OutcomeArg {
+    Success,
+    Failure,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ExportCommand {
+    /// A LeRobot v3 dataset: meta/info.json, meta/episodes, data and one MP4 per camera.
+    Lerobot(ExportArgs),
+    /// Per episode, the O, H (and for teleop R) arrays at the capture rate, as parquet files.
+    Trajectories(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Episode directories (or directories of episodes).
+    #[arg(required = true)]
+    pub episodes: Vec<PathBuf>,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Export only these cameras (names such as cam00; default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// Include episodes marked as failures.
+    #[arg(long)]
+    pub include_failures: bool,
+}
+
+/// The simulated rig's cameras and clock.
+#[derive(Debug, Args)]
+pub struct SimRigArgs {
+    /// Run on the simulated rig (synthetic cameras looking at a bottle, a bowl and a book, one of
+    /// them moved by a scripted demonstrator whose glove streams the same hand; the trigger box
+    /// and glove emulators).
     #[arg(long)]
     pub sim: bool,
-    /// Simulated seconds to capture.
-    #[arg(long, default_value_t = 60.0)]
-    pub seconds: f64,
     #[arg(long, default_value_t = 16)]
     pub cameras: usize,
     #[arg(long, default_value_t = 640)]
@@ -59,10 +128,23 @@ pub struct CaptureArgs {
     pub height: u32,
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
-    /// Pace to the real clock through the trigger box emulator; cameras that fall behind drop
-    /// frames (counted). Without it every pulse is processed, as fast as the machine allows.
+    /// Pace to the real clock through the trigger box and glove emulators; cameras that fall
+    /// behind drop frames (counted). Without it every pulse is processed, as fast as the machine
+    /// allows.
     #[arg(long)]
     pub realtime: bool,
+    /// The object the simulated demonstrator picks up: bottle, bowl or book.
+    #[arg(long, default_value = "bottle")]
+    pub object: String,
+}
+
+#[derive(Debug, Args)]
+pub struct CaptureArgs {
+    #[command(flatten)]
+    pub rig: SimRigArgs,
+    /// Simulated seconds to capture.
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
 }
 
 #[derive(Debug, Args)]
@@ -227,7 +309,12 @@ pub struct XarmEmulateArgs {
 }
 
 #[derive(Debug, Args)]
-pub struct DemoArgs {}
+pub struct DemoArgs {
+    /// Keep what the demo records (an episode, its LeRobot dataset and training arrays) in this
+    /// directory; without it they go to a temporary one that is removed at the end.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+}
 
 #[derive(Debug, Subcommand)]
 pub enum KinematicsCommand {

@@ -3,6 +3,11 @@
 pub mod capture;
 pub mod cli;
 pub mod commands;
+pub mod console;
+pub mod episode;
+pub mod export;
+pub mod record;
 pub mod replay;
+pub mod scene;
 pub mod sim;
 pub mod teleop;

@@ -2,7 +2,10 @@ use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use clap::Parser;
-use rig::cli::{BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, KinematicsCommand};
+use rig::cli::{
+    BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, ExportCommand, KinematicsCommand,
+    RecordCommand,
+};
 use rig::commands;
 
 fn main() -> ExitCode {
@@ -34,6 +37,15 @@ fn main() -> ExitCode {
         Command::Track(args) => commands::vision::track(&args, &mut std::io::stdout().lock()),
         Command::Board(BoardCommand::Render(args)) => {
             commands::vision::board_render(&args, &mut std::io::stdout().lock())
+        }
+        Command::Record(RecordCommand::Mocap(args)) => {
+            rig::record::mocap(&args, &mut std::io::stdout().lock())
+        }
+        Command::Export(ExportCommand::Lerobot(args)) => {
+            rig::export::lerobot_command(&args, &mut std::io::stdout().lock())
+        }
+        Command::Export(ExportCommand::Trajectories(args)) => {
+            rig::export::trajectories_command(&args, &mut std::io::stdout().lock())
         }
     };
     match result {

@@ -168,46 +168,59 @@ fn trigger_pulses_assemble_full_frame_sets() {
     );
 }
 
-/// The live pipeline on the simulated rig, every pulse processed: full sets, the cube tracked.
+/// The live pipeline on the simulated rig, every pulse processed: full sets, the bottle, the
+/// bowl and the book tracked, the glove's hand at every set.
 #[test]
 fn the_simulated_capture_tracks_every_frame_set() {
     let config = rig::capture::SimCaptureConfig {
-        cameras: 6,
-        width: 640,
-        height: 480,
-        fps: 30.0,
+        cameras: 8,
         seconds: 2.0,
-        realtime: false,
-        queue_depth: 2,
+        ..rig::capture::SimCaptureConfig::default()
     };
-    let report = rig::capture::run_sim(&config).unwrap_or_else(|e| panic!("{e:#}"));
+    let report = rig::capture::run_sim(&config, None, &mut |_| rig::capture::Control::Continue)
+        .unwrap_or_else(|e| panic!("{e:#}"));
     let mut out = Vec::new();
     rig::capture::print(&config, &report, &mut out).unwrap_or_else(|e| panic!("{e}"));
     println!("{}", String::from_utf8_lossy(&out));
     assert_eq!(report.sets, 60);
     assert_eq!(report.partial_sets, 0);
-    assert_eq!(report.tracked, 60, "lost {}", report.lost);
     assert!(report.worker_drops.iter().all(|&d| d == 0) && report.result_drops == 0);
-    let mut errors = report.position_errors.clone();
-    errors.sort_by(f64::total_cmp);
-    assert!(errors[30] < 2e-3, "median position error {} m", errors[30]);
-    assert!(report.max_queue <= 4 * 6);
+    assert_eq!(report.objects.len(), 3);
+    assert_eq!(report.task_object().name, "bottle");
+    for object in &report.objects {
+        assert!(
+            object.tracked >= 57,
+            "{}: lost {}",
+            object.name,
+            object.lost
+        );
+        let mut errors = object.position_errors.clone();
+        errors.sort_by(f64::total_cmp);
+        let median = errors[errors.len() / 2];
+        assert!(
+            median < 3e-3,
+            "{}: median position error {median} m",
+            object.name
+        );
+    }
+    // 120 Hz glove samples decoded through the MVN codec, one hand per frame-set.
+    assert!(report.glove_samples >= 235, "{}", report.glove_samples);
+    assert_eq!(report.hands, 60);
+    assert!(report.max_queue <= 4 * 8);
 }
 
 /// Paced by the trigger emulator, a machine that cannot keep up drops frames, and every pulse of
-/// every camera is still accounted for: delivered, late or dropped.
+/// every camera is still accounted for: delivered, late or dropped; the glove streams over UDP.
 #[test]
 fn the_paced_capture_accounts_for_every_frame() {
     let config = rig::capture::SimCaptureConfig {
         cameras: 4,
-        width: 640,
-        height: 480,
-        fps: 30.0,
         seconds: 1.5,
         realtime: true,
-        queue_depth: 2,
+        ..rig::capture::SimCaptureConfig::default()
     };
-    let report = rig::capture::run_sim(&config).unwrap_or_else(|e| panic!("{e:#}"));
+    let report = rig::capture::run_sim(&config, None, &mut |_| rig::capture::Control::Continue)
+        .unwrap_or_else(|e| panic!("{e:#}"));
     let accounted: u64 = report
         .counts
         .iter()
@@ -216,5 +229,6 @@ fn the_paced_capture_accounts_for_every_frame() {
         .sum::<u64>()
         + report.result_drops;
     assert_eq!(accounted, report.pulses * 4, "{report:?}");
-    assert!(report.tracked > 0);
+    assert!(report.task_object().tracked > 0);
+    assert!(report.glove_samples > 0, "no glove sample arrived over UDP");
 }

@@ -32,13 +32,21 @@ pub trait MotionSource: Send {
     fn scale_info(&self) -> ScaleInfo;
 }
 
-/// The hand model performing a repeating grasp: both hands move in front of a standing body,
-/// closing from relaxed to a pinch (right) and a power grasp (left) once every `period` seconds.
+/// A scripted motion of both hands: for each hand its finger pose and its hand segment's pose in
+/// the MVN world (z up, metres; identity is the T-pose orientation: palm down, fingers out).
+pub trait HandScript: Send + Sync + std::fmt::Debug {
+    fn hands_at(&self, t: f64) -> [(HandSide, HandPose, Isometry3<f64>); 2];
+}
+
+/// The hand model streamed as a standing body. By default both hands move in front of the body,
+/// closing from relaxed to a pinch (right) and a power grasp (left) once every `period` seconds;
+/// with a `script`, the hands follow it instead.
 #[derive(Debug, Clone)]
 pub struct HandModelSource {
     pub right: HumanHand,
     pub left: HumanHand,
     pub period: f64,
+    pub script: Option<Arc<dyn HandScript>>,
 }
 
 impl Default for HandModelSource {
@@ -47,6 +55,7 @@ impl Default for HandModelSource {
             right: HumanHand::new(HandSide::Right, HandShape::default()),
             left: HumanHand::new(HandSide::Left, HandShape::default()),
             period: 2.0,
+            script: None,
         }
     }
 }
@@ -56,6 +65,9 @@ const PELVIS_HEIGHT: f64 = 0.95;
 impl HandModelSource {
     /// The hand poses and hand segment poses at `t`.
     pub fn hands_at(&self, t: f64) -> [(HandSide, HandPose, Isometry3<f64>); 2] {
+        if let Some(script) = &self.script {
+            return script.hands_at(t);
+        }
         let phase = 0.5 - 0.5 * (std::f64::consts::TAU * t / self.period).cos();
         let blend = |a: HandPose, b: HandPose| {
             let (a, b) = (a.to_array(), b.to_array());

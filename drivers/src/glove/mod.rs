@@ -6,6 +6,7 @@
 //! specification (rev. N): big-endian, 24-byte header, type-02 items of 32 bytes, type-13 scale
 //! information, the datagram counter's bit 7 on the last datagram of a sample.
 
+pub mod align;
 pub mod codec;
 pub mod emulator;
 pub mod hands;

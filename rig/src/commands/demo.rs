@@ -24,11 +24,11 @@ use crate::cli::DemoArgs;
 /// Rate of the demonstration trajectory, as the capture system records.
 const CAPTURE_RATE_HZ: f64 = 30.0;
 
-pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+pub fn run(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,
-        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator.\n"
+        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator, recording an episode\nof a human demo and exporting it as a LeRobot dataset and as training arrays.\n"
     )?;
     arm_kinematics(out)?;
     hand_kinematics(out)?;
@@ -39,7 +39,7 @@ pub fn run(_args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     glove_stream(out)?;
     teleoperation(out)?;
     vision(out)?;
-    capture(out)?;
+    record_and_export(args, out)?;
     writeln!(out, "demo finished")?;
     Ok(())
 }
@@ -631,21 +631,92 @@ fn vision(out: &mut dyn Write) -> anyhow::Result<()> {
     result
 }
 
-/// Two seconds of live capture on the simulated rig: 8 cameras, every frame processed.
-fn capture(out: &mut dyn Write) -> anyhow::Result<()> {
-    let config = crate::capture::SimCaptureConfig {
-        cameras: 8,
-        seconds: 2.0,
-        ..Default::default()
+/// A human demo recorded on the simulated rig, crash-safe, then exported.
+fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    let root = match &args.keep {
+        Some(dir) => dir.clone(),
+        None => tempfile_dir("rig-demo-episodes")?,
     };
-    writeln!(
-        out,
-        "Live capture on the simulated rig (trigger → cameras → detection → frame-sets → tracking):"
-    )?;
-    let report = crate::capture::run_sim(&config)?;
-    crate::capture::print(&config, &report, out)?;
-    writeln!(out)?;
-    Ok(())
+    let result = (|| -> anyhow::Result<()> {
+        let config = crate::capture::SimCaptureConfig {
+            cameras: 8,
+            seconds: 4.0,
+            object: "bottle".into(),
+            ..Default::default()
+        };
+        let episodes = root.join("episodes");
+        let settings = crate::capture::RecordSettings {
+            root: episodes.clone(),
+            name: crate::record::default_name("demo-bottle"),
+            min_free_bytes: 100_000_000,
+            outcome: Some(crate::episode::Outcome::Success),
+        };
+        writeln!(
+            out,
+            "Recording a human demo on the simulated rig (trigger → cameras → detection → frame-sets →\ntracking and the glove's hand → the episode log and videos; the scripted demonstrator picks\nup the bottle{}):",
+            if args.keep.is_some() {
+                ""
+            } else {
+                "; written to a temporary directory, `--keep DIR` keeps it"
+            }
+        )?;
+        let report = crate::capture::run_sim(&config, Some(&settings), &mut |_| {
+            crate::capture::Control::Continue
+        })?;
+        crate::capture::print(&config, &report, out)?;
+        let dir = episodes.join(&settings.name);
+        let episode = crate::episode::Episode::load(&dir)?;
+        let size: u64 = std::fs::read_dir(&dir)?
+            .filter_map(|e| e.ok()?.metadata().ok())
+            .map(|m| m.len())
+            .sum();
+        writeln!(
+            out,
+            "  {}: log.mcap ({} frame-sets, {} glove samples, {} object poses) and {} videos, {:.1} MB",
+            dir.display(),
+            episode.frame_sets.len(),
+            episode.glove.len(),
+            episode.objects.len(),
+            episode.meta.cameras.len(),
+            size as f64 / 1e6
+        )?;
+        let loaded = std::slice::from_ref(&episode);
+        let dataset = root.join("dataset");
+        let mut log = Vec::new();
+        let info = crate::export::lerobot(
+            loaded,
+            &["cam00".into(), "cam04".into()],
+            &dataset,
+            &mut log,
+        )?;
+        writeln!(
+            out,
+            "  LeRobot v3 dataset {}: {} frames at {} Hz, videos of cam00 and cam04",
+            dataset.display(),
+            info["total_frames"],
+            info["fps"]
+        )?;
+        let arrays = root.join("trajectories");
+        crate::export::trajectories(loaded, &arrays)?;
+        writeln!(
+            out,
+            "  training arrays {}: O (9) and H (81) per frame\n",
+            arrays
+                .join(format!("{}.parquet", episode.meta.name))
+                .display()
+        )?;
+        Ok(())
+    })();
+    if args.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&root);
+    }
+    result
+}
+
+fn tempfile_dir(prefix: &str) -> anyhow::Result<std::path::PathBuf> {
+    let dir = std::env::temp_dir().join(format!("{prefix}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    Ok(dir)
 }
 
 fn fmt_values(values: &[f64], decimals: usize) -> String {

@@ -1,0 +1,270 @@
+//! The simulated tabletop: a marker-tagged bottle, bowl and book, and a scripted demonstrator
+//! whose right hand reaches one of them, grasps it, carries it and puts it down.
+//!
+//! The objects are boxes of a bottle's, a bowl's and a book's size with ArUco markers on their
+//! top and sides (`calibration::synthetic::marker_box`); the world is the table top (z up). The
+//! demonstrator stands behind the table, so the MVN world of its glove stream is the rig world
+//! shifted down to the floor and back ([`Scene::t_world_mvn`], the registration the rig would
+//! otherwise measure).
+
+use calibration::board::Dictionary;
+use calibration::render::Surface;
+use calibration::tracking::ObjectModel;
+use drivers::glove::emulator::HandScript;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use retarget::hand::HandPose;
+use retarget::robots::HandSide;
+
+/// One object on the table.
+#[derive(Debug, Clone)]
+pub struct SceneObject {
+    pub model: ObjectModel,
+    /// Box extents (x, y, z), m.
+    pub size: [f64; 3],
+    /// Where it stands at the start of an episode (T_world_object).
+    pub rest: Isometry3<f64>,
+}
+
+impl SceneObject {
+    /// Its surfaces for the renderer at `pose`.
+    pub fn surfaces(&self, pose: &Isometry3<f64>) -> Vec<Surface> {
+        calibration::synthetic::box_surfaces(&self.model, self.size, pose).unwrap_or_default()
+    }
+}
+
+/// The objects and where the demonstrator stands.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub objects: Vec<SceneObject>,
+    /// The MVN (glove) world in the rig world.
+    pub t_world_mvn: Isometry3<f64>,
+}
+
+/// The table's height above the floor, m.
+const TABLE_HEIGHT: f64 = 0.75;
+
+impl Scene {
+    /// The bottle, the bowl and the book (DICT_4X4_50, ids 0–4, 20–29 and 40–41).
+    pub fn tabletop() -> Self {
+        let object =
+            |name: &str, size: [f64; 3], first_id: u32, x: f64, y: f64, yaw: f64| SceneObject {
+                model: calibration::synthetic::marker_box(
+                    name,
+                    size,
+                    0.07,
+                    Dictionary::Dict4x4_50,
+                    first_id,
+                ),
+                size,
+                rest: Isometry3::from_parts(
+                    Translation3::new(x, y, size[2] / 2.0),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+                ),
+            };
+        Self {
+            objects: vec![
+                object("bottle", [0.1, 0.1, 0.24], 0, 0.0, -0.24, 0.2),
+                object("bowl", [0.2, 0.2, 0.1], 20, 0.05, 0.28, -0.3),
+                object("book", [0.24, 0.17, 0.04], 40, 0.0, 0.0, 0.1),
+            ],
+            t_world_mvn: Isometry3::translation(-0.45, 0.0, -TABLE_HEIGHT),
+        }
+    }
+
+    /// The object called `name`.
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.objects.iter().position(|o| o.model.name == name)
+    }
+
+    pub fn names(&self) -> Vec<&str> {
+        self.objects.iter().map(|o| o.model.name.as_str()).collect()
+    }
+}
+
+/// The demonstrator's script for one episode: pick up `object`, carry it forward, turn it, put it
+/// down, let go and withdraw, over `duration` seconds.
+#[derive(Debug, Clone)]
+pub struct Demonstration {
+    pub scene: Scene,
+    pub object: usize,
+    pub duration: f64,
+    /// Right hand segment at rest, at the grasp and where it puts the object down (world).
+    hand_rest: Isometry3<f64>,
+    hand_grasp: Isometry3<f64>,
+    hand_place: Isometry3<f64>,
+}
+
+/// Smooth 0 → 1 over `[a, b]`.
+fn ramp(s: f64, a: f64, b: f64) -> f64 {
+    let u = ((s - a) / (b - a)).clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
+fn blend(a: &Isometry3<f64>, b: &Isometry3<f64>, u: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        a.translation.vector.lerp(&b.translation.vector, u).into(),
+        a.rotation.slerp(&b.rotation, u),
+    )
+}
+
+impl Demonstration {
+    pub fn new(scene: Scene, object: usize, duration: f64) -> Self {
+        let target = &scene.objects[object];
+        // Palm down, fingers pointing away from the demonstrator (+x).
+        let palm_down =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
+        let above =
+            target.rest.translation.vector + Vector3::new(-0.03, 0.0, target.size[2] / 2.0 + 0.05);
+        let hand_grasp = Isometry3::from_parts(
+            above.into(),
+            palm_down
+                * UnitQuaternion::from_axis_angle(
+                    &Vector3::z_axis(),
+                    target.rest.rotation.angle() * 0.5,
+                ),
+        );
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.6);
+        let hand_place = Isometry3::from_parts(
+            (above + Vector3::new(0.15, 0.0, 0.0)).into(),
+            turn * hand_grasp.rotation,
+        );
+        let hand_rest = Isometry3::from_parts(Translation3::new(-0.25, -0.3, 0.25), palm_down);
+        Self {
+            scene,
+            object,
+            duration,
+            hand_rest,
+            hand_grasp,
+            hand_place,
+        }
+    }
+
+    /// "pick up the bottle, turn it and put it down".
+    pub fn task(&self) -> String {
+        format!(
+            "pick up the {}, turn it and put it down",
+            self.scene.objects[self.object].model.name
+        )
+    }
+
+    fn phase(&self, t: f64) -> f64 {
+        (t / self.duration).clamp(0.0, 1.0)
+    }
+
+    /// The right hand's finger pose and segment pose (world) at `t`.
+    pub fn right_hand(&self, t: f64) -> (HandPose, Isometry3<f64>) {
+        let s = self.phase(t);
+        let closure = ramp(s, 0.25, 0.35) * (1.0 - ramp(s, 0.65, 0.75));
+        let (open, closed) = (
+            HandPose::relaxed().to_array(),
+            HandPose::power_grasp(0.7).to_array(),
+        );
+        let mut fingers = [0.0; 20];
+        for i in 0..20 {
+            fingers[i] = open[i] + closure * (closed[i] - open[i]);
+        }
+        let pose = if s < 0.25 {
+            blend(&self.hand_rest, &self.hand_grasp, ramp(s, 0.0, 0.25))
+        } else if s < 0.65 {
+            let u = ramp(s, 0.35, 0.65);
+            let mut p = blend(&self.hand_grasp, &self.hand_place, u);
+            p.translation.vector.z += 0.12 * (std::f64::consts::PI * u).sin();
+            p
+        } else {
+            blend(&self.hand_place, &self.hand_rest, ramp(s, 0.75, 1.0))
+        };
+        (HandPose::from_array(&fingers), pose)
+    }
+
+    /// Every object's pose at `t` (T_world_object), in scene order.
+    pub fn object_poses(&self, t: f64) -> Vec<Isometry3<f64>> {
+        let s = self.phase(t);
+        let carried = &self.scene.objects[self.object];
+        let grip = self.hand_grasp.inverse() * carried.rest;
+        let held = if s < 0.35 {
+            carried.rest
+        } else if s < 0.65 {
+            self.right_hand(t).1 * grip
+        } else {
+            self.hand_place * grip
+        };
+        self.scene
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(i, o)| if i == self.object { held } else { o.rest })
+            .collect()
+    }
+
+    /// The rendered scene at `t`.
+    pub fn surfaces(&self, t: f64) -> Vec<Surface> {
+        self.object_poses(t)
+            .iter()
+            .zip(&self.scene.objects)
+            .flat_map(|(pose, o)| o.surfaces(pose))
+            .collect()
+    }
+}
+
+impl HandScript for Demonstration {
+    fn hands_at(&self, t: f64) -> [(HandSide, HandPose, Isometry3<f64>); 2] {
+        let to_mvn = self.scene.t_world_mvn.inverse();
+        let (fingers, right) = self.right_hand(t);
+        // The left hand hangs by the body, relaxed.
+        let left = Isometry3::from_parts(
+            Translation3::new(-0.45, 0.3, -0.05),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2),
+        );
+        [
+            (HandSide::Right, fingers, to_mvn * right),
+            (HandSide::Left, HandPose::relaxed(), to_mvn * left),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_carried_object_moves_with_the_hand_and_comes_to_rest() {
+        let scene = Scene::tabletop();
+        let bottle = scene.find("bottle").unwrap_or(0);
+        let demo = Demonstration::new(scene, bottle, 6.0);
+        let start = demo.object_poses(0.0);
+        let end = demo.object_poses(6.0);
+        // The bottle moved about 15 cm forward and turned; the others stayed.
+        let moved = end[bottle].translation.vector - start[bottle].translation.vector;
+        assert!(
+            moved.x > 0.12 && moved.x < 0.18 && moved.y.abs() < 0.03,
+            "moved {moved}"
+        );
+        assert!((end[bottle].rotation.angle_to(&start[bottle].rotation) - 0.6).abs() < 1e-9);
+        assert!((end[bottle].translation.z - start[bottle].translation.z).abs() < 1e-12);
+        for i in (0..3).filter(|&i| i != bottle) {
+            assert_eq!(start[i], end[i]);
+        }
+        // While carried, the grip is rigid.
+        let grip = |t: f64| demo.right_hand(t).1.inverse() * demo.object_poses(t)[bottle];
+        let (a, b) = (grip(2.5), grip(3.5));
+        assert!((a.translation.vector - b.translation.vector).norm() < 1e-9);
+        // The hand ends where it started.
+        assert!(
+            (demo.right_hand(0.0).1.translation.vector - demo.right_hand(6.0).1.translation.vector)
+                .norm()
+                < 1e-12
+        );
+    }
+
+    #[test]
+    fn every_object_carries_markers_of_its_own() {
+        let mut ids = std::collections::BTreeSet::new();
+        let mut count = 0;
+        for o in Scene::tabletop().objects {
+            assert!(o.model.markers.len() >= 2, "{}", o.model.name);
+            ids.extend(o.model.markers.iter().map(|m| m.id));
+            count += o.model.markers.len();
+        }
+        assert_eq!(ids.len(), count, "marker ids are shared between objects");
+    }
+}

@@ -1,0 +1,162 @@
+//! Recorded episodes exported as a LeRobot v3 dataset (validated with pyarrow against the v3
+//! layout) and as the O / H arrays the learned retargeter trains on (read back and compared with
+//! the simulated truth).
+
+use std::path::Path;
+use std::process::Command;
+
+use arrow_array::{Array, BooleanArray, FixedSizeListArray, Float32Array};
+use opencv::prelude::*;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use rig::capture::{Control, RecordSettings, SimCaptureConfig, run_sim};
+use rig::episode::{Episode, Outcome};
+use rig_tests::{python_venv, workspace_root};
+
+fn record(root: &Path, name: &str, object: &str, outcome: Option<Outcome>) {
+    let config = SimCaptureConfig {
+        cameras: 6,
+        seconds: 1.5,
+        object: object.into(),
+        ..SimCaptureConfig::default()
+    };
+    let settings = RecordSettings {
+        root: root.to_owned(),
+        name: name.into(),
+        min_free_bytes: 0,
+        outcome,
+    };
+    let report = run_sim(&config, Some(&settings), &mut |_| Control::Continue)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(report.episode.map(|m| m.frame_sets), Some(45));
+}
+
+#[test]
+fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
+    let root = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let episodes = root.path().join("episodes");
+    record(&episodes, "bottle", "bottle", Some(Outcome::Success));
+    record(&episodes, "book", "book", None);
+    record(&episodes, "dropped", "bowl", Some(Outcome::Failure));
+
+    // LeRobot: the failure is left out.
+    let loaded = rig::export::collect_episodes(std::slice::from_ref(&episodes), false)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(loaded.len(), 2);
+    let dataset = root.path().join("dataset");
+    let mut log = Vec::new();
+    let info = rig::export::lerobot(
+        &loaded,
+        &["cam00".into(), "cam03".into()],
+        &dataset,
+        &mut log,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(info["total_frames"], 90);
+    assert_eq!(info["total_tasks"], 2);
+    let python = python_venv("pyarrow", "pyarrow");
+    let output = Command::new(python)
+        .arg(workspace_root().join("tests/python/check_lerobot_dataset.py"))
+        .arg(&dataset)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python: {e}"));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+    assert_eq!(summary["episodes"], 2);
+    assert_eq!(summary["lengths"], serde_json::json!([45, 45]));
+    // Each camera's MP4 holds both episodes' frames.
+    for camera in ["cam00", "cam03"] {
+        let path = dataset.join(format!(
+            "videos/observation.images.{camera}/chunk-000/file-000.mp4"
+        ));
+        let mut capture = opencv::videoio::VideoCapture::from_file(
+            path.to_string_lossy().as_ref(),
+            opencv::videoio::CAP_FFMPEG,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut frames = 0;
+        let mut frame = Mat::default();
+        while capture.read(&mut frame).unwrap_or(false) && !frame.empty() {
+            frames += 1;
+        }
+        assert_eq!(frames, 90, "{}", path.display());
+    }
+    // A second export into the same directory is refused.
+    assert!(rig::export::lerobot(&loaded, &[], &dataset, &mut log).is_err());
+
+    // Training arrays, failures included on request: O matches the simulated truth.
+    let all = rig::export::collect_episodes(std::slice::from_ref(&episodes), true)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(all.len(), 3);
+    let arrays = root.path().join("arrays");
+    let index = rig::export::trajectories(&all, &arrays).unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(index["episodes"].as_array().map(Vec::len), Some(3));
+    for episode in &all {
+        check_arrays(
+            &arrays.join(format!("{}.parquet", episode.meta.name)),
+            episode,
+        );
+    }
+}
+
+fn check_arrays(path: &Path, episode: &Episode) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).unwrap_or_else(|e| panic!("{e}"));
+    let metadata = builder.schema().metadata().clone();
+    assert_eq!(metadata.get("fps").map(String::as_str), Some("30"));
+    assert_eq!(metadata.get("task"), Some(&episode.meta.task));
+    let batches: Vec<_> = builder
+        .build()
+        .unwrap_or_else(|e| panic!("{e}"))
+        .collect::<Result<_, _>>()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
+    assert_eq!(rows, episode.frame_sets.len());
+    let batch = &batches[0];
+    let o = batch
+        .column_by_name("O")
+        .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>())
+        .unwrap_or_else(|| panic!("no O column"));
+    let values = o
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .unwrap_or_else(|| panic!("O is not float32"));
+    let tracked = batch
+        .column_by_name("object_tracked")
+        .and_then(|c| c.as_any().downcast_ref::<BooleanArray>())
+        .unwrap_or_else(|| panic!("no object_tracked column"));
+    assert!(
+        tracked.true_count() >= rows * 9 / 10,
+        "{}",
+        episode.meta.name
+    );
+    let h = batch
+        .column_by_name("H")
+        .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>())
+        .unwrap_or_else(|| panic!("no H column"));
+    assert_eq!(h.value_length(), 81);
+    // O's position against the truth the simulated rig logged, frame by frame.
+    let mut errors: Vec<f64> = (0..rows.min(batch.num_rows()))
+        .filter(|&k| tracked.value(k))
+        .map(|k| {
+            let truth = episode.truth[k].objects[0].position;
+            (0..3)
+                .map(|a| (f64::from(values.value(9 * k + a)) - truth[a]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    assert!(
+        errors[errors.len() / 2] < 5e-3,
+        "{}: median O position error {} m",
+        episode.meta.name,
+        errors[errors.len() / 2]
+    );
+}
