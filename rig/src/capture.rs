@@ -22,7 +22,7 @@ use calibration::markers::{DetectorConfig, Marker};
 use calibration::render::RenderSettings;
 use calibration::tracking::{Track, TrackerOptions};
 use drivers::capture::queue::DropOldest;
-use drivers::capture::sync::{Assembler, CameraCounts, Frame, FrameSet, SyncConfig};
+use drivers::capture::sync::{Assembler, CameraCounts, Frame, FrameSet, SyncConfig, SyncMode};
 use drivers::capture::{FrameSource, SyntheticSource};
 use drivers::glove::align::HandTrack;
 use drivers::glove::codec::{Datagram, Reassembler};
@@ -60,6 +60,25 @@ pub struct SimCaptureConfig {
     pub object: String,
     /// Glove samples per second.
     pub glove_hz: f64,
+}
+
+impl SimCaptureConfig {
+    /// "16 cameras at 640 × 480, 30 Hz, 60.0 s simulated, as fast as the machine allows".
+    pub fn title(&self) -> String {
+        format!(
+            "{} cameras at {} × {}, {} Hz, {:.1} s simulated, {}",
+            self.cameras,
+            self.width,
+            self.height,
+            self.fps,
+            self.seconds,
+            if self.realtime {
+                "paced by the trigger emulator"
+            } else {
+                "as fast as the machine allows"
+            }
+        )
+    }
 }
 
 impl Default for SimCaptureConfig {
@@ -123,6 +142,8 @@ pub struct CaptureReport {
     pub wall: Duration,
     /// Longest any queue got.
     pub max_queue: usize,
+    /// Where the time went.
+    pub stages: StageTimes,
     /// The recorded episode.
     pub episode: Option<EpisodeMeta>,
     /// Why the capture stopped before its end (disk full, a device lost), if it did.
@@ -133,6 +154,34 @@ impl CaptureReport {
     /// The demonstration's object.
     pub fn task_object(&self) -> &ObjectReport {
         &self.objects[0]
+    }
+}
+
+/// Time spent in each stage, summed over the threads that run it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Camera workers: rendering the synthetic image (on a real rig: reading the camera).
+    pub render: Duration,
+    /// Camera workers: writing the frame into the episode's video.
+    pub video: Duration,
+    /// Camera workers: marker detection.
+    pub detect: Duration,
+    pub frames: u64,
+    /// Main thread: the multi-view tracker for every object.
+    pub track: Duration,
+    /// Main thread: glove decoding and alignment.
+    pub glove: Duration,
+    /// Main thread: the episode log.
+    pub log: Duration,
+    pub sets: u64,
+}
+
+impl StageTimes {
+    fn add_frame(&mut self, render: Duration, video: Duration, detect: Duration) {
+        self.render += render;
+        self.video += video;
+        self.detect += detect;
+        self.frames += 1;
     }
 }
 
@@ -166,7 +215,7 @@ struct Detected {
 /// The glove stream: decoded in step with simulated time, or from the UDP emulator.
 struct LiveGlove {
     _runtime: tokio::runtime::Runtime,
-    _emulator: GloveEmulator,
+    _emulator: Option<GloveEmulator>,
     _receiver: GloveReceiver,
     samples: tokio::sync::broadcast::Receiver<GloveSample>,
     /// Host time of the capture's t = 0.
@@ -203,19 +252,31 @@ impl Glove {
         }))
     }
 
-    fn live(source: HandModelSource, rate_hz: f64, origin: Instant) -> anyhow::Result<Self> {
+    /// A receiver on `listen` (default: a free loopback port), and the emulator streaming
+    /// `emulate` to it when given.
+    fn live(
+        emulate: Option<(HandModelSource, f64)>,
+        listen: Option<(std::net::SocketAddr, PositionUnits)>,
+        origin: Instant,
+    ) -> anyhow::Result<Self> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .enable_all()
             .build()?;
+        let (address, units) =
+            listen.unwrap_or((([127, 0, 0, 1], 0).into(), PositionUnits::Metres));
         let (receiver, emulator) = runtime.block_on(async {
-            let receiver =
-                GloveReceiver::bind(([127, 0, 0, 1], 0).into(), PositionUnits::Metres).await?;
-            let config = GloveEmulatorConfig {
-                rate_hz,
-                ..GloveEmulatorConfig::to(receiver.local_address())
+            let receiver = GloveReceiver::bind(address, units).await?;
+            let emulator = match emulate {
+                Some((source, rate_hz)) => {
+                    let config = GloveEmulatorConfig {
+                        rate_hz,
+                        ..GloveEmulatorConfig::to(receiver.local_address())
+                    };
+                    Some(GloveEmulator::start(config, Box::new(source)).await?)
+                }
+                None => None,
             };
-            let emulator = GloveEmulator::start(config, Box::new(source)).await?;
             std::io::Result::Ok((receiver, emulator))
         })?;
         let samples = receiver.subscribe();
@@ -288,6 +349,90 @@ fn channels<T: FrameRecord>(record: &T) -> Option<Vec<f32>> {
     Some(record.to_channels())
 }
 
+/// One camera of a capture: its calibration and where its frames come from.
+pub struct CameraInput {
+    pub camera: Camera,
+    pub source: Box<dyn FrameSource>,
+}
+
+impl std::fmt::Debug for CameraInput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CameraInput")
+            .field("camera", &self.camera.name)
+            .field("source", &self.source.camera())
+            .finish()
+    }
+}
+
+/// What exposes the cameras.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Clock {
+    /// Pulses as fast as every camera takes them (the simulated rig: nothing is dropped).
+    Stepped { pulses: u64 },
+    /// A trigger box on a serial port (or its emulator's pseudo-terminal) at `fps`; frame-sets by
+    /// pulse number. Stops after `pulses` pulses, or when a camera's source ends.
+    Trigger {
+        port: String,
+        fps: f64,
+        pulses: Option<u64>,
+    },
+    /// Free-running cameras, grouped by timestamp within `tolerance`; each camera stops after
+    /// `frames` frames or when its source ends.
+    FreeRun {
+        tolerance: Duration,
+        frames: Option<u64>,
+    },
+}
+
+/// Where the hand comes from.
+#[derive(Debug)]
+pub enum GloveInput {
+    None,
+    /// The hand model's datagrams decoded in step with simulated time.
+    Stepped {
+        source: HandModelSource,
+        rate_hz: f64,
+    },
+    /// The glove emulator streaming the hand model over UDP to a receiver.
+    Emulated {
+        source: HandModelSource,
+        rate_hz: f64,
+    },
+    /// A real MVN stream on this address.
+    Receive {
+        address: std::net::SocketAddr,
+        units: PositionUnits,
+    },
+}
+
+/// The true object poses at a time (the simulated rig), in the order of [`Pipeline::objects`].
+pub type Truth = Arc<dyn Fn(f64) -> Vec<Isometry3<f64>> + Send + Sync>;
+
+/// A capture: cameras, what exposes them, the objects to track and the glove.
+pub struct Pipeline {
+    pub cameras: Vec<CameraInput>,
+    /// Tracked in this order; the first is the task's object (O).
+    pub objects: Vec<calibration::tracking::ObjectModel>,
+    pub truth: Option<Truth>,
+    pub clock: Clock,
+    pub glove: GloveInput,
+    /// The nominal frame rate (videos, timelines).
+    pub fps: f64,
+    pub task: String,
+    /// Frames a camera may have waiting before the oldest is dropped.
+    pub queue_depth: usize,
+}
+
+impl std::fmt::Debug for Pipeline {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pipeline")
+            .field("cameras", &self.cameras)
+            .field("clock", &self.clock)
+            .field("glove", &self.glove)
+            .finish_non_exhaustive()
+    }
+}
+
 /// Runs the simulated capture (and records it when `record` is given), telling `watch` after
 /// every frame-set.
 pub fn run_sim(
@@ -295,6 +440,15 @@ pub fn run_sim(
     record: Option<&RecordSettings>,
     watch: &mut dyn FnMut(&Progress) -> Control,
 ) -> anyhow::Result<CaptureReport> {
+    let (pipeline, _trigger_emulator) = sim_pipeline(config)?;
+    run(pipeline, record, watch)
+}
+
+/// The simulated rig's capture, and the trigger box emulator it needs in real time (keep it
+/// while the capture runs).
+pub fn sim_pipeline(
+    config: &SimCaptureConfig,
+) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>)> {
     let scene = Scene::tabletop();
     let object = scene.find(&config.object).with_context(|| {
         format!(
@@ -316,29 +470,119 @@ pub fn run_sim(
         focal,
         7,
     );
-    let pulses_total = (config.seconds * config.fps).round().max(1.0) as u64;
+    let pulses = (config.seconds * config.fps).round().max(1.0) as u64;
+    let inputs = cameras
+        .into_iter()
+        .enumerate()
+        .map(|(c, camera)| {
+            let demo = demo.clone();
+            let source = SyntheticSource::new(
+                camera.clone(),
+                RenderSettings::default(),
+                config.fps,
+                None,
+                c as u64,
+                move |t| demo.surfaces(t.as_secs_f64()),
+            );
+            CameraInput {
+                camera,
+                source: Box::new(source),
+            }
+        })
+        .collect();
+    let hands = HandModelSource {
+        script: Some(demo.clone()),
+        ..HandModelSource::default()
+    };
+    // The trigger box emulator lives as long as the capture.
+    let emulator = if config.realtime {
+        Some(TriggerEmulator::start(config.cameras as u32)?)
+    } else {
+        None
+    };
+    let truth_demo = demo.clone();
+    let truth_order = order.clone();
+    let pipeline = Pipeline {
+        cameras: inputs,
+        objects: order
+            .iter()
+            .map(|&i| demo.scene.objects[i].model.clone())
+            .collect(),
+        truth: Some(Arc::new(move |t| {
+            let poses = truth_demo.object_poses(t);
+            truth_order.iter().map(|&i| poses[i]).collect()
+        })),
+        clock: match &emulator {
+            Some(e) => Clock::Trigger {
+                port: e.path().to_string_lossy().into_owned(),
+                fps: config.fps,
+                pulses: Some(pulses),
+            },
+            None => Clock::Stepped { pulses },
+        },
+        glove: if config.realtime {
+            GloveInput::Emulated {
+                source: hands,
+                rate_hz: config.glove_hz,
+            }
+        } else {
+            GloveInput::Stepped {
+                source: hands,
+                rate_hz: config.glove_hz,
+            }
+        },
+        fps: config.fps,
+        task: demo.task(),
+        queue_depth: config.queue_depth,
+    };
+    Ok((pipeline, emulator))
+}
+
+/// Runs a capture (and records it when `record` is given), telling `watch` after every frame-set.
+pub fn run(
+    pipeline: Pipeline,
+    record: Option<&RecordSettings>,
+    watch: &mut dyn FnMut(&Progress) -> Control,
+) -> anyhow::Result<CaptureReport> {
+    let Pipeline {
+        cameras: inputs,
+        objects,
+        truth,
+        clock,
+        glove: glove_input,
+        fps,
+        task,
+        queue_depth,
+    } = pipeline;
+    if inputs.is_empty() || objects.is_empty() {
+        anyhow::bail!("a capture needs at least one camera and one object to track");
+    }
+    let cameras: Vec<Camera> = inputs.iter().map(|i| i.camera.clone()).collect();
+    let pulses_total = match &clock {
+        Clock::Stepped { pulses } => *pulses,
+        Clock::Trigger { pulses, .. } => pulses.unwrap_or(u64::MAX),
+        Clock::FreeRun { frames, .. } => frames.unwrap_or(u64::MAX),
+    };
     let started = Instant::now();
+    let (width, height) = (cameras[0].intrinsics.width, cameras[0].intrinsics.height);
     let mut writer = match record {
         Some(r) => Some(EpisodeWriter::create(
             &r.root,
             EpisodeMeta {
                 name: r.name.clone(),
                 kind: EpisodeKind::Mocap,
-                task: demo.task(),
-                objects: order
-                    .iter()
-                    .map(|&i| demo.scene.objects[i].model.name.clone())
-                    .collect(),
+                task: task.clone(),
+                objects: objects.iter().map(|o| o.name.clone()).collect(),
                 cameras: cameras.iter().map(|c| c.name.clone()).collect(),
-                fps: config.fps,
-                width: config.width,
-                height: config.height,
+                fps,
+                width,
+                height,
                 started_unix_ms: 0,
                 status: EpisodeStatus::Recording,
                 outcome: None,
                 frame_sets: 0,
                 duration_s: 0.0,
-                simulated: true,
+                simulated: truth.is_some(),
                 notes: Vec::new(),
             },
             r.min_free_bytes,
@@ -350,43 +594,37 @@ pub fn run_sim(
         videos.push(match &writer {
             Some(w) => Some(VideoRecorder::create(
                 &crate::episode::video_path(w.dir(), &camera.name),
-                config.fps,
-                config.width,
-                config.height,
+                fps,
+                camera.intrinsics.width,
+                camera.intrinsics.height,
             )?),
             None => None,
         });
     }
+    let count = cameras.len();
+    let free_run = matches!(clock, Clock::FreeRun { .. });
     // Per-camera pulse queues (the trigger line into each camera) and the shared result queue.
-    let pulse_queues: Vec<Arc<DropOldest<u64>>> = (0..config.cameras)
-        .map(|_| Arc::new(DropOldest::new(config.queue_depth)))
+    let pulse_queues: Vec<Arc<DropOldest<u64>>> = (0..count)
+        .map(|_| Arc::new(DropOldest::new(queue_depth)))
         .collect();
-    let results: Arc<DropOldest<Frame<Detected>>> =
-        Arc::new(DropOldest::new(4 * config.cameras.max(1)));
+    let results: Arc<DropOldest<Frame<Detected>>> = Arc::new(DropOldest::new(4 * count));
     let stop = Arc::new(AtomicBool::new(false));
-    let dictionary = demo.scene.objects[0].model.dictionary;
+    let dictionary = objects[0].dictionary;
+    let stages: Arc<Mutex<StageTimes>> = Arc::default();
+    let origin = Instant::now();
     let mut workers = Vec::new();
-    for ((c, camera), mut video) in cameras.iter().enumerate().zip(videos) {
-        let (pulses, results, demo, stop) = (
+    for ((c, input), mut video) in inputs.into_iter().enumerate().zip(videos) {
+        let (pulses, results, stop, stages) = (
             pulse_queues[c].clone(),
             results.clone(),
-            demo.clone(),
             stop.clone(),
+            stages.clone(),
         );
-        let camera = camera.clone();
-        let fps = config.fps;
+        let mut source = input.source;
         workers.push(
             std::thread::Builder::new()
                 .name(format!("camera-{c}"))
                 .spawn(move || -> anyhow::Result<()> {
-                    let mut source = SyntheticSource::new(
-                        camera,
-                        RenderSettings::default(),
-                        fps,
-                        None,
-                        c as u64,
-                        move |t| demo.surfaces(t.as_secs_f64()),
-                    );
                     let mut detector =
                         calibration::markers::detector(dictionary, &DetectorConfig::default())?;
                     let finish = |video: Option<VideoRecorder>| -> anyhow::Result<()> {
@@ -395,29 +633,48 @@ pub fn run_sim(
                         }
                         Ok(())
                     };
+                    let mut taken = 0u64;
                     loop {
-                        let Some(pulse) = pulses.pop(Duration::from_millis(50)) else {
-                            if pulses.is_closed_and_empty() || stop.load(Ordering::Relaxed) {
+                        let pulse = if free_run {
+                            if stop.load(Ordering::Relaxed) || taken >= pulses_total {
                                 return finish(video);
                             }
-                            continue;
+                            None
+                        } else {
+                            let Some(pulse) = pulses.pop(Duration::from_millis(50)) else {
+                                if pulses.is_closed_and_empty() || stop.load(Ordering::Relaxed) {
+                                    return finish(video);
+                                }
+                                continue;
+                            };
+                            source.expose(pulse);
+                            Some(pulse)
                         };
-                        source.trigger(pulse);
+                        taken += 1;
+                        let started = Instant::now();
                         let Some(frame) = source.next_frame()? else {
+                            // A replay ended.
                             return finish(video);
                         };
+                        let rendered = Instant::now();
                         // The video frame is written before its detection can reach the log.
                         let video_frame = match video.as_mut() {
                             Some(v) => Some(v.write(&frame.image)?),
                             None => None,
                         };
+                        let written = Instant::now();
                         let markers = detector.detect(&frame.image)?;
+                        stages.lock().unwrap_or_else(|e| e.into_inner()).add_frame(
+                            rendered - started,
+                            written - rendered,
+                            written.elapsed(),
+                        );
                         results.push(Frame {
                             camera: c,
                             sequence: frame.sequence,
-                            pulse: Some(pulse),
+                            pulse,
                             device_time: frame.device_time,
-                            received: Instant::now(),
+                            received: frame.received,
                             payload: Detected {
                                 markers,
                                 video_frame,
@@ -427,100 +684,109 @@ pub fn run_sim(
                 })?,
         );
     }
-    // Host time of each pulse (realtime), for the glove's timeline.
+    // Host time of each pulse, for the timeline.
     let pulse_times: Arc<Mutex<HashMap<u64, Instant>>> = Arc::default();
-    let origin = Instant::now();
-    // The trigger: the emulated box at the frame rate, or pulses as fast as the cameras take them.
+    // The trigger: a trigger box at its rate, or pulses as fast as the cameras take them.
     let trigger_thread = {
         let (queues, stop, pulse_times) = (pulse_queues.clone(), stop.clone(), pulse_times.clone());
-        let (fps, realtime) = (config.fps, config.realtime);
+        let clock = clock.clone();
         std::thread::Builder::new().name("trigger".into()).spawn(
             move || -> anyhow::Result<()> {
                 let close = |queues: &[Arc<DropOldest<u64>>]| queues.iter().for_each(|q| q.close());
-                if realtime {
-                    let emulator = TriggerEmulator::start(queues.len() as u32)?;
-                    let (mut trigger, _) = TriggerBox::open(&emulator.path().to_string_lossy())?;
-                    let events = trigger
-                        .take_pulses()
-                        .context("the trigger's pulse stream")?;
-                    trigger.start(fps)?;
-                    while let Ok(event) = events.recv_timeout(Duration::from_secs(2)) {
-                        match event {
-                            PulseEvent::Pulse(p) if p.id < pulses_total => {
-                                pulse_times
-                                    .lock()
-                                    .unwrap_or_else(|e| e.into_inner())
-                                    .insert(p.id, p.received);
-                                queues.iter().for_each(|q| {
-                                    q.push(p.id);
-                                })
+                match clock {
+                    Clock::Trigger { port, fps, .. } => {
+                        let (mut trigger, _) = TriggerBox::open(&port)?;
+                        let events = trigger
+                            .take_pulses()
+                            .context("the trigger's pulse stream")?;
+                        trigger.start(fps)?;
+                        while let Ok(event) = events.recv_timeout(Duration::from_secs(2)) {
+                            match event {
+                                PulseEvent::Pulse(p) if p.id < pulses_total => {
+                                    pulse_times
+                                        .lock()
+                                        .unwrap_or_else(|e| e.into_inner())
+                                        .insert(p.id, p.received);
+                                    queues.iter().for_each(|q| {
+                                        q.push(p.id);
+                                    })
+                                }
+                                PulseEvent::Pulse(_) => break,
+                                PulseEvent::Disconnected(e) => {
+                                    close(&queues);
+                                    return Err(e.into());
+                                }
                             }
-                            PulseEvent::Pulse(_) => break,
-                            PulseEvent::Disconnected(e) => {
-                                close(&queues);
-                                return Err(e.into());
+                            if stop.load(Ordering::Relaxed) {
+                                break;
                             }
                         }
-                        if stop.load(Ordering::Relaxed) {
-                            break;
+                        trigger.stop()?;
+                    }
+                    Clock::Stepped { pulses } => {
+                        for k in 0..pulses {
+                            // Wait until every camera has room: nothing is dropped in this mode.
+                            while queues.iter().any(|q| !q.is_empty())
+                                && !stop.load(Ordering::Relaxed)
+                            {
+                                std::thread::sleep(Duration::from_micros(200));
+                            }
+                            if stop.load(Ordering::Relaxed) {
+                                break;
+                            }
+                            queues.iter().for_each(|q| {
+                                q.push(k);
+                            });
                         }
                     }
-                    trigger.stop()?;
-                } else {
-                    for k in 0..pulses_total {
-                        // Wait until every camera has room: nothing is dropped in this mode.
-                        while queues.iter().any(|q| !q.is_empty()) && !stop.load(Ordering::Relaxed)
-                        {
-                            std::thread::sleep(Duration::from_micros(200));
-                        }
-                        if stop.load(Ordering::Relaxed) {
-                            break;
-                        }
-                        queues.iter().for_each(|q| {
-                            q.push(k);
-                        });
-                    }
+                    Clock::FreeRun { .. } => {}
                 }
                 close(&queues);
                 Ok(())
             },
         )?
     };
-    let hand_source = HandModelSource {
-        script: Some(demo.clone()),
-        ..HandModelSource::default()
-    };
-    let mut glove = if config.realtime {
-        Glove::live(hand_source, config.glove_hz, origin)?
-    } else {
-        Glove::stepped(hand_source, config.glove_hz)
+    let mut glove = match glove_input {
+        GloveInput::None => None,
+        GloveInput::Stepped { source, rate_hz } => Some(Glove::stepped(source, rate_hz)),
+        GloveInput::Emulated { source, rate_hz } => {
+            Some(Glove::live(Some((source, rate_hz)), None, origin)?)
+        }
+        GloveInput::Receive { address, units } => {
+            Some(Glove::live(None, Some((address, units)), origin)?)
+        }
     };
     let mut hand_track = HandTrack::new(512, 0.05);
     // Assembly and tracking.
-    let latency = if config.realtime {
-        Duration::from_millis(500)
-    } else {
-        Duration::from_secs(3600)
+    let (mode, latency) = match &clock {
+        Clock::Stepped { .. } => (SyncMode::Pulse, Duration::from_secs(3600)),
+        Clock::Trigger { .. } => (SyncMode::Pulse, Duration::from_millis(500)),
+        Clock::FreeRun { tolerance, .. } => (
+            SyncMode::Timestamp {
+                tolerance: *tolerance,
+            },
+            Duration::from_millis(500),
+        ),
     };
     let mut assembler: Assembler<Detected> = Assembler::new(
-        config.cameras,
+        count,
         SyncConfig {
+            mode,
             latency,
             max_pending: 8,
-            ..SyncConfig::default()
         },
     );
     let mut report = CaptureReport {
-        pulses: pulses_total,
+        pulses: 0,
         counts: Vec::new(),
         worker_drops: Vec::new(),
         result_drops: 0,
         sets: 0,
         partial_sets: 0,
-        objects: order
+        objects: objects
             .iter()
-            .map(|&i| ObjectReport {
-                name: demo.scene.objects[i].model.name.clone(),
+            .map(|o| ObjectReport {
+                name: o.name.clone(),
                 ..ObjectReport::default()
             })
             .collect(),
@@ -529,10 +795,12 @@ pub fn run_sim(
         glove_samples: 0,
         wall: Duration::ZERO,
         max_queue: 0,
+        stages: StageTimes::default(),
         episode: None,
         stopped: None,
     };
-    let mut previous: Vec<Option<Isometry3<f64>>> = vec![None; order.len()];
+    let stepped = matches!(clock, Clock::Stepped { .. });
+    let mut previous: Vec<Option<Isometry3<f64>>> = vec![None; objects.len()];
     let mut operator_stop = false;
     let mut handle = |set: FrameSet<Detected>,
                       report: &mut CaptureReport,
@@ -541,17 +809,37 @@ pub fn run_sim(
         let index = report.sets;
         report.sets += 1;
         report.partial_sets += u64::from(set.is_partial());
-        let t = if config.realtime {
+        // The set's time: the simulated clock, the pulse's arrival, or its frames' timestamps.
+        let device_times: Vec<Duration> = set
+            .frames
+            .iter()
+            .flatten()
+            .filter_map(|f| f.device_time)
+            .collect();
+        let t = if stepped {
+            set.key as f64 / fps
+        } else if free_run {
+            if device_times.len() == set.present() {
+                device_times
+                    .iter()
+                    .min()
+                    .map(Duration::as_secs_f64)
+                    .unwrap_or(0.0)
+            } else {
+                set.first_received
+                    .saturating_duration_since(origin)
+                    .as_secs_f64()
+            }
+        } else {
             pulse_times
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
                 .remove(&set.key)
                 .map(|at| at.saturating_duration_since(origin).as_secs_f64())
-                .unwrap_or(set.key as f64 / config.fps)
-        } else {
-            set.key as f64 / config.fps
+                .unwrap_or(set.key as f64 / fps)
         };
-        let sim_t = set.key as f64 / config.fps;
+        // The scene's own time (the simulated rig renders pulse k at k / fps).
+        let scene_t = if free_run { t } else { set.key as f64 / fps };
         let frames: Vec<Option<(u64, f64, Vec<Marker>)>> = set
             .frames
             .into_iter()
@@ -569,10 +857,10 @@ pub fn run_sim(
             .iter()
             .map(|f| f.as_ref().map(|f| f.2.clone()).unwrap_or_default())
             .collect();
-        let truth = demo.object_poses(sim_t);
-        let mut poses = Vec::with_capacity(order.len());
-        for (k, &i) in order.iter().enumerate() {
-            let model = &demo.scene.objects[i].model;
+        let truth_now = truth.as_ref().map(|truth| truth(scene_t));
+        let tracking = Instant::now();
+        let mut poses = Vec::with_capacity(objects.len());
+        for (k, model) in objects.iter().enumerate() {
             let object_report = &mut report.objects[k];
             match calibration::tracking::track(
                 &cameras,
@@ -588,12 +876,15 @@ pub fn run_sim(
                     ..
                 } => {
                     object_report.tracked += 1;
-                    object_report.position_errors.push(
-                        (t_world_object.translation.vector - truth[i].translation.vector).norm(),
-                    );
-                    object_report
-                        .angle_errors
-                        .push(t_world_object.rotation.angle_to(&truth[i].rotation));
+                    if let Some(truth) = &truth_now {
+                        object_report.position_errors.push(
+                            (t_world_object.translation.vector - truth[k].translation.vector)
+                                .norm(),
+                        );
+                        object_report
+                            .angle_errors
+                            .push(t_world_object.rotation.angle_to(&truth[k].rotation));
+                    }
                     previous[k] = Some(t_world_object);
                     poses.push(ObjectPoseRecord {
                         name: model.name.clone(),
@@ -616,19 +907,28 @@ pub fn run_sim(
                 }
             }
         }
+        report.stages.track += tracking.elapsed();
+        report.stages.sets += 1;
         // The glove: every sample up to this set's time, then the hand at it.
-        let samples = glove.poll(if config.realtime { t } else { sim_t })?;
+        let gloving = Instant::now();
+        let glove_t = if stepped { scene_t } else { t };
+        let samples = match glove.as_mut() {
+            Some(g) => g.poll(glove_t)?,
+            None => Vec::new(),
+        };
         report.glove_samples += samples.len() as u64;
         for (time, sample) in &samples {
             if let Some(right) = sample.right {
                 hand_track.push(*time, right);
             }
         }
-        let aligned = hand_track.at(if config.realtime { t } else { sim_t });
+        let aligned = hand_track.at(glove_t);
         if let Some(a) = &aligned {
             report.hands += 1;
             report.max_hand_age = report.max_hand_age.max(a.age);
         }
+        report.stages.glove += gloving.elapsed();
+        let logging = Instant::now();
         if let Some(w) = writer.as_mut() {
             for (time, sample) in &samples {
                 w.write(
@@ -690,25 +990,29 @@ pub fn run_sim(
                     interpolated: aligned.as_ref().is_some_and(|a| a.interpolated),
                 },
             )?;
-            w.write(
-                Topic::Truth,
-                t,
-                &TruthRecord {
-                    index,
+            if let Some(truth) = &truth_now {
+                w.write(
+                    Topic::Truth,
                     t,
-                    objects: order
-                        .iter()
-                        .map(|&i| PoseRecord::from_isometry(&truth[i]))
-                        .collect(),
-                },
-            )?;
+                    &TruthRecord {
+                        index,
+                        t,
+                        objects: truth.iter().map(PoseRecord::from_isometry).collect(),
+                    },
+                )?;
+            }
             w.maybe_flush()?;
         }
+        report.stages.log += logging.elapsed();
         let dropped = pulse_queues.iter().map(|q| q.dropped()).sum::<u64>() + results.dropped();
         Ok(watch(&Progress {
             sets: report.sets,
-            pulses: pulses_total,
-            t: sim_t,
+            pulses: if pulses_total == u64::MAX {
+                0
+            } else {
+                pulses_total
+            },
+            t,
             dropped,
             partial: report.partial_sets,
             task_object_tracked: poses.first().is_some_and(|p| p.pose.is_some()),
@@ -738,7 +1042,7 @@ pub fn run_sim(
     loop {
         // A camera that stopped while the trigger still runs has failed: stop the others (its
         // error comes out of the join below) instead of waiting for it forever.
-        if (!trigger_thread.is_finished() && workers.iter().any(|w| w.is_finished()))
+        if (!free_run && !trigger_thread.is_finished() && workers.iter().any(|w| w.is_finished()))
             || failure.is_some()
             || operator_stop
         {
@@ -786,7 +1090,21 @@ pub fn run_sim(
     report.counts = assembler.counts().to_vec();
     report.worker_drops = pulse_queues.iter().map(|q| q.dropped()).collect();
     report.result_drops = results.dropped();
+    // Pulses every camera was asked for: those sent (stepped, trigger) or the sets seen (free run).
+    report.pulses = if free_run {
+        report.sets
+    } else {
+        pulse_queues.iter().map(|q| q.pushed()).max().unwrap_or(0)
+    };
     report.wall = started.elapsed();
+    let worker_stages = *stages.lock().unwrap_or_else(|e| e.into_inner());
+    report.stages = StageTimes {
+        track: report.stages.track,
+        glove: report.stages.glove,
+        log: report.stages.log,
+        sets: report.stages.sets,
+        ..worker_stages
+    };
     let stopped = failure.or(device_error);
     if let Some(w) = writer {
         let (status, notes) = match &stopped {
@@ -842,24 +1160,15 @@ fn quantile(v: &[f64], f: f64) -> f64 {
 
 /// Prints a report as `rig capture` does.
 pub fn print(
-    config: &SimCaptureConfig,
+    title: &str,
     report: &CaptureReport,
     out: &mut dyn std::io::Write,
 ) -> std::io::Result<()> {
+    let cameras = report.counts.len() as u64;
     writeln!(
         out,
-        "capture: {} cameras at {} × {}, {} Hz, {:.1} s simulated ({} pulses), {}: {:.1} s wall, {:.1} frame-sets/s",
-        config.cameras,
-        config.width,
-        config.height,
-        config.fps,
-        config.seconds,
+        "capture: {title} ({} pulses): {:.1} s wall, {:.1} frame-sets/s",
         report.pulses,
-        if config.realtime {
-            "paced by the trigger emulator"
-        } else {
-            "as fast as the machine allows"
-        },
         report.wall.as_secs_f64(),
         report.sets as f64 / report.wall.as_secs_f64().max(1e-9)
     )?;
@@ -879,13 +1188,21 @@ pub fn print(
         report.worker_drops.iter().sum::<u64>(),
         report.result_drops,
         report.counts.iter().map(|c| c.late).sum::<u64>(),
-        accounted + report.result_drops == report.pulses * config.cameras as u64
+        accounted + report.result_drops == report.pulses * cameras
     )?;
     for o in &report.objects {
         let mut p = o.position_errors.clone();
         p.sort_by(f64::total_cmp);
         let mut a = o.angle_errors.clone();
         a.sort_by(f64::total_cmp);
+        if p.is_empty() {
+            writeln!(
+                out,
+                "  {:<6} tracked {} / lost {}",
+                o.name, o.tracked, o.lost
+            )?;
+            continue;
+        }
         writeln!(
             out,
             "  {:<6} tracked {} / lost {}; position error median {:.3} mm (p95 {:.3}), orientation median {:.3}° (p95 {:.3})",
@@ -907,6 +1224,29 @@ pub fn print(
         report.max_hand_age * 1e3,
         report.max_queue
     )?;
+    let st = &report.stages;
+    let per = |d: Duration, n: u64| d.as_secs_f64() * 1e3 / n.max(1) as f64;
+    let wall = report.wall.as_secs_f64().max(1e-9);
+    let main = (st.track + st.glove + st.log).as_secs_f64();
+    let total = (st.render + st.video + st.detect).as_secs_f64().max(1e-9) + main;
+    writeln!(
+        out,
+        "  where the time goes: per camera frame render {:.2} ms, video {:.2} ms, detect {:.2} ms; per frame-set track {:.2} ms, glove {:.2} ms, log {:.2} ms\n  of the stages' time (threads on {} cores): rendering {:.0} %, detection {:.0} %, video {:.0} %, tracking + glove + log {:.0} % (main thread busy {:.0} % of the wall time)",
+        per(st.render, st.frames),
+        per(st.video, st.frames),
+        per(st.detect, st.frames),
+        per(st.track, st.sets),
+        per(st.glove, st.sets),
+        per(st.log, st.sets),
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+        100.0 * st.render.as_secs_f64() / total,
+        100.0 * st.detect.as_secs_f64() / total,
+        100.0 * st.video.as_secs_f64() / total,
+        100.0 * main / total,
+        100.0 * main / wall,
+    )?;
     if let Some(meta) = &report.episode {
         writeln!(
             out,
@@ -925,7 +1265,7 @@ impl crate::cli::SimRigArgs {
     pub fn config(&self, seconds: f64, command: &str) -> anyhow::Result<SimCaptureConfig> {
         if !self.sim {
             anyhow::bail!(
-                "{command} needs --sim for now: live cameras and the trigger box are driven from the library (drivers::capture, drivers::trigger) until their configuration file lands"
+                "{command} needs --sim (the simulated rig) or --config RIG.toml (cameras, trigger box and glove of a real rig; see `docs/rig-file.md`)"
             );
         }
         if self.cameras == 0
@@ -950,10 +1290,36 @@ impl crate::cli::SimRigArgs {
     }
 }
 
+/// "6 cameras, 30 Hz, trigger box on /dev/ttyACM0" for a rig file's capture.
+pub fn pipeline_title(pipeline: &Pipeline) -> String {
+    format!(
+        "{} cameras, {} Hz, {}",
+        pipeline.cameras.len(),
+        pipeline.fps,
+        match &pipeline.clock {
+            Clock::Stepped { .. } => "replayed in step".to_owned(),
+            Clock::Trigger { port, .. } => format!("trigger box on {port}"),
+            Clock::FreeRun { tolerance, .. } => format!(
+                "free-running, frames grouped within {:.1} ms",
+                tolerance.as_secs_f64() * 1e3
+            ),
+        }
+    )
+}
+
 /// `rig capture`.
 pub fn command(args: &crate::cli::CaptureArgs, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
+    if let Some(file) = &args.config {
+        if args.rig.sim {
+            anyhow::bail!("--config and --sim exclude each other");
+        }
+        let pipeline = crate::rigconfig::load(file, Some(args.seconds))?;
+        let title = pipeline_title(&pipeline);
+        let report = run(pipeline, None, &mut |_| Control::Continue)?;
+        return Ok(print(&title, &report, out)?);
+    }
     let config = args.rig.config(args.seconds, "rig capture")?;
     let report = run_sim(&config, None, &mut |_| Control::Continue)?;
-    print(&config, &report, out)?;
+    print(&config.title(), &report, out)?;
     Ok(())
 }

@@ -60,6 +60,10 @@ pub enum RecordCommand {
 pub struct RecordMocapArgs {
     #[command(flatten)]
     pub rig: SimRigArgs,
+    /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
+    /// (instead of --sim).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// The directory of episodes.
     #[arg(long)]
     pub out: PathBuf,
@@ -142,6 +146,10 @@ pub struct SimRigArgs {
 pub struct CaptureArgs {
     #[command(flatten)]
     pub rig: SimRigArgs,
+    /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
+    /// (instead of --sim).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Simulated seconds to capture.
     #[arg(long, default_value_t = 60.0)]
     pub seconds: f64,
@@ -287,6 +295,16 @@ pub enum EmulateCommand {
     /// The xArm6 controller: command port and the normal, rich and real-time report ports, as the
     /// official SDK and our driver expect. Port 0 picks a free port; the addresses are printed.
     Xarm(XarmEmulateArgs),
+    /// The camera trigger box on a pseudo-terminal (its serial protocol: docs/trigger-protocol.md);
+    /// the terminal's path is printed, for a rig file's `[trigger] port`.
+    Trigger(TriggerEmulateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TriggerEmulateArgs {
+    /// Trigger outputs the box reports.
+    #[arg(long, default_value_t = 16)]
+    pub outputs: u32,
 }
 
 #[derive(Debug, Args)]

@@ -20,7 +20,7 @@ use ratatui::style::{Color, Style, Stylize};
 use ratatui::text::Line;
 use ratatui::widgets::{Block, Borders, Gauge, Paragraph};
 
-use crate::capture::{Control, Progress, RecordSettings, SimCaptureConfig};
+use crate::capture::{Control, Pipeline, Progress, RecordSettings};
 use crate::episode::{EpisodeMeta, Outcome};
 
 /// What the console shows.
@@ -58,12 +58,12 @@ pub fn action_of(key: KeyCode) -> Option<Action> {
 }
 
 impl ConsoleState {
-    pub fn new(config: &SimCaptureConfig, settings: &RecordSettings) -> Self {
+    pub fn new(pipeline: &Pipeline, settings: &RecordSettings) -> Self {
         Self {
             episode: settings.name.clone(),
-            task: format!("pick up the {}", config.object),
-            cameras: config.cameras,
-            fps: config.fps,
+            task: pipeline.task.clone(),
+            cameras: pipeline.cameras.len(),
+            fps: pipeline.fps,
             progress: None,
             started: Instant::now(),
             outcome: settings.outcome,
@@ -154,13 +154,14 @@ pub fn draw(frame: &mut ratatui::Frame, state: &ConsoleState) {
 
 /// Records with the console in the terminal; returns when the episode is finished.
 pub fn record(
-    config: &SimCaptureConfig,
+    pipeline: Pipeline,
+    title: &str,
     settings: &RecordSettings,
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
-    let state = Arc::new(Mutex::new(ConsoleState::new(config, settings)));
+    let state = Arc::new(Mutex::new(ConsoleState::new(&pipeline, settings)));
     let capture = {
-        let (config, settings, state) = (config.clone(), settings.clone(), state.clone());
+        let (settings, state) = (settings.clone(), state.clone());
         std::thread::spawn(move || {
             let mut watch = |p: &Progress| {
                 let mut s = state.lock().unwrap_or_else(|e| e.into_inner());
@@ -171,7 +172,7 @@ pub fn record(
                     Control::Continue
                 }
             };
-            let report = crate::capture::run_sim(&config, Some(&settings), &mut watch);
+            let report = crate::capture::run(pipeline, Some(&settings), &mut watch);
             state.lock().unwrap_or_else(|e| e.into_inner()).finished = true;
             report
         })
@@ -185,7 +186,7 @@ pub fn record(
         .map_err(|_| anyhow::anyhow!("the capture thread panicked"))??;
     let state = state.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let dir = settings.root.join(&settings.name);
-    crate::capture::print(config, &report, out)?;
+    crate::capture::print(title, &report, out)?;
     if state.stop == Some(Action::Discard) {
         std::fs::remove_dir_all(&dir)?;
         writeln!(out, "discarded {}", dir.display())?;
@@ -233,14 +234,16 @@ mod tests {
 
     #[test]
     fn the_console_shows_the_episode_the_devices_and_the_keys() {
-        let config = SimCaptureConfig::default();
+        let config = crate::capture::SimCaptureConfig::default();
         let settings = RecordSettings {
             root: "episodes".into(),
             name: "mocap-7".into(),
             min_free_bytes: 0,
             outcome: None,
         };
-        let mut state = ConsoleState::new(&config, &settings);
+        let (pipeline, _) =
+            crate::capture::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
+        let mut state = ConsoleState::new(&pipeline, &settings);
         state.progress = Some(Progress {
             sets: 45,
             pulses: 90,

@@ -57,6 +57,25 @@ pub enum EpisodeError {
     },
     #[error("{path}: {detail}")]
     Meta { path: PathBuf, detail: String },
+    #[error("{path}: another recorder is writing this episode")]
+    Busy { path: PathBuf },
+}
+
+/// An exclusive advisory lock on an episode's log while a recorder writes it, so that a second
+/// `rig record` does not "recover" an episode that is still being recorded.
+fn lock_log(path: &Path) -> Result<nix::fcntl::Flock<File>, EpisodeError> {
+    let file = File::open(path).map_err(io_error(path))?;
+    nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock).map_err(
+        |(_, errno)| match errno {
+            nix::errno::Errno::EWOULDBLOCK => EpisodeError::Busy {
+                path: path.to_owned(),
+            },
+            e => EpisodeError::Io {
+                path: path.to_owned(),
+                source: std::io::Error::from(e),
+            },
+        },
+    )
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> EpisodeError + '_ {
@@ -346,6 +365,7 @@ pub struct EpisodeWriter {
     last_sync: Instant,
     min_free_bytes: u64,
     last_t: f64,
+    _lock: nix::fcntl::Flock<File>,
 }
 
 impl std::fmt::Debug for EpisodeWriter {
@@ -401,6 +421,7 @@ impl EpisodeWriter {
         let path = dir.join(LOG);
         let file = File::create(&path).map_err(io_error(&path))?;
         let sync_handle = file.try_clone().map_err(io_error(&path))?;
+        let lock = lock_log(&path)?;
         let (log, channels) = open_log(file, &path, concat!("rig ", env!("CARGO_PKG_VERSION")))?;
         let now = Instant::now();
         let writer = Self {
@@ -415,6 +436,7 @@ impl EpisodeWriter {
             last_sync: now,
             min_free_bytes,
             last_t: 0.0,
+            _lock: lock,
         };
         Ok(writer)
     }
@@ -496,6 +518,15 @@ impl EpisodeWriter {
         self.log.flush().map_err(log_error(&path))?;
         self.file.sync_data().map_err(io_error(&path))?;
         self.check_space()
+    }
+
+    /// A crash, for tests: the log is abandoned as it is on disk (its buffers and summary never
+    /// written), and the lock released as the dying process would.
+    #[cfg(test)]
+    fn crash(self) {
+        let Self { log, _lock, .. } = self;
+        std::mem::forget(log);
+        drop(_lock);
     }
 
     /// How long it has been recording (wall clock).
@@ -771,6 +802,7 @@ pub struct Recovery {
 pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
     let mut meta = EpisodeMeta::load(dir)?;
     let path = dir.join(LOG);
+    let _lock = lock_log(&path)?;
     let contents = read_log(&path)?;
     // Videos first: the log must only refer to frames that exist.
     let mut decoded = Vec::new();
@@ -863,15 +895,20 @@ pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
     })
 }
 
-/// Recovers every episode under `root` left `recording`.
-pub fn recover_all(root: &Path) -> Result<Vec<Recovery>, EpisodeError> {
-    let mut out = Vec::new();
+/// Recovers every episode under `root` left `recording`, except those another recorder is still
+/// writing (returned second).
+pub fn recover_all(root: &Path) -> Result<(Vec<Recovery>, Vec<PathBuf>), EpisodeError> {
+    let (mut out, mut busy) = (Vec::new(), Vec::new());
     for (dir, meta) in scan(root)? {
         if meta.status == EpisodeStatus::Recording {
-            out.push(recover(&dir)?);
+            match recover(&dir) {
+                Ok(r) => out.push(r),
+                Err(EpisodeError::Busy { .. }) => busy.push(dir),
+                Err(e) => return Err(e),
+            }
         }
     }
-    Ok(out)
+    Ok((out, busy))
 }
 
 #[cfg(test)]
@@ -946,6 +983,24 @@ mod tests {
     }
 
     #[test]
+    fn an_episode_being_recorded_is_not_recovered_under_its_recorder() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let mut writer = EpisodeWriter::create(root.path(), meta("live"), 0)
+            .unwrap_or_else(|e| panic!("create: {e}"));
+        writer
+            .write(Topic::FrameSet, 0.0, &set(0, 0))
+            .unwrap_or_else(|e| panic!("write: {e}"));
+        writer.sync().unwrap_or_else(|e| panic!("sync: {e}"));
+        let (recovered, busy) = recover_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
+        assert!(recovered.is_empty());
+        assert_eq!(busy, vec![root.path().join("live")]);
+        // Its recorder gone (the lock goes with the process), it is recovered.
+        drop(writer);
+        let (recovered, busy) = recover_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
+        assert_eq!((recovered.len(), busy.len()), (1, 0));
+    }
+
+    #[test]
     fn a_disk_without_room_is_refused_before_anything_is_written() {
         let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
         let Err(error) = EpisodeWriter::create(root.path(), meta("none"), u64::MAX) else {
@@ -999,7 +1054,7 @@ mod tests {
         }
         // The crash: the writers are never finished (frame-sets 15–19 never left the process),
         // and the chunk of frame-sets 10–14 is cut in the middle.
-        std::mem::forget(writer);
+        writer.crash();
         std::mem::forget(video);
         let file = std::fs::OpenOptions::new()
             .write(true)

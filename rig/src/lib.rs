@@ -8,6 +8,7 @@ pub mod episode;
 pub mod export;
 pub mod record;
 pub mod replay;
+pub mod rigconfig;
 pub mod scene;
 pub mod sim;
 pub mod teleop;

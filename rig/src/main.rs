@@ -24,6 +24,7 @@ fn main() -> ExitCode {
             commands::kinematics::fk(&args, &mut std::io::stdout().lock())
         }
         Command::Emulate(EmulateCommand::Xarm(args)) => commands::emulate::xarm(&args),
+        Command::Emulate(EmulateCommand::Trigger(args)) => commands::emulate::trigger(&args),
         Command::Replay(args) => commands::replay::replay(&args, &mut std::io::stdout().lock()),
         Command::Teleop(args) => commands::teleop::teleop(&args, &mut std::io::stdout().lock()),
         Command::Capture(args) => rig::capture::command(&args, &mut std::io::stdout().lock()),

@@ -22,7 +22,14 @@ impl From<OutcomeArg> for Outcome {
 
 /// Recovers the episodes under `root` that a crash left unfinished, saying what it found.
 pub fn recover_unfinished(root: &Path, out: &mut dyn Write) -> anyhow::Result<usize> {
-    let recovered = episode::recover_all(root)?;
+    let (recovered, busy) = episode::recover_all(root)?;
+    for dir in &busy {
+        writeln!(
+            out,
+            "{}: another recorder is still writing it; left alone",
+            dir.display()
+        )?;
+    }
     for r in &recovered {
         let videos: Vec<String> = r
             .video_frames
@@ -62,7 +69,19 @@ pub fn default_name(prefix: &str) -> String {
 
 /// `rig record mocap`.
 pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let config = args.rig.config(args.seconds, "rig record mocap")?;
+    let (pipeline, _trigger_emulator, title) = match &args.config {
+        Some(_) if args.rig.sim => anyhow::bail!("--config and --sim exclude each other"),
+        Some(file) => {
+            let pipeline = crate::rigconfig::load(file, Some(args.seconds))?;
+            let title = crate::capture::pipeline_title(&pipeline);
+            (pipeline, None, title)
+        }
+        None => {
+            let config = args.rig.config(args.seconds, "rig record mocap")?;
+            let (pipeline, emulator) = crate::capture::sim_pipeline(&config)?;
+            (pipeline, emulator, config.title())
+        }
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create the episode directory {}", args.out.display()))?;
     recover_unfinished(&args.out, out)?;
@@ -73,25 +92,20 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
         outcome: args.outcome.map(Outcome::from),
     };
     if args.console {
-        return crate::console::record(&config, &settings, out);
+        return crate::console::record(pipeline, &title, &settings, out);
     }
     writeln!(
         out,
-        "recording {} into {} ({} cameras at {} × {}, {} Hz, {} s{})",
+        "recording {} into {} ({title}, up to {} s)",
         settings.name,
         args.out.display(),
-        config.cameras,
-        config.width,
-        config.height,
-        config.fps,
-        config.seconds,
-        if config.realtime { ", real time" } else { "" }
+        args.seconds,
     )?;
     out.flush()?;
     let every = if args.progress {
         1
     } else {
-        (config.fps.round() as u64).max(1)
+        (pipeline.fps.round() as u64).max(1)
     };
     let mut report = {
         let mut watch = |p: &crate::capture::Progress| {
@@ -118,9 +132,9 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
             }
             Control::Continue
         };
-        crate::capture::run_sim(&config, Some(&settings), &mut watch)?
+        crate::capture::run(pipeline, Some(&settings), &mut watch)?
     };
-    crate::capture::print(&config, &report, out)?;
+    crate::capture::print(&title, &report, out)?;
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
             "the recording stopped early: {stopped}; the episode {} keeps what was written",

@@ -180,7 +180,7 @@ fn the_simulated_capture_tracks_every_frame_set() {
     let report = rig::capture::run_sim(&config, None, &mut |_| rig::capture::Control::Continue)
         .unwrap_or_else(|e| panic!("{e:#}"));
     let mut out = Vec::new();
-    rig::capture::print(&config, &report, &mut out).unwrap_or_else(|e| panic!("{e}"));
+    rig::capture::print(&config.title(), &report, &mut out).unwrap_or_else(|e| panic!("{e}"));
     println!("{}", String::from_utf8_lossy(&out));
     assert_eq!(report.sets, 60);
     assert_eq!(report.partial_sets, 0);

@@ -42,6 +42,11 @@ pub trait FrameSource: Send {
     fn camera(&self) -> &str;
     /// The next frame, blocking; `None` at the end of a replay.
     fn next_frame(&mut self) -> Result<Option<CapturedFrame>, CaptureError>;
+    /// Trigger pulse `pulse` is about to expose the next frame. A camera on an external trigger
+    /// line needs nothing (its next frame is that exposure); a synthetic one renders that instant.
+    fn expose(&mut self, pulse: u64) {
+        let _ = pulse;
+    }
 }
 
 /// Where a `VideoCapture` reads from.
@@ -196,6 +201,8 @@ pub struct FolderSource {
     files: Vec<PathBuf>,
     fps: f64,
     next: usize,
+    /// Deliver image k no earlier than this + k / fps (a live camera's pace).
+    paced_from: Option<Option<Instant>>,
 }
 
 impl FolderSource {
@@ -229,7 +236,25 @@ impl FolderSource {
             files,
             fps,
             next: 0,
+            paced_from: None,
         })
+    }
+
+    /// Delivers the images at `fps` from the first one on, as a free-running camera would.
+    pub fn paced(mut self) -> Self {
+        self.paced_from = Some(None);
+        self
+    }
+}
+
+impl FolderSource {
+    /// Images in the folder.
+    pub fn len(&self) -> usize {
+        self.files.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.files.is_empty()
     }
 }
 
@@ -242,6 +267,12 @@ impl FrameSource for FolderSource {
         let Some(path) = self.files.get(self.next) else {
             return Ok(None);
         };
+        if let Some(from) = &mut self.paced_from {
+            let start = *from.get_or_insert_with(Instant::now);
+            let due = start + Duration::from_secs_f64(self.next as f64 / self.fps);
+            // The camera's own frame period, not a synchronisation.
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
         let image =
             opencv::imgcodecs::imread(path, opencv::imgcodecs::IMREAD_UNCHANGED).map_err(|e| {
                 CaptureError::Read {
@@ -321,6 +352,10 @@ impl SyntheticSource {
 impl FrameSource for SyntheticSource {
     fn camera(&self) -> &str {
         &self.camera.name
+    }
+
+    fn expose(&mut self, pulse: u64) {
+        self.trigger(pulse);
     }
 
     fn next_frame(&mut self) -> Result<Option<CapturedFrame>, CaptureError> {

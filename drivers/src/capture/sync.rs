@@ -102,6 +102,8 @@ pub struct Assembler<T> {
     next_key: u64,
     counts: Vec<CameraCounts>,
     origin: Option<Instant>,
+    /// In timestamp mode, the latest time of a set that has left.
+    released_time: Option<f64>,
 }
 
 impl<T> Assembler<T> {
@@ -114,6 +116,7 @@ impl<T> Assembler<T> {
             next_key: 0,
             counts: vec![CameraCounts::default(); cameras],
             origin: None,
+            released_time: None,
         }
     }
 
@@ -155,6 +158,14 @@ impl<T> Assembler<T> {
             },
             SyncMode::Timestamp { tolerance } => {
                 let t = self.time_of(&frame);
+                // A frame of an instant whose set has left is late, not the start of a new set.
+                if self
+                    .released_time
+                    .is_some_and(|r| t <= r + tolerance.as_secs_f64())
+                {
+                    self.counts[camera].late += 1;
+                    return Vec::new();
+                }
                 let near = self
                     .pending
                     .iter()
@@ -252,6 +263,12 @@ impl<T> Assembler<T> {
     fn release_first(&mut self) -> Option<FrameSet<T>> {
         let (key, pending) = self.pending.pop_first()?;
         self.released_below = self.released_below.max(key + 1);
+        if matches!(self.config.mode, SyncMode::Timestamp { .. }) {
+            self.released_time = Some(
+                self.released_time
+                    .map_or(pending.time, |r| r.max(pending.time)),
+            );
+        }
         for (c, slot) in pending.set.frames.iter().enumerate() {
             if slot.is_some() {
                 self.counts[c].delivered += 1;

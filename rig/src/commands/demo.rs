@@ -663,7 +663,7 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
         let report = crate::capture::run_sim(&config, Some(&settings), &mut |_| {
             crate::capture::Control::Continue
         })?;
-        crate::capture::print(&config, &report, out)?;
+        crate::capture::print(&config.title(), &report, out)?;
         let dir = episodes.join(&settings.name);
         let episode = crate::episode::Episode::load(&dir)?;
         let size: u64 = std::fs::read_dir(&dir)?

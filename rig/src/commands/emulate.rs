@@ -6,7 +6,7 @@ use std::io::Write;
 use anyhow::Context;
 use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator};
 
-use crate::cli::XarmEmulateArgs;
+use crate::cli::{TriggerEmulateArgs, XarmEmulateArgs};
 
 /// Serves the xArm6 controller emulator until SIGINT or SIGTERM.
 pub fn xarm(args: &XarmEmulateArgs) -> anyhow::Result<()> {
@@ -35,6 +35,25 @@ pub fn xarm(args: &XarmEmulateArgs) -> anyhow::Result<()> {
         emulator.shutdown().await;
         Ok(())
     })
+}
+
+/// Serves the trigger box emulator on a pseudo-terminal until SIGINT or SIGTERM.
+pub fn trigger(args: &TriggerEmulateArgs) -> anyhow::Result<()> {
+    let emulator = drivers::trigger::emulator::TriggerEmulator::start(args.outputs)
+        .context("cannot open a pseudo-terminal for the trigger box emulator")?;
+    let mut stdout = std::io::stdout().lock();
+    writeln!(
+        stdout,
+        "trigger box emulator on {} ({} outputs)",
+        emulator.path().display(),
+        args.outputs
+    )?;
+    stdout.flush()?;
+    drop(stdout);
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    runtime.block_on(wait_for_termination())?;
+    tracing::info!("{} pulses fired", emulator.fired());
+    Ok(())
 }
 
 async fn wait_for_termination() -> anyhow::Result<()> {

@@ -1,0 +1,238 @@
+//! The rig file: which cameras, trigger box, glove stream, calibration and objects a capture on
+//! real hardware uses (`rig capture --config`, `rig record mocap --config`).
+//!
+//! ```toml
+//! calibration = "calibration.toml"           # from `rig calibrate cameras` (aniposelib)
+//! objects = ["objects/bottle.toml"]          # tracked; the first is the task's object (O)
+//! task = "pick up the bottle"
+//! fps = 30.0
+//!
+//! [trigger]                                  # without it: free-running cameras, software sync
+//! port = "/dev/ttyACM0"
+//!
+//! [glove]                                    # the MVN stream; without it: no hand
+//! listen = "0.0.0.0:9763"
+//! units = "auto"                             # auto, metres or centimetres
+//!
+//! [[cameras]]
+//! name = "cam00"                             # as in the calibration
+//! source = "0"                               # V4L2 index, device path, video file, RTSP URL,
+//!                                            # GStreamer pipeline, or folder:<dir> of images
+//! width = 1280
+//! height = 800
+//! exposure = 50                              # backend units
+//! external_trigger = true
+//! ```
+//!
+//! Relative paths are relative to the rig file. Without a `[trigger]`, frames are grouped by
+//! timestamp within `sync_tolerance_ms` (default: a third of a frame), except when every camera
+//! replays a folder: then image k of every folder is frame-set k (`replay = "realtime"` replays
+//! each folder at `fps` and groups by timestamp, as live cameras).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use drivers::capture::{Device, DeviceSettings, FolderSource, FrameSource, VideoCaptureSource};
+use drivers::glove::hands::PositionUnits;
+use serde::Deserialize;
+
+use crate::capture::{CameraInput, Clock, GloveInput, Pipeline};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    calibration: PathBuf,
+    objects: Vec<PathBuf>,
+    #[serde(default)]
+    task: Option<String>,
+    fps: f64,
+    #[serde(default)]
+    sync_tolerance_ms: Option<f64>,
+    /// Folder replays: "in-step" (image k of every folder is frame-set k, as fast as the machine
+    /// allows) or "realtime" (each folder at `fps`, grouped by timestamp like live cameras).
+    #[serde(default)]
+    replay: Option<String>,
+    #[serde(default)]
+    trigger: Option<TriggerSection>,
+    #[serde(default)]
+    glove: Option<GloveSection>,
+    cameras: Vec<CameraSection>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TriggerSection {
+    port: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GloveSection {
+    listen: std::net::SocketAddr,
+    #[serde(default)]
+    units: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CameraSection {
+    name: String,
+    source: String,
+    #[serde(default)]
+    width: Option<u32>,
+    #[serde(default)]
+    height: Option<u32>,
+    #[serde(default)]
+    exposure: Option<f64>,
+    #[serde(default)]
+    external_trigger: Option<bool>,
+}
+
+/// A capture described by a rig file. `seconds` bounds it (`None`: until the sources end or the
+/// operator stops it).
+pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the rig file {}", path.display()))?;
+    let file: RigFile = toml::from_str(&text)
+        .with_context(|| format!("the rig file {} is not valid", path.display()))?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let resolve = |p: &Path| {
+        if p.is_absolute() {
+            p.to_owned()
+        } else {
+            base.join(p)
+        }
+    };
+    let what = path.display();
+    if !(file.fps.is_finite() && file.fps > 0.0 && file.fps <= 240.0) {
+        bail!("{what}: fps must be between 0 and 240, got {}", file.fps);
+    }
+    if file.cameras.is_empty() {
+        bail!("{what}: no [[cameras]]");
+    }
+    if file.objects.is_empty() {
+        bail!("{what}: no objects to track");
+    }
+    let (calibrated, _) = calibration::aniposelib::load(&resolve(&file.calibration))?;
+    let objects = file
+        .objects
+        .iter()
+        .map(|o| calibration::tracking::ObjectModel::load(&resolve(o)))
+        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(other) = objects
+        .iter()
+        .find(|o| o.dictionary != objects[0].dictionary)
+    {
+        bail!(
+            "{what}: every object must use one marker dictionary ({} uses {}, {} uses {})",
+            objects[0].name,
+            objects[0].dictionary.name(),
+            other.name,
+            other.dictionary.name()
+        );
+    }
+    let mut cameras = Vec::new();
+    // The shortest folder replay, when every camera replays a folder.
+    let mut replay: Option<usize> = Some(usize::MAX);
+    let realtime = match file.replay.as_deref().unwrap_or("in-step") {
+        "in-step" => false,
+        "realtime" => true,
+        other => bail!("{what}: replay {other:?}: in-step or realtime"),
+    };
+    for c in &file.cameras {
+        let camera = calibrated
+            .iter()
+            .find(|k| k.name == c.name)
+            .cloned()
+            .with_context(|| {
+                format!(
+                    "{what}: camera {} is not in the calibration {} (it has {})",
+                    c.name,
+                    file.calibration.display(),
+                    calibrated
+                        .iter()
+                        .map(|k| k.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })?;
+        let source: Box<dyn FrameSource> = match c.source.strip_prefix("folder:") {
+            Some(dir) => {
+                let folder = FolderSource::open(&c.name, &resolve(Path::new(dir)), file.fps)?;
+                replay = replay.map(|n| n.min(folder.len()));
+                if realtime {
+                    Box::new(folder.paced())
+                } else {
+                    Box::new(folder)
+                }
+            }
+            None => {
+                replay = None;
+                let device = match c.source.parse::<i32>() {
+                    Ok(index) => Device::Index(index),
+                    Err(_) => Device::Url(c.source.clone()),
+                };
+                let settings = DeviceSettings {
+                    width: c.width,
+                    height: c.height,
+                    fps: Some(file.fps),
+                    exposure: c.exposure,
+                    external_trigger: c.external_trigger,
+                };
+                let source = VideoCaptureSource::open(&c.name, &device, &settings)?;
+                if !source.refused().is_empty() {
+                    tracing::warn!(
+                        "camera {}: the backend refused {}",
+                        c.name,
+                        source.refused().join(", ")
+                    );
+                }
+                Box::new(source)
+            }
+        };
+        cameras.push(CameraInput { camera, source });
+    }
+    let frames = seconds.map(|s| (s * file.fps).round().max(1.0) as u64);
+    let clock = match (&file.trigger, replay) {
+        // Folders recorded together replay in step: image k of every camera is one frame-set.
+        (None, Some(shortest)) if !realtime => Clock::Stepped {
+            pulses: frames.unwrap_or(u64::MAX).min(shortest as u64),
+        },
+        (Some(t), _) => Clock::Trigger {
+            port: t.port.clone(),
+            fps: file.fps,
+            pulses: frames,
+        },
+        (None, _) => Clock::FreeRun {
+            tolerance: Duration::from_secs_f64(
+                file.sync_tolerance_ms.unwrap_or(1000.0 / file.fps / 3.0) / 1000.0,
+            ),
+            frames,
+        },
+    };
+    let glove = match &file.glove {
+        None => GloveInput::None,
+        Some(g) => GloveInput::Receive {
+            address: g.listen,
+            units: match g.units.as_deref().unwrap_or("auto") {
+                "auto" => PositionUnits::Auto,
+                "metres" | "meters" | "m" => PositionUnits::Metres,
+                "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
+                other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
+            },
+        },
+    };
+    Ok(Pipeline {
+        cameras,
+        task: file
+            .task
+            .unwrap_or_else(|| format!("handle the {}", objects[0].name)),
+        objects,
+        truth: None,
+        clock,
+        glove,
+        fps: file.fps,
+        queue_depth: 2,
+    })
+}
