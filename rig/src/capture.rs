@@ -157,7 +157,14 @@ impl CaptureReport {
     }
 }
 
-/// Time spent in each stage, summed over the threads that run it.
+/// The calling thread's CPU time (what a stage costs, whatever else shares the cores).
+fn thread_cpu() -> Duration {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map(Duration::from)
+        .unwrap_or_default()
+}
+
+/// CPU time spent in each stage, summed over the threads that run it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StageTimes {
     /// Camera workers: rendering the synthetic image (on a real rig: reading the camera).
@@ -421,6 +428,10 @@ pub struct Pipeline {
     pub task: String,
     /// Frames a camera may have waiting before the oldest is dropped.
     pub queue_depth: usize,
+    /// The live view (rerun), when asked for.
+    pub view: Option<crate::liveview::LiveView>,
+    /// Where the glove's pelvis is in the world, for drawing the hand (the simulated rig knows).
+    pub t_world_pelvis: Option<Isometry3<f64>>,
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -534,6 +545,11 @@ pub fn sim_pipeline(
         fps: config.fps,
         task: demo.task(),
         queue_depth: config.queue_depth,
+        view: None,
+        t_world_pelvis: Some(
+            demo.scene.t_world_mvn
+                * Isometry3::translation(0.0, 0.0, drivers::glove::emulator::PELVIS_HEIGHT),
+        ),
     };
     Ok((pipeline, emulator))
 }
@@ -553,11 +569,16 @@ pub fn run(
         fps,
         task,
         queue_depth,
+        view,
+        t_world_pelvis,
     } = pipeline;
     if inputs.is_empty() || objects.is_empty() {
         anyhow::bail!("a capture needs at least one camera and one object to track");
     }
     let cameras: Vec<Camera> = inputs.iter().map(|i| i.camera.clone()).collect();
+    if let Some(v) = &view {
+        v.rig(&cameras, &objects)?;
+    }
     let pulses_total = match &clock {
         Clock::Stepped { pulses } => *pulses,
         Clock::Trigger { pulses, .. } => pulses.unwrap_or(u64::MAX),
@@ -621,6 +642,7 @@ pub fn run(
             stages.clone(),
         );
         let mut source = input.source;
+        let (view, camera_name) = (view.clone(), input.camera.name.clone());
         workers.push(
             std::thread::Builder::new()
                 .name(format!("camera-{c}"))
@@ -651,23 +673,34 @@ pub fn run(
                             Some(pulse)
                         };
                         taken += 1;
-                        let started = Instant::now();
+                        let started = thread_cpu();
                         let Some(frame) = source.next_frame()? else {
                             // A replay ended.
                             return finish(video);
                         };
-                        let rendered = Instant::now();
+                        let rendered = thread_cpu();
                         // The video frame is written before its detection can reach the log.
                         let video_frame = match video.as_mut() {
                             Some(v) => Some(v.write(&frame.image)?),
                             None => None,
                         };
-                        let written = Instant::now();
+                        let written = thread_cpu();
                         let markers = detector.detect(&frame.image)?;
+                        if let Some(v) = &view {
+                            let key = pulse.unwrap_or(frame.sequence);
+                            let t = frame
+                                .device_time
+                                .map(|d| d.as_secs_f64())
+                                .unwrap_or(key as f64 / fps);
+                            // The view is for watching: a viewer problem does not stop the capture.
+                            if let Err(e) = v.frame(&camera_name, key, t, &frame.image, &markers) {
+                                tracing::warn!("live view, camera {camera_name}: {e:#}");
+                            }
+                        }
                         stages.lock().unwrap_or_else(|e| e.into_inner()).add_frame(
-                            rendered - started,
-                            written - rendered,
-                            written.elapsed(),
+                            rendered.saturating_sub(started),
+                            written.saturating_sub(rendered),
+                            thread_cpu().saturating_sub(written),
                         );
                         results.push(Frame {
                             camera: c,
@@ -858,7 +891,7 @@ pub fn run(
             .map(|f| f.as_ref().map(|f| f.2.clone()).unwrap_or_default())
             .collect();
         let truth_now = truth.as_ref().map(|truth| truth(scene_t));
-        let tracking = Instant::now();
+        let tracking = thread_cpu();
         let mut poses = Vec::with_capacity(objects.len());
         for (k, model) in objects.iter().enumerate() {
             let object_report = &mut report.objects[k];
@@ -907,10 +940,10 @@ pub fn run(
                 }
             }
         }
-        report.stages.track += tracking.elapsed();
+        report.stages.track += thread_cpu().saturating_sub(tracking);
         report.stages.sets += 1;
         // The glove: every sample up to this set's time, then the hand at it.
-        let gloving = Instant::now();
+        let gloving = thread_cpu();
         let glove_t = if stepped { scene_t } else { t };
         let samples = match glove.as_mut() {
             Some(g) => g.poll(glove_t)?,
@@ -927,8 +960,19 @@ pub fn run(
             report.hands += 1;
             report.max_hand_age = report.max_hand_age.max(a.age);
         }
-        report.stages.glove += gloving.elapsed();
-        let logging = Instant::now();
+        report.stages.glove += thread_cpu().saturating_sub(gloving);
+        if let Some(v) = &view {
+            let tracked: Vec<(String, Option<Isometry3<f64>>)> = poses
+                .iter()
+                .map(|p| (p.name.clone(), p.pose.map(|p| p.isometry())))
+                .collect();
+            let pelvis = t_world_pelvis.unwrap_or_else(Isometry3::identity);
+            let hand = aligned.as_ref().map(|a| (&a.hand, &pelvis));
+            if let Err(e) = v.frame_set(set.key, scene_t, &tracked, hand) {
+                tracing::warn!("live view: {e:#}");
+            }
+        }
+        let logging = thread_cpu();
         if let Some(w) = writer.as_mut() {
             for (time, sample) in &samples {
                 w.write(
@@ -1003,7 +1047,7 @@ pub fn run(
             }
             w.maybe_flush()?;
         }
-        report.stages.log += logging.elapsed();
+        report.stages.log += thread_cpu().saturating_sub(logging);
         let dropped = pulse_queues.iter().map(|q| q.dropped()).sum::<u64>() + results.dropped();
         Ok(watch(&Progress {
             sets: report.sets,
@@ -1226,26 +1270,28 @@ pub fn print(
     )?;
     let st = &report.stages;
     let per = |d: Duration, n: u64| d.as_secs_f64() * 1e3 / n.max(1) as f64;
-    let wall = report.wall.as_secs_f64().max(1e-9);
     let main = (st.track + st.glove + st.log).as_secs_f64();
     let total = (st.render + st.video + st.detect).as_secs_f64().max(1e-9) + main;
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    // Detection and tracking alone (what a real rig runs): frame-sets per second of all cores.
+    let per_set = (st.detect.as_secs_f64() / st.frames.max(1) as f64) * cameras as f64
+        + st.track.as_secs_f64() / st.sets.max(1) as f64;
     writeln!(
         out,
-        "  where the time goes: per camera frame render {:.2} ms, video {:.2} ms, detect {:.2} ms; per frame-set track {:.2} ms, glove {:.2} ms, log {:.2} ms\n  of the stages' time (threads on {} cores): rendering {:.0} %, detection {:.0} %, video {:.0} %, tracking + glove + log {:.0} % (main thread busy {:.0} % of the wall time)",
+        "  where the time goes (CPU per camera frame): render {:.2} ms, video {:.2} ms, detect {:.2} ms; per frame-set: track {:.2} ms, glove {:.2} ms, log {:.2} ms\n  CPU shares: rendering {:.0} %, detection {:.0} %, video {:.0} %, tracking + glove + log {:.0} %; detection + tracking alone would sustain {:.1} frame-sets/s on {cores} cores",
         per(st.render, st.frames),
         per(st.video, st.frames),
         per(st.detect, st.frames),
         per(st.track, st.sets),
         per(st.glove, st.sets),
         per(st.log, st.sets),
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1),
         100.0 * st.render.as_secs_f64() / total,
         100.0 * st.detect.as_secs_f64() / total,
         100.0 * st.video.as_secs_f64() / total,
         100.0 * main / total,
-        100.0 * main / wall,
+        cores as f64 / per_set.max(1e-9),
     )?;
     if let Some(meta) = &report.episode {
         writeln!(
@@ -1307,19 +1353,48 @@ pub fn pipeline_title(pipeline: &Pipeline) -> String {
     )
 }
 
+/// The capture a command line asks for: the simulated rig (`--sim`) or a rig file (`--config`),
+/// with the live view when `--view` names one; its title; the trigger emulator to keep alive.
+pub fn from_args(
+    rig: &crate::cli::SimRigArgs,
+    config: Option<&std::path::Path>,
+    view: &crate::cli::ViewArgs,
+    seconds: f64,
+    command: &str,
+) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>, String)> {
+    let (mut pipeline, emulator, title) = match config {
+        Some(_) if rig.sim => anyhow::bail!("--config and --sim exclude each other"),
+        Some(file) => {
+            let pipeline = crate::rigconfig::load(file, Some(seconds))?;
+            let title = pipeline_title(&pipeline);
+            (pipeline, None, title)
+        }
+        None => {
+            let config = rig.config(seconds, command)?;
+            let (pipeline, emulator) = sim_pipeline(&config)?;
+            (pipeline, emulator, config.title())
+        }
+    };
+    if let Some(target) = &view.view {
+        let target = crate::liveview::ViewTarget::parse(target)?;
+        pipeline.view = Some(crate::liveview::LiveView::open(
+            &target,
+            view.view_images_every,
+        )?);
+    }
+    Ok((pipeline, emulator, title))
+}
+
 /// `rig capture`.
 pub fn command(args: &crate::cli::CaptureArgs, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
-    if let Some(file) = &args.config {
-        if args.rig.sim {
-            anyhow::bail!("--config and --sim exclude each other");
-        }
-        let pipeline = crate::rigconfig::load(file, Some(args.seconds))?;
-        let title = pipeline_title(&pipeline);
-        let report = run(pipeline, None, &mut |_| Control::Continue)?;
-        return Ok(print(&title, &report, out)?);
-    }
-    let config = args.rig.config(args.seconds, "rig capture")?;
-    let report = run_sim(&config, None, &mut |_| Control::Continue)?;
-    print(&config.title(), &report, out)?;
+    let (pipeline, _trigger_emulator, title) = from_args(
+        &args.rig,
+        args.config.as_deref(),
+        &args.view,
+        args.seconds,
+        "rig capture",
+    )?;
+    let report = run(pipeline, None, &mut |_| Control::Continue)?;
+    print(&title, &report, out)?;
     Ok(())
 }

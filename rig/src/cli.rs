@@ -60,6 +60,8 @@ pub enum RecordCommand {
 pub struct RecordMocapArgs {
     #[command(flatten)]
     pub rig: SimRigArgs,
+    #[command(flatten)]
+    pub view: ViewArgs,
     /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
     /// (instead of --sim).
     #[arg(long)]
@@ -116,6 +118,19 @@ pub struct ExportArgs {
     pub include_failures: bool,
 }
 
+/// The live view.
+#[derive(Debug, Args)]
+pub struct ViewArgs {
+    /// Watch the capture in rerun: `spawn` (start a viewer), a viewer's URL
+    /// (rerun+http://127.0.0.1:9876/proxy) or FILE.rrd. Needs a rig built with `--features rerun`.
+    #[arg(long)]
+    pub view: Option<String>,
+    /// Camera images in the view every this many frame-sets (detections, poses and the hand every
+    /// one).
+    #[arg(long, default_value_t = 5)]
+    pub view_images_every: u64,
+}
+
 /// The simulated rig's cameras and clock.
 #[derive(Debug, Args)]
 pub struct SimRigArgs {
@@ -146,6 +161,8 @@ pub struct SimRigArgs {
 pub struct CaptureArgs {
     #[command(flatten)]
     pub rig: SimRigArgs,
+    #[command(flatten)]
+    pub view: ViewArgs,
     /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
     /// (instead of --sim).
     #[arg(long)]

@@ -6,6 +6,7 @@ pub mod commands;
 pub mod console;
 pub mod episode;
 pub mod export;
+pub mod liveview;
 pub mod record;
 pub mod replay;
 pub mod rigconfig;

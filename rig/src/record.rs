@@ -69,19 +69,13 @@ pub fn default_name(prefix: &str) -> String {
 
 /// `rig record mocap`.
 pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let (pipeline, _trigger_emulator, title) = match &args.config {
-        Some(_) if args.rig.sim => anyhow::bail!("--config and --sim exclude each other"),
-        Some(file) => {
-            let pipeline = crate::rigconfig::load(file, Some(args.seconds))?;
-            let title = crate::capture::pipeline_title(&pipeline);
-            (pipeline, None, title)
-        }
-        None => {
-            let config = args.rig.config(args.seconds, "rig record mocap")?;
-            let (pipeline, emulator) = crate::capture::sim_pipeline(&config)?;
-            (pipeline, emulator, config.title())
-        }
-    };
+    let (pipeline, _trigger_emulator, title) = crate::capture::from_args(
+        &args.rig,
+        args.config.as_deref(),
+        &args.view,
+        args.seconds,
+        "rig record mocap",
+    )?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create the episode directory {}", args.out.display()))?;
     recover_unfinished(&args.out, out)?;

@@ -234,5 +234,7 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
         glove,
         fps: file.fps,
         queue_depth: 2,
+        view: None,
+        t_world_pelvis: None,
     })
 }

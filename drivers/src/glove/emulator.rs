@@ -60,7 +60,8 @@ impl Default for HandModelSource {
     }
 }
 
-const PELVIS_HEIGHT: f64 = 0.95;
+/// The emulated body's pelvis height above the MVN floor, m (its pelvis stands at the origin).
+pub const PELVIS_HEIGHT: f64 = 0.95;
 
 impl HandModelSource {
     /// The hand poses and hand segment poses at `t`.
