@@ -873,23 +873,21 @@ pub fn run(
         };
         // The scene's own time (the simulated rig renders pulse k at k / fps).
         let scene_t = if free_run { t } else { set.key as f64 / fps };
-        let frames: Vec<Option<(u64, f64, Vec<Marker>)>> = set
+        // Per camera: (video frame, received) where present, and its detections (none if absent).
+        let (frames, detections): (Vec<Option<(u64, f64)>>, Vec<_>) = set
             .frames
             .into_iter()
-            .map(|f| {
-                f.map(|f| {
-                    (
+            .map(|f| match f {
+                Some(f) => (
+                    Some((
                         f.payload.video_frame.unwrap_or(f.sequence),
                         f.received.saturating_duration_since(origin).as_secs_f64(),
-                        f.payload.markers,
-                    )
-                })
+                    )),
+                    f.payload.markers,
+                ),
+                None => (None, Vec::<Marker>::new()),
             })
-            .collect();
-        let detections: Vec<Vec<Marker>> = frames
-            .iter()
-            .map(|f| f.as_ref().map(|f| f.2.clone()).unwrap_or_default())
-            .collect();
+            .unzip();
         let truth_now = truth.as_ref().map(|truth| truth(scene_t));
         let tracking = thread_cpu();
         let mut poses = Vec::with_capacity(objects.len());
@@ -996,8 +994,9 @@ pub fn run(
                     t,
                     frames: frames
                         .into_iter()
-                        .map(|f| {
-                            f.map(|(video_frame, received_s, markers)| CameraFrameRecord {
+                        .zip(&detections)
+                        .map(|(f, markers)| {
+                            f.map(|(video_frame, received_s)| CameraFrameRecord {
                                 video_frame,
                                 received_s,
                                 markers: markers
@@ -1357,12 +1356,11 @@ pub fn pipeline_title(pipeline: &Pipeline) -> String {
 /// with the live view when `--view` names one; its title; the trigger emulator to keep alive.
 pub fn from_args(
     rig: &crate::cli::SimRigArgs,
-    config: Option<&std::path::Path>,
     view: &crate::cli::ViewArgs,
     seconds: f64,
     command: &str,
 ) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>, String)> {
-    let (mut pipeline, emulator, title) = match config {
+    let (mut pipeline, emulator, title) = match rig.config.as_deref() {
         Some(_) if rig.sim => anyhow::bail!("--config and --sim exclude each other"),
         Some(file) => {
             let pipeline = crate::rigconfig::load(file, Some(seconds))?;
@@ -1387,13 +1385,8 @@ pub fn from_args(
 
 /// `rig capture`.
 pub fn command(args: &crate::cli::CaptureArgs, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
-    let (pipeline, _trigger_emulator, title) = from_args(
-        &args.rig,
-        args.config.as_deref(),
-        &args.view,
-        args.seconds,
-        "rig capture",
-    )?;
+    let (pipeline, _trigger_emulator, title) =
+        from_args(&args.rig, &args.view, args.seconds, "rig capture")?;
     let report = run(pipeline, None, &mut |_| Control::Continue)?;
     print(&title, &report, out)?;
     Ok(())

@@ -62,10 +62,6 @@ pub struct RecordMocapArgs {
     pub rig: SimRigArgs,
     #[command(flatten)]
     pub view: ViewArgs,
-    /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
-    /// (instead of --sim).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
     /// The directory of episodes.
     #[arg(long)]
     pub out: PathBuf,
@@ -131,9 +127,13 @@ pub struct ViewArgs {
     pub view_images_every: u64,
 }
 
-/// The simulated rig's cameras and clock.
+/// The rig to capture with: the simulated one (its cameras and clock) or a rig file.
 #[derive(Debug, Args)]
 pub struct SimRigArgs {
+    /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
+    /// (instead of --sim).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Run on the simulated rig (synthetic cameras looking at a bottle, a bowl and a book, one of
     /// them moved by a scripted demonstrator whose glove streams the same hand; the trigger box
     /// and glove emulators).
@@ -163,10 +163,6 @@ pub struct CaptureArgs {
     pub rig: SimRigArgs,
     #[command(flatten)]
     pub view: ViewArgs,
-    /// A rig file: the cameras, trigger box, glove stream, calibration and objects of a real rig
-    /// (instead of --sim).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
     /// Simulated seconds to capture.
     #[arg(long, default_value_t = 60.0)]
     pub seconds: f64,

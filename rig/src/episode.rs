@@ -662,6 +662,20 @@ impl VideoRecorder {
 
 /// Reads a video's frames (also one cut short by a crash, through FFmpeg).
 pub fn read_video(path: &Path) -> Result<Vec<Mat>, EpisodeError> {
+    let mut frames = Vec::new();
+    for_each_frame(path, |frame| {
+        frames.push(frame.clone());
+        Ok(())
+    })?;
+    Ok(frames)
+}
+
+/// Decodes a video (also one cut short by a crash, through FFmpeg) and hands each frame to `f`
+/// in order, stopping at the first frame that does not decode or at `f`'s first error.
+pub fn for_each_frame(
+    path: &Path,
+    mut f: impl FnMut(&Mat) -> Result<(), EpisodeError>,
+) -> Result<(), EpisodeError> {
     let mut capture = VideoCapture::from_file(path.to_string_lossy().as_ref(), CAP_FFMPEG)
         .map_err(video_error(path))?;
     if !capture.is_opened().map_err(video_error(path))? {
@@ -670,15 +684,11 @@ pub fn read_video(path: &Path) -> Result<Vec<Mat>, EpisodeError> {
             detail: "OpenCV (FFmpeg) could not open it".into(),
         });
     }
-    let mut frames = Vec::new();
-    loop {
-        let mut frame = Mat::default();
-        if !capture.read(&mut frame).map_err(video_error(path))? || frame.empty() {
-            break;
-        }
-        frames.push(frame);
+    let mut frame = Mat::default();
+    while capture.read(&mut frame).map_err(video_error(path))? && !frame.empty() {
+        f(&frame)?;
     }
-    Ok(frames)
+    Ok(())
 }
 
 /// An episode read back.
@@ -808,19 +818,15 @@ pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
     let mut decoded = Vec::new();
     for camera in &meta.cameras {
         let video = video_path(dir, camera);
-        let frames = if video.exists() {
-            read_video(&video).unwrap_or_default()
-        } else {
-            Vec::new()
-        };
         let temporary = dir.join(format!("{camera}.recovered.avi"));
         let mut writer = VideoRecorder::create(&temporary, meta.fps, meta.width, meta.height)?;
-        for frame in &frames {
-            writer.write(frame)?;
+        if video.exists() {
+            // Frame by frame: a long episode's video does not fit in memory decoded.
+            let _ = for_each_frame(&video, |frame| writer.write(frame).map(|_| ()));
         }
+        decoded.push(writer.frames());
         writer.finish()?;
         std::fs::rename(&temporary, &video).map_err(io_error(&video))?;
-        decoded.push(frames.len() as u64);
     }
     let mut lost_refs = vec![0u64; meta.cameras.len()];
     let temporary = dir.join(format!("{LOG}.recovered"));

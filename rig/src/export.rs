@@ -91,25 +91,18 @@ impl EpisodeFrames {
         if sets.is_empty() {
             bail!("episode {}: no frame-sets", episode.dir.display());
         }
-        let by_index = |records: &[(u64, usize)]| -> BTreeMap<u64, usize> {
-            records.iter().copied().collect()
-        };
-        let objects = by_index(
-            &episode
-                .objects
-                .iter()
-                .enumerate()
-                .map(|(k, o)| (o.index, k))
-                .collect::<Vec<_>>(),
-        );
-        let hands = by_index(
-            &episode
-                .hands
-                .iter()
-                .enumerate()
-                .map(|(k, h)| (h.index, k))
-                .collect::<Vec<_>>(),
-        );
+        let objects: BTreeMap<u64, usize> = episode
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(k, o)| (o.index, k))
+            .collect();
+        let hands: BTreeMap<u64, usize> = episode
+            .hands
+            .iter()
+            .enumerate()
+            .map(|(k, h)| (h.index, k))
+            .collect();
         let mut object = Vec::with_capacity(sets.len());
         let mut hand = Vec::with_capacity(sets.len());
         for s in &sets {

@@ -69,13 +69,8 @@ pub fn default_name(prefix: &str) -> String {
 
 /// `rig record mocap`.
 pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let (pipeline, _trigger_emulator, title) = crate::capture::from_args(
-        &args.rig,
-        args.config.as_deref(),
-        &args.view,
-        args.seconds,
-        "rig record mocap",
-    )?;
+    let (pipeline, _trigger_emulator, title) =
+        crate::capture::from_args(&args.rig, &args.view, args.seconds, "rig record mocap")?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create the episode directory {}", args.out.display()))?;
     recover_unfinished(&args.out, out)?;
