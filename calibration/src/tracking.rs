@@ -183,6 +183,9 @@ pub struct TrackerOptions {
     pub max_rms_px: f64,
     /// Fewest corners a pose needs (4 = one marker in one camera).
     pub min_points: usize,
+    /// Fewest cameras a pose needs. One camera's view of a small marker leaves the depth poorly
+    /// determined (centimetres at 17 px per marker): 2 reports such a set lost instead.
+    pub min_cameras: usize,
 }
 
 impl Default for TrackerOptions {
@@ -192,6 +195,7 @@ impl Default for TrackerOptions {
             camera_outlier_px: 3.0,
             max_rms_px: 2.0,
             min_points: 4,
+            min_cameras: 1,
         }
     }
 }
@@ -339,6 +343,16 @@ pub fn track(
                 model.name,
                 active.len(),
                 options.max_rms_px
+            ),
+        });
+    }
+    if cams.len() < options.min_cameras {
+        return Ok(Track::Lost {
+            reason: format!(
+                "{} is seen by {} camera(s), the tracker needs {}",
+                model.name,
+                cams.len(),
+                options.min_cameras
             ),
         });
     }

@@ -4,6 +4,7 @@ pub mod allegro;
 pub mod arm;
 pub mod can;
 pub mod capture;
+pub mod deadman;
 pub mod glove;
 pub mod hand;
 pub mod pacer;

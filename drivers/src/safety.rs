@@ -128,6 +128,11 @@ impl<A: Arm + 'static> SafeArm<A> {
         &self.inner
     }
 
+    /// The TCP in the flange frame, as last set (identity until then).
+    pub fn tcp_offset(&self) -> Transform<Flange, Tcp> {
+        Transform::from_isometry(*lock(&self.tcp_offset))
+    }
+
     fn refuse(&self, violation: SafetyViolation) -> ArmError {
         ArmError::Safety {
             device: self.device.clone(),

@@ -284,10 +284,29 @@ impl Rpy {
     }
 
     /// The angles of a rotation, with pitch in [−π/2, π/2] and roll, yaw in (−π, π]. At pitch =
-    /// ±π/2 (gimbal lock) the split between roll and yaw is arbitrary; the rotation is still exact.
+    /// ±π/2 (gimbal lock) the split between roll and yaw is arbitrary (roll = 0 here); the
+    /// rotation is still exact.
+    ///
+    /// Not nalgebra's `euler_angles`: that treats every |R₂₀| within one machine epsilon of 1 as
+    /// gimbal lock and then loses up to several milliradians (and, with f32 on the xArm wire,
+    /// a half turn about the tool axis of a TCP pointing horizontally).
     pub fn from_rotation(rotation: &Rotation3<f64>) -> Self {
-        let (roll, pitch, yaw) = rotation.euler_angles();
-        Self { roll, pitch, yaw }
+        let m = rotation.matrix();
+        let cos_pitch = m[(0, 0)].hypot(m[(1, 0)]);
+        let pitch = (-m[(2, 0)]).atan2(cos_pitch);
+        if cos_pitch < 1e-12 {
+            // R₀₁ = −sin(yaw), R₁₁ = cos(yaw) with roll = 0, at either lock.
+            return Self {
+                roll: 0.0,
+                pitch,
+                yaw: (-m[(0, 1)]).atan2(m[(1, 1)]),
+            };
+        }
+        Self {
+            roll: m[(2, 1)].atan2(m[(2, 2)]),
+            pitch,
+            yaw: m[(1, 0)].atan2(m[(0, 0)]),
+        }
     }
 
     pub fn to_array(self) -> [f64; 3] {
@@ -333,6 +352,36 @@ mod tests {
         let rpy = Rpy::new(0.3, -0.7, 2.1);
         let expected = rz(rpy.yaw) * ry(rpy.pitch) * rx(rpy.roll);
         assert_relative_eq!(*rpy.to_rotation().matrix(), expected, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn rpy_is_exact_at_and_next_to_gimbal_lock() {
+        // A TCP pointing horizontally: pitch ±π/2, and rotations a hair away from it.
+        for lock in [FRAC_PI_2, -FRAC_PI_2] {
+            for yaw in [-2.9, -0.3, 0.0, 0.3, 1.2, 3.0] {
+                for tilt in [0.0, 1e-12, 1e-10, 1e-9, 1e-8, 1e-7, -1e-8] {
+                    let r =
+                        Rotation3::from_matrix_unchecked(rz(yaw) * ry(lock) * rx(0.4) * ry(tilt));
+                    let rpy = Rpy::from_rotation(&r);
+                    let off = |back: Rotation3<f64>| {
+                        UnitQuaternion::from_rotation_matrix(&back)
+                            .angle_to(&UnitQuaternion::from_rotation_matrix(&r))
+                    };
+                    assert!(
+                        off(rpy.to_rotation()) < 1e-9,
+                        "yaw {yaw} tilt {tilt}: {rpy:?} is {} rad off",
+                        off(rpy.to_rotation())
+                    );
+                    // As the xArm wire carries it (f32).
+                    let wire = Rpy::new(
+                        rpy.roll as f32 as f64,
+                        rpy.pitch as f32 as f64,
+                        rpy.yaw as f32 as f64,
+                    );
+                    assert!(off(wire.to_rotation()) < 1e-6, "{wire:?}");
+                }
+            }
+        }
     }
 
     #[test]

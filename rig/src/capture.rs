@@ -37,11 +37,13 @@ use nalgebra::Isometry3;
 use retarget::repr::{FrameRecord, HumanHandFrame};
 
 use crate::episode::{
-    CameraFrameRecord, EpisodeError, EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter,
-    FrameSetRecord, GloveRecord, HandRecord, MarkerRecord, ObjectPoseRecord, ObjectsRecord,
-    Outcome, PoseRecord, Topic, TruthRecord, VideoRecorder,
+    ActionRecord, ArmStateRecord, CameraFrameRecord, EpisodeError, EpisodeKind, EpisodeMeta,
+    EpisodeStatus, EpisodeWriter, EventRecord, FrameSetRecord, GloveRecord, HandRecord,
+    HandStateRecord, MarkerRecord, ObjectPoseRecord, ObjectsRecord, Outcome, PoseRecord, Topic,
+    TruthRecord, VideoRecorder,
 };
 use crate::scene::{Demonstration, Scene};
+use crate::teleop::RobotRecord;
 
 /// Settings of a simulated capture.
 #[derive(Debug, Clone, PartialEq)]
@@ -240,6 +242,10 @@ struct SteppedGlove {
 enum Glove {
     Stepped(Box<SteppedGlove>),
     Live(Box<LiveGlove>),
+    Subscribed {
+        samples: tokio::sync::broadcast::Receiver<GloveSample>,
+        origin: Instant,
+    },
 }
 
 impl Glove {
@@ -347,6 +353,16 @@ impl Glove {
                     Err(_) => break,
                 }
             },
+            Glove::Subscribed { samples, origin } => loop {
+                match samples.try_recv() {
+                    Ok(s) => out.push((
+                        s.received.saturating_duration_since(*origin).as_secs_f64(),
+                        s,
+                    )),
+                    Err(tokio::sync::broadcast::error::TryRecvError::Lagged(_)) => continue,
+                    Err(_) => break,
+                }
+            },
         }
         Ok(out)
     }
@@ -410,6 +426,8 @@ pub enum GloveInput {
         address: std::net::SocketAddr,
         units: PositionUnits,
     },
+    /// A receiver that something else owns (the teleop loop's), subscribed to.
+    Subscribed(tokio::sync::broadcast::Receiver<GloveSample>),
 }
 
 /// The true object poses at a time (the simulated rig), in the order of [`Pipeline::objects`].
@@ -432,6 +450,10 @@ pub struct Pipeline {
     pub view: Option<crate::liveview::LiveView>,
     /// Where the glove's pelvis is in the world, for drawing the hand (the simulated rig knows).
     pub t_world_pelvis: Option<Isometry3<f64>>,
+    /// A human demo, or a teleop episode whose robot records arrive on `robot`.
+    pub kind: EpisodeKind,
+    pub tracker: TrackerOptions,
+    pub robot: Option<std::sync::mpsc::Receiver<RobotRecord>>,
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -461,13 +483,7 @@ pub fn sim_pipeline(
     config: &SimCaptureConfig,
 ) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>)> {
     let scene = Scene::tabletop();
-    let object = scene.find(&config.object).with_context(|| {
-        format!(
-            "no object called {:?} on the simulated table (it has {})",
-            config.object,
-            scene.names().join(", ")
-        )
-    })?;
+    let object = scene.named(&config.object)?;
     let demo = Arc::new(Demonstration::new(scene, object, config.seconds));
     // Tracking order: the task's object first.
     let mut order: Vec<usize> = vec![object];
@@ -550,6 +566,9 @@ pub fn sim_pipeline(
             demo.scene.t_world_mvn
                 * Isometry3::translation(0.0, 0.0, drivers::glove::emulator::PELVIS_HEIGHT),
         ),
+        kind: EpisodeKind::Mocap,
+        tracker: TrackerOptions::default(),
+        robot: None,
     };
     Ok((pipeline, emulator))
 }
@@ -571,6 +590,9 @@ pub fn run(
         queue_depth,
         view,
         t_world_pelvis,
+        kind,
+        tracker,
+        robot,
     } = pipeline;
     if inputs.is_empty() || objects.is_empty() {
         anyhow::bail!("a capture needs at least one camera and one object to track");
@@ -591,7 +613,7 @@ pub fn run(
             &r.root,
             EpisodeMeta {
                 name: r.name.clone(),
-                kind: EpisodeKind::Mocap,
+                kind,
                 task: task.clone(),
                 objects: objects.iter().map(|o| o.name.clone()).collect(),
                 cameras: cameras.iter().map(|c| c.name.clone()).collect(),
@@ -788,6 +810,7 @@ pub fn run(
         GloveInput::Receive { address, units } => {
             Some(Glove::live(None, Some((address, units)), origin)?)
         }
+        GloveInput::Subscribed(samples) => Some(Glove::Subscribed { samples, origin }),
     };
     let mut hand_track = HandTrack::new(512, 0.05);
     // Assembly and tracking.
@@ -898,7 +921,7 @@ pub fn run(
                 model,
                 &detections,
                 previous[k].as_ref(),
-                &TrackerOptions::default(),
+                &tracker,
             )? {
                 Track::Tracked {
                     t_world_object,
@@ -972,6 +995,9 @@ pub fn run(
         }
         let logging = thread_cpu();
         if let Some(w) = writer.as_mut() {
+            if let Some(robot) = &robot {
+                write_robot(w, robot, origin)?;
+            }
             for (time, sample) in &samples {
                 w.write(
                     Topic::Glove,
@@ -1148,7 +1174,12 @@ pub fn run(
         sets: report.stages.sets,
         ..worker_stages
     };
-    let stopped = failure.or(device_error);
+    let mut stopped = failure.or(device_error);
+    if let (Some(w), Some(robot), None) = (writer.as_mut(), &robot, &stopped)
+        && let Err(e) = write_robot(w, robot, origin)
+    {
+        stopped = Some(e);
+    }
     if let Some(w) = writer {
         let (status, notes) = match &stopped {
             Some(e) => (EpisodeStatus::Stopped, vec![format!("stopped: {e:#}")]),
@@ -1185,6 +1216,60 @@ pub fn run(
         }
         None => Ok(report),
     }
+}
+
+/// Writes the robot records that have arrived into the episode (teleop).
+fn write_robot(
+    w: &mut EpisodeWriter,
+    robot: &std::sync::mpsc::Receiver<RobotRecord>,
+    origin: Instant,
+) -> anyhow::Result<()> {
+    let t = |at: Instant| at.saturating_duration_since(origin).as_secs_f64();
+    while let Ok(record) = robot.try_recv() {
+        match record {
+            RobotRecord::Action {
+                at,
+                flange,
+                hand,
+                clamped,
+            } => w.write(
+                Topic::Action,
+                t(at),
+                &ActionRecord {
+                    t: t(at),
+                    wrist: PoseRecord::from_isometry(&flange),
+                    hand: hand.0.to_vec(),
+                    clamped,
+                },
+            )?,
+            RobotRecord::Arm { at, joints, tcp } => w.write(
+                Topic::ArmState,
+                t(at),
+                &ArmStateRecord {
+                    t: t(at),
+                    joints,
+                    tcp: PoseRecord::from_isometry(&tcp),
+                },
+            )?,
+            RobotRecord::Hand {
+                at,
+                positions,
+                velocities,
+            } => w.write(
+                Topic::HandState,
+                t(at),
+                &HandStateRecord {
+                    t: t(at),
+                    positions: positions.0.to_vec(),
+                    velocities: velocities.to_vec(),
+                },
+            )?,
+            RobotRecord::Event { at, text } => {
+                w.write(Topic::Event, t(at), &EventRecord { t: t(at), text })?
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Whether an error is the recorder's disk running full.

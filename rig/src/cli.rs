@@ -54,23 +54,71 @@ pub enum RecordCommand {
     /// Record a human demo: the cameras' videos, detections, object poses (O) and the glove's
     /// hand (H) into `OUT/NAME/`. Episodes a crash left unfinished in OUT are recovered first.
     Mocap(RecordMocapArgs),
+    /// Record a robot teleop demo: the cameras and O as for mocap, the glove's hand, the actions
+    /// R actually sent to the arm and hand, and their measured states, into `OUT/NAME/`.
+    Teleop(RecordTeleopArgs),
 }
 
 #[derive(Debug, Args)]
-pub struct RecordMocapArgs {
+pub struct RecordTeleopArgs {
+    /// Run on the simulated rig: the xArm6, Allegro, glove and trigger emulators, synthetic
+    /// cameras; a scripted operator's glove drives the robot, whose hand carries the object.
+    /// Rendering the synthetic cameras is what costs: 4 cameras of 640 × 480 at 15 Hz keep up on
+    /// two cores next to the teleop loop.
+    #[arg(long)]
+    pub sim: bool,
+    #[arg(long, default_value_t = 4)]
+    pub cameras: usize,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    #[arg(long, default_value_t = 15.0)]
+    pub fps: f64,
+    /// The object the scripted operator has the robot pick up: bottle, bowl or book.
+    #[arg(long, default_value = "bottle")]
+    pub object: String,
     #[command(flatten)]
-    pub rig: SimRigArgs,
+    pub teleop: TeleopOptions,
     #[command(flatten)]
-    pub view: ViewArgs,
+    pub episode: EpisodeArgs,
+    /// Seconds of the task (the recording adds the engage time before it).
+    #[arg(long, default_value_t = 8.0)]
+    pub seconds: f64,
+}
+
+impl RecordTeleopArgs {
+    /// The simulated rig's teleop recording with the command line's defaults.
+    pub fn simulated(out: PathBuf, name: Option<String>, seconds: f64) -> Self {
+        Self {
+            sim: true,
+            cameras: 4,
+            width: 640,
+            height: 480,
+            fps: 15.0,
+            object: "bottle".into(),
+            teleop: TeleopOptions::default(),
+            episode: EpisodeArgs {
+                out,
+                name,
+                min_free_mb: 500,
+                outcome: None,
+                progress: false,
+            },
+            seconds,
+        }
+    }
+}
+
+/// Where an episode goes and what is said about it.
+#[derive(Debug, Clone, Args)]
+pub struct EpisodeArgs {
     /// The directory of episodes.
     #[arg(long)]
     pub out: PathBuf,
-    /// The episode's name (default: mocap-<unix time>).
+    /// The episode's name (default: mocap-<unix time> or teleop-<unix time>).
     #[arg(long)]
     pub name: Option<String>,
-    /// Seconds to record (the operator can stop earlier from the console).
-    #[arg(long, default_value_t = 8.0)]
-    pub seconds: f64,
     /// Stop cleanly when the episode's disk has less than this free, MB.
     #[arg(long, default_value_t = 500)]
     pub min_free_mb: u64,
@@ -80,6 +128,78 @@ pub struct RecordMocapArgs {
     /// Print one line per frame-set (for scripts and tests).
     #[arg(long)]
     pub progress: bool,
+}
+
+/// How the teleoperator's wrist and hand reach the robot, and the deadman switch.
+#[derive(Debug, Clone, Args)]
+pub struct TeleopOptions {
+    /// The deadman switch: `none`, or `pendant:ADDRESS` (UDP pendant datagrams, see
+    /// docs/teleop.md). On the simulated rig the default is an emulated pendant held down.
+    #[arg(long)]
+    pub deadman: Option<String>,
+    /// A pendant silent for longer than this counts as released, ms.
+    #[arg(long, default_value_t = 100)]
+    pub deadman_timeout_ms: u64,
+    /// `relative` (the TCP follows the wrist's motion from where both were when the clutch
+    /// engaged) or `absolute` (the TCP goes where the wrist is, through the registrations).
+    #[arg(long, value_enum)]
+    pub mapping: Option<MappingArg>,
+    /// The robot's registration into the world (`rig calibrate register --device robot`); for
+    /// the absolute mapping.
+    #[arg(long)]
+    pub robot_registration: Option<PathBuf>,
+    /// The glove's registration into the world (`rig calibrate register --device glove`).
+    #[arg(long)]
+    pub glove_registration: Option<PathBuf>,
+    /// Human wrist motion → TCP motion.
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
+    /// Shifts the TCP targets in the arm's base frame, metres (absolute mapping).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        value_name = "X,Y,Z"
+    )]
+    pub offset: Vec<f64>,
+    /// The hand retargeter: direct, fingertip, fingertip-midjoint or dexpilot.
+    #[arg(long, default_value = "fingertip")]
+    pub retargeter: String,
+}
+
+impl Default for TeleopOptions {
+    /// The command line's defaults.
+    fn default() -> Self {
+        Self {
+            deadman: None,
+            deadman_timeout_ms: 100,
+            mapping: None,
+            robot_registration: None,
+            glove_registration: None,
+            scale: 1.0,
+            offset: Vec::new(),
+            retargeter: "fingertip".into(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MappingArg {
+    Relative,
+    Absolute,
+}
+
+#[derive(Debug, Args)]
+pub struct RecordMocapArgs {
+    #[command(flatten)]
+    pub rig: SimRigArgs,
+    #[command(flatten)]
+    pub view: ViewArgs,
+    #[command(flatten)]
+    pub episode: EpisodeArgs,
+    /// Seconds to record (the operator can stop earlier from the console).
+    #[arg(long, default_value_t = 8.0)]
+    pub seconds: f64,
     /// The operator console (ratatui): rates, drops, the episode; keys to stop, discard and mark.
     #[arg(long)]
     pub console: bool,
@@ -199,6 +319,36 @@ pub enum CalibrateCommand {
     /// All cameras into one world frame: DIR holds one folder per camera, and images with the
     /// same file stem across folders were taken at the same instant.
     Cameras(CamerasArgs),
+    /// Place the robot (or the glove's body) in the world: AX = YB from simultaneous poses of a
+    /// marker-tagged part (tracked) and the device's own pose of that part (forward kinematics,
+    /// or the glove's wrist). Writes the registration file the absolute wrist mapping reads.
+    Register(RegisterArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RegisterArgs {
+    /// robot (T_world_base; B = the flange) or glove (T_world_pelvis; B = the wrist).
+    #[arg(long, value_enum)]
+    pub device: DeviceArg,
+    /// JSON lines of {"marker": POSE, "device": POSE}, POSE = {"position": [x, y, z],
+    /// "quaternion": [x, y, z, w]} (metres).
+    #[arg(long, conflicts_with = "episode")]
+    pub pairs: Option<PathBuf>,
+    /// Or a recorded teleop episode in which the tracker followed `--object`.
+    #[arg(long, requires = "object")]
+    pub episode: Option<PathBuf>,
+    /// The tracked part in the episode (an object model carried on the flange or the glove).
+    #[arg(long)]
+    pub object: Option<String>,
+    /// The registration file to write (TOML).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    Robot,
+    Glove,
 }
 
 #[derive(Debug, Args)]
@@ -301,6 +451,8 @@ pub struct TeleopArgs {
     /// How long to run, seconds.
     #[arg(long, default_value_t = 30.0)]
     pub seconds: f64,
+    #[command(flatten)]
+    pub teleop: TeleopOptions,
 }
 
 #[derive(Debug, Subcommand)]

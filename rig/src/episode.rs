@@ -272,6 +272,42 @@ pub struct TruthRecord {
     pub objects: Vec<PoseRecord>,
 }
 
+/// `/rig/action` (teleop): an action actually sent, R's 25 channels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionRecord {
+    pub t: f64,
+    /// The servo target as the flange pose in the arm's base frame (R's wrist).
+    pub wrist: PoseRecord,
+    /// The Allegro joint targets in force (rad, CAN order).
+    pub hand: Vec<f64>,
+    /// The workspace limits moved the target.
+    pub clamped: bool,
+}
+
+/// `/rig/arm` (teleop): the arm's measured state, one per report packet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmStateRecord {
+    pub t: f64,
+    pub joints: [f64; 6],
+    pub tcp: PoseRecord,
+}
+
+/// `/rig/allegro` (teleop): the hand's measured joints, sampled by the teleop loop (up to its
+/// rate) whenever the PD loop has a new state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandStateRecord {
+    pub t: f64,
+    pub positions: Vec<f64>,
+    pub velocities: Vec<f64>,
+}
+
+/// `/rig/event` (teleop): a watchdog, the deadman, the e-stop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventRecord {
+    pub t: f64,
+    pub text: String,
+}
+
 /// The log's topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Topic {
@@ -280,15 +316,23 @@ pub enum Topic {
     Glove,
     Hand,
     Truth,
+    Action,
+    ArmState,
+    HandState,
+    Event,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 5] = [
+    pub const ALL: [Topic; 9] = [
         Topic::FrameSet,
         Topic::Objects,
         Topic::Glove,
         Topic::Hand,
         Topic::Truth,
+        Topic::Action,
+        Topic::ArmState,
+        Topic::HandState,
+        Topic::Event,
     ];
 
     pub fn name(self) -> &'static str {
@@ -298,6 +342,10 @@ impl Topic {
             Topic::Glove => "/rig/glove",
             Topic::Hand => "/rig/hand",
             Topic::Truth => "/rig/truth",
+            Topic::Action => "/rig/action",
+            Topic::ArmState => "/rig/arm",
+            Topic::HandState => "/rig/allegro",
+            Topic::Event => "/rig/event",
         }
     }
 
@@ -701,6 +749,11 @@ pub struct Episode {
     pub glove: Vec<GloveRecord>,
     pub hands: Vec<HandRecord>,
     pub truth: Vec<TruthRecord>,
+    /// Teleop episodes: the actions sent, the measured arm and hand, the events.
+    pub actions: Vec<ActionRecord>,
+    pub arm_states: Vec<ArmStateRecord>,
+    pub hand_states: Vec<HandStateRecord>,
+    pub events: Vec<EventRecord>,
 }
 
 /// What a log held.
@@ -747,6 +800,10 @@ impl Episode {
             glove: Vec::new(),
             hands: Vec::new(),
             truth: Vec::new(),
+            actions: Vec::new(),
+            arm_states: Vec::new(),
+            hand_states: Vec::new(),
+            events: Vec::new(),
         };
         for (topic, _, data) in contents.messages {
             let bad = |e: serde_json::Error| EpisodeError::Log {
@@ -768,6 +825,18 @@ impl Episode {
                     .push(serde_json::from_slice(&data).map_err(bad)?),
                 Topic::Truth => episode
                     .truth
+                    .push(serde_json::from_slice(&data).map_err(bad)?),
+                Topic::Action => episode
+                    .actions
+                    .push(serde_json::from_slice(&data).map_err(bad)?),
+                Topic::ArmState => episode
+                    .arm_states
+                    .push(serde_json::from_slice(&data).map_err(bad)?),
+                Topic::HandState => episode
+                    .hand_states
+                    .push(serde_json::from_slice(&data).map_err(bad)?),
+                Topic::Event => episode
+                    .events
                     .push(serde_json::from_slice(&data).map_err(bad)?),
             }
         }

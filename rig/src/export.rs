@@ -3,7 +3,8 @@
 //!
 //! Both read the same per-frame table of an episode ([`EpisodeFrames`]): one row per frame-set
 //! at the capture rate, O from the tracker's pose of the task's object, H from the glove's hand
-//! at the frame-set's time. A frame where the tracker lost the object (or no glove sample was
+//! at the frame-set's time, and for teleop episodes R (the action in force at that time: the
+//! flange target and the hand targets actually sent) and the measured arm and hand joints. A frame where the tracker lost the object (or no glove sample was
 //! young enough) repeats the nearest valid value and says so in `object_tracked` /
 //! `hand_valid`.
 
@@ -25,7 +26,8 @@ use opencv::prelude::*;
 use opencv::videoio::{CAP_FFMPEG, VideoCapture, VideoWriter};
 use parquet::arrow::ArrowWriter;
 use retarget::geometry::Transform;
-use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame};
+use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame};
+use retarget::robots::AllegroJoints;
 use serde_json::json;
 
 use crate::cli::ExportArgs;
@@ -53,6 +55,102 @@ pub struct EpisodeFrames {
     pub width: u32,
     pub height: u32,
     pub dir: PathBuf,
+    /// Teleop episodes: what the robot was told and did.
+    pub robot: Option<RobotFrames>,
+}
+
+/// A teleop episode's robot at its frame-sets' times.
+#[derive(Debug, Clone)]
+pub struct RobotFrames {
+    /// R, 25 channels: the action in force (the last one sent at or before the frame's time).
+    pub action: Vec<Vec<f32>>,
+    /// False before the first action of the episode (the first one is repeated there).
+    pub action_valid: Vec<bool>,
+    /// The measured state, [`STATE_CHANNELS`]: the arm's 6 joints, then the hand's 16 (rad), the
+    /// newest sample at or before the frame's time.
+    pub state: Vec<Vec<f32>>,
+}
+
+/// The measured robot state's channel names.
+pub fn state_channel_names() -> Vec<String> {
+    let mut names: Vec<String> = (1..=6).map(|j| format!("arm_joint{j}")).collect();
+    names.extend(
+        retarget::robots::AllegroHand::JOINT_NAMES
+            .iter()
+            .map(|j| format!("hand_{j}")),
+    );
+    names
+}
+
+pub const STATE_CHANNELS: usize = 22;
+
+/// The last element of a time-sorted series at or before `t`, else the first.
+fn at_or_before<T>(series: &[T], time: impl Fn(&T) -> f64, t: f64) -> Option<(&T, bool)> {
+    let n = series.partition_point(|x| time(x) <= t);
+    if n == 0 {
+        series.first().map(|x| (x, false))
+    } else {
+        Some((&series[n - 1], true))
+    }
+}
+
+impl RobotFrames {
+    fn from_episode(episode: &Episode, times: &[f64]) -> anyhow::Result<Self> {
+        let name = &episode.meta.name;
+        let mut actions = episode.actions.clone();
+        actions.sort_by(|a, b| a.t.total_cmp(&b.t));
+        let mut arms = episode.arm_states.clone();
+        arms.sort_by(|a, b| a.t.total_cmp(&b.t));
+        let mut hands = episode.hand_states.clone();
+        hands.sort_by(|a, b| a.t.total_cmp(&b.t));
+        if actions.is_empty() {
+            bail!("teleop episode {name}: no action was recorded");
+        }
+        if arms.is_empty() || hands.is_empty() {
+            bail!("teleop episode {name}: no measured arm or hand state was recorded");
+        }
+        let (mut action, mut action_valid, mut state) = (Vec::new(), Vec::new(), Vec::new());
+        for &t in times {
+            let (a, valid) = at_or_before(&actions, |a| a.t, t)
+                .with_context(|| format!("teleop episode {name}: no action"))?;
+            let mut hand = AllegroJoints::default();
+            if a.hand.len() != 16 {
+                bail!(
+                    "teleop episode {name}: an action at {:.3} s has {} hand joints, the Allegro has 16",
+                    a.t,
+                    a.hand.len()
+                );
+            }
+            hand.0.copy_from_slice(&a.hand);
+            action.push(
+                RobotActionFrame {
+                    wrist: Transform::from_isometry(a.wrist.isometry()),
+                    hand,
+                }
+                .to_channels(),
+            );
+            action_valid.push(valid);
+            let (arm, _) = at_or_before(&arms, |a| a.t, t)
+                .with_context(|| format!("teleop episode {name}: no arm state"))?;
+            let (hand, _) = at_or_before(&hands, |h| h.t, t)
+                .with_context(|| format!("teleop episode {name}: no hand state"))?;
+            let mut row: Vec<f32> = arm.joints.iter().map(|&q| q as f32).collect();
+            row.extend(hand.positions.iter().map(|&q| q as f32));
+            if row.len() != STATE_CHANNELS {
+                bail!(
+                    "teleop episode {name}: a hand state at {:.3} s has {} joints",
+                    hand.t,
+                    hand.positions.len()
+                );
+            }
+            state.push(row);
+        }
+        Ok(Self {
+            action,
+            action_valid,
+            state,
+        })
+    }
 }
 
 /// Fills gaps with the nearest earlier value (the first valid one before it).
@@ -81,8 +179,12 @@ impl EpisodeFrames {
         let name = meta.name.clone();
         if meta.status == EpisodeStatus::Recording {
             bail!(
-                "episode {} is unfinished (the recorder stopped without closing it): `rig record mocap --out {}` recovers it first",
+                "episode {} is unfinished (the recorder stopped without closing it): `rig record {} --out {}` recovers it first",
                 episode.dir.display(),
+                match meta.kind {
+                    EpisodeKind::Mocap => "mocap",
+                    EpisodeKind::Teleop => "teleop",
+                },
                 episode.dir.parent().unwrap_or(Path::new(".")).display()
             );
         }
@@ -126,13 +228,18 @@ impl EpisodeFrames {
         let object_tracked = object.iter().map(Option::is_some).collect();
         let hand_valid = hand.iter().map(Option::is_some).collect();
         let task_object = meta.objects.first().map(String::as_str).unwrap_or("object");
+        let times: Vec<f64> = sets.iter().map(|s| s.t).collect();
+        let robot = match meta.kind {
+            EpisodeKind::Teleop => Some(RobotFrames::from_episode(episode, &times)?),
+            EpisodeKind::Mocap => None,
+        };
         Ok(Self {
             name: name.clone(),
             task: meta.task.clone(),
             kind: meta.kind,
             outcome: meta.outcome,
             fps: meta.fps,
-            t: sets.iter().map(|s| s.t).collect(),
+            t: times,
             object: hold(
                 object,
                 &format!("a tracked pose of the {task_object}"),
@@ -157,6 +264,7 @@ impl EpisodeFrames {
             width: meta.width,
             height: meta.height,
             dir: episode.dir.clone(),
+            robot,
         })
     }
 
@@ -334,10 +442,13 @@ pub fn lerobot(
         .collect::<anyhow::Result<_>>()?;
     let first = &frames[0];
     for f in &frames {
-        if f.kind == EpisodeKind::Teleop {
+        if f.kind != first.kind {
             bail!(
-                "episode {}: teleop episodes (R) are exported once `rig record teleop` records them",
-                f.name
+                "episode {} is a {:?} episode, episode {} a {:?} one: a dataset holds one kind (their features differ)",
+                f.name,
+                f.kind,
+                first.name,
+                first.kind
             );
         }
         if (f.fps - first.fps).abs() > 1e-9 || f.width != first.width || f.height != first.height {
@@ -396,6 +507,7 @@ pub fn lerobot(
     );
     let (mut object, mut object_tracked, mut hand, mut hand_valid) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut action, mut action_valid, mut state) = (Vec::new(), Vec::new(), Vec::new());
     let mut global = 0i64;
     for (e, f) in frames.iter().enumerate() {
         let task = tasks.iter().position(|t| *t == f.task).unwrap_or(0) as i64;
@@ -411,8 +523,14 @@ pub fn lerobot(
         object_tracked.extend(f.object_tracked.iter().copied());
         hand.extend(f.hand.iter().cloned());
         hand_valid.extend(f.hand_valid.iter().copied());
+        if let Some(r) = &f.robot {
+            action.extend(r.action.iter().cloned());
+            action_valid.extend(r.action_valid.iter().copied());
+            state.extend(r.state.iter().cloned());
+        }
     }
-    let schema = Arc::new(Schema::new(vec![
+    let teleop = first.kind == EpisodeKind::Teleop;
+    let mut data_fields = vec![
         Field::new(
             "observation.object",
             fixed_list_type(ObjectFrame::CHANNELS),
@@ -430,21 +548,31 @@ pub fn lerobot(
         Field::new("episode_index", DataType::Int64, false),
         Field::new("index", DataType::Int64, false),
         Field::new("task_index", DataType::Int64, false),
-    ]));
-    let batch = RecordBatch::try_new(
-        schema,
-        vec![
-            fixed_list(&object, ObjectFrame::CHANNELS)?,
-            Arc::new(BooleanArray::from(object_tracked)),
-            fixed_list(&hand, HumanHandFrame::CHANNELS)?,
-            Arc::new(BooleanArray::from(hand_valid)),
-            Arc::new(Float32Array::from(timestamp)),
-            Arc::new(Int64Array::from(frame_index)),
-            Arc::new(Int64Array::from(episode_index)),
-            Arc::new(Int64Array::from(index)),
-            Arc::new(Int64Array::from(task_index)),
-        ],
-    )?;
+    ];
+    let mut data_columns: Vec<ArrayRef> = vec![
+        fixed_list(&object, ObjectFrame::CHANNELS)?,
+        Arc::new(BooleanArray::from(object_tracked)),
+        fixed_list(&hand, HumanHandFrame::CHANNELS)?,
+        Arc::new(BooleanArray::from(hand_valid)),
+        Arc::new(Float32Array::from(timestamp)),
+        Arc::new(Int64Array::from(frame_index)),
+        Arc::new(Int64Array::from(episode_index)),
+        Arc::new(Int64Array::from(index)),
+        Arc::new(Int64Array::from(task_index)),
+    ];
+    if teleop {
+        data_fields.extend([
+            Field::new("action", fixed_list_type(RobotActionFrame::CHANNELS), false),
+            Field::new("action_valid", DataType::Boolean, false),
+            Field::new("observation.state", fixed_list_type(STATE_CHANNELS), false),
+        ]);
+        data_columns.extend([
+            fixed_list(&action, RobotActionFrame::CHANNELS)?,
+            Arc::new(BooleanArray::from(action_valid)) as ArrayRef,
+            fixed_list(&state, STATE_CHANNELS)?,
+        ]);
+    }
+    let batch = RecordBatch::try_new(Arc::new(Schema::new(data_fields)), data_columns)?;
     write_parquet(&out.join("data/chunk-000/file-000.parquet"), &batch)?;
     // Videos: one file per camera, the episodes one after the other.
     let mut codec = "h264";
@@ -571,7 +699,7 @@ pub fn lerobot(
     )?;
     write_parquet(&out.join("meta/tasks.parquet"), &batch)?;
     // Statistics of the vector features.
-    let stats = |rows: &[Vec<f32>]| {
+    let stats_of = |rows: &[Vec<f32>]| {
         let width = rows.first().map(Vec::len).unwrap_or(0);
         let count = rows.len() as f64;
         let (mut min, mut max, mut mean, mut sq) = (
@@ -596,10 +724,14 @@ pub fn lerobot(
             .collect();
         json!({"min": min, "max": max, "mean": mean, "std": std, "count": [rows.len()]})
     };
-    let stats = json!({
-        "observation.object": stats(&object),
-        "observation.hand": stats(&hand),
+    let mut stats = json!({
+        "observation.object": stats_of(&object),
+        "observation.hand": stats_of(&hand),
     });
+    if teleop {
+        stats["action"] = stats_of(&action);
+        stats["observation.state"] = stats_of(&state);
+    }
     std::fs::write(
         out.join("meta/stats.json"),
         serde_json::to_string_pretty(&stats)?,
@@ -642,6 +774,20 @@ pub fn lerobot(
         "observation.hand_valid".into(),
         json!({"dtype": "bool", "shape": [1], "names": null}),
     );
+    if teleop {
+        features.insert(
+            "action".into(),
+            json!({"dtype": "float32", "shape": [RobotActionFrame::CHANNELS], "names": names_json(RobotActionFrame::channel_names())}),
+        );
+        features.insert(
+            "action_valid".into(),
+            json!({"dtype": "bool", "shape": [1], "names": null}),
+        );
+        features.insert(
+            "observation.state".into(),
+            json!({"dtype": "float32", "shape": [STATE_CHANNELS], "names": names_json(state_channel_names())}),
+        );
+    }
     for (key, dtype) in [
         ("timestamp", "float32"),
         ("frame_index", "int64"),
@@ -656,7 +802,7 @@ pub fn lerobot(
     }
     let info = json!({
         "codebase_version": "v3.0",
-        "robot_type": "human_mocap",
+        "robot_type": if teleop { "xarm6_allegro" } else { "human_mocap" },
         "total_episodes": frames.len(),
         "total_frames": total,
         "total_tasks": tasks.len(),
@@ -684,7 +830,7 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
     let mut index = Vec::new();
     for episode in episodes {
         let f = EpisodeFrames::from_episode(episode)?;
-        let metadata: std::collections::HashMap<String, String> = [
+        let mut metadata: std::collections::HashMap<String, String> = [
             ("fps".to_owned(), f.fps.to_string()),
             ("task".to_owned(), f.task.clone()),
             ("kind".to_owned(), serde_json::to_string(&f.kind)?),
@@ -699,26 +845,42 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
             ),
         ]
         .into();
-        let schema = Arc::new(Schema::new_with_metadata(
-            vec![
-                Field::new("t", DataType::Float64, false),
-                Field::new("O", fixed_list_type(ObjectFrame::CHANNELS), false),
-                Field::new("object_tracked", DataType::Boolean, false),
-                Field::new("H", fixed_list_type(HumanHandFrame::CHANNELS), false),
-                Field::new("hand_valid", DataType::Boolean, false),
-            ],
-            metadata,
-        ));
-        let batch = RecordBatch::try_new(
-            schema,
-            vec![
-                Arc::new(Float64Array::from(f.t.clone())),
-                fixed_list(&f.object, ObjectFrame::CHANNELS)?,
-                Arc::new(BooleanArray::from(f.object_tracked.clone())),
-                fixed_list(&f.hand, HumanHandFrame::CHANNELS)?,
-                Arc::new(BooleanArray::from(f.hand_valid.clone())),
-            ],
-        )?;
+        let mut fields = vec![
+            Field::new("t", DataType::Float64, false),
+            Field::new("O", fixed_list_type(ObjectFrame::CHANNELS), false),
+            Field::new("object_tracked", DataType::Boolean, false),
+            Field::new("H", fixed_list_type(HumanHandFrame::CHANNELS), false),
+            Field::new("hand_valid", DataType::Boolean, false),
+        ];
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(Float64Array::from(f.t.clone())),
+            fixed_list(&f.object, ObjectFrame::CHANNELS)?,
+            Arc::new(BooleanArray::from(f.object_tracked.clone())),
+            fixed_list(&f.hand, HumanHandFrame::CHANNELS)?,
+            Arc::new(BooleanArray::from(f.hand_valid.clone())),
+        ];
+        if let Some(r) = &f.robot {
+            metadata.insert(
+                "R".to_owned(),
+                serde_json::to_string(&RobotActionFrame::channel_names())?,
+            );
+            metadata.insert(
+                "state".to_owned(),
+                serde_json::to_string(&state_channel_names())?,
+            );
+            fields.extend([
+                Field::new("R", fixed_list_type(RobotActionFrame::CHANNELS), false),
+                Field::new("action_valid", DataType::Boolean, false),
+                Field::new("state", fixed_list_type(STATE_CHANNELS), false),
+            ]);
+            columns.extend([
+                fixed_list(&r.action, RobotActionFrame::CHANNELS)?,
+                Arc::new(BooleanArray::from(r.action_valid.clone())) as ArrayRef,
+                fixed_list(&r.state, STATE_CHANNELS)?,
+            ]);
+        }
+        let schema = Arc::new(Schema::new_with_metadata(fields, metadata));
+        let batch = RecordBatch::try_new(schema, columns)?;
         let file = format!("{}.parquet", f.name);
         write_parquet(&out.join(&file), &batch)?;
         index.push(json!({
@@ -731,6 +893,7 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
             "frames": f.len(),
             "object_tracked": f.object_tracked.iter().filter(|&&v| v).count(),
             "hand_valid": f.hand_valid.iter().filter(|&&v| v).count(),
+            "action_valid": f.robot.as_ref().map(|r| r.action_valid.iter().filter(|&&v| v).count()),
         }));
     }
     let index = json!({ "episodes": index });

@@ -13,3 +13,4 @@ pub mod rigconfig;
 pub mod scene;
 pub mod sim;
 pub mod teleop;
+pub mod wrist;

@@ -35,12 +35,18 @@ fn main() -> ExitCode {
         Command::Calibrate(CalibrateCommand::Cameras(args)) => {
             commands::vision::calibrate_cameras(&args, &mut std::io::stdout().lock())
         }
+        Command::Calibrate(CalibrateCommand::Register(args)) => {
+            commands::teleop::register(&args, &mut std::io::stdout().lock())
+        }
         Command::Track(args) => commands::vision::track(&args, &mut std::io::stdout().lock()),
         Command::Board(BoardCommand::Render(args)) => {
             commands::vision::board_render(&args, &mut std::io::stdout().lock())
         }
         Command::Record(RecordCommand::Mocap(args)) => {
             rig::record::mocap(&args, &mut std::io::stdout().lock())
+        }
+        Command::Record(RecordCommand::Teleop(args)) => {
+            rig::record::teleop(&args, &mut std::io::stdout().lock())
         }
         Command::Export(ExportCommand::Lerobot(args)) => {
             rig::export::lerobot_command(&args, &mut std::io::stdout().lock())

@@ -3,13 +3,23 @@
 
 use std::io::Write;
 use std::path::Path;
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
+use calibration::render::RenderSettings;
+use calibration::tracking::TrackerOptions;
+use drivers::arm::Arm;
+use drivers::capture::SyntheticSource;
+use drivers::glove::emulator::HandModelSource;
+use drivers::trigger::emulator::TriggerEmulator;
+use retarget::geometry::Transform;
 
-use crate::capture::{Control, RecordSettings};
-use crate::cli::{OutcomeArg, RecordMocapArgs};
-use crate::episode::{self, Outcome};
+use crate::capture::{CameraInput, Clock, Control, GloveInput, Pipeline, RecordSettings};
+use crate::cli::{EpisodeArgs, MappingArg, OutcomeArg, RecordMocapArgs, RecordTeleopArgs};
+use crate::episode::{self, EpisodeKind, Outcome};
+use crate::scene::{Demonstration, EpochScript, Scene, TeleopWorld};
+use crate::sim::SimRig;
 
 impl From<OutcomeArg> for Outcome {
     fn from(o: OutcomeArg) -> Self {
@@ -67,18 +77,55 @@ pub fn default_name(prefix: &str) -> String {
     format!("{prefix}-{now}")
 }
 
+/// Creates the directory of episodes and recovers what a crash left unfinished in it.
+fn prepare(episode: &EpisodeArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&episode.out).with_context(|| {
+        format!(
+            "cannot create the episode directory {}",
+            episode.out.display()
+        )
+    })?;
+    recover_unfinished(&episode.out, out)?;
+    Ok(())
+}
+
+/// One line of a recording's progress on stdout.
+fn print_progress(p: &crate::capture::Progress) {
+    let mut stdout = std::io::stdout().lock();
+    let _ = writeln!(
+        stdout,
+        "frame-set {} / {}  t {:.2} s  dropped {}  partial {}  object {}  hand {}",
+        p.sets,
+        p.pulses,
+        p.t,
+        p.dropped,
+        p.partial,
+        if p.task_object_tracked {
+            "tracked"
+        } else {
+            "lost"
+        },
+        p.hand_age
+            .map(|a| format!("{:.1} ms old", a * 1e3))
+            .unwrap_or_else(|| "none".into())
+    );
+    let _ = stdout.flush();
+}
+
 /// `rig record mocap`.
 pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let (pipeline, _trigger_emulator, title) =
         crate::capture::from_args(&args.rig, &args.view, args.seconds, "rig record mocap")?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create the episode directory {}", args.out.display()))?;
-    recover_unfinished(&args.out, out)?;
+    prepare(&args.episode, out)?;
     let settings = RecordSettings {
-        root: args.out.clone(),
-        name: args.name.clone().unwrap_or_else(|| default_name("mocap")),
-        min_free_bytes: args.min_free_mb.saturating_mul(1_000_000),
-        outcome: args.outcome.map(Outcome::from),
+        root: args.episode.out.clone(),
+        name: args
+            .episode
+            .name
+            .clone()
+            .unwrap_or_else(|| default_name("mocap")),
+        min_free_bytes: args.episode.min_free_mb.saturating_mul(1_000_000),
+        outcome: args.episode.outcome.map(Outcome::from),
     };
     if args.console {
         return crate::console::record(pipeline, &title, &settings, out);
@@ -87,11 +134,11 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
         out,
         "recording {} into {} ({title}, up to {} s)",
         settings.name,
-        args.out.display(),
+        args.episode.out.display(),
         args.seconds,
     )?;
     out.flush()?;
-    let every = if args.progress {
+    let every = if args.episode.progress {
         1
     } else {
         (pipeline.fps.round() as u64).max(1)
@@ -99,25 +146,7 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
     let mut report = {
         let mut watch = |p: &crate::capture::Progress| {
             if p.sets.is_multiple_of(every) {
-                let mut stdout = std::io::stdout().lock();
-                let _ = writeln!(
-                    stdout,
-                    "frame-set {} / {}  t {:.2} s  dropped {}  partial {}  object {}  hand {}",
-                    p.sets,
-                    p.pulses,
-                    p.t,
-                    p.dropped,
-                    p.partial,
-                    if p.task_object_tracked {
-                        "tracked"
-                    } else {
-                        "lost"
-                    },
-                    p.hand_age
-                        .map(|a| format!("{:.1} ms old", a * 1e3))
-                        .unwrap_or_else(|| "none".into())
-                );
-                let _ = stdout.flush();
+                print_progress(p);
             }
             Control::Continue
         };
@@ -127,8 +156,215 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
             "the recording stopped early: {stopped}; the episode {} keeps what was written",
-            args.out.join(&settings.name).display()
+            args.episode.out.join(&settings.name).display()
         );
     }
+    Ok(())
+}
+
+/// `rig record teleop --sim`: the simulated rig's robot teleoperated by a scripted operator's
+/// glove while the cameras track the object the robot's hand carries.
+pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.sim,
+        "rig record teleop needs --sim for now: a real rig's arm and hand are not in the rig file yet (docs/rig-file.md)"
+    );
+    anyhow::ensure!(
+        args.cameras > 0 && (1.0..=120.0).contains(&args.fps) && args.seconds > 0.0,
+        "--cameras must be at least 1, --fps between 1 and 120, --seconds positive"
+    );
+    prepare(&args.episode, out)?;
+    let scene = Scene::tabletop();
+    let object = scene.named(&args.object)?;
+    let (t_world_base, t_world_pelvis) = (scene.t_world_robot_base(), scene.t_world_pelvis());
+    let resolved = args.teleop.resolve(
+        true,
+        Some((t_world_base, t_world_pelvis)),
+        MappingArg::Absolute,
+    )?;
+    // The arm first works off the engage correction while the operator's hand rests.
+    let lead = 1.5;
+    let demo = Arc::new(Demonstration::new(scene, object, args.seconds));
+    let epoch = Arc::new(OnceLock::new());
+    let script = EpochScript {
+        demo: demo.clone(),
+        epoch: epoch.clone(),
+    };
+    let rig = SimRig::start_with(HandModelSource {
+        script: Some(Arc::new(script.clone())),
+        ..HandModelSource::default()
+    })?;
+    rig.runtime.block_on(
+        rig.arm
+            .set_tcp_offset(&Transform::from_isometry(Scene::allegro_mount())),
+    )?;
+    let approached = crate::teleop::approach(
+        rig.runtime.handle(),
+        &resolved.config,
+        &rig.arm,
+        &rig.glove,
+        0.5,
+    )?;
+    if let Some(q) = approached {
+        writeln!(
+            out,
+            "approached the operator's mapped wrist: joints [{}] rad",
+            q.0.iter()
+                .map(|v| format!("{v:.3}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )?;
+    }
+    let tcp = rig.arm_emulator.tcp_reader();
+    let world = Arc::new(TeleopWorld::new(
+        script,
+        t_world_base,
+        Box::new(move || *tcp().isometry()),
+    ));
+    let total = lead + args.seconds + 0.5;
+    let pulses = (total * args.fps).round() as u64;
+    let trigger = TriggerEmulator::start(args.cameras as u32)?;
+    let fps = args.fps;
+    let focal = 900.0 * f64::from(args.width) / 1280.0;
+    let cameras =
+        calibration::synthetic::ring_rig(args.cameras, 1.8, args.width, args.height, focal, 7)
+            .into_iter()
+            .enumerate()
+            .map(|(c, camera)| {
+                let world = world.clone();
+                let source = SyntheticSource::new(
+                    camera.clone(),
+                    RenderSettings::default(),
+                    fps,
+                    None,
+                    c as u64,
+                    move |t| world.surfaces((t.as_secs_f64() * fps).round() as u64),
+                );
+                CameraInput {
+                    camera,
+                    source: Box::new(source),
+                }
+            })
+            .collect();
+    let mut order = vec![object];
+    order.extend((0..demo.scene.objects.len()).filter(|&i| i != object));
+    let (sender, receiver) = std::sync::mpsc::channel();
+    let truth_world = world.clone();
+    let truth_order = order.clone();
+    let pipeline = Pipeline {
+        cameras,
+        objects: order
+            .iter()
+            .map(|&i| demo.scene.objects[i].model.clone())
+            .collect(),
+        truth: Some(Arc::new(move |t| {
+            let poses = truth_world.poses((t * fps).round() as u64);
+            truth_order.iter().map(|&i| poses[i]).collect()
+        })),
+        clock: Clock::Trigger {
+            port: trigger.path().to_string_lossy().into_owned(),
+            fps,
+            pulses: Some(pulses),
+        },
+        glove: GloveInput::Subscribed(rig.glove.subscribe()),
+        fps,
+        task: format!("teleop: {}", demo.task()),
+        queue_depth: 2,
+        view: None,
+        t_world_pelvis: Some(t_world_pelvis),
+        kind: EpisodeKind::Teleop,
+        // Four cameras often leave one view of the object: its depth is then poorly determined.
+        tracker: TrackerOptions {
+            min_cameras: 2,
+            ..TrackerOptions::default()
+        },
+        robot: Some(receiver),
+    };
+    let settings = RecordSettings {
+        root: args.episode.out.clone(),
+        name: args
+            .episode
+            .name
+            .clone()
+            .unwrap_or_else(|| default_name("teleop")),
+        min_free_bytes: args.episode.min_free_mb.saturating_mul(1_000_000),
+        outcome: args.episode.outcome.map(Outcome::from),
+    };
+    writeln!(
+        out,
+        "recording {} into {} (simulated rig: {} cameras {}×{} at {fps} Hz, {} retargeting, {} wrist mapping, deadman {}; {lead} s to engage, then {} s of the task)",
+        settings.name,
+        args.episode.out.display(),
+        args.cameras,
+        args.width,
+        args.height,
+        resolved.config.retargeter.name(),
+        match resolved.config.mapping.mode {
+            crate::wrist::MappingMode::Relative { .. } => "relative",
+            crate::wrist::MappingMode::Absolute { .. } => "absolute",
+        },
+        resolved.controls.deadman.describe(),
+        args.seconds
+    )?;
+    out.flush()?;
+    let progress = args.episode.progress;
+    let (capture, teleop) = std::thread::scope(|scope| {
+        let teleop = scope.spawn(|| {
+            let result = crate::commands::teleop::run_with(
+                &rig,
+                &resolved.config,
+                total - 0.3,
+                &resolved.controls,
+                Some(&sender),
+            );
+            drop(sender);
+            result
+        });
+        let _ = epoch.set(Instant::now() + Duration::from_secs_f64(lead));
+        let mut watch = |p: &crate::capture::Progress| {
+            if progress || p.sets.is_multiple_of((fps.round() as u64).max(1)) {
+                print_progress(p);
+            }
+            Control::Continue
+        };
+        let capture = crate::capture::run(pipeline, Some(&settings), &mut watch);
+        if capture.is_err() {
+            resolved.controls.estop.trigger();
+        }
+        let teleop = teleop
+            .join()
+            .map_err(|_| anyhow::anyhow!("the teleop loop panicked"));
+        (capture, teleop)
+    });
+    let mut report = capture?;
+    let summary = teleop??;
+    crate::capture::print("simulated teleop", &report, out)?;
+    crate::commands::teleop::print(&summary, out)?;
+    if let Some(stopped) = report.stopped.take() {
+        anyhow::bail!(
+            "the recording stopped early: {stopped}; the episode {} keeps what was written",
+            args.episode.out.join(&settings.name).display()
+        );
+    }
+    let episode = episode::Episode::load(&args.episode.out.join(&settings.name))?;
+    writeln!(
+        out,
+        "  episode {}: {} frame-sets, {} actions sent, {} arm states, {} hand states, events: {}",
+        episode.meta.name,
+        episode.frame_sets.len(),
+        episode.actions.len(),
+        episode.arm_states.len(),
+        episode.hand_states.len(),
+        if episode.events.is_empty() {
+            "none".to_owned()
+        } else {
+            episode
+                .events
+                .iter()
+                .map(|e| format!("{:.2} s {}", e.t, e.text))
+                .collect::<Vec<_>>()
+                .join("; ")
+        }
+    )?;
     Ok(())
 }

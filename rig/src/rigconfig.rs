@@ -236,5 +236,8 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
         queue_depth: 2,
         view: None,
         t_world_pelvis: None,
+        kind: crate::episode::EpisodeKind::Mocap,
+        tracker: calibration::tracking::TrackerOptions::default(),
+        robot: None,
     })
 }

@@ -7,6 +7,10 @@
 //! shifted down to the floor and back ([`Scene::t_world_mvn`], the registration the rig would
 //! otherwise measure).
 
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Instant;
+
 use calibration::board::Dictionary;
 use calibration::render::Surface;
 use calibration::tracking::ObjectModel;
@@ -71,9 +75,42 @@ impl Scene {
         }
     }
 
+    /// Where the simulated rig's xArm6 stands: on the table on the demonstrator's side, so that
+    /// the human's reach is inside the robot's.
+    pub fn t_world_robot_base(&self) -> Isometry3<f64> {
+        Isometry3::translation(-0.45, -0.1, 0.0)
+    }
+
+    /// How the simulated rig's Allegro hand sits on the flange (the TCP is the palm frame, the
+    /// hand model's axes: x out of the palm, z along the fingers): an angled bracket 5 cm long,
+    /// so that with the flange pointing down the palm faces down and the fingers point along
+    /// the flange's x axis, the way the operator's hand rests over the table.
+    pub fn allegro_mount() -> Isometry3<f64> {
+        let axes = nalgebra::Matrix3::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0);
+        Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 0.05),
+            UnitQuaternion::from_matrix(&axes),
+        )
+    }
+
+    /// The glove's pelvis frame in the world.
+    pub fn t_world_pelvis(&self) -> Isometry3<f64> {
+        self.t_world_mvn * Isometry3::translation(0.0, 0.0, drivers::glove::emulator::PELVIS_HEIGHT)
+    }
+
     /// The object called `name`.
     pub fn find(&self, name: &str) -> Option<usize> {
         self.objects.iter().position(|o| o.model.name == name)
+    }
+
+    /// The object called `name`, or an error naming the objects there are.
+    pub fn named(&self, name: &str) -> anyhow::Result<usize> {
+        self.find(name).ok_or_else(|| {
+            anyhow::anyhow!(
+                "no object called {name:?} on the simulated table (it has {})",
+                self.names().join(", ")
+            )
+        })
     }
 
     pub fn names(&self) -> Vec<&str> {
@@ -147,7 +184,8 @@ impl Demonstration {
         )
     }
 
-    fn phase(&self, t: f64) -> f64 {
+    /// The demonstration's progress at `t`, 0 … 1.
+    pub fn phase(&self, t: f64) -> f64 {
         (t / self.duration).clamp(0.0, 1.0)
     }
 
@@ -204,6 +242,143 @@ impl Demonstration {
             .flat_map(|(pose, o)| o.surfaces(pose))
             .collect()
     }
+}
+
+/// The demonstration on a clock that starts at `epoch` (before it the hand rests): the glove
+/// emulator, the cameras and the object of a teleop recording share it.
+#[derive(Debug, Clone)]
+pub struct EpochScript {
+    pub demo: Arc<Demonstration>,
+    /// Set when the recording starts; until then the hand rests.
+    pub epoch: Arc<OnceLock<Instant>>,
+}
+
+impl EpochScript {
+    /// Seconds of the demonstration now (negative before its start).
+    pub fn now(&self) -> f64 {
+        let Some(&epoch) = self.epoch.get() else {
+            return -1.0;
+        };
+        let now = Instant::now();
+        if now >= epoch {
+            now.duration_since(epoch).as_secs_f64()
+        } else {
+            -epoch.duration_since(now).as_secs_f64()
+        }
+    }
+}
+
+impl HandScript for EpochScript {
+    fn hands_at(&self, _emulator_t: f64) -> [(HandSide, HandPose, Isometry3<f64>); 2] {
+        self.demo.hands_at(self.now().max(0.0))
+    }
+}
+
+/// Where the task object is while the robot handles it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Held {
+    Resting(Isometry3<f64>),
+    /// Moves rigidly with the robot hand: the object in the TCP frame.
+    Grasped(Isometry3<f64>),
+}
+
+/// Where the task object is held, and the poses of the last pulses.
+type WorldState = (Held, BTreeMap<u64, Vec<Isometry3<f64>>>);
+
+/// The tabletop of a simulated teleop recording: the other objects rest, and the task object
+/// moves with the robot. Between the demonstration's grasp and release (when the scripted
+/// operator's hand closes and opens) it moves rigidly with the arm's true TCP, as read from the
+/// xArm emulator; released, it settles upright on the table where the robot left it. This is a
+/// kinematic grasp, not physics: contacts and slip belong to the physics world of the simulated
+/// rig.
+pub struct TeleopWorld {
+    pub script: EpochScript,
+    /// T_world_base of the arm.
+    pub t_world_base: Isometry3<f64>,
+    /// The arm's true TCP in its base frame now.
+    tcp: Box<dyn Fn() -> Isometry3<f64> + Send + Sync>,
+    /// The poses of each pulse, worked out once (by the first camera that renders it).
+    state: Mutex<WorldState>,
+}
+
+impl std::fmt::Debug for TeleopWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TeleopWorld")
+            .field("t_world_base", &self.t_world_base)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TeleopWorld {
+    pub fn new(
+        script: EpochScript,
+        t_world_base: Isometry3<f64>,
+        tcp: Box<dyn Fn() -> Isometry3<f64> + Send + Sync>,
+    ) -> Self {
+        let demo = &script.demo;
+        let rest = demo.scene.objects[demo.object].rest;
+        Self {
+            script,
+            t_world_base,
+            tcp,
+            state: Mutex::new((Held::Resting(rest), BTreeMap::new())),
+        }
+    }
+
+    /// Every object's pose at capture pulse `pulse`, worked out when first asked for (at that
+    /// moment's demonstration time and TCP).
+    pub fn poses(&self, pulse: u64) -> Vec<Isometry3<f64>> {
+        let mut state = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(poses) = state.1.get(&pulse) {
+            return poses.clone();
+        }
+        let demo = &self.script.demo;
+        let s = demo.phase(self.script.now());
+        let tcp = self.t_world_base * (self.tcp)();
+        let carried = &demo.scene.objects[demo.object];
+        state.0 = match state.0 {
+            Held::Resting(pose) if (0.35..0.65).contains(&s) => Held::Grasped(tcp.inverse() * pose),
+            Held::Grasped(grip) if s >= 0.65 => {
+                Held::Resting(settle(&(tcp * grip), carried.size[2] / 2.0))
+            }
+            held => held,
+        };
+        let held = match state.0 {
+            Held::Resting(pose) => pose,
+            Held::Grasped(grip) => tcp * grip,
+        };
+        let poses: Vec<Isometry3<f64>> = demo
+            .scene
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(i, o)| if i == demo.object { held } else { o.rest })
+            .collect();
+        state.1.insert(pulse, poses.clone());
+        // Cameras render pulses close together: the last few are enough.
+        while state.1.len() > 64 {
+            state.1.pop_first();
+        }
+        poses
+    }
+
+    pub fn surfaces(&self, pulse: u64) -> Vec<Surface> {
+        self.poses(pulse)
+            .iter()
+            .zip(&self.script.demo.scene.objects)
+            .flat_map(|(pose, o)| o.surfaces(pose))
+            .collect()
+    }
+}
+
+/// A released object on the table: upright, its bottom on the table top, its yaw kept.
+fn settle(pose: &Isometry3<f64>, half_height: f64) -> Isometry3<f64> {
+    let x = pose.rotation * Vector3::x();
+    let yaw = x.y.atan2(x.x);
+    Isometry3::from_parts(
+        Translation3::new(pose.translation.x, pose.translation.y, half_height),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+    )
 }
 
 impl HandScript for Demonstration {

@@ -39,8 +39,13 @@ impl std::fmt::Debug for SimRig {
 
 impl SimRig {
     /// Starts everything, enables the arm in servo-ready state and waits for the first glove
-    /// sample.
+    /// sample; the glove streams the hand model's default motion.
     pub fn start() -> anyhow::Result<Self> {
+        Self::start_with(HandModelSource::default())
+    }
+
+    /// As [`SimRig::start`], the glove streaming `hands`.
+    pub fn start_with(hands: HandModelSource) -> anyhow::Result<Self> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -80,7 +85,7 @@ impl SimRig {
                 GloveReceiver::bind(([127, 0, 0, 1], 0).into(), PositionUnits::Auto).await?;
             let emulator = GloveEmulator::start(
                 GloveEmulatorConfig::to(glove.local_address()),
-                Box::new(HandModelSource::default()),
+                Box::new(hands),
             )
             .await?;
             anyhow::Ok((glove, emulator))

@@ -1,27 +1,32 @@
 //! Teleoperation: glove samples → wrist mapping + hand retargeting → safety layer → xArm6 servo
 //! Cartesian streaming (interpolated between glove samples) and Allegro joint targets (the PD
 //! loop runs in the hand driver). Watchdogs: a glove stream older than `glove_timeout` pauses
-//! the arm and holds the hand; an e-stop stops both from any state.
+//! the arm and holds the hand; a released (or silent) deadman switch disengages the clutch and
+//! holds both; an e-stop stops both from any state.
 //!
-//! The wrist mapping is relative, with a clutch: when teleop engages, the current TCP pose is
-//! tied to the current human wrist pose, and from then on the TCP follows the human wrist's
-//! motion (scaled) in the arm's base frame, so engaging never jumps.
+//! The wrist mapping ([`crate::wrist`]) sits behind the clutch: engaging ties the current TCP to
+//! the current human wrist, so nothing jumps when teleop starts, resumes after a glove dropout or
+//! the deadman is pressed again.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
+use drivers::deadman::Deadman;
 use drivers::glove::{GloveReceiver, GloveSample};
 use drivers::hand::Hand;
 use drivers::pacer::{LoopPacer, LoopStats, SystemClock};
 use drivers::safety::SafeArm;
-use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
-use retarget::geometry::{ArmBase, Pelvis, Tcp, Transform, Wrist};
-use retarget::hand::canonical_to_wrist;
+use nalgebra::{Isometry3, Translation3};
+use retarget::geometry::{ArmBase, Flange, Pelvis, Transform, Wrist};
 use retarget::retargeting::{IkConfig, Retargeter, RetargeterConfig};
-use retarget::robots::{AllegroHand, AllegroJoints, HandSide};
+use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
+
+use crate::wrist::{MappingConfig, WristMapping, WristTarget};
 
 /// Settings of the teleop loop.
 #[derive(Debug, Clone)]
@@ -30,11 +35,8 @@ pub struct TeleopConfig {
     pub rate_hz: f64,
     pub side: HandSide,
     pub retargeter: RetargeterConfig,
-    /// Human wrist displacement → TCP displacement.
-    pub motion_scale: f64,
-    /// The pelvis frame's axes in the arm's base frame (the teleoperator faces the robot's +x
-    /// when this is the identity).
-    pub base_from_pelvis: UnitQuaternion<f64>,
+    /// The human wrist → the TCP target (its `side` is this config's).
+    pub mapping: MappingConfig,
     /// A glove sample older than this pauses the arm and holds the hand.
     pub glove_timeout: Duration,
 }
@@ -45,69 +47,55 @@ impl Default for TeleopConfig {
             rate_hz: 250.0,
             side: HandSide::Right,
             retargeter: RetargeterConfig::Fingertip(IkConfig::default()),
-            motion_scale: 1.0,
-            base_from_pelvis: UnitQuaternion::identity(),
+            mapping: MappingConfig::default(),
             glove_timeout: Duration::from_millis(100),
         }
     }
 }
 
-/// The clutch: ties a human wrist pose to a TCP pose when engaged.
-#[derive(Debug, Clone, Copy)]
-pub struct WristMapping {
-    base_from_pelvis: UnitQuaternion<f64>,
-    scale: f64,
-    /// Human wrist (in the base frame's axes) and TCP at the moment of engaging.
-    anchor: Option<(Isometry3<f64>, Isometry3<f64>)>,
-    /// The human wrist frame → the robot wrist frame's axes (the Allegro palm's).
-    wrist_axes: Rotation3<f64>,
+/// The operator's inputs: the e-stop and the deadman switch.
+#[derive(Debug, Clone)]
+pub struct Controls {
+    pub estop: EStop,
+    pub deadman: Deadman,
 }
 
-impl WristMapping {
-    pub fn new(config: &TeleopConfig) -> Self {
+impl Default for Controls {
+    /// An e-stop and no deadman switch.
+    fn default() -> Self {
         Self {
-            base_from_pelvis: config.base_from_pelvis,
-            scale: config.motion_scale,
-            anchor: None,
-            wrist_axes: canonical_to_wrist(config.side).rotation(),
+            estop: EStop::default(),
+            deadman: Deadman::absent(),
         }
     }
+}
 
-    /// The human wrist with the robot wrist's axes, rotated into the base frame's orientation.
-    fn human(&self, wrist: &Transform<Pelvis, Wrist>) -> Isometry3<f64> {
-        let w = wrist.isometry();
-        let rotation = self.base_from_pelvis
-            * w.rotation
-            * UnitQuaternion::from_rotation_matrix(&self.wrist_axes);
-        let position = self.base_from_pelvis * w.translation.vector;
-        Isometry3::from_parts(Translation3::from(position), rotation)
-    }
-
-    /// Engages the clutch at the current human wrist and TCP.
-    pub fn engage(&mut self, wrist: &Transform<Pelvis, Wrist>, tcp: &Transform<ArmBase, Tcp>) {
-        self.anchor = Some((self.human(wrist), *tcp.isometry()));
-    }
-
-    pub fn disengage(&mut self) {
-        self.anchor = None;
-    }
-
-    pub fn engaged(&self) -> bool {
-        self.anchor.is_some()
-    }
-
-    /// The TCP target for a human wrist pose, `None` while disengaged.
-    pub fn target(&self, wrist: &Transform<Pelvis, Wrist>) -> Option<Transform<ArmBase, Tcp>> {
-        let (human0, tcp0) = self.anchor?;
-        let human = self.human(wrist);
-        let position = tcp0.translation.vector
-            + (human.translation.vector - human0.translation.vector) * self.scale;
-        let rotation = human.rotation * human0.rotation.inverse() * tcp0.rotation;
-        Some(Transform::from_isometry(Isometry3::from_parts(
-            Translation3::from(position),
-            rotation,
-        )))
-    }
+/// What the loop hands the episode recorder (`rig record teleop`), stamped with host time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RobotRecord {
+    /// The action actually sent: the servo target (as the flange pose, R's wrist) and the hand
+    /// targets in force.
+    Action {
+        at: Instant,
+        flange: Isometry3<f64>,
+        hand: AllegroJoints,
+        /// The workspace limits changed the target.
+        clamped: bool,
+    },
+    /// The arm's measured state (one per report packet).
+    Arm {
+        at: Instant,
+        joints: [f64; 6],
+        tcp: Isometry3<f64>,
+    },
+    /// The hand's measured joints (when a loop cycle sees a new PD cycle).
+    Hand {
+        at: Instant,
+        positions: AllegroJoints,
+        velocities: [f64; 16],
+    },
+    /// A watchdog, the deadman, the e-stop.
+    Event { at: Instant, text: String },
 }
 
 /// Interpolates between two wrist poses.
@@ -132,6 +120,7 @@ pub struct TeleopReport {
     pub glove_timeouts: u64,
     /// Arm commands refused by the safety layer or the controller.
     pub arm_errors: u64,
+    pub first_arm_error: Option<String>,
     pub last_arm_error: Option<String>,
     /// Hand retargeting failures (the previous targets are kept and the failure counted).
     pub retarget_failures: u64,
@@ -140,6 +129,23 @@ pub struct TeleopReport {
     /// |commanded TCP − measured TCP| at the end of each cycle, m (sampled every 10th cycle).
     pub arm_tracking_errors: Vec<f64>,
     pub stopped_by_estop: bool,
+    /// Times the deadman switch was released (or went silent) while teleop was engaged.
+    pub deadman_releases: u64,
+    /// Servo targets the workspace limits moved.
+    pub clamped_targets: u64,
+    /// Servo targets the speed limits held back.
+    pub limited_targets: u64,
+}
+
+impl TeleopReport {
+    fn arm_error(&mut self, error: String) {
+        if self.first_arm_error.is_none() {
+            tracing::warn!("{error}");
+            self.first_arm_error = Some(error.clone());
+        }
+        self.arm_errors += 1;
+        self.last_arm_error = Some(error);
+    }
 }
 
 /// When one glove sample reached the devices.
@@ -182,6 +188,7 @@ fn hand_worker(
     config: &TeleopConfig,
     hand: &dyn Hand,
     glove: &GloveReceiver,
+    deadman: &Deadman,
     stop: &AtomicBool,
     log: &Mutex<HandLog>,
 ) {
@@ -212,6 +219,10 @@ fn hand_worker(
         }) else {
             continue;
         };
+        if !deadman.state().enabled() {
+            // The deadman holds the hand where it is.
+            continue;
+        }
         match retargeter.retarget(&human.fingers) {
             Ok(out) => match hand.set_targets(&out.joints) {
                 Ok(applied) => lock()
@@ -231,7 +242,9 @@ fn hand_worker(
 }
 
 /// Runs teleop for `duration` (or until the e-stop): the arm loop on this thread at the
-/// configured rate, the hand retargeted on its own thread as samples arrive.
+/// configured rate, the hand retargeted on its own thread as samples arrive. With `record`, the
+/// actions sent and the measured states go there as they happen.
+#[allow(clippy::too_many_arguments)]
 pub fn run<A: Arm + 'static>(
     runtime: &tokio::runtime::Handle,
     config: &TeleopConfig,
@@ -239,31 +252,84 @@ pub fn run<A: Arm + 'static>(
     hand: &dyn Hand,
     glove: &GloveReceiver,
     duration: Duration,
-    estop: &EStop,
+    controls: &Controls,
+    record: Option<&Sender<RobotRecord>>,
 ) -> anyhow::Result<TeleopReport> {
     let stop = AtomicBool::new(false);
     let log = Mutex::new(HandLog::default());
     std::thread::scope(|scope| {
-        scope.spawn(|| hand_worker(runtime, config, hand, glove, &stop, &log));
-        let result = arm_loop(runtime, config, arm, hand, glove, duration, estop, &log);
+        scope.spawn(|| hand_worker(runtime, config, hand, glove, &controls.deadman, &stop, &log));
+        let devices = Devices { arm, hand, glove };
+        let result = arm_loop(runtime, config, &devices, duration, controls, record, &log);
         stop.store(true, Ordering::SeqCst);
         result
     })
 }
 
-#[allow(clippy::too_many_arguments)]
+struct Devices<'a, A: Arm + 'static> {
+    arm: &'a SafeArm<A>,
+    hand: &'a dyn Hand,
+    glove: &'a GloveReceiver,
+}
+
+/// Hands the recorder the arm's and the hand's newest measured states, once each.
+#[derive(Debug, Default)]
+struct StateLog {
+    arm_sequence: Option<u64>,
+    hand_cycle: Option<u64>,
+}
+
+impl StateLog {
+    fn send<A: Arm + 'static>(&mut self, devices: &Devices<'_, A>, record: &Sender<RobotRecord>) {
+        if let Some(s) = devices.arm.latest_state()
+            && self.arm_sequence != Some(s.sequence)
+        {
+            self.arm_sequence = Some(s.sequence);
+            let _ = record.send(RobotRecord::Arm {
+                at: s.received,
+                joints: s.joints.0,
+                tcp: *s.tcp.isometry(),
+            });
+        }
+        if let Some(s) = devices.hand.state()
+            && self.hand_cycle != Some(s.cycle)
+        {
+            self.hand_cycle = Some(s.cycle);
+            let _ = record.send(RobotRecord::Hand {
+                at: s.received,
+                positions: s.positions,
+                velocities: s.velocities,
+            });
+        }
+    }
+}
+
 fn arm_loop<A: Arm + 'static>(
     runtime: &tokio::runtime::Handle,
     config: &TeleopConfig,
-    arm: &SafeArm<A>,
-    hand: &dyn Hand,
-    glove: &GloveReceiver,
+    devices: &Devices<'_, A>,
     duration: Duration,
-    estop: &EStop,
+    controls: &Controls,
+    record: Option<&Sender<RobotRecord>>,
     log: &Mutex<HandLog>,
 ) -> anyhow::Result<TeleopReport> {
+    let Devices { arm, hand, glove } = *devices;
+    let event = |text: String| {
+        if let Some(r) = record {
+            let _ = r.send(RobotRecord::Event {
+                at: Instant::now(),
+                text,
+            });
+        }
+    };
+    let mut states = StateLog::default();
     let lock = || log.lock().unwrap_or_else(|p| p.into_inner());
-    let mut mapping = WristMapping::new(config);
+    let mut mapping = WristMapping::new(MappingConfig {
+        side: config.side,
+        ..config.mapping.clone()
+    });
+    let flange_from_tcp = arm.tcp_offset().isometry().inverse();
+    let dt = 1.0 / config.rate_hz;
     let mut pacer = LoopPacer::new(
         config.rate_hz,
         SystemClock {
@@ -275,11 +341,15 @@ fn arm_loop<A: Arm + 'static>(
         samples: 0,
         glove_timeouts: 0,
         arm_errors: 0,
+        first_arm_error: None,
         last_arm_error: None,
         retarget_failures: 0,
         events: Vec::new(),
         arm_tracking_errors: Vec::new(),
         stopped_by_estop: false,
+        deadman_releases: 0,
+        clamped_targets: 0,
+        limited_targets: 0,
     };
 
     // Servo mode, armed from the current pose.
@@ -293,6 +363,7 @@ fn arm_loop<A: Arm + 'static>(
     let mut previous: Option<GloveSample> = None;
     let mut latest: Option<GloveSample> = None;
     let mut paused = false;
+    let mut held = false;
     let mut cycle = 0u64;
     // Hand targets waiting for their first PD cycle, and when that cycle's torques went out.
     let mut seen_hand = 0usize;
@@ -302,9 +373,13 @@ fn arm_loop<A: Arm + 'static>(
     while started.elapsed() < duration {
         let now = pacer.wait();
         cycle += 1;
-        if estop.triggered() {
+        if controls.estop.triggered() {
             report.stopped_by_estop = true;
+            event("e-stop: arm stopped, hand off".into());
             break;
+        }
+        if let Some(r) = record {
+            states.send(devices, r);
         }
         {
             let log = lock();
@@ -352,21 +427,52 @@ fn arm_loop<A: Arm + 'static>(
                 report.glove_timeouts += 1;
                 arm.disarm_streaming();
                 if let Err(e) = runtime.block_on(arm.set_state(ArmStateCommand::Pause)) {
-                    report.arm_errors += 1;
-                    report.last_arm_error = Some(e.to_string());
+                    report.arm_error(e.to_string());
                 }
-                tracing::warn!(
+                let text = format!(
                     "glove stream silent for more than {:?}: arm paused, hand holding",
                     config.glove_timeout
                 );
+                tracing::warn!("{text}");
+                event(text);
             }
             continue;
         }
-        if paused {
-            // The stream is back: re-arm from the current pose and re-engage the clutch.
+        // The deadman: released or silent, the clutch lets go and both devices hold.
+        let deadman = controls.deadman.state_at(now);
+        if !deadman.enabled() {
+            if !held {
+                held = true;
+                if mapping.engaged() {
+                    report.deadman_releases += 1;
+                }
+                mapping.disengage();
+                arm.disarm_streaming();
+                if let Err(e) = runtime.block_on(arm.set_state(ArmStateCommand::Pause)) {
+                    report.arm_error(e.to_string());
+                }
+                let text = format!(
+                    "deadman {} {deadman}: arm paused, hand holding",
+                    controls.deadman.describe()
+                );
+                tracing::warn!("{text}");
+                event(text);
+            }
+            continue;
+        }
+        if paused || held {
+            // The stream is back, the deadman pressed again: re-arm from the current pose and
+            // re-engage the clutch there.
             runtime.block_on(arm.arm_streaming())?;
             mapping.disengage();
+            if held {
+                event(format!(
+                    "deadman {}: pressed, engaging",
+                    controls.deadman.describe()
+                ));
+            }
             paused = false;
+            held = false;
         }
         if !mapping.engaged() {
             let tcp = runtime.block_on(arm.tcp_pose())?;
@@ -392,14 +498,36 @@ fn arm_loop<A: Arm + 'static>(
             }
             None => human.wrist,
         };
-        let Some(target) = mapping.target(&wrist) else {
+        mapping.advance(dt);
+        let Some(wanted) = mapping.target(&wrist) else {
             continue;
         };
+        let WristTarget {
+            tcp: target,
+            clamped,
+            limited,
+        } = mapping.limit(wanted, dt);
+        report.clamped_targets += u64::from(clamped);
+        report.limited_targets += u64::from(limited);
         let sent = pacer.section("servo", |_| runtime.block_on(arm.servo_cartesian(&target)));
         let servo_sent = Instant::now();
-        if let Err(e) = sent {
-            report.arm_errors += 1;
-            report.last_arm_error = Some(e.to_string());
+        match sent {
+            Err(e) => {
+                report.arm_error(e.to_string());
+            }
+            Ok(()) => {
+                if let Some(r) = record {
+                    let hand_targets = lock().set.last().map(|(_, _, q)| *q);
+                    let _ = r.send(RobotRecord::Action {
+                        at: servo_sent,
+                        flange: target.isometry() * flange_from_tcp,
+                        hand: hand_targets
+                            .or_else(|| hand.state().map(|s| s.targets))
+                            .unwrap_or_default(),
+                        clamped,
+                    });
+                }
+            }
         }
         if let Some(sample) = fresh {
             report.events.push(SampleEvent {
@@ -436,6 +564,53 @@ fn arm_loop<A: Arm + 'static>(
     Ok(report)
 }
 
+/// Before teleop in the absolute mapping: a slow joint move (mode 0) to where the mapping puts
+/// the TCP for the glove's current wrist, so that engaging starts with almost no correction to
+/// work off. Returns the joints reached, `None` in the relative mapping (nothing to approach).
+pub fn approach<A: Arm + 'static>(
+    runtime: &tokio::runtime::Handle,
+    config: &TeleopConfig,
+    arm: &SafeArm<A>,
+    glove: &GloveReceiver,
+    speed: f64,
+) -> anyhow::Result<Option<XArm6Joints>> {
+    let mapping = WristMapping::new(MappingConfig {
+        side: config.side,
+        ..config.mapping.clone()
+    });
+    let sample = glove
+        .latest()
+        .context("no glove sample: the approach needs the operator's wrist")?;
+    let human = match config.side {
+        HandSide::Right => sample.right,
+        HandSide::Left => sample.left,
+    }
+    .with_context(|| format!("the glove stream has no {:?} hand", config.side))?;
+    let Some(tcp) = mapping.mapped(&human.wrist) else {
+        return Ok(None);
+    };
+    let kinematics = XArm6::builtin()?;
+    let flange: Transform<ArmBase, Flange> =
+        Transform::from_isometry(tcp.isometry() * arm.tcp_offset().isometry().inverse());
+    let seed = runtime.block_on(arm.joints())?;
+    let joints = kinematics
+        .inverse_kinematics(&flange, &seed, &IkOptions::default())
+        .with_context(|| {
+            let p = tcp.translation();
+            format!(
+                "the operator's wrist maps to a TCP at ({:.3}, {:.3}, {:.3}) m that the arm cannot reach: check the registrations and --offset",
+                p.x, p.y, p.z
+            )
+        })?;
+    runtime.block_on(async {
+        arm.set_mode(ArmMode::Position).await?;
+        arm.set_state(ArmStateCommand::Run).await?;
+        arm.move_joints(&joints, speed, 2.0).await?;
+        arm.wait_until_idle(Duration::from_secs(60)).await
+    })?;
+    Ok(Some(joints))
+}
+
 /// Stops the arm (state 4) and switches the hand off, whatever state they are in.
 pub fn emergency_stop<A: Arm + 'static>(
     runtime: &tokio::runtime::Handle,
@@ -447,38 +622,5 @@ pub fn emergency_stop<A: Arm + 'static>(
     }
     if let Err(e) = hand.shutdown() {
         tracing::error!("e-stop: the hand did not confirm the shutdown: {e}");
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Vector3;
-    use retarget::geometry::Rpy;
-
-    #[test]
-    fn the_clutch_engages_without_a_jump_and_follows_relative_motion() {
-        let config = TeleopConfig::default();
-        let mut mapping = WristMapping::new(&config);
-        let wrist: Transform<Pelvis, Wrist> =
-            Transform::from_rpy(Vector3::new(0.35, -0.2, 0.1), Rpy::new(0.3, 0.0, 1.6));
-        let tcp: Transform<ArmBase, Tcp> =
-            Transform::from_rpy(Vector3::new(0.4, 0.0, 0.3), Rpy::new(3.1, 0.0, 0.0));
-        assert!(mapping.target(&wrist).is_none());
-        mapping.engage(&wrist, &tcp);
-        let at_engage = mapping.target(&wrist).unwrap_or_else(|| panic!("engaged"));
-        let (dp, dr) = at_engage.distance_to(&tcp);
-        assert!(dp < 1e-12 && dr < 1e-9);
-        let moved: Transform<Pelvis, Wrist> = Transform::from_parts(
-            wrist.translation() + Vector3::new(0.01, 0.02, -0.03),
-            wrist.quaternion(),
-        );
-        let target = mapping.target(&moved).unwrap_or_else(|| panic!("engaged"));
-        let delta = target.translation() - tcp.translation();
-        assert!((delta - Vector3::new(0.01, 0.02, -0.03)).norm() < 1e-12);
-        assert!(
-            target.distance_to(&tcp).1 < 1e-9,
-            "a pure translation keeps the orientation"
-        );
     }
 }

@@ -49,6 +49,11 @@ def main(root):
     for name, dtype in DEFAULT_FEATURES.items():
         check(name in features, f"feature {name} missing")
         check(features[name]["dtype"] == dtype, f"feature {name} is {features[name]['dtype']}")
+    if info["robot_type"] == "xarm6_allegro":
+        # Teleop datasets: the action sent (R) and the measured robot, as lerobot names them.
+        for name, width in (("action", 25), ("observation.state", 22)):
+            check(name in features, f"a robot dataset has no {name}")
+            check(features[name]["shape"] == [width], f"{name} has shape {features[name]['shape']}")
     videos = []
     for name, feature in features.items():
         for key in ("dtype", "shape", "names"):

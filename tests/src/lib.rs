@@ -68,3 +68,21 @@ pub fn python_venv(name: &str, requirement: &str) -> PathBuf {
     }
     python
 }
+
+/// Validates a LeRobot dataset with `tests/python/check_lerobot_dataset.py` (pyarrow) and returns
+/// the summary it prints (JSON); fails the test with the checker's message otherwise.
+pub fn check_lerobot_dataset(dataset: &std::path::Path) -> String {
+    let python = python_venv("pyarrow", "pyarrow");
+    let output = std::process::Command::new(python)
+        .arg(workspace_root().join("tests/python/check_lerobot_dataset.py"))
+        .arg(dataset)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python: {e}"));
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    stdout
+}

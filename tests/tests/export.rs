@@ -3,14 +3,13 @@
 //! the simulated truth).
 
 use std::path::Path;
-use std::process::Command;
 
 use arrow_array::{Array, BooleanArray, FixedSizeListArray, Float32Array};
 use opencv::prelude::*;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rig::capture::{Control, RecordSettings, SimCaptureConfig, run_sim};
 use rig::episode::{Episode, Outcome};
-use rig_tests::{python_venv, workspace_root};
+use rig_tests::check_lerobot_dataset;
 
 fn record(root: &Path, name: &str, object: &str, outcome: Option<Outcome>) {
     let config = SimCaptureConfig {
@@ -53,18 +52,7 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
     .unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(info["total_frames"], 90);
     assert_eq!(info["total_tasks"], 2);
-    let python = python_venv("pyarrow", "pyarrow");
-    let output = Command::new(python)
-        .arg(workspace_root().join("tests/python/check_lerobot_dataset.py"))
-        .arg(&dataset)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run python: {e}"));
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let stdout = check_lerobot_dataset(&dataset);
     let summary: serde_json::Value =
         serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
     assert_eq!(summary["episodes"], 2);

@@ -3,9 +3,11 @@
 
 use std::time::{Duration, Instant};
 
+use drivers::deadman::{Deadman, PendantEmulator};
+use drivers::hand::Hand;
 use drivers::xarm::emulator::state;
 use rig::sim::SimRig;
-use rig::teleop::{self, EStop, TeleopConfig};
+use rig::teleop::{self, Controls, TeleopConfig};
 
 /// Each test runs a whole simulated rig: one at a time on this machine's two cores.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
@@ -38,24 +40,29 @@ fn teleop_runs_without_watchdog_trips_and_reports_its_latency() {
     );
 }
 
+/// Teleop with the default settings until `seconds` pass or the e-stop.
+fn run_teleop(rig: &SimRig, controls: &Controls, seconds: u64) -> teleop::TeleopReport {
+    teleop::run(
+        rig.runtime.handle(),
+        &TeleopConfig::default(),
+        &rig.arm,
+        &rig.hand,
+        &rig.glove,
+        Duration::from_secs(seconds),
+        controls,
+        None,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"))
+}
+
 #[test]
 fn cutting_the_glove_stream_pauses_the_arm_within_150_ms() {
     let _serial = one_at_a_time();
     let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
-    let estop = EStop::default();
-    let config = TeleopConfig::default();
+    let controls = Controls::default();
+    let estop = controls.estop.clone();
     let paused_after = std::thread::scope(|scope| {
-        let running = scope.spawn(|| {
-            teleop::run(
-                rig.runtime.handle(),
-                &config,
-                &rig.arm,
-                &rig.hand,
-                &rig.glove,
-                Duration::from_secs(10),
-                &estop,
-            )
-        });
+        let running = scope.spawn(|| run_teleop(&rig, &controls, 10));
         std::thread::sleep(Duration::from_millis(1500));
         rig.glove_emulator.stop();
         let (_, last_sent) = rig
@@ -72,7 +79,6 @@ fn cutting_the_glove_stream_pauses_the_arm_within_150_ms() {
         };
         estop.trigger();
         let report = running.join().unwrap_or_else(|_| panic!("teleop panicked"));
-        let report = report.unwrap_or_else(|e| panic!("{e:#}"));
         assert_eq!(report.glove_timeouts, 1);
         assert!(report.stopped_by_estop);
         paused
@@ -91,4 +97,83 @@ fn cutting_the_glove_stream_pauses_the_arm_within_150_ms() {
         state::STOPPED
     );
     assert!(!rig.hand_emulator.servo_on());
+}
+
+/// Waits (polling the emulator, up to 5 s) until the arm is paused (`true`) or running again;
+/// returns how long that took.
+fn wait_for_pause(rig: &SimRig, paused: bool) -> Duration {
+    let start = Instant::now();
+    while (rig.arm_emulator.with_controller(|c| c.state()) == state::PAUSED) != paused {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "the arm never {}",
+            if paused { "paused" } else { "resumed" }
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    start.elapsed()
+}
+
+#[test]
+fn the_deadman_pauses_the_arm_and_holds_the_hand_and_resumes_without_a_jump() {
+    let _serial = one_at_a_time();
+    let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
+    let deadman = Deadman::pendant(([127, 0, 0, 1], 0).into(), Duration::from_millis(100))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let address = deadman.local_address().unwrap_or_else(|| panic!("listens"));
+    let pendant = PendantEmulator::start(address, Duration::from_millis(10), true)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let controls = Controls {
+        estop: Default::default(),
+        deadman,
+    };
+    let (released_after, silent_after, report) = std::thread::scope(|scope| {
+        let running = scope.spawn(|| run_teleop(&rig, &controls, 20));
+        // Teleop for a second, then the operator lets go of the pedal.
+        std::thread::sleep(Duration::from_secs(1));
+        assert_ne!(
+            rig.arm_emulator.with_controller(|c| c.state()),
+            state::PAUSED
+        );
+        pendant.set_pressed(false);
+        let released_after = wait_for_pause(&rig, true);
+        // The hand holds while the glove's hand keeps moving.
+        let held = rig.hand.state().map(|s| s.targets);
+        std::thread::sleep(Duration::from_millis(400));
+        assert_eq!(rig.hand.state().map(|s| s.targets), held, "the hand moved");
+        // Pressed again: teleop resumes from where the arm is.
+        pendant.set_pressed(true);
+        wait_for_pause(&rig, false);
+        std::thread::sleep(Duration::from_secs(1));
+        assert_ne!(
+            rig.hand.state().map(|s| s.targets),
+            held,
+            "the hand resumed"
+        );
+        // A pendant that goes silent (cable pulled) counts as released.
+        pendant.set_silent(true);
+        let silent_after = wait_for_pause(&rig, true);
+        controls.estop.trigger();
+        let report = running.join().unwrap_or_else(|_| panic!("teleop panicked"));
+        (released_after, silent_after, report)
+    });
+    println!(
+        "deadman released: the arm paused after {:.0} ms; pendant silent: after {:.0} ms",
+        released_after.as_secs_f64() * 1e3,
+        silent_after.as_secs_f64() * 1e3
+    );
+    assert!(
+        released_after < Duration::from_millis(100),
+        "{released_after:?}"
+    );
+    // The 100 ms timeout, then at most a loop cycle and a datagram.
+    assert!(
+        silent_after < Duration::from_millis(250),
+        "{silent_after:?}"
+    );
+    assert_eq!(report.deadman_releases, 2);
+    assert_eq!(report.glove_timeouts, 0);
+    // Re-engaging at the current pose: no step the safety layer or the controller refused.
+    assert_eq!(report.arm_errors, 0, "{:?}", report.first_arm_error);
+    assert!(report.stopped_by_estop);
 }

@@ -650,8 +650,12 @@ impl Controller {
             *v = if dt > 0.0 { (q - p) / dt } else { 0.0 };
         }
         let after = self.tcp(&self.joints).translation.vector;
+        // Over at least one controller cycle, as the controller's fixed-rate loop measures it: a
+        // tick that comes a fraction of a cycle after the previous one (the emulator's thread
+        // preempted between two ticks) must not fake a speed.
+        let cycle = 1.0 / self.config.tick_hz.max(1.0);
         self.tcp_speed = if dt > 0.0 {
-            (after - before).norm() / dt
+            (after - before).norm() / dt.max(cycle)
         } else {
             0.0
         };
@@ -914,6 +918,13 @@ impl XArmEmulator {
         f(&mut lock(&self.controller))
     }
 
+    /// Reads the arm's true TCP pose from any thread (the simulated rig's cameras see the arm
+    /// through it).
+    pub fn tcp_reader(&self) -> impl Fn() -> Transform<ArmBase, Tcp> + Send + Sync + 'static {
+        let controller = self.controller.clone();
+        move || lock(&controller).tcp_pose()
+    }
+
     pub async fn shutdown(mut self) {
         self.tasks.abort_all();
         while self.tasks.join_next().await.is_some() {}
@@ -1174,6 +1185,31 @@ mod tests {
         run(&mut c, 0.1);
         assert_eq!(c.error(), ControllerError::C60);
         assert_eq!(c.mode(), 0);
+    }
+
+    #[test]
+    fn a_tick_right_after_another_fakes_no_speed() {
+        let mut c = controller();
+        ready(&mut c, 1);
+        let mut next = [0.0; 7];
+        next[..6].copy_from_slice(&c.joints().0);
+        // One normal cycle's step (5 mrad on J1, about 2 mm of TCP motion)...
+        next[0] += 0.005;
+        c.handle(&Request::ServoJ {
+            joints: next,
+            speed: 0.0,
+            acceleration: 0.0,
+            move_time: 0.0,
+        });
+        // ... taken in ticks 0.2 ms apart (the emulator's thread preempted between two ticks):
+        // each moves π rad/s × 0.2 ms, which over 0.2 ms would read as more than 1.2 m/s.
+        for _ in 0..5 {
+            c.step(0.0002);
+        }
+        assert!(!c.error().is_set(), "{}", c.error());
+        run(&mut c, 0.1);
+        assert!(!c.error().is_set(), "{}", c.error());
+        assert!((c.joints().0[0] - next[0]).abs() < 1e-9);
     }
 
     #[test]

@@ -28,7 +28,7 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,
-        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator, recording an episode\nof a human demo and exporting it as a LeRobot dataset and as training arrays.\n"
+        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator, recording episodes\nof a human demo and of a robot teleop demo and exporting them as a LeRobot dataset and as\ntraining arrays.\n"
     )?;
     arm_kinematics(out)?;
     hand_kinematics(out)?;
@@ -704,6 +704,32 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
             arrays
                 .join(format!("{}.parquet", episode.meta.name))
                 .display()
+        )?;
+
+        // A robot teleop demo of the same task, recorded and exported the same way.
+        writeln!(
+            out,
+            "Recording a robot teleop demo on the simulated rig (the demonstrator's glove drives the xArm6\nand the Allegro through the teleop loop; the cameras track the bottle the robot's hand carries):"
+        )?;
+        let name = crate::record::default_name("demo-teleop");
+        let mut teleop =
+            crate::cli::RecordTeleopArgs::simulated(episodes.clone(), Some(name.clone()), 6.0);
+        teleop.episode.min_free_mb = 100;
+        teleop.episode.outcome = Some(crate::cli::OutcomeArg::Success);
+        let mut quiet = Vec::new();
+        crate::record::teleop(&teleop, &mut quiet)?;
+        // The recorder's summary without its per-second progress lines.
+        for line in String::from_utf8_lossy(&quiet).lines() {
+            if line.starts_with("  ") {
+                writeln!(out, "{line}")?;
+            }
+        }
+        let episode = crate::episode::Episode::load(&episodes.join(&name))?;
+        crate::export::trajectories(std::slice::from_ref(&episode), &arrays)?;
+        writeln!(
+            out,
+            "  training arrays {}: O (9), H (81), R (25) and the measured state (22) per frame\n",
+            arrays.join(format!("{name}.parquet")).display()
         )?;
         Ok(())
     })();

@@ -5,9 +5,15 @@ use std::time::Duration;
 
 use drivers::hand::Hand;
 
-use crate::cli::TeleopArgs;
+use anyhow::Context;
+use drivers::deadman::{Deadman, PendantEmulator};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use retarget::retargeting::{DexPilotConfig, DirectConfig, IkConfig, RetargeterConfig};
+
+use crate::cli::{MappingArg, TeleopArgs, TeleopOptions};
 use crate::sim::SimRig;
-use crate::teleop::{self, EStop, TeleopConfig, TeleopReport};
+use crate::teleop::{self, Controls, EStop, RobotRecord, TeleopConfig, TeleopReport};
+use crate::wrist::{MappingConfig, MappingMode, RegistrationFile};
 
 /// Latency percentiles in ms.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -49,17 +55,34 @@ pub struct TeleopSummary {
     pub hand_tracking_rms: f64,
 }
 
-/// Runs teleop on a started simulated rig.
+/// Runs teleop on a started simulated rig with the default settings and no deadman switch.
 pub fn run_on(rig: &SimRig, seconds: f64) -> anyhow::Result<TeleopSummary> {
-    let config = TeleopConfig::default();
+    run_with(
+        rig,
+        &TeleopConfig::default(),
+        seconds,
+        &Controls::default(),
+        None,
+    )
+}
+
+/// Runs teleop on a started simulated rig.
+pub fn run_with(
+    rig: &SimRig,
+    config: &TeleopConfig,
+    seconds: f64,
+    controls: &Controls,
+    record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
+) -> anyhow::Result<TeleopSummary> {
     let report = teleop::run(
         rig.runtime.handle(),
-        &config,
+        config,
         &rig.arm,
         &rig.hand,
         &rig.glove,
         Duration::from_secs_f64(seconds),
-        &EStop::default(),
+        controls,
+        record,
     )?;
     let ms = |a: std::time::Instant, b: std::time::Instant| {
         b.saturating_duration_since(a).as_secs_f64() * 1000.0
@@ -108,10 +131,19 @@ pub fn print(summary: &TeleopSummary, out: &mut dyn Write) -> anyhow::Result<()>
     writeln!(out, "  teleop loop: {}", r.loop_stats)?;
     writeln!(
         out,
-        "  glove samples used {}, glove watchdog trips {}, arm errors {}, retargeting failures {}",
-        r.samples, r.glove_timeouts, r.arm_errors, r.retarget_failures
+        "  glove samples used {}, glove watchdog trips {}, deadman releases {}, arm errors {}, retargeting failures {}, targets held inside the workspace {}, held back by the speed limits {}",
+        r.samples,
+        r.glove_timeouts,
+        r.deadman_releases,
+        r.arm_errors,
+        r.retarget_failures,
+        r.clamped_targets,
+        r.limited_targets
     )?;
-    if let Some(e) = &r.last_arm_error {
+    if let Some(e) = &r.first_arm_error {
+        writeln!(out, "  first arm error: {e}")?;
+    }
+    if let Some(e) = r.last_arm_error.as_ref().filter(|_| r.arm_errors > 1) {
         writeln!(out, "  last arm error: {e}")?;
     }
     for (what, l) in [
@@ -136,17 +168,190 @@ pub fn print(summary: &TeleopSummary, out: &mut dyn Write) -> anyhow::Result<()>
     Ok(())
 }
 
+/// The teleop settings and controls that the command line asks for.
+pub struct Resolved {
+    pub config: TeleopConfig,
+    pub controls: Controls,
+    /// The simulated rig's pendant, held down (keep it while teleop runs).
+    pub pendant: Option<PendantEmulator>,
+}
+
+impl std::fmt::Debug for Resolved {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Resolved")
+            .field("config", &self.config)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The retargeter called `name`, with its default settings.
+pub fn retargeter(name: &str) -> anyhow::Result<RetargeterConfig> {
+    Ok(match name {
+        "direct" => RetargeterConfig::Direct(DirectConfig::default()),
+        "fingertip" => RetargeterConfig::Fingertip(IkConfig::default()),
+        "fingertip-midjoint" => RetargeterConfig::FingertipMidjoint(IkConfig::default()),
+        "dexpilot" => RetargeterConfig::Dexpilot(DexPilotConfig::default()),
+        other => anyhow::bail!(
+            "no retargeter called {other:?}: direct, fingertip, fingertip-midjoint or dexpilot"
+        ),
+    })
+}
+
+impl TeleopOptions {
+    /// The settings: `sim_frames` (T_world_base, T_world_pelvis) are the simulated rig's own
+    /// registrations; `default_mapping` applies when `--mapping` is not given.
+    pub fn resolve(
+        &self,
+        sim: bool,
+        sim_frames: Option<(Isometry3<f64>, Isometry3<f64>)>,
+        default_mapping: MappingArg,
+    ) -> anyhow::Result<Resolved> {
+        let timeout = Duration::from_millis(self.deadman_timeout_ms);
+        let (deadman, pendant) = match self.deadman.as_deref() {
+            None if sim => {
+                let deadman = Deadman::pendant(([127, 0, 0, 1], 0).into(), timeout)?;
+                let address = deadman
+                    .local_address()
+                    .context("the deadman pendant has no address")?;
+                let pendant = PendantEmulator::start(address, Duration::from_millis(10), true)?;
+                (deadman, Some(pendant))
+            }
+            None => anyhow::bail!(
+                "choose the deadman switch: --deadman pendant:ADDRESS (the pendant's datagrams, docs/teleop.md) or --deadman none (no switch: the robot moves whenever the glove streams)"
+            ),
+            Some("none") => (Deadman::absent(), None),
+            Some(spec) => {
+                let address = spec.strip_prefix("pendant:").with_context(|| {
+                    format!("--deadman {spec:?}: expected none or pendant:ADDRESS (e.g. pendant:0.0.0.0:9870)")
+                })?;
+                let address: std::net::SocketAddr = address.parse().with_context(|| {
+                    format!("--deadman {spec:?}: {address:?} is not an address:port")
+                })?;
+                (Deadman::pendant(address, timeout)?, None)
+            }
+        };
+        anyhow::ensure!(
+            self.scale.is_finite() && self.scale > 0.0,
+            "--scale {} must be positive",
+            self.scale
+        );
+        let offset = match self.offset.as_slice() {
+            [] => Vector3::zeros(),
+            [x, y, z] => Vector3::new(*x, *y, *z),
+            other => anyhow::bail!("--offset takes X,Y,Z in metres, got {} values", other.len()),
+        };
+        let mode = match self.mapping.unwrap_or(default_mapping) {
+            MappingArg::Relative => {
+                let base_from_pelvis = match (&self.robot_registration, &self.glove_registration) {
+                    (Some(r), Some(g)) => {
+                        RegistrationFile::base_from_pelvis(
+                            &RegistrationFile::load(r)?,
+                            &RegistrationFile::load(g)?,
+                        )?
+                        .rotation
+                    }
+                    _ => sim_frames
+                        .map(|(base, pelvis)| (base.inverse() * pelvis).rotation)
+                        .unwrap_or_else(UnitQuaternion::identity),
+                };
+                MappingMode::Relative { base_from_pelvis }
+            }
+            MappingArg::Absolute => {
+                let base_from_pelvis = match (&self.robot_registration, &self.glove_registration) {
+                    (Some(r), Some(g)) => RegistrationFile::base_from_pelvis(
+                        &RegistrationFile::load(r)?,
+                        &RegistrationFile::load(g)?,
+                    )?,
+                    _ => match sim_frames {
+                        Some((base, pelvis)) => base.inverse() * pelvis,
+                        None => anyhow::bail!(
+                            "--mapping absolute needs --robot-registration and --glove-registration (from `rig calibrate register`)"
+                        ),
+                    },
+                };
+                MappingMode::Absolute {
+                    base_from_pelvis,
+                    offset: Isometry3::translation(offset.x, offset.y, offset.z),
+                    centre: Vector3::zeros(),
+                    max_correction_speed: 0.25,
+                    max_correction_rate: 1.0,
+                }
+            }
+        };
+        let config = TeleopConfig {
+            retargeter: retargeter(&self.retargeter)?,
+            mapping: MappingConfig {
+                mode,
+                scale: self.scale,
+                ..MappingConfig::default()
+            },
+            ..TeleopConfig::default()
+        };
+        Ok(Resolved {
+            config,
+            controls: Controls {
+                estop: EStop::default(),
+                deadman,
+            },
+            pendant,
+        })
+    }
+}
+
 pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.sim,
         "rig teleop drives real hardware only through a rig configuration, which is not implemented yet; use --sim"
     );
+    let resolved = args.teleop.resolve(true, None, MappingArg::Relative)?;
     let rig = SimRig::start()?;
     writeln!(
         out,
-        "rig teleop --sim: xArm6 emulator over TCP, Allegro emulator on the in-process CAN bus, glove emulator over UDP"
+        "rig teleop --sim: xArm6 emulator over TCP, Allegro emulator on the in-process CAN bus, glove emulator over UDP; {} retargeting, deadman {}",
+        resolved.config.retargeter.name(),
+        resolved.controls.deadman.describe()
     )?;
-    let summary = run_on(&rig, args.seconds)?;
+    let summary = run_with(
+        &rig,
+        &resolved.config,
+        args.seconds,
+        &resolved.controls,
+        None,
+    )?;
     print(&summary, out)?;
+    Ok(())
+}
+
+/// `rig calibrate register`.
+pub fn register(args: &crate::cli::RegisterArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    use crate::cli::DeviceArg;
+    use crate::wrist::RegisteredDevice;
+    let device = match args.device {
+        DeviceArg::Robot => RegisteredDevice::Robot,
+        DeviceArg::Glove => RegisteredDevice::Glove,
+    };
+    let pairs = match (&args.pairs, &args.episode, &args.object) {
+        (Some(path), _, _) => crate::wrist::read_pairs(path)?,
+        (None, Some(dir), Some(object)) => {
+            let episode = crate::episode::Episode::load(dir)?;
+            crate::wrist::episode_pairs(&episode, object, device)?
+        }
+        _ => anyhow::bail!("give --pairs FILE, or --episode DIR with --object NAME"),
+    };
+    let registration = crate::wrist::register(&pairs, device)?;
+    registration.save(&args.out)?;
+    let p = registration.t_world_device.position;
+    writeln!(
+        out,
+        "{:?} registered from {} pairs: at ({:.4}, {:.4}, {:.4}) m in the world; residuals RMS {:.2} mm, {:.3}°; wrote {}",
+        device,
+        registration.pairs,
+        p[0],
+        p[1],
+        p[2],
+        registration.translation_rms_m * 1e3,
+        registration.rotation_rms_rad.to_degrees(),
+        args.out.display()
+    )?;
     Ok(())
 }
