@@ -1218,55 +1218,65 @@ pub fn run(
     }
 }
 
-/// Writes the robot records that have arrived into the episode (teleop).
-fn write_robot(
+/// Writes the robot records that have arrived into the episode (teleop, replay).
+pub(crate) fn write_robot(
     w: &mut EpisodeWriter,
     robot: &std::sync::mpsc::Receiver<RobotRecord>,
     origin: Instant,
 ) -> anyhow::Result<()> {
-    let t = |at: Instant| at.saturating_duration_since(origin).as_secs_f64();
     while let Ok(record) = robot.try_recv() {
-        match record {
-            RobotRecord::Action {
-                at,
-                flange,
-                hand,
+        write_record(w, record, origin)?;
+    }
+    Ok(())
+}
+
+/// Writes one robot record into the episode, `origin` being the episode's t = 0.
+pub(crate) fn write_record(
+    w: &mut EpisodeWriter,
+    record: RobotRecord,
+    origin: Instant,
+) -> anyhow::Result<()> {
+    let t = |at: Instant| at.saturating_duration_since(origin).as_secs_f64();
+    match record {
+        RobotRecord::Action {
+            at,
+            flange,
+            hand,
+            clamped,
+        } => w.write(
+            Topic::Action,
+            t(at),
+            &ActionRecord {
+                t: t(at),
+                wrist: PoseRecord::from_isometry(&flange),
+                hand: hand.0.to_vec(),
                 clamped,
-            } => w.write(
-                Topic::Action,
-                t(at),
-                &ActionRecord {
-                    t: t(at),
-                    wrist: PoseRecord::from_isometry(&flange),
-                    hand: hand.0.to_vec(),
-                    clamped,
-                },
-            )?,
-            RobotRecord::Arm { at, joints, tcp } => w.write(
-                Topic::ArmState,
-                t(at),
-                &ArmStateRecord {
-                    t: t(at),
-                    joints,
-                    tcp: PoseRecord::from_isometry(&tcp),
-                },
-            )?,
-            RobotRecord::Hand {
-                at,
-                positions,
-                velocities,
-            } => w.write(
-                Topic::HandState,
-                t(at),
-                &HandStateRecord {
-                    t: t(at),
-                    positions: positions.0.to_vec(),
-                    velocities: velocities.to_vec(),
-                },
-            )?,
-            RobotRecord::Event { at, text } => {
-                w.write(Topic::Event, t(at), &EventRecord { t: t(at), text })?
-            }
+            },
+        )?,
+        RobotRecord::Arm { at, joints, tcp } => w.write(
+            Topic::ArmState,
+            t(at),
+            &ArmStateRecord {
+                t: t(at),
+                joints,
+                tcp: PoseRecord::from_isometry(&tcp),
+            },
+        )?,
+        RobotRecord::Hand {
+            at,
+            positions,
+            velocities,
+        } => w.write(
+            Topic::HandState,
+            t(at),
+            &HandStateRecord {
+                t: t(at),
+                positions: positions.0.to_vec(),
+                velocities: velocities.to_vec(),
+            },
+        )?,
+        RobotRecord::Event { at, text } => {
+            w.write(Topic::Event, t(at), &EventRecord { t: t(at), text })?
         }
     }
     Ok(())

@@ -441,6 +441,13 @@ pub struct ReplayArgs {
     /// Replay speed: 1 at the recorded rate, 0.5 at half speed.
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
+    /// Record the replay as an episode in this directory: the actions sent, the measured arm
+    /// and hand, the events, and the outcome (executed, or the reason it stopped).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// The episode's name (default: replay-<unix time>).
+    #[arg(long, requires = "record")]
+    pub name: Option<String>,
 }
 
 #[derive(Debug, Args)]

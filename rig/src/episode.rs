@@ -85,12 +85,25 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> EpisodeError + '_ {
     }
 }
 
-/// Human demo (O, H) or robot teleop (O, R).
+/// Human demo (O, H), robot teleop (O, R), or the replay of a trajectory R on the robot (the
+/// actions sent and the measured robot, no cameras).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EpisodeKind {
     Mocap,
     Teleop,
+    Replay,
+}
+
+impl EpisodeKind {
+    /// The `rig record` / `rig replay` command that writes (and recovers) this kind.
+    pub fn command(self) -> &'static str {
+        match self {
+            EpisodeKind::Mocap => "rig record mocap",
+            EpisodeKind::Teleop => "rig record teleop",
+            EpisodeKind::Replay => "rig replay --record",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -538,6 +551,9 @@ impl EpisodeWriter {
             .map_err(log_error(&path))?;
         if topic == Topic::FrameSet {
             self.meta.frame_sets += 1;
+            self.last_t = t;
+        } else if topic == Topic::Action && self.meta.kind == EpisodeKind::Replay {
+            // A replay has no frame-sets: its span is the actions'.
             self.last_t = t;
         }
         Ok(())

@@ -179,13 +179,16 @@ impl EpisodeFrames {
         let name = meta.name.clone();
         if meta.status == EpisodeStatus::Recording {
             bail!(
-                "episode {} is unfinished (the recorder stopped without closing it): `rig record {} --out {}` recovers it first",
+                "episode {} is unfinished (the recorder stopped without closing it): `{} --out {}` recovers it first",
                 episode.dir.display(),
-                match meta.kind {
-                    EpisodeKind::Mocap => "mocap",
-                    EpisodeKind::Teleop => "teleop",
-                },
+                meta.kind.command(),
                 episode.dir.parent().unwrap_or(Path::new(".")).display()
+            );
+        }
+        if meta.kind == EpisodeKind::Replay {
+            bail!(
+                "episode {} is a replay (the robot's actions and states, no cameras): it has no frames to export as a dataset",
+                episode.dir.display()
             );
         }
         let mut sets = episode.frame_sets.clone();
@@ -232,6 +235,8 @@ impl EpisodeFrames {
         let robot = match meta.kind {
             EpisodeKind::Teleop => Some(RobotFrames::from_episode(episode, &times)?),
             EpisodeKind::Mocap => None,
+            // Refused above.
+            EpisodeKind::Replay => None,
         };
         Ok(Self {
             name: name.clone(),

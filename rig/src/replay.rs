@@ -9,6 +9,7 @@
 //! deviation beyond the threshold stops the arm.
 
 use std::path::Path;
+use std::sync::mpsc::Sender;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -20,6 +21,8 @@ use retarget::geometry::{ArmBase, Flange, Transform};
 use retarget::repr::{ChannelMatrix, FrameRecord, RobotActionFrame, Trajectory};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
 use serde::{Deserialize, Serialize};
+
+use crate::teleop::{RobotRecord, StateLog};
 
 /// The file form of an R trajectory: rows of 25 channels (see [`RobotActionFrame`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -226,14 +229,27 @@ fn interpolate(a: &XArm6Joints, b: &XArm6Joints, s: f64) -> XArm6Joints {
     XArm6Joints(std::array::from_fn(|i| a.0[i] + s * (b.0[i] - a.0[i])))
 }
 
-/// Executes a checked plan on the arm and hand.
+/// Executes a checked plan on the arm and hand. With `record`, every command sent (as R: the
+/// flange of the commanded joints and the hand targets), the measured arm and hand and the
+/// events (approach, abort) go there as they happen.
 pub fn execute<A: Arm + 'static>(
     runtime: &tokio::runtime::Handle,
     plan: &Plan,
     config: &ReplayConfig,
     arm: &SafeArm<A>,
     hand: &dyn Hand,
+    record: Option<&Sender<RobotRecord>>,
 ) -> anyhow::Result<ReplayReport> {
+    let event = |text: String| {
+        if let Some(r) = record {
+            let _ = r.send(RobotRecord::Event {
+                at: Instant::now(),
+                text,
+            });
+        }
+    };
+    let kinematics = XArm6::builtin()?;
+    let mut states = StateLog::default();
     // Approach the first pose slowly with a queued move.
     let first = plan.arm[0];
     let started = Instant::now();
@@ -248,6 +264,11 @@ pub fn execute<A: Arm + 'static>(
     })?;
     hand.set_targets(&plan.hand[0])?;
     let approach = started.elapsed();
+    event(format!(
+        "approached the first pose in {:.2} s; streaming {} frames",
+        approach.as_secs_f64(),
+        plan.arm.len()
+    ));
 
     let mut pacer = LoopPacer::new(config.stream_hz, SystemClock::default())?;
     let total = (plan.arm.len() - 1) as f64 / (plan.rate_hz * config.speed);
@@ -280,15 +301,26 @@ pub fn execute<A: Arm + 'static>(
                 count += 1;
                 if e > config.abort_deviation {
                     runtime.block_on(arm.stop())?;
-                    anyhow::bail!(
+                    let text = format!(
                         "replay stopped at frame {k}: joint {} is {e:.3} rad from its command (limit {} rad)",
                         XArm6::JOINT_NAMES[i],
                         config.abort_deviation
                     );
+                    event(text.clone());
+                    anyhow::bail!(text);
                 }
             }
         }
         runtime.block_on(arm.servo_joints(&command))?;
+        if let Some(r) = record {
+            let _ = r.send(RobotRecord::Action {
+                at: Instant::now(),
+                flange: *kinematics.flange_pose(&command)?.isometry(),
+                hand: plan.hand[last_frame],
+                clamped: false,
+            });
+            states.send(arm, hand, r);
+        }
         previous_command = Some(command);
         if k != last_frame {
             if let Some(state) = hand.state() {

@@ -274,14 +274,19 @@ struct Devices<'a, A: Arm + 'static> {
 
 /// Hands the recorder the arm's and the hand's newest measured states, once each.
 #[derive(Debug, Default)]
-struct StateLog {
+pub(crate) struct StateLog {
     arm_sequence: Option<u64>,
     hand_cycle: Option<u64>,
 }
 
 impl StateLog {
-    fn send<A: Arm + 'static>(&mut self, devices: &Devices<'_, A>, record: &Sender<RobotRecord>) {
-        if let Some(s) = devices.arm.latest_state()
+    pub(crate) fn send<A: Arm + 'static>(
+        &mut self,
+        arm: &SafeArm<A>,
+        hand: &dyn Hand,
+        record: &Sender<RobotRecord>,
+    ) {
+        if let Some(s) = arm.latest_state()
             && self.arm_sequence != Some(s.sequence)
         {
             self.arm_sequence = Some(s.sequence);
@@ -291,7 +296,7 @@ impl StateLog {
                 tcp: *s.tcp.isometry(),
             });
         }
-        if let Some(s) = devices.hand.state()
+        if let Some(s) = hand.state()
             && self.hand_cycle != Some(s.cycle)
         {
             self.hand_cycle = Some(s.cycle);
@@ -379,7 +384,7 @@ fn arm_loop<A: Arm + 'static>(
             break;
         }
         if let Some(r) = record {
-            states.send(devices, r);
+            states.send(arm, hand, r);
         }
         {
             let log = lock();

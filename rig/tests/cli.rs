@@ -194,3 +194,83 @@ fn demo_runs_to_the_end() {
     assert!(text.contains("O|H|R stacked 30 x 115"), "{text}");
     assert!(text.trim_end().ends_with("demo finished"), "{text}");
 }
+
+#[test]
+fn a_replay_is_recorded_as_an_episode() {
+    let root = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let trajectory = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../assets/trajectories/demo_grasp_r.json");
+    let dir = root.path().join("replays");
+    let output = rig(&[
+        "replay",
+        &trajectory.to_string_lossy(),
+        "--sim",
+        "--record",
+        &dir.to_string_lossy(),
+        "--name",
+        "grasp",
+    ]);
+    let text = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(
+        text.contains("recorded the replay as episode grasp"),
+        "{text}"
+    );
+    let episode = rig::episode::Episode::load(&dir.join("grasp")).unwrap_or_else(|e| panic!("{e}"));
+    let meta = &episode.meta;
+    assert_eq!(meta.kind, rig::episode::EpisodeKind::Replay);
+    assert_eq!(meta.status, rig::episode::EpisodeStatus::Complete);
+    assert_eq!(meta.outcome, Some(rig::episode::Outcome::Success));
+    // 91 frames at 30 Hz streamed at 250 Hz.
+    assert!(meta.duration_s > 2.9, "{meta:?}");
+    assert!(
+        episode.actions.len() as f64 > 200.0 * meta.duration_s,
+        "{}",
+        episode.actions.len()
+    );
+    assert!(episode.arm_states.len() as f64 > 80.0 * meta.duration_s);
+    assert!(!episode.hand_states.is_empty());
+    assert!(
+        episode.events.iter().any(|e| e.text.contains("approached")),
+        "{:?}",
+        episode.events
+    );
+    // The arm followed the commands: each measured flange against the last command before it.
+    let arm = retarget::robots::XArm6::builtin().unwrap_or_else(|e| panic!("{e}"));
+    let mut errors = Vec::new();
+    for state in &episode.arm_states {
+        let k = episode.actions.partition_point(|a| a.t <= state.t);
+        let Some(action) = k.checked_sub(1).map(|k| &episode.actions[k]) else {
+            continue;
+        };
+        let flange = arm
+            .flange_pose(&retarget::robots::XArm6Joints(state.joints))
+            .unwrap_or_else(|e| panic!("{e}"));
+        errors.push((flange.translation() - action.wrist.isometry().translation.vector).norm());
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    println!(
+        "replay episode: measured flange vs the last command before it, median {:.3} mm",
+        median * 1e3
+    );
+    assert!(median < 0.005, "{median}");
+    // A replay has no frames to export as a dataset, and says so.
+    let refused = rig(&[
+        "export",
+        "trajectories",
+        &dir.join("grasp").to_string_lossy(),
+        "--out",
+        &root.path().join("arrays").to_string_lossy(),
+    ]);
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("is a replay"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+}

@@ -87,8 +87,15 @@ fn the_shipped_trajectory_replays_on_the_emulators() {
         .unwrap_or_else(|e| panic!("{e}"));
     let config = ReplayConfig::default();
     let plan = replay::preflight(&trajectory, &seed, &config).unwrap_or_else(|e| panic!("{e:#}"));
-    let report = replay::execute(rig.runtime.handle(), &plan, &config, &rig.arm, &rig.hand)
-        .unwrap_or_else(|e| panic!("{e:#}"));
+    let report = replay::execute(
+        rig.runtime.handle(),
+        &plan,
+        &config,
+        &rig.arm,
+        &rig.hand,
+        None,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
     println!(
         "replay: {} frames, arm joint tracking RMS {:.5} rad (max {:.5}), hand RMS {:.4} rad",
         report.frames, report.arm_rms, report.arm_max, report.hand_rms

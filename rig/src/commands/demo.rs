@@ -503,7 +503,14 @@ fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
     let config = crate::replay::ReplayConfig::default();
     let seed = rig.runtime.block_on(rig.arm.joints())?;
     let plan = crate::replay::preflight(&trajectory, &seed, &config)?;
-    let report = crate::replay::execute(rig.runtime.handle(), &plan, &config, &rig.arm, &rig.hand)?;
+    let report = crate::replay::execute(
+        rig.runtime.handle(),
+        &plan,
+        &config,
+        &rig.arm,
+        &rig.hand,
+        None,
+    )?;
     writeln!(
         out,
         "Replay of a {}-frame R trajectory after its pre-flight: arm joint tracking RMS {:.5} rad (max {:.5}), hand joint RMS {:.4} rad\n",

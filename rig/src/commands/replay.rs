@@ -2,11 +2,17 @@
 
 use std::io::Write;
 
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, Sender};
+
+use anyhow::Context;
 use drivers::arm::Arm;
 
 use crate::cli::ReplayArgs;
+use crate::episode::{EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter, Outcome};
 use crate::replay::{self, ReplayConfig, TrajectoryFile};
 use crate::sim::SimRig;
+use crate::teleop::RobotRecord;
 
 pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let trajectory = TrajectoryFile::load(&args.trajectory)?;
@@ -43,7 +49,35 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let Some(rig) = rig else {
         return Ok(());
     };
-    let report = replay::execute(rig.runtime.handle(), &plan, &config, &rig.arm, &rig.hand)?;
+    let recorder = match &args.record {
+        Some(root) => Some(Recorder::start(
+            root,
+            args.name
+                .clone()
+                .unwrap_or_else(|| crate::record::default_name("replay")),
+            &args.trajectory,
+            plan.rate_hz,
+            rig.arm_emulator.addresses().command.to_string(),
+        )?),
+        None => None,
+    };
+    let result = replay::execute(
+        rig.runtime.handle(),
+        &plan,
+        &config,
+        &rig.arm,
+        &rig.hand,
+        recorder.as_ref().map(|r| &r.sender),
+    );
+    if let Some(recorder) = recorder {
+        let meta = recorder.finish(result.as_ref().err())?;
+        writeln!(
+            out,
+            "recorded the replay as episode {} ({:?}, {:?}, {:.2} s)",
+            meta.name, meta.status, meta.outcome, meta.duration_s
+        )?;
+    }
+    let report = result?;
     writeln!(
         out,
         "replayed {} frames in {:.2} s after a {:.2} s approach; arm joint tracking RMS {:.5} rad, max {:.5} rad; hand joint RMS {:.4} rad",
@@ -56,4 +90,85 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     writeln!(out, "  stream: {}", report.loop_summary)?;
     Ok(())
+}
+
+/// Writes a replay's records into an episode as they arrive (a thread owns the writer, so what
+/// reached it is on disk within a second if the process dies).
+struct Recorder {
+    sender: Sender<RobotRecord>,
+    thread: std::thread::JoinHandle<anyhow::Result<EpisodeWriter>>,
+}
+
+impl Recorder {
+    fn start(
+        root: &Path,
+        name: String,
+        trajectory: &Path,
+        rate_hz: f64,
+        arm: String,
+    ) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(root)
+            .with_context(|| format!("cannot create the episode directory {}", root.display()))?;
+        let meta = EpisodeMeta {
+            name,
+            kind: EpisodeKind::Replay,
+            task: format!("replay of {}", trajectory.display()),
+            objects: Vec::new(),
+            cameras: Vec::new(),
+            fps: rate_hz,
+            width: 0,
+            height: 0,
+            started_unix_ms: 0,
+            status: EpisodeStatus::Recording,
+            outcome: None,
+            frame_sets: 0,
+            duration_s: 0.0,
+            simulated: true,
+            notes: vec![format!("arm {arm}")],
+        };
+        let mut writer = EpisodeWriter::create(root, meta, 100_000_000)?;
+        let (sender, receiver): (Sender<RobotRecord>, Receiver<RobotRecord>) =
+            std::sync::mpsc::channel();
+        let origin = std::time::Instant::now();
+        let thread = std::thread::Builder::new()
+            .name("replay-recorder".into())
+            .spawn(move || -> anyhow::Result<EpisodeWriter> {
+                // Every 50 ms: what has arrived into the log, then the flush / sync policy.
+                loop {
+                    match receiver.recv_timeout(std::time::Duration::from_millis(50)) {
+                        Ok(record) => {
+                            crate::capture::write_record(&mut writer, record, origin)?;
+                            crate::capture::write_robot(&mut writer, &receiver, origin)?;
+                        }
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                            return Ok(writer);
+                        }
+                    }
+                    writer.maybe_flush()?;
+                }
+            })?;
+        Ok(Self { sender, thread })
+    }
+
+    /// Finishes the episode: complete and a success when the replay ran to its end, stopped
+    /// and a failure with the reason otherwise.
+    fn finish(self, error: Option<&anyhow::Error>) -> anyhow::Result<EpisodeMeta> {
+        let Self { sender, thread } = self;
+        drop(sender);
+        let writer = thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the replay recorder panicked"))??;
+        let dir: PathBuf = writer.dir().to_owned();
+        let meta = match error {
+            None => writer.finish(EpisodeStatus::Complete, Some(Outcome::Success), Vec::new()),
+            Some(e) => writer.finish(
+                EpisodeStatus::Stopped,
+                Some(Outcome::Failure),
+                vec![format!("stopped: {e:#}")],
+            ),
+        }
+        .with_context(|| format!("finishing the replay episode {}", dir.display()))?;
+        Ok(meta)
+    }
 }
