@@ -67,6 +67,10 @@ pub struct RecordTeleopArgs {
     /// two cores next to the teleop loop.
     #[arg(long)]
     pub sim: bool,
+    /// A rig file: the real rig's cameras, trigger, calibration and objects (docs/rig-file.md)
+    /// and its [arm], [hand] and [glove] (docs/teleop.md).
+    #[arg(long, conflicts_with = "sim")]
+    pub config: Option<PathBuf>,
     #[arg(long, default_value_t = 4)]
     pub cameras: usize,
     #[arg(long, default_value_t = 640)]
@@ -92,6 +96,7 @@ impl RecordTeleopArgs {
     pub fn simulated(out: PathBuf, name: Option<String>, seconds: f64) -> Self {
         Self {
             sim: true,
+            config: None,
             cameras: 4,
             width: 640,
             height: 480,
@@ -435,6 +440,9 @@ pub struct ReplayArgs {
     /// Run against the emulators of every device.
     #[arg(long)]
     pub sim: bool,
+    /// A rig file with the real rig's [arm] and [hand] (docs/teleop.md).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Check the whole trajectory and print the plan; move nothing.
     #[arg(long)]
     pub dry_run: bool,
@@ -455,6 +463,9 @@ pub struct TeleopArgs {
     /// Run against the emulators of every device over their real transports.
     #[arg(long)]
     pub sim: bool,
+    /// A rig file with the real rig's [arm], [hand] and [glove] (docs/teleop.md).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// How long to run, seconds.
     #[arg(long, default_value_t = 30.0)]
     pub seconds: f64,

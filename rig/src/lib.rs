@@ -4,6 +4,7 @@ pub mod capture;
 pub mod cli;
 pub mod commands;
 pub mod console;
+pub mod devices;
 pub mod episode;
 pub mod export;
 pub mod liveview;

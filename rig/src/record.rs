@@ -89,6 +89,113 @@ fn prepare(episode: &EpisodeArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `rig record teleop --config RIG.toml`: the rig file's cameras and objects recorded while its
+/// arm and hand are teleoperated from its glove stream.
+fn teleop_on_robot(
+    args: &RecordTeleopArgs,
+    path: &Path,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    prepare(&args.episode, out)?;
+    let resolved = args.teleop.resolve(false, None, MappingArg::Relative)?;
+    let robot = crate::devices::Robot::open(path, true)?;
+    let glove = robot.wait_for_glove(Duration::from_secs(5))?;
+    let mut pipeline = crate::rigconfig::load(path, Some(args.seconds))?;
+    // The teleop loop owns the glove's socket; the capture follows the same samples.
+    pipeline.glove = GloveInput::Subscribed(glove.subscribe());
+    pipeline.kind = EpisodeKind::Teleop;
+    let (sender, receiver) = std::sync::mpsc::channel();
+    pipeline.robot = Some(receiver);
+    let title = crate::capture::pipeline_title(&pipeline);
+    let settings = record_settings(&args.episode, "teleop");
+    writeln!(
+        out,
+        "recording {} into {} ({title}; {}, {}; deadman {}; up to {} s)",
+        settings.name,
+        args.episode.out.display(),
+        Arm::device(&robot.arm),
+        drivers::hand::Hand::device(&robot.hand),
+        resolved.controls.deadman.describe(),
+        args.seconds
+    )?;
+    capture_with_teleop(
+        pipeline,
+        &settings,
+        &title,
+        args.episode.progress,
+        &resolved.controls.estop,
+        || {
+            let result = crate::commands::teleop::run_on_robot(
+                &robot,
+                &resolved,
+                args.seconds,
+                Some(&sender),
+            );
+            drop(sender);
+            result
+        },
+        || {},
+        out,
+    )?;
+    Ok(())
+}
+
+/// Runs the capture on this thread and `teleop` beside it (it sends its records into the
+/// episode, and returns its summary), `started` once both are under way; prints both reports.
+/// A capture that fails e-stops the robot.
+#[allow(clippy::too_many_arguments)]
+fn capture_with_teleop(
+    pipeline: Pipeline,
+    settings: &RecordSettings,
+    title: &str,
+    progress: bool,
+    estop: &crate::teleop::EStop,
+    teleop: impl FnOnce() -> anyhow::Result<crate::commands::teleop::TeleopSummary> + Send,
+    started: impl FnOnce(),
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    let fps = pipeline.fps;
+    let (capture, teleop) = std::thread::scope(|scope| {
+        let teleop = scope.spawn(teleop);
+        started();
+        let mut watch = |p: &crate::capture::Progress| {
+            if progress || p.sets.is_multiple_of((fps.round() as u64).max(1)) {
+                print_progress(p);
+            }
+            Control::Continue
+        };
+        let capture = crate::capture::run(pipeline, Some(settings), &mut watch);
+        if capture.is_err() {
+            estop.trigger();
+        }
+        let teleop = teleop
+            .join()
+            .map_err(|_| anyhow::anyhow!("the teleop loop panicked"));
+        (capture, teleop)
+    });
+    let mut report = capture?;
+    let summary = teleop??;
+    crate::capture::print(title, &report, out)?;
+    crate::commands::teleop::print(&summary, out)?;
+    if let Some(stopped) = report.stopped.take() {
+        anyhow::bail!(
+            "the recording stopped early: {stopped}; the episode {} keeps what was written",
+            settings.root.join(&settings.name).display()
+        );
+    }
+    Ok(())
+}
+
+/// Where and how the episode is recorded; its name defaults to `prefix-<unix time>`.
+fn record_settings(episode: &EpisodeArgs, prefix: &str) -> RecordSettings {
+    RecordSettings {
+        root: episode.out.clone(),
+        name: episode.name.clone().unwrap_or_else(|| default_name(prefix)),
+        min_free_bytes: episode.min_free_mb.saturating_mul(1_000_000),
+        outcome: episode.outcome.map(Outcome::from),
+    }
+}
+
 /// One line of a recording's progress on stdout.
 fn print_progress(p: &crate::capture::Progress) {
     let mut stdout = std::io::stdout().lock();
@@ -117,16 +224,7 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
     let (pipeline, _trigger_emulator, title) =
         crate::capture::from_args(&args.rig, &args.view, args.seconds, "rig record mocap")?;
     prepare(&args.episode, out)?;
-    let settings = RecordSettings {
-        root: args.episode.out.clone(),
-        name: args
-            .episode
-            .name
-            .clone()
-            .unwrap_or_else(|| default_name("mocap")),
-        min_free_bytes: args.episode.min_free_mb.saturating_mul(1_000_000),
-        outcome: args.episode.outcome.map(Outcome::from),
-    };
+    let settings = record_settings(&args.episode, "mocap");
     if args.console {
         return crate::console::record(pipeline, &title, &settings, out);
     }
@@ -165,9 +263,12 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
 /// `rig record teleop --sim`: the simulated rig's robot teleoperated by a scripted operator's
 /// glove while the cameras track the object the robot's hand carries.
 pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if let Some(path) = &args.config {
+        return teleop_on_robot(args, path, out);
+    }
     anyhow::ensure!(
         args.sim,
-        "rig record teleop needs --sim for now: a real rig's arm and hand are not in the rig file yet (docs/rig-file.md)"
+        "rig record teleop needs --sim (the simulated rig) or --config RIG.toml (a real rig: docs/rig-file.md, docs/teleop.md)"
     );
     anyhow::ensure!(
         args.cameras > 0 && (1.0..=120.0).contains(&args.fps) && args.seconds > 0.0,
@@ -280,16 +381,7 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         },
         robot: Some(receiver),
     };
-    let settings = RecordSettings {
-        root: args.episode.out.clone(),
-        name: args
-            .episode
-            .name
-            .clone()
-            .unwrap_or_else(|| default_name("teleop")),
-        min_free_bytes: args.episode.min_free_mb.saturating_mul(1_000_000),
-        outcome: args.episode.outcome.map(Outcome::from),
-    };
+    let settings = record_settings(&args.episode, "teleop");
     writeln!(
         out,
         "recording {} into {} (simulated rig: {} cameras {}×{} at {fps} Hz, {} retargeting, {} wrist mapping, deadman {}; {lead} s to engage, then {} s of the task)",
@@ -307,9 +399,13 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         args.seconds
     )?;
     out.flush()?;
-    let progress = args.episode.progress;
-    let (capture, teleop) = std::thread::scope(|scope| {
-        let teleop = scope.spawn(|| {
+    capture_with_teleop(
+        pipeline,
+        &settings,
+        "simulated teleop",
+        args.episode.progress,
+        &resolved.controls.estop,
+        || {
             let result = crate::commands::teleop::run_with(
                 &rig,
                 &resolved.config,
@@ -319,33 +415,12 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
             );
             drop(sender);
             result
-        });
-        let _ = epoch.set(Instant::now() + Duration::from_secs_f64(lead));
-        let mut watch = |p: &crate::capture::Progress| {
-            if progress || p.sets.is_multiple_of((fps.round() as u64).max(1)) {
-                print_progress(p);
-            }
-            Control::Continue
-        };
-        let capture = crate::capture::run(pipeline, Some(&settings), &mut watch);
-        if capture.is_err() {
-            resolved.controls.estop.trigger();
-        }
-        let teleop = teleop
-            .join()
-            .map_err(|_| anyhow::anyhow!("the teleop loop panicked"));
-        (capture, teleop)
-    });
-    let mut report = capture?;
-    let summary = teleop??;
-    crate::capture::print("simulated teleop", &report, out)?;
-    crate::commands::teleop::print(&summary, out)?;
-    if let Some(stopped) = report.stopped.take() {
-        anyhow::bail!(
-            "the recording stopped early: {stopped}; the episode {} keeps what was written",
-            args.episode.out.join(&settings.name).display()
-        );
-    }
+        },
+        || {
+            let _ = epoch.set(Instant::now() + Duration::from_secs_f64(lead));
+        },
+        out,
+    )?;
     let episode = episode::Episode::load(&args.episode.out.join(&settings.name))?;
     writeln!(
         out,

@@ -58,6 +58,11 @@ struct RigFile {
     #[serde(default)]
     glove: Option<GloveSection>,
     cameras: Vec<CameraSection>,
+    /// The robot's sections, read by `crate::devices` (teleop, replay).
+    #[serde(default, rename = "arm")]
+    _arm: Option<toml::Table>,
+    #[serde(default, rename = "hand")]
+    _hand: Option<toml::Table>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -66,12 +71,13 @@ struct TriggerSection {
     port: String,
 }
 
+/// `[glove]`: where the MVN stream arrives, and its position units.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct GloveSection {
-    listen: std::net::SocketAddr,
+pub(crate) struct GloveSection {
+    pub(crate) listen: std::net::SocketAddr,
     #[serde(default)]
-    units: Option<String>,
+    pub(crate) units: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -87,6 +93,16 @@ struct CameraSection {
     exposure: Option<f64>,
     #[serde(default)]
     external_trigger: Option<bool>,
+}
+
+/// The `[glove] units` of a rig file (`what` names the file in the error).
+pub(crate) fn glove_units(units: Option<&str>, what: &str) -> anyhow::Result<PositionUnits> {
+    Ok(match units.unwrap_or("auto") {
+        "auto" => PositionUnits::Auto,
+        "metres" | "meters" | "m" => PositionUnits::Metres,
+        "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
+        other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
+    })
 }
 
 /// A capture described by a rig file. `seconds` bounds it (`None`: until the sources end or the
@@ -215,12 +231,7 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
         None => GloveInput::None,
         Some(g) => GloveInput::Receive {
             address: g.listen,
-            units: match g.units.as_deref().unwrap_or("auto") {
-                "auto" => PositionUnits::Auto,
-                "metres" | "meters" | "m" => PositionUnits::Metres,
-                "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
-                other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
-            },
+            units: glove_units(g.units.as_deref(), &what.to_string())?,
         },
     };
     Ok(Pipeline {

@@ -86,3 +86,60 @@ pub fn check_lerobot_dataset(dataset: &std::path::Path) -> String {
     );
     stdout
 }
+
+/// The robot of a rig file played by emulators: the xArm6 emulator over TCP (ports chosen at run
+/// time) and the glove emulator streaming to a free UDP port; the hand is `can = "emulated"`.
+pub struct EmulatedRobot {
+    pub runtime: tokio::runtime::Runtime,
+    pub arm: drivers::xarm::emulator::XArmEmulator,
+    pub glove: std::net::SocketAddr,
+    _streamer: drivers::glove::emulator::GloveEmulator,
+}
+
+impl std::fmt::Debug for EmulatedRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EmulatedRobot")
+            .field("arm", &self.arm.addresses())
+            .field("glove", &self.glove)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EmulatedRobot {
+    pub fn start() -> Self {
+        use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource};
+        let runtime = tokio::runtime::Runtime::new().unwrap_or_else(|e| panic!("{e}"));
+        let arm = runtime
+            .block_on(drivers::xarm::emulator::XArmEmulator::start(
+                drivers::xarm::emulator::EmulatorConfig::default(),
+            ))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let glove = std::net::UdpSocket::bind("127.0.0.1:0")
+            .and_then(|s| s.local_addr())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let streamer = runtime
+            .block_on(GloveEmulator::start(
+                GloveEmulatorConfig::to(glove),
+                Box::new(HandModelSource::default()),
+            ))
+            .unwrap_or_else(|e| panic!("{e}"));
+        Self {
+            runtime,
+            arm,
+            glove,
+            _streamer: streamer,
+        }
+    }
+
+    /// The rig file's `[arm]`, `[hand]` and `[glove]` sections for these emulators.
+    pub fn sections(&self, can: &str) -> String {
+        let a = self.arm.addresses();
+        format!(
+            "[arm]\nhost = \"{}\"\ncommand_port = {}\nreal_time_port = {}\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n\n[hand]\ncan = \"{can}\"\nside = \"right\"\n\n[glove]\nlisten = \"{}\"\nunits = \"metres\"\n",
+            a.command.ip(),
+            a.command.port(),
+            a.real_time.port(),
+            self.glove
+        )
+    }
+}

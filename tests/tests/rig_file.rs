@@ -158,3 +158,39 @@ fn a_rig_file_naming_a_camera_the_calibration_lacks_is_refused() {
         "{message}"
     );
 }
+
+#[test]
+fn a_rig_file_with_a_robot_records_a_teleop_episode() {
+    // The arm: its emulator over TCP; the hand: the Allegro emulator (no CAN on this machine);
+    // the glove: its emulator streaming to the rig file's address.
+    let robot = rig_tests::EmulatedRobot::start();
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let rig_file = write_rig(
+        dir.path(),
+        &format!("replay = \"realtime\"\n{}", robot.sections("emulated")),
+    );
+    let mut args = rig::cli::RecordTeleopArgs::simulated(
+        dir.path().join("episodes"),
+        Some("teleop".into()),
+        1.0,
+    );
+    args.sim = false;
+    args.config = Some(rig_file);
+    args.teleop.deadman = Some("none".into());
+    let mut out = Vec::new();
+    rig::record::teleop(&args, &mut out).unwrap_or_else(|e| panic!("{e:#}"));
+    let text = String::from_utf8_lossy(&out);
+    println!("{text}");
+    assert!(text.contains("arm errors 0"), "{text}");
+    let episode =
+        Episode::load(&dir.path().join("episodes/teleop")).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(episode.meta.kind, rig::episode::EpisodeKind::Teleop);
+    assert!(!episode.meta.simulated);
+    assert_eq!(episode.frame_sets.len(), FRAMES);
+    // The folders replay 0.4 s at 30 Hz: the actions sent meanwhile, at 250 Hz.
+    let span = episode.frame_sets.last().map(|s| s.t).unwrap_or(0.0);
+    let during = episode.actions.iter().filter(|a| a.t <= span).count();
+    assert!(during as f64 > 150.0 * span, "{during} actions in {span} s");
+    assert!(!episode.arm_states.is_empty() && !episode.hand_states.is_empty());
+    assert!(episode.objects.iter().any(|o| o.objects[0].pose.is_some()));
+}

@@ -7,6 +7,9 @@ use std::sync::mpsc::{Receiver, Sender};
 
 use anyhow::Context;
 use drivers::arm::Arm;
+use drivers::hand::Hand;
+use drivers::safety::SafeArm;
+use drivers::xarm::driver::XArmDriver;
 
 use crate::cli::ReplayArgs;
 use crate::episode::{EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter, Outcome};
@@ -21,16 +24,31 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         ..ReplayConfig::default()
     };
     anyhow::ensure!(
-        args.sim || args.dry_run,
-        "rig replay drives real hardware only through a rig configuration, which is not implemented yet; use --sim or --dry-run"
+        !(args.sim && args.config.is_some()),
+        "give --sim or --config RIG.toml, not both"
     );
-    let rig = if args.sim {
+    anyhow::ensure!(
+        args.sim || args.dry_run || args.config.is_some(),
+        "rig replay needs --sim (the simulated rig), --config RIG.toml (a real rig's [arm] and [hand]: docs/teleop.md) or --dry-run"
+    );
+    let sim = if args.sim {
         Some(SimRig::start()?)
     } else {
         None
     };
-    let seed = match &rig {
-        Some(rig) => rig.runtime.block_on(rig.arm.joints())?,
+    // With a rig file even a dry run connects: the plan starts from the arm's current joints.
+    let robot = match &args.config {
+        Some(path) => Some(crate::devices::Robot::open(path, false)?),
+        None => None,
+    };
+    let devices: Option<(&tokio::runtime::Runtime, &SafeArm<XArmDriver>, &dyn Hand)> =
+        match (&sim, &robot) {
+            (Some(rig), _) => Some((&rig.runtime, &rig.arm, &rig.hand)),
+            (None, Some(robot)) => Some((&robot.runtime, &robot.arm, &robot.hand)),
+            (None, None) => None,
+        };
+    let seed = match devices {
+        Some((runtime, arm, _)) => runtime.block_on(arm.joints())?,
         None => retarget::robots::XArm6Joints([0.0, -0.3, -1.2, 0.0, 1.5, 0.0]),
     };
     let plan = replay::preflight(&trajectory, &seed, &config)?;
@@ -46,7 +64,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.dry_run {
         return Ok(());
     }
-    let Some(rig) = rig else {
+    let Some((runtime, arm, hand)) = devices else {
         return Ok(());
     };
     let recorder = match &args.record {
@@ -57,16 +75,17 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 .unwrap_or_else(|| crate::record::default_name("replay")),
             &args.trajectory,
             plan.rate_hz,
-            rig.arm_emulator.addresses().command.to_string(),
+            arm.device().to_owned(),
+            sim.is_some(),
         )?),
         None => None,
     };
     let result = replay::execute(
-        rig.runtime.handle(),
+        runtime.handle(),
         &plan,
         &config,
-        &rig.arm,
-        &rig.hand,
+        arm,
+        hand,
         recorder.as_ref().map(|r| &r.sender),
     );
     if let Some(recorder) = recorder {
@@ -106,6 +125,7 @@ impl Recorder {
         trajectory: &Path,
         rate_hz: f64,
         arm: String,
+        simulated: bool,
     ) -> anyhow::Result<Self> {
         std::fs::create_dir_all(root)
             .with_context(|| format!("cannot create the episode directory {}", root.display()))?;
@@ -123,8 +143,8 @@ impl Recorder {
             outcome: None,
             frame_sets: 0,
             duration_s: 0.0,
-            simulated: true,
-            notes: vec![format!("arm {arm}")],
+            simulated,
+            notes: vec![format!("on the {arm}")],
         };
         let mut writer = EpisodeWriter::create(root, meta, 100_000_000)?;
         let (sender, receiver): (Sender<RobotRecord>, Receiver<RobotRecord>) =

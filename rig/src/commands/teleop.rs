@@ -45,6 +45,8 @@ fn latency(mut values: Vec<f64>) -> Latency {
 #[derive(Debug, Clone)]
 pub struct TeleopSummary {
     pub report: TeleopReport,
+    /// Where the latencies start.
+    pub from: &'static str,
     /// Glove datagram leaving the emulator → the xArm servo command that used it.
     pub arm_latency: Latency,
     /// Glove datagram leaving the emulator → the Allegro torque frames computed from it.
@@ -84,20 +86,6 @@ pub fn run_with(
         controls,
         record,
     )?;
-    let ms = |a: std::time::Instant, b: std::time::Instant| {
-        b.saturating_duration_since(a).as_secs_f64() * 1000.0
-    };
-    let mut arm = Vec::new();
-    let mut hand = Vec::new();
-    for e in &report.events {
-        if let Some(sent) = rig.glove_emulator.sent_at(e.sample_counter) {
-            arm.push(ms(sent, e.servo_sent));
-            if let Some(t) = e.torques_sent {
-                hand.push(ms(sent, t));
-            }
-        }
-    }
-    let arm_tracking_rms = rms(&report.arm_tracking_errors);
     let hand_tracking_rms = match rig.hand.state() {
         Some(state) => {
             let truth = rig.hand_emulator.positions();
@@ -110,13 +98,89 @@ pub fn run_with(
         }
         None => f64::NAN,
     };
-    Ok(TeleopSummary {
+    Ok(summarize(
         report,
+        "glove datagram leaving the emulator",
+        |e| rig.glove_emulator.sent_at(e.sample_counter),
+        hand_tracking_rms,
+    ))
+}
+
+/// The latencies of a run, from `start` (when a sample left the emulator, or arrived) to the
+/// devices.
+fn summarize(
+    report: TeleopReport,
+    from: &'static str,
+    start: impl Fn(&teleop::SampleEvent) -> Option<std::time::Instant>,
+    hand_tracking_rms: f64,
+) -> TeleopSummary {
+    let ms = |a: std::time::Instant, b: std::time::Instant| {
+        b.saturating_duration_since(a).as_secs_f64() * 1000.0
+    };
+    let mut arm = Vec::new();
+    let mut hand = Vec::new();
+    for e in &report.events {
+        if let Some(sent) = start(e) {
+            arm.push(ms(sent, e.servo_sent));
+            if let Some(t) = e.torques_sent {
+                hand.push(ms(sent, t));
+            }
+        }
+    }
+    TeleopSummary {
+        arm_tracking_rms: rms(&report.arm_tracking_errors),
+        report,
+        from,
         arm_latency: latency(arm),
         hand_latency: latency(hand),
-        arm_tracking_rms,
         hand_tracking_rms,
-    })
+    }
+}
+
+/// Teleop on the devices of a rig file (after an approach in the absolute mapping); with
+/// `record`, the actions and measured states go there.
+pub fn run_on_robot(
+    robot: &crate::devices::Robot,
+    resolved: &Resolved,
+    seconds: f64,
+    record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
+) -> anyhow::Result<TeleopSummary> {
+    let glove = robot.wait_for_glove(Duration::from_secs(5))?;
+    let config = TeleopConfig {
+        side: robot.side,
+        ..resolved.config.clone()
+    };
+    teleop::approach(robot.runtime.handle(), &config, &robot.arm, glove, 0.3)?;
+    let report = teleop::run(
+        robot.runtime.handle(),
+        &config,
+        &robot.arm,
+        &robot.hand,
+        glove,
+        Duration::from_secs_f64(seconds),
+        &resolved.controls,
+        record,
+    )?;
+    let hand_tracking_rms = robot
+        .hand
+        .state()
+        .map(|s| {
+            let errors: Vec<f64> = s
+                .positions
+                .0
+                .iter()
+                .zip(s.targets.0)
+                .map(|(a, b)| a - b)
+                .collect();
+            rms(&errors)
+        })
+        .unwrap_or(f64::NAN);
+    Ok(summarize(
+        report,
+        "glove datagram arriving",
+        |e| Some(e.received),
+        hand_tracking_rms,
+    ))
 }
 
 fn rms(values: &[f64]) -> f64 {
@@ -147,16 +211,13 @@ pub fn print(summary: &TeleopSummary, out: &mut dyn Write) -> anyhow::Result<()>
         writeln!(out, "  last arm error: {e}")?;
     }
     for (what, l) in [
-        ("glove datagram -> xArm servo command", summary.arm_latency),
-        (
-            "glove datagram -> Allegro torque frames",
-            summary.hand_latency,
-        ),
+        ("xArm servo command", summary.arm_latency),
+        ("Allegro torque frames", summary.hand_latency),
     ] {
         writeln!(
             out,
-            "  latency {what}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} samples)",
-            l.p50_ms, l.p99_ms, l.max_ms, l.count
+            "  latency {} -> {what}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} samples)",
+            summary.from, l.p50_ms, l.p99_ms, l.max_ms, l.count
         )?;
     }
     writeln!(
@@ -299,9 +360,30 @@ impl TeleopOptions {
 }
 
 pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if let Some(path) = &args.config {
+        anyhow::ensure!(!args.sim, "give --sim or --config RIG.toml, not both");
+        let resolved = args.teleop.resolve(false, None, MappingArg::Relative)?;
+        let robot = crate::devices::Robot::open(path, true)?;
+        writeln!(
+            out,
+            "rig teleop: {}, {}, glove on {}; {} retargeting, deadman {}",
+            drivers::arm::Arm::device(&robot.arm),
+            robot.hand.device(),
+            robot
+                .glove
+                .as_ref()
+                .map(|g| g.local_address().to_string())
+                .unwrap_or_default(),
+            resolved.config.retargeter.name(),
+            resolved.controls.deadman.describe()
+        )?;
+        let summary = run_on_robot(&robot, &resolved, args.seconds, None)?;
+        print(&summary, out)?;
+        return Ok(());
+    }
     anyhow::ensure!(
         args.sim,
-        "rig teleop drives real hardware only through a rig configuration, which is not implemented yet; use --sim"
+        "rig teleop needs --sim (the simulated rig) or --config RIG.toml (the arm, hand and glove of a real rig: docs/teleop.md)"
     );
     let resolved = args.teleop.resolve(true, None, MappingArg::Relative)?;
     let rig = SimRig::start()?;
