@@ -99,6 +99,7 @@ fn teleop_on_robot(
     prepare(&args.episode, out)?;
     let resolved = args.teleop.resolve(false, None, MappingArg::Relative)?;
     let robot = crate::devices::Robot::open(path, true)?;
+    crate::commands::teleop::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
     let glove = robot.wait_for_glove(Duration::from_secs(5))?;
     let mut pipeline = crate::rigconfig::load(path, Some(args.seconds))?;
     // The teleop loop owns the glove's socket; the capture follows the same samples.
@@ -162,7 +163,12 @@ fn capture_with_teleop(
             if progress || p.sets.is_multiple_of((fps.round() as u64).max(1)) {
                 print_progress(p);
             }
-            Control::Continue
+            // An e-stop (a signal) ends the episode too.
+            if estop.triggered() {
+                Control::Stop
+            } else {
+                Control::Continue
+            }
         };
         let capture = crate::capture::run(pipeline, Some(settings), &mut watch);
         if capture.is_err() {
@@ -316,6 +322,7 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
                 .join(", ")
         )?;
     }
+    crate::commands::teleop::estop_on_signal(rig.runtime.handle(), &resolved.controls.estop)?;
     let tcp = rig.arm_emulator.tcp_reader();
     let world = Arc::new(TeleopWorld::new(
         script,

@@ -274,3 +274,35 @@ fn a_replay_is_recorded_as_an_episode() {
         String::from_utf8_lossy(&refused.stderr)
     );
 }
+
+#[test]
+fn ctrl_c_e_stops_teleop_and_the_command_ends_cleanly() {
+    use std::io::{BufRead, BufReader};
+    let started = std::time::Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["teleop", "--sim", "--seconds", "60", "--deadman", "none"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot run rig: {e}"));
+    let mut lines = BufReader::new(child.stdout.take().unwrap_or_else(|| panic!("no stdout")))
+        .lines()
+        .map_while(Result::ok);
+    // The first line comes once the signal is watched and teleop is about to run.
+    let first = lines.next().unwrap_or_default();
+    assert!(first.starts_with("rig teleop --sim"), "{first}");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap_or_else(|e| panic!("cannot signal the teleop: {e}"));
+    let rest: Vec<String> = lines.collect();
+    let status = child.wait().unwrap_or_else(|e| panic!("{e}"));
+    let text = rest.join("\n");
+    assert!(status.success(), "{status:?}: {text}");
+    assert!(text.contains("stopped by the e-stop"), "{text}");
+    assert!(
+        started.elapsed() < std::time::Duration::from_secs(30),
+        "the e-stop did not end the 60 s run"
+    );
+}

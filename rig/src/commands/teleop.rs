@@ -204,6 +204,12 @@ pub fn print(summary: &TeleopSummary, out: &mut dyn Write) -> anyhow::Result<()>
         r.clamped_targets,
         r.limited_targets
     )?;
+    if r.stopped_by_estop {
+        writeln!(
+            out,
+            "  stopped by the e-stop: the arm stopped (state 4), the hand switched off"
+        )?;
+    }
     if let Some(e) = &r.first_arm_error {
         writeln!(out, "  first arm error: {e}")?;
     }
@@ -243,6 +249,33 @@ impl std::fmt::Debug for Resolved {
             .field("config", &self.config)
             .finish_non_exhaustive()
     }
+}
+
+/// SIGINT (Ctrl-C) or SIGTERM triggers the e-stop: the teleop loop then stops the arm and
+/// switches the hand off before the command returns. A second signal ends the process at once.
+/// The handlers are in place when this returns.
+pub fn estop_on_signal(runtime: &tokio::runtime::Handle, estop: &EStop) -> anyhow::Result<()> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let _context = runtime.enter();
+    let mut interrupt = signal(SignalKind::interrupt()).context("cannot watch SIGINT")?;
+    let mut terminate = signal(SignalKind::terminate()).context("cannot watch SIGTERM")?;
+    let estop = estop.clone();
+    runtime.spawn(async move {
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = terminate.recv() => {}
+        }
+        tracing::warn!(
+            "signal: e-stop (the arm stops, the hand is switched off); again to quit at once"
+        );
+        estop.trigger();
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = terminate.recv() => {}
+        }
+        std::process::exit(130);
+    });
+    Ok(())
 }
 
 /// The retargeter called `name`, with its default settings.
@@ -364,6 +397,7 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         anyhow::ensure!(!args.sim, "give --sim or --config RIG.toml, not both");
         let resolved = args.teleop.resolve(false, None, MappingArg::Relative)?;
         let robot = crate::devices::Robot::open(path, true)?;
+        estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
         writeln!(
             out,
             "rig teleop: {}, {}, glove on {}; {} retargeting, deadman {}",
@@ -387,6 +421,7 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     );
     let resolved = args.teleop.resolve(true, None, MappingArg::Relative)?;
     let rig = SimRig::start()?;
+    estop_on_signal(rig.runtime.handle(), &resolved.controls.estop)?;
     writeln!(
         out,
         "rig teleop --sim: xArm6 emulator over TCP, Allegro emulator on the in-process CAN bus, glove emulator over UDP; {} retargeting, deadman {}",
