@@ -275,8 +275,10 @@ pub fn object_surfaces(
 
 /// A box of `size` metres (x, y, z; the object frame at its centre) with `length`-metre markers
 /// of `dictionary` on its top and its four sides, as many per face as fit side by side with
-/// 0.4 of a marker between them for their white borders (ids from `first_id`: top, +x, −x, +y, −y, left to right). A face
-/// too small for one marker gets none. The bottom stands on the table and carries none.
+/// 0.4 of a marker between them for their white borders (ids from `first_id`: top, +x, −x, +y,
+/// −y, left to right). Across a face a marker needs only its own quiet zone (0.15 of its
+/// length); a face too small for one marker gets none. The bottom stands on the table and
+/// carries none.
 pub fn marker_box(
     name: &str,
     size: [f64; 3],
@@ -296,7 +298,7 @@ pub fn marker_box(
     let pitch = 1.4 * length;
     let mut markers = Vec::new();
     for (z, x, y, along, across, depth) in faces {
-        if across < pitch {
+        if across < 1.15 * length {
             continue;
         }
         let count = (along / pitch).floor() as usize;

@@ -44,6 +44,7 @@ use crate::episode::{
 };
 use crate::scene::{Demonstration, Scene};
 use crate::teleop::RobotRecord;
+use sim::objects::ObjectKind;
 
 /// Settings of a simulated capture.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +61,9 @@ pub struct SimCaptureConfig {
     pub queue_depth: usize,
     /// The object the demonstrator picks up.
     pub object: String,
+    /// Instead: one of the paper's tasks on a table with that object alone, varied by the seed
+    /// ([`Demonstration::for_task`]).
+    pub task: Option<(ObjectKind, u64)>,
     /// Glove samples per second.
     pub glove_hz: f64,
 }
@@ -94,6 +98,7 @@ impl Default for SimCaptureConfig {
             realtime: false,
             queue_depth: 2,
             object: "bottle".into(),
+            task: None,
             glove_hz: 120.0,
         }
     }
@@ -482,9 +487,15 @@ pub fn run_sim(
 pub fn sim_pipeline(
     config: &SimCaptureConfig,
 ) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>)> {
-    let scene = Scene::tabletop();
-    let object = scene.named(&config.object)?;
-    let demo = Arc::new(Demonstration::new(scene, object, config.seconds));
+    let (demo, object) = match config.task {
+        Some((kind, seed)) => (Demonstration::for_task(kind, seed, config.seconds), 0),
+        None => {
+            let scene = Scene::tabletop();
+            let object = scene.named(&config.object)?;
+            (Demonstration::new(scene, object, config.seconds), object)
+        }
+    };
+    let demo = Arc::new(demo);
     // Tracking order: the task's object first.
     let mut order: Vec<usize> = vec![object];
     order.extend((0..demo.scene.objects.len()).filter(|&i| i != object));
@@ -567,7 +578,12 @@ pub fn sim_pipeline(
                 * Isometry3::translation(0.0, 0.0, drivers::glove::emulator::PELVIS_HEIGHT),
         ),
         kind: EpisodeKind::Mocap,
-        tracker: TrackerOptions::default(),
+        // A task demo is the target for retargeting: a pose from one camera's single marker can
+        // flip, so ask for two views.
+        tracker: TrackerOptions {
+            min_cameras: if config.task.is_some() { 2 } else { 1 },
+            ..TrackerOptions::default()
+        },
         robot: None,
     };
     Ok((pipeline, emulator))
@@ -1425,9 +1441,19 @@ impl crate::cli::SimRigArgs {
             seconds,
             realtime: self.realtime,
             object: self.object.clone(),
+            task: match &self.task {
+                Some(name) => Some((task_kind(name)?, self.seed)),
+                None => None,
+            },
             ..SimCaptureConfig::default()
         })
     }
+}
+
+/// The task called `name` (bottle, bowl or book).
+pub fn task_kind(name: &str) -> anyhow::Result<ObjectKind> {
+    ObjectKind::from_name(name)
+        .with_context(|| format!("no task {name:?}: the tasks are bottle, bowl and book"))
 }
 
 /// "6 cameras, 30 Hz, trigger box on /dev/ttyACM0" for a rig file's capture.

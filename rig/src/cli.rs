@@ -47,6 +47,79 @@ pub enum Command {
     /// Export recorded episodes: a LeRobot v3 dataset, or the O / H / R arrays for training.
     #[command(subcommand)]
     Export(ExportCommand),
+    /// The simulated rig's physics world: scripted demonstrations of the paper's tasks.
+    #[command(subcommand)]
+    Simulate(SimulateCommand),
+    /// Retarget held-out human demos with a method, replay them in the physics world through
+    /// the emulators, and tabulate how well the object followed (the paper's Tables 2 and 3).
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimulateCommand {
+    /// Record scripted demonstrations of a task (mocap: the human demonstrator's glove and the
+    /// synthetic cameras, as `rig record mocap --sim --task` records them), one per seed.
+    Demos(SimulateDemosArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DemoKind {
+    Mocap,
+    Teleop,
+}
+
+#[derive(Debug, Args)]
+pub struct SimulateDemosArgs {
+    /// bottle, bowl or book.
+    #[arg(long)]
+    pub task: String,
+    #[arg(long, value_enum, default_value = "mocap")]
+    pub kind: DemoKind,
+    #[arg(long, default_value_t = 10)]
+    pub count: u64,
+    /// The first seed; demo i uses seed first + i and is named TASK-KIND-SEED.
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
+    /// The directory of episodes.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 8)]
+    pub cameras: usize,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Length of each demonstration, s (at 8 s the reach asks the xArm's wrist for more than
+    /// its 1.5 rad/s now and then).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// The tasks (bottle, bowl, book), comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub task: Vec<String>,
+    /// The methods (fingertip, fingertip-midjoint, dexpilot, direct; oracle: the scripted
+    /// Allegro grasp of the object on the demo's wrist path, no retargeting), comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub method: Vec<String>,
+    /// Directories of held-out mocap episodes (each task takes the episodes of its object).
+    #[arg(long, required = true, num_args = 1..)]
+    pub episodes: Vec<PathBuf>,
+    /// Gaussian noise on the human hand's input (wrist position, finger points), σ in m.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f64,
+    /// Evaluate at most this many episodes per task.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where the table (CSV, Markdown), the per-episode results and the plots go.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Subcommand)]
@@ -280,6 +353,12 @@ pub struct SimRigArgs {
     /// The object the simulated demonstrator picks up: bottle, bowl or book.
     #[arg(long, default_value = "bottle")]
     pub object: String,
+    /// Instead, one of the paper's tasks (bottle, bowl, book) on a table with that object alone
+    /// (the physics world's object), its start, path, place and timing varied by --seed.
+    #[arg(long)]
+    pub task: Option<String>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

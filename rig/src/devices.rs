@@ -25,16 +25,14 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use drivers::allegro::driver::{AllegroDriver, HandConfig};
-use drivers::allegro::emulator::{
-    AllegroEmulator, DynamicsConfig, EmulatorConfig as HandEmulatorConfig, SimpleJointDynamics,
-};
+use drivers::allegro::emulator::AllegroEmulator;
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
 use drivers::can::{CanNetwork, SocketCanBus};
 use drivers::glove::GloveReceiver;
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use retarget::geometry::{Rpy, Transform};
-use retarget::robots::{AllegroJoints, HandSide, XArm6};
+use retarget::robots::{HandSide, XArm6};
 use serde::Deserialize;
 
 use crate::rigconfig::GloveSection;
@@ -143,22 +141,8 @@ impl Robot {
             arm.set_state(ArmStateCommand::Run).await
         })?;
         let (hand, emulated) = if hand_section.can == "emulated" {
-            let can = CanNetwork::new("in-process CAN (emulated hand)");
-            let emulator = AllegroEmulator::spawn(
-                can.node(),
-                HandEmulatorConfig::default(),
-                Box::new(SimpleJointDynamics::new(
-                    DynamicsConfig::allegro_v4(side)?,
-                    &AllegroJoints::home(),
-                )),
-            );
-            // The emulator shares this machine's cores: allow stalls as the simulated rig does.
-            let config = HandConfig {
-                missing_periods: 50.0,
-                ..HandConfig::default_for(side)
-            };
-            let hand = AllegroDriver::start(can.node(), config)?;
-            (hand, Some((can, emulator)))
+            let hand = crate::sim::EmulatedHand::start(side, "in-process CAN (emulated hand)")?;
+            (hand.driver, Some((hand.can, hand.emulator)))
         } else {
             let bus = SocketCanBus::open(&hand_section.can)
                 .with_context(|| format!("{what}: [hand] can = {:?}", hand_section.can))?;

@@ -97,11 +97,12 @@ fn at_or_before<T>(series: &[T], time: impl Fn(&T) -> f64, t: f64) -> Option<(&T
 impl RobotFrames {
     fn from_episode(episode: &Episode, times: &[f64]) -> anyhow::Result<Self> {
         let name = &episode.meta.name;
-        let mut actions = episode.actions.clone();
+        // Time order, without copying the records.
+        let mut actions: Vec<_> = episode.actions.iter().collect();
         actions.sort_by(|a, b| a.t.total_cmp(&b.t));
-        let mut arms = episode.arm_states.clone();
+        let mut arms: Vec<_> = episode.arm_states.iter().collect();
         arms.sort_by(|a, b| a.t.total_cmp(&b.t));
-        let mut hands = episode.hand_states.clone();
+        let mut hands: Vec<_> = episode.hand_states.iter().collect();
         hands.sort_by(|a, b| a.t.total_cmp(&b.t));
         if actions.is_empty() {
             bail!("teleop episode {name}: no action was recorded");

@@ -6,6 +6,7 @@ pub mod commands;
 pub mod console;
 pub mod devices;
 pub mod episode;
+pub mod eval;
 pub mod export;
 pub mod liveview;
 pub mod record;

@@ -4,7 +4,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use rig::cli::{
     BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, ExportCommand, KinematicsCommand,
-    RecordCommand,
+    RecordCommand, SimulateCommand,
 };
 use rig::commands;
 
@@ -51,6 +51,10 @@ fn main() -> ExitCode {
         Command::Export(ExportCommand::Lerobot(args)) => {
             rig::export::lerobot_command(&args, &mut std::io::stdout().lock())
         }
+        Command::Simulate(SimulateCommand::Demos(args)) => {
+            commands::simulate::demos(&args, &mut std::io::stdout().lock())
+        }
+        Command::Eval(args) => commands::eval::eval(&args, &mut std::io::stdout().lock()),
         Command::Export(ExportCommand::Trajectories(args)) => {
             rig::export::trajectories_command(&args, &mut std::io::stdout().lock())
         }

@@ -78,7 +78,7 @@ pub fn default_name(prefix: &str) -> String {
 }
 
 /// Creates the directory of episodes and recovers what a crash left unfinished in it.
-fn prepare(episode: &EpisodeArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+pub(crate) fn prepare(episode: &EpisodeArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     std::fs::create_dir_all(&episode.out).with_context(|| {
         format!(
             "cannot create the episode directory {}",
@@ -193,7 +193,7 @@ fn capture_with_teleop(
 }
 
 /// Where and how the episode is recorded; its name defaults to `prefix-<unix time>`.
-fn record_settings(episode: &EpisodeArgs, prefix: &str) -> RecordSettings {
+pub(crate) fn record_settings(episode: &EpisodeArgs, prefix: &str) -> RecordSettings {
     RecordSettings {
         root: episode.out.clone(),
         name: episode.name.clone().unwrap_or_else(|| default_name(prefix)),
@@ -391,7 +391,7 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
     let settings = record_settings(&args.episode, "teleop");
     writeln!(
         out,
-        "recording {} into {} (simulated rig: {} cameras {}×{} at {fps} Hz, {} retargeting, {} wrist mapping, deadman {}; {lead} s to engage, then {} s of the task)",
+        "recording {} into {} (simulated rig: {} cameras {}×{} at {fps} Hz, {} retargeting, {} wrist mapping, deadman {}; {lead} s to engage, then {} s of the task; the object moves by a kinematic grasp: it follows the hand once the fingers close, no contact physics)",
         settings.name,
         args.episode.out.display(),
         args.cameras,

@@ -16,8 +16,11 @@ use calibration::render::Surface;
 use calibration::tracking::ObjectModel;
 use drivers::glove::emulator::HandScript;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 use retarget::hand::HandPose;
 use retarget::robots::HandSide;
+use sim::objects::{ObjectKind, ObjectSpec};
 
 /// One object on the table.
 #[derive(Debug, Clone)]
@@ -75,6 +78,33 @@ impl Scene {
         }
     }
 
+    /// The table with one task object of the physics world (its size; markers on its bounding
+    /// box's faces, as tags stuck flat on it would be) standing at `rest`.
+    pub fn task(kind: ObjectKind, rest: Isometry3<f64>) -> Self {
+        let spec = ObjectSpec::of(kind);
+        let size = spec.size();
+        let (first_id, marker) = match kind {
+            ObjectKind::Bottle => (0, 0.07),
+            // Small enough for the 8 cm sides with their quiet zone.
+            ObjectKind::Bowl => (20, 0.068),
+            ObjectKind::Book => (40, 0.07),
+        };
+        Self {
+            objects: vec![SceneObject {
+                model: calibration::synthetic::marker_box(
+                    kind.name(),
+                    size,
+                    marker,
+                    Dictionary::Dict4x4_50,
+                    first_id,
+                ),
+                size,
+                rest,
+            }],
+            t_world_mvn: Self::tabletop().t_world_mvn,
+        }
+    }
+
     /// Where the simulated rig's xArm6 stands: on the table on the demonstrator's side, so that
     /// the human's reach is inside the robot's.
     pub fn t_world_robot_base(&self) -> Isometry3<f64> {
@@ -129,6 +159,29 @@ pub struct Demonstration {
     hand_rest: Isometry3<f64>,
     hand_grasp: Isometry3<f64>,
     hand_place: Isometry3<f64>,
+    /// Where the hand comes in from (and leaves to) in its own frame: back along the palm's
+    /// normal, m (zero: straight from rest).
+    approach: Vector3<f64>,
+    /// The open hand's finger angles.
+    open: HandPose,
+    /// Phases (fractions of `duration`): reached, closed, carried, opened.
+    timeline: [f64; 4],
+    /// How high the carry arcs over the straight path, m.
+    lift: f64,
+    /// The grasp's closure and whether it is a pinch (else a power grasp).
+    closure: f64,
+    pinch: bool,
+    /// The paper's task it performs, if it is one.
+    task_kind: Option<ObjectKind>,
+}
+
+/// The paper's tasks (§IV), as episodes name them.
+pub fn task_description(kind: ObjectKind) -> &'static str {
+    match kind {
+        ObjectKind::Bottle => "bottle: pick it up and put it down elsewhere without tipping it",
+        ObjectKind::Bowl => "bowl: pick it up keeping it upright and put it down elsewhere",
+        ObjectKind::Book => "book: pick it up, stand it upright and put it down",
+    }
 }
 
 /// Smooth 0 → 1 over `[a, b]`.
@@ -173,15 +226,105 @@ impl Demonstration {
             hand_rest,
             hand_grasp,
             hand_place,
+            approach: Vector3::zeros(),
+            open: HandPose::relaxed(),
+            timeline: [0.25, 0.35, 0.65, 0.75],
+            lift: 0.12,
+            closure: 0.7,
+            pinch: false,
+            task_kind: None,
+        }
+    }
+
+    /// One demonstration of the paper's task with `kind` (§IV), varied by `seed`: the object
+    /// starts somewhere on the table at some yaw, the hand grasps it the way the Allegro grasp
+    /// of that object holds it ([`sim::grasp::Grasp`]: the human demo is something a robot hand
+    /// could do), carries it along an arc of random height to a random place and puts it down:
+    /// the bottle upright, the bowl upright, the book stood on its long edge. Timing varies by
+    /// some ±20 % per phase.
+    pub fn for_task(kind: ObjectKind, seed: u64, duration: f64) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let spec = ObjectSpec::of(kind);
+        let start = spec.resting_at(
+            rng.random_range(-0.02..0.08),
+            rng.random_range(-0.22..-0.08),
+            rng.random_range(-0.5..0.5),
+        );
+        let scene = Scene::task(kind, start);
+        let heading: f64 = rng.random_range(-0.6..0.9);
+        let distance = rng.random_range(0.08..0.18);
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-0.5..0.5));
+        let mut place = Isometry3::from_parts(
+            Translation3::new(
+                start.translation.x + distance * heading.cos(),
+                start.translation.y + distance * heading.sin(),
+                start.translation.z,
+            ),
+            yaw * start.rotation,
+        );
+        if kind == ObjectKind::Book {
+            // Stood on its long edge: turned a quarter about its length.
+            place.rotation *=
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2);
+            place.translation.z = spec.size()[1] / 2.0;
+        }
+        let grasp = sim::grasp::Grasp::for_object(&spec);
+        // The glove's hand segment, whose axes are not the palm's (x out of the palm, z along
+        // the fingers): the palm is the segment turned by the hand model's axes.
+        let axes = UnitQuaternion::from_rotation_matrix(
+            &retarget::hand::canonical_to_wrist(HandSide::Right).rotation(),
+        );
+        let segment = Isometry3::from_parts(Translation3::identity(), axes.inverse());
+        let hand_grasp = start * grasp.t_object_palm * segment;
+        let hand_place = place * grasp.t_object_palm * segment;
+        // At rest the hand is already turned the way it will grasp (the arm's wrist would
+        // otherwise have to turn faster than it may on the way).
+        let hand_rest = Isometry3::from_parts(
+            Translation3::new(
+                -0.25 + rng.random_range(-0.03..0.03),
+                -0.3 + rng.random_range(-0.03..0.03),
+                0.25 + rng.random_range(-0.03..0.03),
+            ),
+            hand_grasp.rotation,
+        );
+        let mut jitter = |nominal: f64| nominal * rng.random_range(0.8..1.2);
+        let reach = jitter(0.25);
+        let close = reach + jitter(0.1);
+        let carry = close + jitter(0.3);
+        let open = (carry + jitter(0.1)).min(0.9);
+        Self {
+            scene,
+            object: 0,
+            duration,
+            hand_rest,
+            hand_grasp,
+            hand_place,
+            // Straight in along the palm's normal, the hand open flat, as one comes at a
+            // large object.
+            approach: axes * Vector3::x() * grasp.approach,
+            open: HandPose::flat(),
+            timeline: [reach, close, carry, open],
+            lift: rng.random_range(0.08..0.16),
+            closure: match kind {
+                ObjectKind::Bottle => 0.75,
+                ObjectKind::Bowl => 0.6,
+                ObjectKind::Book => 0.65,
+            } + rng.random_range(-0.05..0.05),
+            // The bowl's rim between thumb and fingers.
+            pinch: kind == ObjectKind::Bowl,
+            task_kind: Some(kind),
         }
     }
 
     /// "pick up the bottle, turn it and put it down".
     pub fn task(&self) -> String {
-        format!(
-            "pick up the {}, turn it and put it down",
-            self.scene.objects[self.object].model.name
-        )
+        match self.task_kind {
+            Some(kind) => task_description(kind).to_string(),
+            None => format!(
+                "pick up the {}, turn it and put it down",
+                self.scene.objects[self.object].model.name
+            ),
+        }
     }
 
     /// The demonstration's progress at `t`, 0 … 1.
@@ -192,24 +335,48 @@ impl Demonstration {
     /// The right hand's finger pose and segment pose (world) at `t`.
     pub fn right_hand(&self, t: f64) -> (HandPose, Isometry3<f64>) {
         let s = self.phase(t);
-        let closure = ramp(s, 0.25, 0.35) * (1.0 - ramp(s, 0.65, 0.75));
-        let (open, closed) = (
-            HandPose::relaxed().to_array(),
-            HandPose::power_grasp(0.7).to_array(),
-        );
+        let [reach, close, carry, open_at] = self.timeline;
+        let closure = ramp(s, reach, close) * (1.0 - ramp(s, carry, open_at));
+        let shape = if self.pinch {
+            HandPose::pinch()
+        } else {
+            HandPose::power_grasp(self.closure)
+        };
+        let (open, closed) = (self.open.to_array(), shape.to_array());
         let mut fingers = [0.0; 20];
         for i in 0..20 {
             fingers[i] = open[i] + closure * (closed[i] - open[i]);
         }
-        let pose = if s < 0.25 {
-            blend(&self.hand_rest, &self.hand_grasp, ramp(s, 0.0, 0.25))
-        } else if s < 0.65 {
-            let u = ramp(s, 0.35, 0.65);
+        let back = Isometry3::from_parts(
+            Translation3::from(-self.approach),
+            UnitQuaternion::identity(),
+        );
+        let approaching = self.approach.norm() > 0.0;
+        let pose = if s < reach {
+            // To the pre-grasp pose over the first 70 % of the reach, then in.
+            let (pregrasp, split) = (self.hand_grasp * back, 0.7 * reach);
+            if approaching && s < split {
+                blend(&self.hand_rest, &pregrasp, ramp(s, 0.0, split))
+            } else if approaching {
+                blend(&pregrasp, &self.hand_grasp, ramp(s, split, reach))
+            } else {
+                blend(&self.hand_rest, &self.hand_grasp, ramp(s, 0.0, reach))
+            }
+        } else if s < carry {
+            let u = ramp(s, close, carry);
             let mut p = blend(&self.hand_grasp, &self.hand_place, u);
-            p.translation.vector.z += 0.12 * (std::f64::consts::PI * u).sin();
+            p.translation.vector.z += self.lift * (std::f64::consts::PI * u).sin();
             p
+        } else if approaching {
+            // Out along the palm's normal, then back to rest.
+            let (retreat, split) = (self.hand_place * back, open_at + 0.3 * (1.0 - open_at));
+            if s < split {
+                blend(&self.hand_place, &retreat, ramp(s, open_at, split))
+            } else {
+                blend(&retreat, &self.hand_rest, ramp(s, split, 1.0))
+            }
         } else {
-            blend(&self.hand_place, &self.hand_rest, ramp(s, 0.75, 1.0))
+            blend(&self.hand_place, &self.hand_rest, ramp(s, open_at, 1.0))
         };
         (HandPose::from_array(&fingers), pose)
     }
@@ -219,9 +386,10 @@ impl Demonstration {
         let s = self.phase(t);
         let carried = &self.scene.objects[self.object];
         let grip = self.hand_grasp.inverse() * carried.rest;
-        let held = if s < 0.35 {
+        let [_, close, carry, _] = self.timeline;
+        let held = if s < close {
             carried.rest
-        } else if s < 0.65 {
+        } else if s < carry {
             self.right_hand(t).1 * grip
         } else {
             self.hand_place * grip
@@ -334,11 +502,14 @@ impl TeleopWorld {
         }
         let demo = &self.script.demo;
         let s = demo.phase(self.script.now());
+        let [_, close, carry, _] = demo.timeline;
         let tcp = self.t_world_base * (self.tcp)();
         let carried = &demo.scene.objects[demo.object];
         state.0 = match state.0 {
-            Held::Resting(pose) if (0.35..0.65).contains(&s) => Held::Grasped(tcp.inverse() * pose),
-            Held::Grasped(grip) if s >= 0.65 => {
+            Held::Resting(pose) if (close..carry).contains(&s) => {
+                Held::Grasped(tcp.inverse() * pose)
+            }
+            Held::Grasped(grip) if s >= carry => {
                 Held::Resting(settle(&(tcp * grip), carried.size[2] / 2.0))
             }
             held => held,
@@ -441,5 +612,28 @@ mod tests {
             count += o.model.markers.len();
         }
         assert_eq!(ids.len(), count, "marker ids are shared between objects");
+    }
+
+    #[test]
+    fn task_demonstrations_succeed_by_the_papers_criteria_and_vary_with_the_seed() {
+        for kind in ObjectKind::ALL {
+            let demo = Demonstration::for_task(kind, 7, 8.0);
+            let trajectory: Vec<(f64, Isometry3<f64>)> = (0..=240)
+                .map(|k| {
+                    let t = k as f64 / 30.0;
+                    (t, demo.object_poses(t)[0])
+                })
+                .collect();
+            let spec = ObjectSpec::of(kind);
+            let outcome =
+                sim::tasks::evaluate(&spec, &trajectory, &sim::tasks::Criteria::default());
+            assert!(outcome.success, "{}: {outcome:?}", kind.name());
+            assert!(demo.task().starts_with(kind.name()));
+            // The same seed gives the same demonstration, another seed another one.
+            let again = Demonstration::for_task(kind, 7, 8.0);
+            let other = Demonstration::for_task(kind, 8, 8.0);
+            assert_eq!(again.object_poses(4.0), demo.object_poses(4.0));
+            assert_ne!(other.object_poses(8.0), demo.object_poses(8.0));
+        }
     }
 }

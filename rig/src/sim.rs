@@ -1,13 +1,14 @@
 //! The simulated rig: every device emulator on its real transport, with the real drivers on top
 //! (xArm6 over loopback TCP, Allegro on the in-process CAN bus, the glove over loopback UDP).
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use drivers::allegro::driver::{AllegroDriver, HandConfig};
 use drivers::allegro::emulator::{
-    AllegroEmulator, DynamicsConfig, EmulatorConfig as HandEmulatorConfig, SimpleJointDynamics,
+    AllegroEmulator, DynamicsConfig, EmulatorConfig as HandEmulatorConfig, JointDynamics,
+    SimpleJointDynamics,
 };
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
 use drivers::can::CanNetwork;
@@ -17,7 +18,9 @@ use drivers::glove::hands::PositionUnits;
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator};
-use retarget::robots::{AllegroJoints, HandSide, XArm6};
+use nalgebra::Isometry3;
+use retarget::robots::{AllegroJoints, HandSide, XArm6, XArm6Joints};
+use sim::World;
 
 /// Every emulator and driver of the simulated rig. Dropping it stops them all.
 pub struct SimRig {
@@ -46,6 +49,20 @@ impl SimRig {
 
     /// As [`SimRig::start`], the glove streaming `hands`.
     pub fn start_with(hands: HandModelSource) -> anyhow::Result<Self> {
+        Self::start_inner(hands, None)
+    }
+
+    /// As [`SimRig::start_with`], with the physics world in place of the hand emulator's joint
+    /// model: the arm (standing at `physics.t_world_base`) carries the world's Allegro hand,
+    /// whose fingers move by the torques the emulator receives, against the world's objects.
+    pub fn start_physical(hands: HandModelSource, physics: &PhysicalWorld) -> anyhow::Result<Self> {
+        Self::start_inner(hands, Some(physics))
+    }
+
+    fn start_inner(
+        hands: HandModelSource,
+        physics: Option<&PhysicalWorld>,
+    ) -> anyhow::Result<Self> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -61,24 +78,17 @@ impl SimRig {
             arm.set_state(ArmStateCommand::Run).await
         })?;
 
-        let can = CanNetwork::new("in-process CAN");
-        let hand_emulator = AllegroEmulator::spawn(
-            can.node(),
-            HandEmulatorConfig::default(),
-            Box::new(SimpleJointDynamics::new(
-                DynamicsConfig::allegro_v4(HandSide::Right)?,
-                &AllegroJoints::home(),
-            )),
-        );
-        // The emulated hand shares this machine's cores with everything else, and a virtual
-        // machine's vCPU can stall for tens of milliseconds (62 ms seen once, right after a
-        // build): the simulated rig allows 50 missing periods (150 ms) before the cut-off instead
-        // of the 3 that protect a real hand.
-        let hand_config = HandConfig {
-            missing_periods: 50.0,
-            ..HandConfig::default_for(HandSide::Right)
+        let EmulatedHand {
+            can,
+            emulator: hand_emulator,
+            driver: hand,
+        } = match physics {
+            None => EmulatedHand::start(HandSide::Right, "in-process CAN")?,
+            Some(physics) => {
+                let dynamics = physics.dynamics(Box::new(arm_emulator.joint_reader()))?;
+                EmulatedHand::start_with(HandSide::Right, "in-process CAN", Box::new(dynamics))?
+            }
         };
-        let hand = AllegroDriver::start(can.node(), hand_config)?;
 
         let (glove, glove_emulator) = runtime.block_on(async {
             let glove =
@@ -109,5 +119,98 @@ impl SimRig {
             glove_emulator,
             _can: can,
         })
+    }
+}
+
+/// The Allegro emulator on an in-process CAN bus with the real driver on top.
+pub(crate) struct EmulatedHand {
+    pub can: CanNetwork,
+    pub emulator: AllegroEmulator,
+    pub driver: AllegroDriver,
+}
+
+impl EmulatedHand {
+    /// Starts the emulator at the home pose (its own joint model) and the driver's PD loop.
+    pub(crate) fn start(side: HandSide, bus: &str) -> anyhow::Result<Self> {
+        let dynamics =
+            SimpleJointDynamics::new(DynamicsConfig::allegro_v4(side)?, &AllegroJoints::home());
+        Self::start_with(side, bus, Box::new(dynamics))
+    }
+
+    /// As [`EmulatedHand::start`], the joints moved by `dynamics`.
+    pub(crate) fn start_with(
+        side: HandSide,
+        bus: &str,
+        dynamics: Box<dyn JointDynamics>,
+    ) -> anyhow::Result<Self> {
+        let can = CanNetwork::new(bus);
+        let emulator = AllegroEmulator::spawn(can.node(), HandEmulatorConfig::default(), dynamics);
+        // The emulated hand shares this machine's cores with everything else, and a virtual
+        // machine's vCPU can stall for tens of milliseconds (62 ms seen once, right after a
+        // build): allow 50 missing periods (150 ms) before the cut-off instead of the 3 that
+        // protect a real hand.
+        let config = HandConfig {
+            missing_periods: 50.0,
+            ..HandConfig::default_for(side)
+        };
+        let driver = AllegroDriver::start(can.node(), config)?;
+        Ok(Self {
+            can,
+            emulator,
+            driver,
+        })
+    }
+}
+
+/// The physics world of a simulated rig and where the arm stands in it.
+#[derive(Debug, Clone)]
+pub struct PhysicalWorld {
+    pub world: Arc<Mutex<World>>,
+    /// T_world_base of the arm.
+    pub t_world_base: Isometry3<f64>,
+    /// The palm on the flange (T_flange_palm).
+    pub mount: Isometry3<f64>,
+}
+
+impl PhysicalWorld {
+    /// `world` holds the objects; the Allegro hand is added where the arm at `arm_joints`
+    /// carries it, at the home pose.
+    pub fn new(
+        mut world: World,
+        t_world_base: Isometry3<f64>,
+        mount: Isometry3<f64>,
+        arm_joints: &XArm6Joints,
+    ) -> anyhow::Result<Self> {
+        let arm = XArm6::builtin()?;
+        let palm = t_world_base * arm.flange_pose(arm_joints)?.isometry() * mount;
+        world.add_hand(HandSide::Right, &palm, &AllegroJoints::home())?;
+        Ok(Self {
+            world: Arc::new(Mutex::new(world)),
+            t_world_base,
+            mount,
+        })
+    }
+
+    /// The hand emulator's joint dynamics: the world, its palm following the arm's joints.
+    fn dynamics(
+        &self,
+        joints: Box<dyn Fn() -> XArm6Joints + Send>,
+    ) -> anyhow::Result<sim::PhysicsJointDynamics> {
+        let arm = XArm6::builtin()?;
+        let (t_world_base, mount) = (self.t_world_base, self.mount);
+        let mut last = t_world_base * arm.flange_pose(&joints())?.isometry() * mount;
+        let palm = move || {
+            // A pose the kinematics refuse (never seen: the emulator keeps its joints within
+            // limits) leaves the palm where it was.
+            if let Ok(flange) = arm.flange_pose(&joints()) {
+                last = t_world_base * flange.isometry() * mount;
+            }
+            last
+        };
+        Ok(sim::PhysicsJointDynamics::new(
+            self.world.clone(),
+            DynamicsConfig::allegro_v4(HandSide::Right)?.torque_per_unit,
+            Box::new(palm),
+        )?)
     }
 }

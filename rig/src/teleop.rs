@@ -259,17 +259,12 @@ pub fn run<A: Arm + 'static>(
     let log = Mutex::new(HandLog::default());
     std::thread::scope(|scope| {
         scope.spawn(|| hand_worker(runtime, config, hand, glove, &controls.deadman, &stop, &log));
-        let devices = Devices { arm, hand, glove };
-        let result = arm_loop(runtime, config, &devices, duration, controls, record, &log);
+        let result = arm_loop(
+            runtime, config, arm, hand, glove, duration, controls, record, &log,
+        );
         stop.store(true, Ordering::SeqCst);
         result
     })
-}
-
-struct Devices<'a, A: Arm + 'static> {
-    arm: &'a SafeArm<A>,
-    hand: &'a dyn Hand,
-    glove: &'a GloveReceiver,
 }
 
 /// Hands the recorder the arm's and the hand's newest measured states, once each.
@@ -309,16 +304,18 @@ impl StateLog {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn arm_loop<A: Arm + 'static>(
     runtime: &tokio::runtime::Handle,
     config: &TeleopConfig,
-    devices: &Devices<'_, A>,
+    arm: &SafeArm<A>,
+    hand: &dyn Hand,
+    glove: &GloveReceiver,
     duration: Duration,
     controls: &Controls,
     record: Option<&Sender<RobotRecord>>,
     log: &Mutex<HandLog>,
 ) -> anyhow::Result<TeleopReport> {
-    let Devices { arm, hand, glove } = *devices;
     let event = |text: String| {
         if let Some(r) = record {
             let _ = r.send(RobotRecord::Event {

@@ -173,6 +173,8 @@ fn every_command_has_help() {
         vec!["teleop", "--help"],
         vec!["replay", "--help"],
         vec!["emulate", "xarm", "--help"],
+        vec!["simulate", "demos", "--help"],
+        vec!["eval", "--help"],
     ] {
         let output = rig(&args);
         assert!(output.status.success(), "{args:?}");
@@ -192,6 +194,7 @@ fn demo_runs_to_the_end() {
     );
     assert!(text.contains("[0.2070, 0.0000, 0.1120]"), "{text}");
     assert!(text.contains("O|H|R stacked 30 x 115"), "{text}");
+    assert!(text.contains("| bottle | fingertip-midjoint |"), "{text}");
     assert!(text.trim_end().ends_with("demo finished"), "{text}");
 }
 
@@ -305,4 +308,68 @@ fn ctrl_c_e_stops_teleop_and_the_command_ends_cleanly() {
         started.elapsed() < std::time::Duration::from_secs(30),
         "the e-stop did not end the 60 s run"
     );
+}
+
+#[test]
+fn eval_and_simulate_name_what_they_refuse() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path().join("eval");
+    let episodes = dir.path().to_string_lossy().to_string();
+    let out = out.to_string_lossy().to_string();
+    let cases: [(Vec<&str>, &str); 4] = [
+        (
+            vec![
+                "eval",
+                "--task",
+                "plate",
+                "--method",
+                "fingertip",
+                "--episodes",
+                &episodes,
+                "--out",
+                &out,
+            ],
+            "no task \"plate\": the tasks are bottle, bowl and book",
+        ),
+        (
+            vec![
+                "eval",
+                "--task",
+                "bottle",
+                "--method",
+                "magic",
+                "--episodes",
+                &episodes,
+                "--out",
+                &out,
+            ],
+            "magic",
+        ),
+        (
+            vec![
+                "eval",
+                "--task",
+                "bottle",
+                "--method",
+                "fingertip",
+                "--episodes",
+                &episodes,
+                "--out",
+                &out,
+            ],
+            "neither an episode nor a directory of episodes",
+        ),
+        (
+            vec![
+                "simulate", "demos", "--task", "bottle", "--kind", "teleop", "--out", &out,
+            ],
+            "--kind teleop",
+        ),
+    ];
+    for (args, message) in cases {
+        let output = rig(&args);
+        assert!(!output.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&output.stderr);
+        assert!(err.contains(message), "{args:?}: {err}");
+    }
 }

@@ -925,6 +925,12 @@ impl XArmEmulator {
         move || lock(&controller).tcp_pose()
     }
 
+    /// A reader of the arm's true joint angles (for a physics world that the arm carries).
+    pub fn joint_reader(&self) -> impl Fn() -> XArm6Joints + Send + Sync + 'static {
+        let controller = self.controller.clone();
+        move || lock(&controller).joints()
+    }
+
     pub async fn shutdown(mut self) {
         self.tasks.abort_all();
         while self.tasks.join_next().await.is_some() {}

@@ -28,7 +28,7 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,
-        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator, recording episodes\nof a human demo and of a robot teleop demo and exporting them as a LeRobot dataset and as\ntraining arrays.\n"
+        "Runs today: robot models and kinematics, the human hand model, the O / H / R records, the\nxArm6 driver and safety layer, the Allegro hand's PD driver and the glove stream, each against\nthe emulator of its device; teleoperation and replay; camera calibration and tracking with\nsynthetic cameras; the live capture pipeline with the trigger box emulator, recording episodes\nof a human demo and of a robot teleop demo and exporting them as a LeRobot dataset and as\ntraining arrays; the physics world with a scripted task demo, retargeted, replayed and\nevaluated.\n"
     )?;
     arm_kinematics(out)?;
     hand_kinematics(out)?;
@@ -40,6 +40,7 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     teleoperation(out)?;
     vision(out)?;
     record_and_export(args, out)?;
+    physics_world(args, out)?;
     writeln!(out, "demo finished")?;
     Ok(())
 }
@@ -739,6 +740,53 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
             arrays.join(format!("{name}.parquet")).display()
         )?;
         Ok(())
+    })();
+    if args.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&root);
+    }
+    result
+}
+
+/// A scripted task demo recorded on the simulated rig, retargeted by the two baselines and
+/// replayed in the physics world through the emulators: the evaluation table for one episode.
+fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    let root = match &args.keep {
+        Some(dir) => dir.join("physics"),
+        None => tempfile_dir("rig-demo-physics")?,
+    };
+    let result = (|| -> anyhow::Result<()> {
+        writeln!(
+            out,
+            "\nThe physics world (rapier3d): the bottle task demonstrated by the scripted human (4 cameras,\nthe glove), then retargeted by the Fingertip and Fingertip + Midjoint baselines and replayed\nthrough the xArm and Allegro emulators, whose fingers are the world's bodies:"
+        )?;
+        let demos = root.join("demos");
+        crate::commands::simulate::demos(
+            &crate::cli::SimulateDemosArgs {
+                task: "bottle".into(),
+                kind: crate::cli::DemoKind::Mocap,
+                count: 1,
+                first_seed: 0,
+                out: demos.clone(),
+                cameras: 4,
+                width: 640,
+                height: 480,
+                fps: 30.0,
+                seconds: 10.0,
+            },
+            out,
+        )?;
+        crate::commands::eval::eval(
+            &crate::cli::EvalArgs {
+                task: vec!["bottle".into()],
+                method: vec!["fingertip".into(), "fingertip-midjoint".into()],
+                episodes: vec![demos],
+                noise: 0.0,
+                limit: None,
+                seed: 0,
+                out: root.join("eval"),
+            },
+            out,
+        )
     })();
     if args.keep.is_none() {
         let _ = std::fs::remove_dir_all(&root);

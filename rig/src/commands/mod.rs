@@ -3,7 +3,9 @@
 
 pub mod demo;
 pub mod emulate;
+pub mod eval;
 pub mod kinematics;
 pub mod replay;
+pub mod simulate;
 pub mod teleop;
 pub mod vision;

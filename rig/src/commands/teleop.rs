@@ -334,35 +334,24 @@ impl TeleopOptions {
             [x, y, z] => Vector3::new(*x, *y, *z),
             other => anyhow::bail!("--offset takes X,Y,Z in metres, got {} values", other.len()),
         };
+        // T_base_pelvis: from the registrations, else (simulated rig) from the scene.
+        let registered = match (&self.robot_registration, &self.glove_registration) {
+            (Some(r), Some(g)) => Some(RegistrationFile::base_from_pelvis(
+                &RegistrationFile::load(r)?,
+                &RegistrationFile::load(g)?,
+            )?),
+            _ => sim_frames.map(|(base, pelvis)| base.inverse() * pelvis),
+        };
         let mode = match self.mapping.unwrap_or(default_mapping) {
-            MappingArg::Relative => {
-                let base_from_pelvis = match (&self.robot_registration, &self.glove_registration) {
-                    (Some(r), Some(g)) => {
-                        RegistrationFile::base_from_pelvis(
-                            &RegistrationFile::load(r)?,
-                            &RegistrationFile::load(g)?,
-                        )?
-                        .rotation
-                    }
-                    _ => sim_frames
-                        .map(|(base, pelvis)| (base.inverse() * pelvis).rotation)
-                        .unwrap_or_else(UnitQuaternion::identity),
-                };
-                MappingMode::Relative { base_from_pelvis }
-            }
+            MappingArg::Relative => MappingMode::Relative {
+                base_from_pelvis: registered
+                    .map(|t| t.rotation)
+                    .unwrap_or_else(UnitQuaternion::identity),
+            },
             MappingArg::Absolute => {
-                let base_from_pelvis = match (&self.robot_registration, &self.glove_registration) {
-                    (Some(r), Some(g)) => RegistrationFile::base_from_pelvis(
-                        &RegistrationFile::load(r)?,
-                        &RegistrationFile::load(g)?,
-                    )?,
-                    _ => match sim_frames {
-                        Some((base, pelvis)) => base.inverse() * pelvis,
-                        None => anyhow::bail!(
-                            "--mapping absolute needs --robot-registration and --glove-registration (from `rig calibrate register`)"
-                        ),
-                    },
-                };
+                let base_from_pelvis = registered.context(
+                    "--mapping absolute needs --robot-registration and --glove-registration (from `rig calibrate register`)",
+                )?;
                 MappingMode::Absolute {
                     base_from_pelvis,
                     offset: Isometry3::translation(offset.x, offset.y, offset.z),

@@ -1,0 +1,122 @@
+//! `rig eval`: the paper-style table of retargeting methods on the physics world's tasks.
+
+use std::io::Write;
+
+use anyhow::Context;
+
+use crate::cli::EvalArgs;
+use crate::eval::{self, EvalConfig, Method, TableRow};
+
+pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    anyhow::ensure!(
+        args.noise.is_finite() && args.noise >= 0.0,
+        "--noise {} must be a standard deviation in metres (0 or more)",
+        args.noise
+    );
+    let tasks = args
+        .task
+        .iter()
+        .map(|t| crate::capture::task_kind(t))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let methods = args
+        .method
+        .iter()
+        .map(|m| Method::parse(m))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut rows: Vec<TableRow> = Vec::new();
+    let mut per_episode = Vec::new();
+    for &task in &tasks {
+        let mut demos = eval::demos(&args.episodes, task)?;
+        if let Some(limit) = args.limit {
+            demos.truncate(limit);
+        }
+        anyhow::ensure!(
+            !demos.is_empty(),
+            "no {} mocap episode in {} (record some with `rig simulate demos --task {}`)",
+            task.name(),
+            args.episodes
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            task.name()
+        );
+        for method in &methods {
+            writeln!(
+                out,
+                "{}: {} on {} demos, input noise σ = {} m",
+                task.name(),
+                method.name(),
+                demos.len(),
+                args.noise
+            )?;
+            let config = EvalConfig {
+                task,
+                method: method.clone(),
+                noise: args.noise,
+                seed: args.seed,
+                settle: 1.0,
+            };
+            let results = eval::evaluate(&demos, &config, out)?;
+            let plot = args
+                .out
+                .join(format!("{}-{}.png", task.name(), method.name()));
+            eval::plot(
+                &results,
+                &format!(
+                    "{}: {} (dashed: the demo's object, solid: the physics world's)",
+                    task.name(),
+                    method.name()
+                ),
+                &plot,
+            )?;
+            for r in &results {
+                per_episode.push(serde_json::json!({
+                    "task": task.name(),
+                    "method": method.name(),
+                    "noise": args.noise,
+                    "episode": r.episode,
+                    "success": r.success,
+                    "replay_speed": r.speed,
+                    "subtasks": r.outcome.as_ref().map_or(0, |o| o.subtasks()),
+                    "com_error_m": r.com_error,
+                    "orientation_error_rad": r.orientation_error,
+                    "tcdm_success": r.tcdm_success,
+                    "failure": r.failure.clone().or_else(|| r.outcome.as_ref().and_then(|o| o.failure.clone())),
+                }));
+            }
+            rows.push(eval::summarize(
+                task.name(),
+                method.name(),
+                args.noise,
+                &results,
+            ));
+        }
+    }
+    if tasks.len() > 1 {
+        for method in &methods {
+            let of_method: Vec<&TableRow> =
+                rows.iter().filter(|r| r.method == method.name()).collect();
+            if let Some(t) = eval::total(&of_method) {
+                rows.push(t);
+            }
+        }
+    }
+    let markdown = eval::markdown(&rows);
+    writeln!(out, "\n{markdown}")?;
+    let write = |name: &str, text: String| {
+        let path = args.out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    };
+    write("table.md", markdown)?;
+    write("table.csv", eval::csv(&rows))?;
+    write("episodes.json", serde_json::to_string_pretty(&per_episode)?)?;
+    writeln!(
+        out,
+        "wrote {}/table.md, table.csv, episodes.json and a plot per task and method",
+        args.out.display()
+    )?;
+    Ok(())
+}

@@ -1,0 +1,94 @@
+//! `rig simulate demos`: scripted demonstrations of the paper's tasks on the simulated rig.
+
+use std::io::Write;
+use std::time::Instant;
+
+use crate::capture::{Control, SimCaptureConfig};
+use crate::cli::{DemoKind, EpisodeArgs, OutcomeArg, SimulateDemosArgs};
+
+fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    let kind = crate::capture::task_kind(&args.task)?;
+    anyhow::ensure!(
+        args.kind == DemoKind::Mocap,
+        "--kind teleop: the scripted teleoperator through the physics world is not built yet (see the issue note); --kind mocap records the human demonstrator"
+    );
+    anyhow::ensure!(args.count > 0, "--count must be at least 1");
+    let mut episode = EpisodeArgs {
+        out: args.out.clone(),
+        name: None,
+        min_free_mb: 500,
+        outcome: Some(OutcomeArg::Success),
+        progress: false,
+    };
+    crate::record::prepare(&episode, out)?;
+    writeln!(
+        out,
+        "{} mocap demos of the {} task into {} ({} cameras {}×{} at {} Hz, {} s each; seeds {}…{})",
+        args.count,
+        kind.name(),
+        args.out.display(),
+        args.cameras,
+        args.width,
+        args.height,
+        args.fps,
+        args.seconds,
+        args.first_seed,
+        args.first_seed + args.count - 1
+    )?;
+    let started = Instant::now();
+    let mut tracked_fraction = Vec::new();
+    for i in 0..args.count {
+        let seed = args.first_seed + i;
+        let name = format!("{}-mocap-{seed:04}", kind.name());
+        if args.out.join(&name).join("episode.json").exists() {
+            writeln!(out, "  {name}: already recorded, kept")?;
+            continue;
+        }
+        episode.name = Some(name.clone());
+        let config = SimCaptureConfig {
+            cameras: args.cameras,
+            width: args.width,
+            height: args.height,
+            fps: args.fps,
+            seconds: args.seconds,
+            task: Some((kind, seed)),
+            ..SimCaptureConfig::default()
+        };
+        let (pipeline, _trigger) = crate::capture::sim_pipeline(&config)?;
+        let settings = crate::record::record_settings(&episode, "mocap");
+        let one = Instant::now();
+        let report = crate::capture::run(pipeline, Some(&settings), &mut |_| Control::Continue)?;
+        if let Some(stopped) = &report.stopped {
+            anyhow::bail!("{name}: the recording stopped early: {stopped}");
+        }
+        let object = report.task_object();
+        let share = object.tracked as f64 / (object.tracked + object.lost).max(1) as f64;
+        tracked_fraction.push(share);
+        writeln!(
+            out,
+            "  [{}/{}] {name}: {} frame-sets, object tracked in {:.0} %, position error median {:.2} mm, {:.1} s wall",
+            i + 1,
+            args.count,
+            report.sets,
+            share * 100.0,
+            median(&object.position_errors) * 1e3,
+            one.elapsed().as_secs_f64()
+        )?;
+        out.flush()?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    writeln!(
+        out,
+        "{} demos in {wall:.0} s ({:.1} s each); object tracked in {:.0} % of frame-sets (median over demos)",
+        tracked_fraction.len(),
+        wall / tracked_fraction.len().max(1) as f64,
+        median(&tracked_fraction) * 100.0
+    )?;
+    Ok(())
+}

@@ -1,0 +1,788 @@
+//! The evaluation harness (the paper's Tables 2 and 3): each held-out human demo is retargeted
+//! with a method, the robot trajectory R replayed in the physics world through the emulators, and
+//! the object's motion there compared with the demo's.
+//!
+//! Per episode: the human wrist is mapped to the palm (TCP) as the absolute teleop mapping does
+//! (the scene's registration), the fingers retargeted by the method; R goes through the replay's
+//! pre-flight and servo streaming to the xArm emulator, the hand targets to the Allegro emulator,
+//! whose fingers are the physics world's. The object starts where the demo's did (as tracked,
+//! set down upright on the table). Measured: the object's trajectory in the physics world (the
+//! engine's truth, sampled every 5 ms); COM error (mean distance between the target and measured
+//! object origins over the demo's frames), orientation error (mean geodesic angle), the TCDM 1 cm
+//! frame success, the TCDM `‖·‖_F / N`, the subtasks (pick, place) and success by the task's
+//! criteria ([`sim::tasks`]), which here also needs the object put down within 5 cm of where the
+//! demo put it.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use plotters::prelude::*;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Normal};
+use retarget::geometry::Transform;
+use retarget::hand::HandPoints;
+use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame, Trajectory};
+use retarget::retargeting::RetargeterConfig;
+use retarget::robots::{AllegroHand, HandSide};
+use sim::objects::{ObjectKind, ObjectSpec};
+use sim::tasks::{Criteria, TaskOutcome};
+use sim::{World, WorldConfig};
+
+use crate::episode::EpisodeKind;
+use crate::export::EpisodeFrames;
+use crate::replay::{self, ReplayConfig};
+use crate::scene::Scene;
+use crate::sim::{PhysicalWorld, SimRig};
+use crate::teleop::RobotRecord;
+use crate::wrist::{MappingConfig, MappingMode, WristMapping};
+
+/// The demo's final object position and the measured one must be this close for a success, m.
+pub const PLACE_TOLERANCE: f64 = 0.05;
+
+/// What turns the human's fingers into the Allegro's.
+#[derive(Debug, Clone)]
+pub enum Method {
+    /// A retargeting method.
+    Retarget(RetargeterConfig),
+    /// Not retargeting: the scripted Allegro grasp of the task's object ([`sim::grasp::Grasp`]),
+    /// closed as far as the human's fingers are. It tells the harness and the world apart from
+    /// the retargeting: the wrist path alone, with a hand shape known to hold the object.
+    Oracle,
+}
+
+impl Method {
+    /// `oracle`, or a retargeter's name.
+    pub fn parse(name: &str) -> anyhow::Result<Self> {
+        if name == "oracle" {
+            return Ok(Method::Oracle);
+        }
+        Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?))
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Retarget(r) => r.name(),
+            Method::Oracle => "oracle",
+        }
+    }
+}
+
+/// How closed the human's fingers are, 0 (flat) … 1 (the power grasp of a task demo), from the
+/// index, middle and ring fingers' tip-to-knuckle distances.
+struct Closure {
+    open: f64,
+    closed: f64,
+}
+
+impl Closure {
+    fn new() -> Self {
+        let hand = retarget::hand::HumanHand::new(HandSide::Right, Default::default());
+        let of = |pose: &retarget::hand::HandPose| Self::span(&hand.points(pose));
+        Self {
+            open: of(&retarget::hand::HandPose::flat()),
+            closed: of(&retarget::hand::HandPose::power_grasp(0.75)),
+        }
+    }
+
+    fn span(points: &HandPoints) -> f64 {
+        use retarget::hand::HandPoint as P;
+        [
+            (P::SecondTip, P::SecondMcp),
+            (P::ThirdTip, P::ThirdMcp),
+            (P::FourthTip, P::FourthMcp),
+        ]
+        .iter()
+        .map(|(tip, mcp)| (points.get(*tip) - points.get(*mcp)).norm())
+        .sum::<f64>()
+            / 3.0
+    }
+
+    fn of(&self, points: &HandPoints) -> f64 {
+        ((self.open - Self::span(points)) / (self.open - self.closed)).clamp(0.0, 1.0)
+    }
+}
+
+/// How an evaluation runs.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub task: ObjectKind,
+    pub method: Method,
+    /// Standard deviation of the Gaussian noise on the human hand's input (wrist position and
+    /// finger points), m; 0 for none.
+    pub noise: f64,
+    pub seed: u64,
+    /// Seconds the world runs on after the replay's last frame (the object settles).
+    pub settle: f64,
+}
+
+/// One episode's result.
+#[derive(Debug, Clone)]
+pub struct EpisodeResult {
+    pub episode: String,
+    pub frames: usize,
+    /// Why the robot did not execute it (pre-flight or replay failure), if it did not.
+    pub failure: Option<String>,
+    pub outcome: Option<TaskOutcome>,
+    pub success: bool,
+    pub com_error: f64,
+    pub orientation_error: f64,
+    pub tcdm_success: f64,
+    pub tcdm_frobenius: f64,
+    /// Target and measured object positions at the demo's frames (world, m).
+    pub target: Vec<[f64; 3]>,
+    pub measured: Vec<[f64; 3]>,
+    pub fps: f64,
+    /// The replay's speed (1: the demo's).
+    pub speed: f64,
+}
+
+/// Maps a demo's H to R: the palm where the absolute teleop mapping puts it, the fingers by the
+/// retargeter, noise (σ `noise` m) added to the human input first.
+pub fn retarget_demo(
+    frames: &EpisodeFrames,
+    task: ObjectKind,
+    method: &Method,
+    noise: f64,
+    seed: u64,
+) -> anyhow::Result<Trajectory<RobotActionFrame>> {
+    let scene = Scene::tabletop();
+    let base_from_pelvis = scene.t_world_robot_base().inverse() * scene.t_world_pelvis();
+    let mapping = WristMapping::new(MappingConfig {
+        mode: MappingMode::Absolute {
+            base_from_pelvis,
+            offset: Isometry3::identity(),
+            centre: Vector3::zeros(),
+            max_correction_speed: 0.25,
+            max_correction_rate: 1.0,
+        },
+        ..MappingConfig::default()
+    });
+    let flange_from_palm = Scene::allegro_mount().inverse();
+    let mut retargeter = match method {
+        Method::Retarget(r) => Some(r.build(AllegroHand::builtin(HandSide::Right)?)?),
+        Method::Oracle => None,
+    };
+    let grasp = sim::grasp::Grasp::for_object(&ObjectSpec::of(task));
+    let closure = Closure::new();
+    let mut rng = StdRng::seed_from_u64(seed);
+    let normal = Normal::new(0.0, noise.max(0.0)).context("the noise's σ")?;
+    let mut out = Vec::with_capacity(frames.len());
+    for (k, row) in frames.hand.iter().enumerate() {
+        let mut values = row.clone();
+        if noise > 0.0 {
+            // Wrist position (the first 3 channels) and every finger point; the wrist's
+            // rotation channels stay as they are.
+            for (c, v) in values.iter_mut().enumerate() {
+                if !(3..9).contains(&c) {
+                    *v += normal.sample(&mut rng) as f32;
+                }
+            }
+        }
+        let human = HumanHandFrame::from_channels(&values)
+            .with_context(|| format!("episode {} frame {k}: H", frames.name))?;
+        let tcp = mapping
+            .mapped(&human.wrist)
+            .context("the absolute mapping has a place for every wrist")?;
+        let flange = tcp.isometry() * flange_from_palm;
+        let fingers: HandPoints = human.fingers;
+        let hand = match retargeter.as_mut() {
+            Some(r) => {
+                r.retarget(&fingers)
+                    .with_context(|| {
+                        format!(
+                            "episode {} frame {k}: {} retargeting",
+                            frames.name,
+                            method.name()
+                        )
+                    })?
+                    .joints
+            }
+            None => {
+                let c = closure.of(&fingers);
+                retarget::robots::AllegroJoints(std::array::from_fn(|j| {
+                    grasp.open.0[j] + c * (grasp.closed.0[j] - grasp.open.0[j])
+                }))
+            }
+        };
+        out.push(RobotActionFrame {
+            wrist: Transform::from_isometry(flange),
+            hand,
+        });
+    }
+    Ok(Trajectory::new(frames.fps, out)?)
+}
+
+/// The object's target trajectory of a demo (world).
+fn target_poses(frames: &EpisodeFrames) -> anyhow::Result<Vec<Isometry3<f64>>> {
+    frames
+        .object
+        .iter()
+        .enumerate()
+        .map(|(k, row)| {
+            Ok(*ObjectFrame::from_channels(row)
+                .with_context(|| format!("episode {} frame {k}: O", frames.name))?
+                .pose
+                .isometry())
+        })
+        .collect()
+}
+
+/// Upright on the table at `pose`'s place and heading.
+fn set_down(spec: &ObjectSpec, pose: &Isometry3<f64>) -> Isometry3<f64> {
+    let x = pose.rotation * Vector3::x();
+    Isometry3::from_parts(
+        Translation3::new(pose.translation.x, pose.translation.y, spec.size()[2] / 2.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x)),
+    )
+}
+
+/// Mean geodesic angle, rad.
+fn angle(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+    let dot = a.coords.dot(&b.coords).abs().min(1.0);
+    2.0 * dot.acos()
+}
+
+/// The object's poses and when they were read.
+type Samples = Vec<(Instant, Isometry3<f64>)>;
+
+/// Retargets and executes one demo in a fresh physics world.
+pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Result<EpisodeResult> {
+    let spec = ObjectSpec::of(config.task);
+    let targets = target_poses(frames)?;
+    let mut result = EpisodeResult {
+        episode: frames.name.clone(),
+        frames: frames.len(),
+        failure: None,
+        outcome: None,
+        success: false,
+        com_error: f64::NAN,
+        orientation_error: f64::NAN,
+        tcdm_success: 0.0,
+        tcdm_frobenius: f64::NAN,
+        target: targets
+            .iter()
+            .map(|p| p.translation.vector.into())
+            .collect(),
+        measured: Vec::new(),
+        fps: frames.fps,
+        speed: 1.0,
+    };
+    let trajectory = match retarget_demo(
+        frames,
+        config.task,
+        &config.method,
+        config.noise,
+        config.seed,
+    ) {
+        Ok(t) => t,
+        Err(e) => {
+            result.failure = Some(format!("{e:#}"));
+            return Ok(result);
+        }
+    };
+    let start = set_down(&spec, &targets[0]);
+    let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
+    let scene = Scene::tabletop();
+    let initial = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+    let physics = PhysicalWorld::new(
+        world,
+        scene.t_world_robot_base(),
+        Scene::allegro_mount(),
+        &initial,
+    )?;
+    let rig = SimRig::start_physical(Default::default(), &physics)?;
+    // The demo's speed if the arm can follow it; else slower, down to 0.6 of it (a human's
+    // wrist turns faster than the xArm's 1.5 rad/s now and then), the target slowed alike.
+    let mut refusals = Vec::new();
+    let mut planned = None;
+    for speed in [1.0, 0.8, 0.6] {
+        let replay_config = ReplayConfig {
+            speed,
+            ..ReplayConfig::default()
+        };
+        match replay::preflight(&trajectory, &initial, &replay_config) {
+            Ok(plan) => {
+                planned = Some((plan, replay_config));
+                break;
+            }
+            Err(e) => refusals.push(format!("at {speed}×: {e:#}")),
+        }
+    }
+    let Some((plan, replay_config)) = planned else {
+        result.failure = Some(format!("pre-flight: {}", refusals.join("; ")));
+        return Ok(result);
+    };
+    result.speed = replay_config.speed;
+
+    // The object, sampled every 5 ms while the robot moves.
+    let samples: Arc<Mutex<Samples>> = Arc::default();
+    let stop = Arc::new(AtomicBool::new(false));
+    let sampler = {
+        let (samples, stop, world) = (samples.clone(), stop.clone(), physics.world.clone());
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::SeqCst) {
+                let pose = world
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .object_pose(0);
+                if let Ok(pose) = pose {
+                    samples
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .push((Instant::now(), pose));
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+    };
+    let (sender, receiver) = std::sync::mpsc::channel();
+    let executed = replay::execute(
+        rig.runtime.handle(),
+        &plan,
+        &replay_config,
+        &rig.arm,
+        &rig.hand,
+        Some(&sender),
+    );
+    std::thread::sleep(Duration::from_secs_f64(config.settle));
+    stop.store(true, Ordering::SeqCst);
+    let _ = sampler.join();
+    drop(sender);
+    if let Err(e) = executed {
+        result.failure = Some(format!("replay: {e:#}"));
+    }
+    let streaming = receiver.try_iter().find_map(|r| match r {
+        RobotRecord::Action { at, .. } => Some(at),
+        _ => None,
+    });
+    let samples = samples.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let Some(t0) = streaming else {
+        result
+            .failure
+            .get_or_insert("no command was streamed".into());
+        return Ok(result);
+    };
+    let trajectory: Vec<(f64, Isometry3<f64>)> = samples
+        .iter()
+        .filter(|(at, _)| *at >= t0)
+        .map(|(at, pose)| (at.duration_since(t0).as_secs_f64(), *pose))
+        .collect();
+    anyhow::ensure!(
+        !trajectory.is_empty(),
+        "episode {}: no sample of the object after the replay started",
+        frames.name
+    );
+    // The measured pose at each demo frame's time: the nearest sample.
+    let measured: Vec<Isometry3<f64>> = (0..frames.len())
+        .map(|k| {
+            let t = k as f64 / frames.fps / replay_config.speed;
+            let n = trajectory.partition_point(|(s, _)| *s < t);
+            let i = n.min(trajectory.len() - 1);
+            let j = n.saturating_sub(1);
+            if (trajectory[j].0 - t).abs() < (trajectory[i].0 - t).abs() {
+                trajectory[j].1
+            } else {
+                trajectory[i].1
+            }
+        })
+        .collect();
+    let distances: Vec<f64> = measured
+        .iter()
+        .zip(&targets)
+        .map(|(m, t)| (m.translation.vector - t.translation.vector).norm())
+        .collect();
+    let n = distances.len() as f64;
+    result.com_error = distances.iter().sum::<f64>() / n;
+    result.orientation_error = measured
+        .iter()
+        .zip(&targets)
+        .map(|(m, t)| angle(&m.rotation, &t.rotation))
+        .sum::<f64>()
+        / n;
+    result.tcdm_success = distances.iter().filter(|d| **d <= 0.01).count() as f64 / n;
+    result.tcdm_frobenius = distances.iter().map(|d| d * d).sum::<f64>().sqrt() / n;
+    result.measured = measured
+        .iter()
+        .map(|p| p.translation.vector.into())
+        .collect();
+    let outcome = sim::tasks::evaluate(&spec, &trajectory, &Criteria::default());
+    let placed_near = match (trajectory.last(), targets.last()) {
+        (Some((_, m)), Some(t)) => {
+            (m.translation.vector - t.translation.vector).xy().norm() <= PLACE_TOLERANCE
+        }
+        _ => false,
+    };
+    result.success = result.failure.is_none() && outcome.success && placed_near;
+    if result.failure.is_none() && outcome.success && !placed_near {
+        result.failure = Some(format!(
+            "put down more than {:.0} cm from where the demo put it",
+            PLACE_TOLERANCE * 100.0
+        ));
+    }
+    result.outcome = Some(outcome);
+    Ok(result)
+}
+
+/// One row of the paper-style table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableRow {
+    pub task: String,
+    pub method: String,
+    pub noise: f64,
+    pub episodes: usize,
+    pub succeeded: usize,
+    /// Over succeeded episodes (NaN when none succeeded).
+    pub com_error: f64,
+    pub orientation_error: f64,
+    /// Over all episodes.
+    pub com_error_all: f64,
+    pub subtasks: f64,
+    pub success_rate: f64,
+    pub tcdm_success: f64,
+    pub tcdm_frobenius: f64,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+/// The table row of `results`.
+pub fn summarize(task: &str, method: &str, noise: f64, results: &[EpisodeResult]) -> TableRow {
+    let succeeded: Vec<&EpisodeResult> = results.iter().filter(|r| r.success).collect();
+    TableRow {
+        task: task.into(),
+        method: method.into(),
+        noise,
+        episodes: results.len(),
+        succeeded: succeeded.len(),
+        com_error: mean(succeeded.iter().map(|r| r.com_error)),
+        orientation_error: mean(succeeded.iter().map(|r| r.orientation_error)),
+        com_error_all: mean(
+            results
+                .iter()
+                .map(|r| r.com_error)
+                .filter(|v| v.is_finite()),
+        ),
+        subtasks: mean(
+            results
+                .iter()
+                .map(|r| r.outcome.as_ref().map_or(0.0, |o| f64::from(o.subtasks()))),
+        ),
+        success_rate: mean(results.iter().map(|r| f64::from(u8::from(r.success)))),
+        tcdm_success: mean(results.iter().map(|r| r.tcdm_success)),
+        tcdm_frobenius: mean(
+            results
+                .iter()
+                .map(|r| r.tcdm_frobenius)
+                .filter(|v| v.is_finite()),
+        ),
+    }
+}
+
+/// The total row over several tasks' rows of one method.
+pub fn total(rows: &[&TableRow]) -> Option<TableRow> {
+    let first = rows.first()?;
+    let episodes: usize = rows.iter().map(|r| r.episodes).sum();
+    let succeeded: usize = rows.iter().map(|r| r.succeeded).sum();
+    let weighted = |f: fn(&TableRow) -> f64, by: fn(&TableRow) -> usize| {
+        let n: usize = rows
+            .iter()
+            .filter(|r| f(r).is_finite())
+            .map(|r| by(r))
+            .sum();
+        if n == 0 {
+            f64::NAN
+        } else {
+            rows.iter()
+                .filter(|r| f(r).is_finite())
+                .map(|r| f(r) * by(r) as f64)
+                .sum::<f64>()
+                / n as f64
+        }
+    };
+    Some(TableRow {
+        task: "total".into(),
+        method: first.method.clone(),
+        noise: first.noise,
+        episodes,
+        succeeded,
+        com_error: weighted(|r| r.com_error, |r| r.succeeded),
+        orientation_error: weighted(|r| r.orientation_error, |r| r.succeeded),
+        com_error_all: weighted(|r| r.com_error_all, |r| r.episodes),
+        subtasks: weighted(|r| r.subtasks, |r| r.episodes),
+        success_rate: weighted(|r| r.success_rate, |r| r.episodes),
+        tcdm_success: weighted(|r| r.tcdm_success, |r| r.episodes),
+        tcdm_frobenius: weighted(|r| r.tcdm_frobenius, |r| r.episodes),
+    })
+}
+
+fn cell(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "–".into()
+    }
+}
+
+pub const TABLE_HEADER: [&str; 12] = [
+    "task",
+    "method",
+    "noise (m)",
+    "episodes",
+    "succeeded",
+    "COM error (m)",
+    "orientation error (rad)",
+    "COM error, all (m)",
+    "subtasks (of 2)",
+    "success rate",
+    "TCDM 1 cm frames",
+    "TCDM ‖·‖F/N",
+];
+
+fn row_cells(r: &TableRow) -> Vec<String> {
+    vec![
+        r.task.clone(),
+        r.method.clone(),
+        cell(r.noise, 3),
+        r.episodes.to_string(),
+        r.succeeded.to_string(),
+        cell(r.com_error, 4),
+        cell(r.orientation_error, 4),
+        cell(r.com_error_all, 4),
+        cell(r.subtasks, 2),
+        cell(r.success_rate, 2),
+        cell(r.tcdm_success, 3),
+        cell(r.tcdm_frobenius, 5),
+    ]
+}
+
+/// The table as Markdown.
+pub fn markdown(rows: &[TableRow]) -> String {
+    let mut out = format!("| {} |\n|", TABLE_HEADER.join(" | "));
+    out.push_str(&"---|".repeat(TABLE_HEADER.len()));
+    out.push('\n');
+    for r in rows {
+        out.push_str(&format!("| {} |\n", row_cells(r).join(" | ")));
+    }
+    out
+}
+
+/// The table as CSV.
+pub fn csv(rows: &[TableRow]) -> String {
+    let mut out = TABLE_HEADER.join(",");
+    out.push('\n');
+    for r in rows {
+        out.push_str(&row_cells(r).join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// Target (dashed) and measured (solid) object positions over time, x, y, z, for up to six
+/// episodes.
+pub fn plot(results: &[EpisodeResult], title: &str, path: &Path) -> anyhow::Result<()> {
+    let fail = |e: String| anyhow::anyhow!("cannot draw {}: {e}", path.display());
+    let shown: Vec<&EpisodeResult> = results
+        .iter()
+        .filter(|r| !r.measured.is_empty())
+        .take(6)
+        .collect();
+    let root = BitMapBackend::new(path, (1500, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
+    let root = root
+        .titled(title, ("sans-serif", 26))
+        .map_err(|e| fail(e.to_string()))?;
+    let panels = root.split_evenly((3, 1));
+    let colours = [RED, BLUE, GREEN, MAGENTA, CYAN, BLACK];
+    for (axis, (name, panel)) in ["x", "y", "z"].iter().zip(&panels).enumerate() {
+        let (mut lo, mut hi, mut end) = (f64::INFINITY, f64::NEG_INFINITY, 1.0f64);
+        for r in &shown {
+            for p in r.target.iter().chain(&r.measured) {
+                lo = lo.min(p[axis]);
+                hi = hi.max(p[axis]);
+            }
+            end = end.max(r.target.len() as f64 / r.fps);
+        }
+        if !lo.is_finite() {
+            (lo, hi) = (0.0, 1.0);
+        }
+        let pad = ((hi - lo) * 0.1).max(0.01);
+        let mut chart = ChartBuilder::on(panel)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..end, (lo - pad)..(hi + pad))
+            .map_err(|e| fail(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("t, s")
+            .y_desc(format!("object {name}, m"))
+            .draw()
+            .map_err(|e| fail(e.to_string()))?;
+        for (r, colour) in shown.iter().zip(colours) {
+            let series = |points: &[[f64; 3]]| -> Vec<(f64, f64)> {
+                points
+                    .iter()
+                    .enumerate()
+                    .map(|(k, p)| (k as f64 / r.fps, p[axis]))
+                    .collect()
+            };
+            let target = series(&r.target);
+            chart
+                .draw_series(DashedLineSeries::new(target, 6, 4, colour.stroke_width(2)))
+                .map_err(|e| fail(e.to_string()))?;
+            let drawn = chart
+                .draw_series(LineSeries::new(series(&r.measured), colour.stroke_width(2)))
+                .map_err(|e| fail(e.to_string()))?;
+            if axis == 0 {
+                drawn.label(format!(
+                    "{} ({})",
+                    r.episode,
+                    if r.success { "success" } else { "failure" }
+                ));
+                drawn.legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour));
+            }
+        }
+        if axis == 0 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| fail(e.to_string()))?;
+        }
+    }
+    root.present().map_err(|e| fail(e.to_string()))?;
+    Ok(())
+}
+
+/// The mocap episodes of `dirs` for `task` (by the object they track), in name order.
+pub fn demos(dirs: &[PathBuf], task: ObjectKind) -> anyhow::Result<Vec<EpisodeFrames>> {
+    let episodes = crate::export::collect_episodes(dirs, false)?;
+    let mut frames = Vec::new();
+    for episode in &episodes {
+        if episode.meta.kind != EpisodeKind::Mocap
+            || episode.meta.objects.first().map(String::as_str) != Some(task.name())
+        {
+            continue;
+        }
+        frames.push(EpisodeFrames::from_episode(episode)?);
+    }
+    frames.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(frames)
+}
+
+/// Evaluates every demo, printing a line per episode.
+pub fn evaluate(
+    demos: &[EpisodeFrames],
+    config: &EvalConfig,
+    out: &mut dyn Write,
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    let mut results = Vec::with_capacity(demos.len());
+    for (i, demo) in demos.iter().enumerate() {
+        let started = Instant::now();
+        let r = run_episode(demo, config)?;
+        let subtasks = r.outcome.as_ref().map_or(0, TaskOutcome::subtasks);
+        writeln!(
+            out,
+            "[{}/{}] {} {}{}: {} ({} subtasks), COM error {} m, orientation {} rad, TCDM {:.2}{} ({:.1} s)",
+            i + 1,
+            demos.len(),
+            config.method.name(),
+            r.episode,
+            if r.speed < 1.0 {
+                format!(" at {}× speed", r.speed)
+            } else {
+                String::new()
+            },
+            if r.success { "success" } else { "failure" },
+            subtasks,
+            cell(r.com_error, 4),
+            cell(r.orientation_error, 3),
+            r.tcdm_success,
+            match (&r.failure, &r.outcome) {
+                (Some(f), _) => format!(": {f}"),
+                (None, Some(o)) => o
+                    .failure
+                    .as_ref()
+                    .map(|f| format!(": {f}"))
+                    .unwrap_or_default(),
+                _ => String::new(),
+            },
+            started.elapsed().as_secs_f64()
+        )?;
+        out.flush()?;
+        results.push(r);
+    }
+    Ok(results)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(success: bool, com: f64) -> EpisodeResult {
+        EpisodeResult {
+            episode: "e".into(),
+            frames: 10,
+            failure: None,
+            outcome: None,
+            success,
+            com_error: com,
+            orientation_error: 0.1,
+            tcdm_success: 0.5,
+            tcdm_frobenius: 0.01,
+            target: Vec::new(),
+            measured: Vec::new(),
+            fps: 30.0,
+            speed: 1.0,
+        }
+    }
+
+    #[test]
+    fn the_table_averages_errors_over_successes_and_totals_weigh_by_episodes() {
+        let a = summarize(
+            "bottle",
+            "fingertip",
+            0.0,
+            &[result(true, 0.02), result(false, 0.3)],
+        );
+        assert_eq!((a.episodes, a.succeeded), (2, 1));
+        assert!((a.com_error - 0.02).abs() < 1e-12);
+        assert!((a.com_error_all - 0.16).abs() < 1e-12);
+        assert!((a.success_rate - 0.5).abs() < 1e-12);
+        let b = summarize("bowl", "fingertip", 0.0, &[result(false, 0.4)]);
+        assert!(b.com_error.is_nan());
+        let t = total(&[&a, &b]).unwrap_or_else(|| panic!("no total"));
+        assert_eq!((t.episodes, t.succeeded), (3, 1));
+        assert!((t.com_error - 0.02).abs() < 1e-12);
+        assert!((t.success_rate - 1.0 / 3.0).abs() < 1e-12);
+        let md = markdown(&[a, b, t]);
+        assert!(
+            md.contains("| bowl | fingertip | 0.000 | 1 | 0 | – |"),
+            "{md}"
+        );
+        assert_eq!(csv(&[]).lines().count(), 1);
+    }
+
+    #[test]
+    fn the_closure_of_a_flat_hand_is_0_and_of_the_task_grasp_1() {
+        let closure = Closure::new();
+        let hand = retarget::hand::HumanHand::new(HandSide::Right, Default::default());
+        let flat = closure.of(&hand.points(&retarget::hand::HandPose::flat()));
+        let grasp = closure.of(&hand.points(&retarget::hand::HandPose::power_grasp(0.75)));
+        let half = closure.of(&hand.points(&retarget::hand::HandPose::power_grasp(0.4)));
+        assert!(
+            flat.abs() < 1e-9 && (grasp - 1.0).abs() < 1e-9,
+            "{flat} {grasp}"
+        );
+        assert!(half > 0.1 && half < 0.9, "{half}");
+    }
+}

@@ -1,0 +1,359 @@
+//! The Allegro hand as articulated bodies: the palm is carried by the arm (a kinematic body that
+//! follows the flange), each finger link is a dynamic body built from the URDF (collision boxes and
+//! masses), joined to its parent by a revolute joint with the URDF's axis and limits. The motors
+//! push with joint torques (equal and opposite on the two links); the gearbox appears as the
+//! rotor's reflected inertia on each link and as viscous damping in the joint, the values of the
+//! emulator's own joint model ([`drivers::allegro::emulator::DynamicsConfig::allegro_v4`]).
+//! Joint angles are measured from the bodies' relative rotation, as the encoders would.
+
+use std::collections::HashMap;
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use rapier3d::prelude::{
+    ColliderBuilder, ColliderSet, GenericJointBuilder, Group, ImpulseJointHandle, ImpulseJointSet,
+    InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis, MassProperties, MotorModel,
+    RigidBodyBuilder, RigidBodyHandle, RigidBodySet, SharedShape,
+};
+use retarget::robots::{
+    ALLEGRO_LEFT_URDF, ALLEGRO_RIGHT_URDF, AllegroHand, AllegroJoints, HandSide,
+};
+
+use crate::{Error, Result, convert};
+
+/// Collision groups: the hand touches objects and the table, never itself.
+pub(crate) const HAND: Group = Group::GROUP_1;
+pub(crate) const OBJECTS: Group = Group::GROUP_2;
+pub(crate) const TABLE: Group = Group::GROUP_3;
+
+/// The physical parameters of the fingers that the URDF does not give.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandPhysics {
+    /// The motor's reflected inertia, added to each finger link, kg·m².
+    pub rotor_inertia: f64,
+    /// Viscous damping in each joint (back-EMF and gear), N·m·s/rad.
+    pub damping: f64,
+    /// Friction coefficient of the finger and palm pads (rubber).
+    pub pad_friction: f64,
+    /// Radius of the rounded fingertips, m.
+    pub tip_radius: f64,
+}
+
+impl Default for HandPhysics {
+    fn default() -> Self {
+        Self {
+            rotor_inertia: 2e-4,
+            damping: 0.012,
+            pad_friction: 1.0,
+            tip_radius: 0.012,
+        }
+    }
+}
+
+/// One finger joint.
+#[derive(Debug, Clone)]
+struct FingerJoint {
+    parent: RigidBodyHandle,
+    child: RigidBodyHandle,
+    /// The joint frame at zero angle in the parent body's frame (URDF origin rotation).
+    origin: UnitQuaternion<f64>,
+    /// The rotation axis in the child's frame.
+    axis: Unit<Vector3<f64>>,
+    #[allow(dead_code)]
+    handle: ImpulseJointHandle,
+}
+
+/// The hand's bodies in a world.
+#[derive(Debug, Clone)]
+pub struct PhysicalHand {
+    side: HandSide,
+    palm: RigidBodyHandle,
+    links: Vec<RigidBodyHandle>,
+    /// CAN order.
+    joints: Vec<FingerJoint>,
+}
+
+fn urdf_pose(pose: &urdf_rs::Pose) -> Isometry3<f64> {
+    let [x, y, z] = pose.xyz.0;
+    let [r, p, w] = pose.rpy.0;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(r, p, w),
+    )
+}
+
+impl PhysicalHand {
+    /// Builds the hand with its palm at `t_world_palm` and the joints at `q`.
+    pub(crate) fn build(
+        side: HandSide,
+        physics: &HandPhysics,
+        t_world_palm: &Isometry3<f64>,
+        q: &AllegroJoints,
+        bodies: &mut RigidBodySet,
+        colliders: &mut ColliderSet,
+        joints: &mut ImpulseJointSet,
+    ) -> Result<Self> {
+        let text = match side {
+            HandSide::Right => ALLEGRO_RIGHT_URDF,
+            HandSide::Left => ALLEGRO_LEFT_URDF,
+        };
+        let robot = urdf_rs::read_from_string(text).map_err(|source| Error::Urdf {
+            side: side.name(),
+            source,
+        })?;
+        let links: HashMap<&str, &urdf_rs::Link> =
+            robot.links.iter().map(|l| (l.name.as_str(), l)).collect();
+        let missing = |what: String| Error::MissingPart {
+            side: side.name(),
+            what,
+        };
+        let groups = InteractionGroups::new(HAND, OBJECTS | TABLE, InteractionTestMode::And);
+
+        // Every link's body and its pose in that body.
+        let mut placed: HashMap<String, (RigidBodyHandle, Isometry3<f64>, Isometry3<f64>)> =
+            HashMap::new();
+        let palm_link = AllegroHand::PALM_LINK;
+        let palm = bodies
+            .insert(RigidBodyBuilder::kinematic_position_based().pose(convert::pose(t_world_palm)));
+        placed.insert(
+            palm_link.to_string(),
+            (palm, Isometry3::identity(), *t_world_palm),
+        );
+        let attach = |link: &urdf_rs::Link,
+                      body: RigidBodyHandle,
+                      in_body: &Isometry3<f64>,
+                      tip: bool,
+                      bodies: &mut RigidBodySet,
+                      colliders: &mut ColliderSet| {
+            let mass = link.inertial.mass.value;
+            if tip {
+                colliders.insert_with_parent(
+                    ColliderBuilder::ball(physics.tip_radius as f32)
+                        .position(convert::pose(in_body))
+                        .mass(mass as f32)
+                        .friction(physics.pad_friction as f32)
+                        .collision_groups(groups),
+                    body,
+                    bodies,
+                );
+                return;
+            }
+            let boxes: Vec<_> = link
+                .collision
+                .iter()
+                .filter_map(|c| match &c.geometry {
+                    urdf_rs::Geometry::Box { size } => Some((urdf_pose(&c.origin), size.0)),
+                    _ => None,
+                })
+                .collect();
+            let share = mass / boxes.len().max(1) as f64;
+            for (origin, size) in boxes {
+                let [x, y, z] = size.map(|s| (s / 2.0) as f32);
+                colliders.insert_with_parent(
+                    ColliderBuilder::new(SharedShape::cuboid(x, y, z))
+                        .position(convert::pose(&(in_body * origin)))
+                        .mass(share as f32)
+                        .friction(physics.pad_friction as f32)
+                        .collision_groups(groups),
+                    body,
+                    bodies,
+                );
+            }
+        };
+        let palm_urdf = links
+            .get(palm_link)
+            .ok_or_else(|| missing(format!("link {palm_link}")))?;
+        attach(
+            palm_urdf,
+            palm,
+            &Isometry3::identity(),
+            false,
+            bodies,
+            colliders,
+        );
+
+        let mut finger_joints: HashMap<String, FingerJoint> = HashMap::new();
+        let mut finger_links = Vec::new();
+        // Joints in the URDF come parent before child along each finger; sweep until all placed.
+        let mut pending: Vec<&urdf_rs::Joint> = robot.joints.iter().collect();
+        while !pending.is_empty() {
+            let before = pending.len();
+            let mut rest = Vec::new();
+            for joint in pending {
+                let Some(&(parent_body, parent_in_body, parent_world)) =
+                    placed.get(&joint.parent.link)
+                else {
+                    rest.push(joint);
+                    continue;
+                };
+                let child = links
+                    .get(joint.child.link.as_str())
+                    .ok_or_else(|| missing(format!("link {}", joint.child.link)))?;
+                let origin = urdf_pose(&joint.origin);
+                match joint.joint_type {
+                    urdf_rs::JointType::Fixed => {
+                        let in_body = parent_in_body * origin;
+                        let tip = AllegroHand::TIP_LINKS.contains(&child.name.as_str());
+                        if parent_body != palm || tip {
+                            attach(child, parent_body, &in_body, tip, bodies, colliders);
+                        }
+                        placed.insert(
+                            child.name.clone(),
+                            (parent_body, in_body, parent_world * origin),
+                        );
+                    }
+                    urdf_rs::JointType::Revolute => {
+                        let index = AllegroHand::JOINT_NAMES
+                            .iter()
+                            .position(|n| *n == joint.name)
+                            .ok_or_else(|| missing(format!("joint {} in CAN order", joint.name)))?;
+                        let axis = Unit::new_normalize(Vector3::from(joint.axis.xyz.0));
+                        let angle = UnitQuaternion::from_axis_angle(&axis, q.0[index]);
+                        let world = parent_world * origin * angle;
+                        let body = bodies.insert(
+                            RigidBodyBuilder::dynamic()
+                                .pose(convert::pose(&world))
+                                .additional_mass_properties(MassProperties::new(
+                                    rapier3d::math::Vector::ZERO,
+                                    0.0,
+                                    rapier3d::math::Vector::splat(physics.rotor_inertia as f32),
+                                ))
+                                .can_sleep(false),
+                        );
+                        attach(
+                            child,
+                            body,
+                            &Isometry3::identity(),
+                            false,
+                            bodies,
+                            colliders,
+                        );
+                        // The joint frame's x is the rotation axis.
+                        let align = UnitQuaternion::rotation_between(&Vector3::x(), &axis)
+                            .unwrap_or_else(|| {
+                                UnitQuaternion::from_axis_angle(
+                                    &Vector3::z_axis(),
+                                    std::f64::consts::PI,
+                                )
+                            });
+                        let frame1 = parent_in_body
+                            * origin
+                            * Isometry3::from_parts(Translation3::identity(), align);
+                        let frame2 = Isometry3::from_parts(Translation3::identity(), align);
+                        let generic = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                            .local_frame1(convert::pose(&frame1))
+                            .local_frame2(convert::pose(&frame2))
+                            .limits(
+                                JointAxis::AngX,
+                                [joint.limit.lower as f32, joint.limit.upper as f32],
+                            )
+                            .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                            .motor_velocity(JointAxis::AngX, 0.0, physics.damping as f32)
+                            .contacts_enabled(false)
+                            .build();
+                        let handle = joints.insert(parent_body, body, generic, true);
+                        finger_joints.insert(
+                            joint.name.clone(),
+                            FingerJoint {
+                                parent: parent_body,
+                                child: body,
+                                origin: (parent_in_body * origin).rotation,
+                                axis,
+                                handle,
+                            },
+                        );
+                        finger_links.push(body);
+                        placed.insert(child.name.clone(), (body, Isometry3::identity(), world));
+                    }
+                    _ => {
+                        return Err(missing(format!(
+                            "support for joint {} of type {:?}",
+                            joint.name, joint.joint_type
+                        )));
+                    }
+                }
+            }
+            if rest.len() == before {
+                return Err(missing(format!(
+                    "path from {palm_link} to joint {}",
+                    rest[0].name
+                )));
+            }
+            pending = rest;
+        }
+        let joints = AllegroHand::JOINT_NAMES
+            .iter()
+            .map(|name| {
+                finger_joints
+                    .remove(*name)
+                    .ok_or_else(|| missing(format!("joint {name}")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            side,
+            palm,
+            links: finger_links,
+            joints,
+        })
+    }
+
+    pub fn side(&self) -> HandSide {
+        self.side
+    }
+
+    pub(crate) fn palm(&self) -> RigidBodyHandle {
+        self.palm
+    }
+
+    /// Applies joint torques (N·m, CAN order) for the next step: `+τ` on each child link about
+    /// the joint axis, `−τ` on its parent.
+    pub(crate) fn apply_torques(&self, torques: &[f64; 16], bodies: &mut RigidBodySet) {
+        for &link in &self.links {
+            if let Some(body) = bodies.get_mut(link) {
+                body.reset_torques(false);
+            }
+        }
+        for (joint, &tau) in self.joints.iter().zip(torques) {
+            let Some(child) = bodies.get(joint.child) else {
+                continue;
+            };
+            let axis = convert::unit_quaternion(child.rotation()) * joint.axis.into_inner();
+            let torque = convert::vector(&(axis * tau));
+            if let Some(child) = bodies.get_mut(joint.child) {
+                child.add_torque(torque, true);
+            }
+            if let Some(parent) = bodies.get_mut(joint.parent)
+                && parent.is_dynamic()
+            {
+                parent.add_torque(-torque, true);
+            }
+        }
+    }
+
+    /// Joint angles (rad) and velocities (rad/s), CAN order, measured from the bodies.
+    pub(crate) fn measure(&self, bodies: &RigidBodySet) -> ([f64; 16], [f64; 16]) {
+        let mut positions = [0.0; 16];
+        let mut velocities = [0.0; 16];
+        for (i, joint) in self.joints.iter().enumerate() {
+            let (Some(parent), Some(child)) = (bodies.get(joint.parent), bodies.get(joint.child))
+            else {
+                continue;
+            };
+            let parent_rotation = convert::unit_quaternion(parent.rotation());
+            let child_rotation = convert::unit_quaternion(child.rotation());
+            let relative = (parent_rotation * joint.origin).inverse() * child_rotation;
+            let q = relative.quaternion();
+            let along = q.imag().dot(&joint.axis);
+            let mut angle = 2.0 * along.atan2(q.w);
+            if angle > std::f64::consts::PI {
+                angle -= 2.0 * std::f64::consts::PI;
+            } else if angle < -std::f64::consts::PI {
+                angle += 2.0 * std::f64::consts::PI;
+            }
+            positions[i] = angle;
+            let axis = child_rotation * joint.axis.into_inner();
+            velocities[i] =
+                (convert::vector3(child.angvel()) - convert::vector3(parent.angvel())).dot(&axis);
+        }
+        (positions, velocities)
+    }
+}

@@ -1,0 +1,272 @@
+//! The physics world: a table, the task objects, the hand; a fixed step on a simulated clock.
+
+use nalgebra::{Isometry3, Vector3};
+use rapier3d::prelude::{
+    ColliderBuilder, InteractionGroups, InteractionTestMode, PhysicsWorld, RigidBodyBuilder,
+    RigidBodyHandle,
+};
+use retarget::robots::{AllegroJoints, HandSide};
+
+use crate::hand::{HAND, HandPhysics, OBJECTS, PhysicalHand, TABLE};
+use crate::objects::ObjectSpec;
+use crate::{Error, Result, convert};
+
+/// How the world is stepped and what it is made of.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldConfig {
+    /// The fixed step, s (1 ms: the Allegro emulator's tick, 1 kHz).
+    pub dt: f64,
+    /// Velocity-solver iterations per step.
+    pub solver_iterations: usize,
+    /// The table top's extents (x, y), m, centred on the world origin; its surface is z = 0.
+    pub table_size: [f64; 2],
+    /// Friction of the table top (laminate).
+    pub table_friction: f64,
+    pub hand: HandPhysics,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self {
+            dt: 0.001,
+            solver_iterations: 16,
+            table_size: [1.6, 1.2],
+            table_friction: 0.5,
+            hand: HandPhysics::default(),
+        }
+    }
+}
+
+/// One object in the world.
+#[derive(Debug, Clone)]
+struct Body {
+    spec: ObjectSpec,
+    handle: RigidBodyHandle,
+}
+
+/// The simulated tabletop. Nothing in it reads the wall clock: its time is `steps × dt`.
+pub struct World {
+    physics: PhysicsWorld,
+    config: WorldConfig,
+    steps: u64,
+    objects: Vec<Body>,
+    hand: Option<PhysicalHand>,
+    torques: [f64; 16],
+    palm: Isometry3<f64>,
+}
+
+impl std::fmt::Debug for World {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("World")
+            .field("time", &self.time())
+            .field("objects", &self.objects)
+            .field("hand", &self.hand.as_ref().map(PhysicalHand::side))
+            .finish_non_exhaustive()
+    }
+}
+
+impl World {
+    /// A table with `objects` at their poses (T_world_object) and no hand.
+    pub fn new(config: WorldConfig, objects: &[(ObjectSpec, Isometry3<f64>)]) -> Result<Self> {
+        if !config.dt.is_finite() || config.dt <= 0.0 || config.dt > 0.002 {
+            return Err(Error::Invalid {
+                what: "the physics step (s)",
+                expected: "in (0, 0.002] (at least 500 Hz)",
+                value: config.dt,
+            });
+        }
+        let mut physics = PhysicsWorld::new();
+        physics.gravity = rapier3d::math::Vector::new(0.0, 0.0, -9.81);
+        physics.integration_parameters.dt = config.dt as f32;
+        physics.integration_parameters.num_solver_iterations = config.solver_iterations.max(1);
+        // Objects are decimetres across: tolerances scale with this.
+        physics.integration_parameters.length_unit = 0.1;
+
+        let [tx, ty] = config.table_size.map(|s| (s / 2.0) as f32);
+        let table = physics.bodies.insert(
+            RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, -0.025)),
+        );
+        physics.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(tx, ty, 0.025)
+                .friction(config.table_friction as f32)
+                .collision_groups(InteractionGroups::new(
+                    TABLE,
+                    HAND | OBJECTS,
+                    InteractionTestMode::And,
+                )),
+            table,
+            &mut physics.bodies,
+        );
+        let mut bodies = Vec::with_capacity(objects.len());
+        for (spec, pose) in objects {
+            let handle = physics.bodies.insert(
+                RigidBodyBuilder::dynamic()
+                    .pose(convert::pose(pose))
+                    .can_sleep(false),
+            );
+            physics.colliders.insert_with_parent(
+                spec.collider().collision_groups(InteractionGroups::new(
+                    OBJECTS,
+                    HAND | OBJECTS | TABLE,
+                    InteractionTestMode::And,
+                )),
+                handle,
+                &mut physics.bodies,
+            );
+            bodies.push(Body {
+                spec: spec.clone(),
+                handle,
+            });
+        }
+        Ok(Self {
+            physics,
+            config,
+            steps: 0,
+            objects: bodies,
+            hand: None,
+            torques: [0.0; 16],
+            palm: Isometry3::identity(),
+        })
+    }
+
+    /// Adds the Allegro hand with its palm at `t_world_palm` and its joints at `q`.
+    pub fn add_hand(
+        &mut self,
+        side: HandSide,
+        t_world_palm: &Isometry3<f64>,
+        q: &AllegroJoints,
+    ) -> Result<()> {
+        let p = &mut self.physics;
+        let hand = PhysicalHand::build(
+            side,
+            &self.config.hand,
+            t_world_palm,
+            q,
+            &mut p.bodies,
+            &mut p.colliders,
+            &mut p.impulse_joints,
+        )?;
+        self.hand = Some(hand);
+        self.palm = *t_world_palm;
+        Ok(())
+    }
+
+    pub fn config(&self) -> &WorldConfig {
+        &self.config
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.steps as f64 * self.config.dt
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The objects, in the order they were given.
+    pub fn objects(&self) -> impl Iterator<Item = &ObjectSpec> {
+        self.objects.iter().map(|b| &b.spec)
+    }
+
+    fn object(&self, index: usize) -> Result<&rapier3d::prelude::RigidBody> {
+        self.objects
+            .get(index)
+            .and_then(|b| self.physics.bodies.get(b.handle))
+            .ok_or(Error::NoObject {
+                index,
+                count: self.objects.len(),
+            })
+    }
+
+    /// T_world_object of object `index`.
+    pub fn object_pose(&self, index: usize) -> Result<Isometry3<f64>> {
+        Ok(convert::isometry(self.object(index)?.position()))
+    }
+
+    /// Every object's pose, in order.
+    pub fn object_poses(&self) -> Vec<Isometry3<f64>> {
+        (0..self.objects.len())
+            .filter_map(|i| self.object_pose(i).ok())
+            .collect()
+    }
+
+    /// Linear (m/s) and angular (rad/s) velocity of object `index`.
+    pub fn object_velocity(&self, index: usize) -> Result<(Vector3<f64>, Vector3<f64>)> {
+        let body = self.object(index)?;
+        Ok((
+            convert::vector3(body.linvel()),
+            convert::vector3(body.angvel()),
+        ))
+    }
+
+    /// Sets object `index` at `pose`, at rest (a new episode's start).
+    pub fn place_object(&mut self, index: usize, pose: &Isometry3<f64>) -> Result<()> {
+        let count = self.objects.len();
+        let body = self
+            .objects
+            .get(index)
+            .and_then(|b| self.physics.bodies.get_mut(b.handle))
+            .ok_or(Error::NoObject { index, count })?;
+        body.set_position(convert::pose(pose), true);
+        body.set_linvel(rapier3d::math::Vector::ZERO, true);
+        body.set_angvel(rapier3d::math::Vector::ZERO, true);
+        Ok(())
+    }
+
+    /// The palm's pose (T_world_palm) at the end of the last step.
+    pub fn palm_pose(&self) -> Result<Isometry3<f64>> {
+        let hand = self.hand.as_ref().ok_or(Error::NoHand)?;
+        let body = self.physics.bodies.get(hand.palm()).ok_or(Error::NoHand)?;
+        Ok(convert::isometry(body.position()))
+    }
+
+    /// Joint angles (rad) and velocities (rad/s) of the hand, CAN order.
+    pub fn hand_joints(&self) -> Result<([f64; 16], [f64; 16])> {
+        let hand = self.hand.as_ref().ok_or(Error::NoHand)?;
+        Ok(hand.measure(&self.physics.bodies))
+    }
+
+    /// The motors' torques (N·m, CAN order), held until changed.
+    pub fn set_hand_torques(&mut self, torques: &[f64; 16]) {
+        self.torques = *torques;
+    }
+
+    /// Where the arm carries the palm: it moves there over the next step.
+    pub fn move_palm(&mut self, t_world_palm: &Isometry3<f64>) {
+        self.palm = *t_world_palm;
+    }
+
+    /// One fixed step.
+    pub fn step(&mut self) {
+        if let Some(hand) = &self.hand {
+            hand.apply_torques(&self.torques, &mut self.physics.bodies);
+            if let Some(palm) = self.physics.bodies.get_mut(hand.palm()) {
+                palm.set_next_kinematic_position(convert::pose(&self.palm));
+            }
+        }
+        self.physics.step();
+        self.steps += 1;
+    }
+
+    /// Steps for `duration` seconds (rounded to whole steps), the palm moving from where it is to
+    /// `t_world_palm` at constant speed. Returns the number of steps taken.
+    pub fn advance(&mut self, duration: f64, t_world_palm: Option<&Isometry3<f64>>) -> u64 {
+        let n = (duration / self.config.dt).round().max(0.0) as u64;
+        let from = self.palm;
+        for i in 1..=n {
+            if let Some(to) = t_world_palm {
+                let u = i as f64 / n as f64;
+                self.palm = Isometry3::from_parts(
+                    from.translation
+                        .vector
+                        .lerp(&to.translation.vector, u)
+                        .into(),
+                    from.rotation.slerp(&to.rotation, u),
+                );
+            }
+            self.step();
+        }
+        n
+    }
+}

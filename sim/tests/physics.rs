@@ -1,0 +1,197 @@
+//! Physics sanity: objects rest on the table, an Allegro power grasp lifts the bottle and holds
+//! it, a weak one drops it, and the world is deterministic.
+
+use nalgebra::Isometry3;
+use retarget::robots::{AllegroJoints, HandSide};
+use sim::grasp::{Grasp, HandPd};
+use sim::objects::{ObjectKind, ObjectSpec};
+use sim::tasks::tilt;
+use sim::{World, WorldConfig};
+
+/// The Allegro control period (the driver's PD runs at 333 Hz).
+const PERIOD: f64 = 0.003;
+const TORQUE_PER_UNIT: f64 = 0.7;
+
+struct Trial {
+    world: World,
+    pd: HandPd,
+    /// Scales the motors' torque (1: the real hand).
+    strength: f64,
+    /// The object's trajectory (t, T_world_object).
+    trajectory: Vec<(f64, Isometry3<f64>)>,
+}
+
+impl Trial {
+    fn new(spec: &ObjectSpec, grasp: &Grasp, strength: f64) -> sim::Result<Self> {
+        let rest = spec.resting_at(0.0, 0.0, 0.0);
+        let mut world = World::new(WorldConfig::default(), &[(spec.clone(), rest)])?;
+        let palm = rest * back_off(grasp, grasp.approach);
+        world.add_hand(HandSide::Right, &palm, &grasp.open)?;
+        Ok(Self {
+            world,
+            pd: HandPd::allegro(HandSide::Right),
+            strength,
+            trajectory: Vec::new(),
+        })
+    }
+
+    /// Moves the palm to `to` over `duration` s while the PD drives the joints to `target`.
+    fn phase(
+        &mut self,
+        target: &AllegroJoints,
+        to: &Isometry3<f64>,
+        duration: f64,
+    ) -> sim::Result<()> {
+        let from = self.world.palm_pose()?;
+        let n = (duration / PERIOD).round() as usize;
+        for i in 1..=n {
+            let (q, v) = self.world.hand_joints()?;
+            let duty = self.pd.duty(target, &q, &v);
+            self.world
+                .set_hand_torques(&duty.map(|d| d * TORQUE_PER_UNIT * self.strength));
+            let u = i as f64 / n as f64;
+            let palm = Isometry3::from_parts(
+                from.translation
+                    .vector
+                    .lerp(&to.translation.vector, u)
+                    .into(),
+                from.rotation.slerp(&to.rotation, u),
+            );
+            self.world.advance(PERIOD, Some(&palm));
+            self.trajectory
+                .push((self.world.time(), self.world.object_pose(0)?));
+        }
+        Ok(())
+    }
+
+    /// Approach, close, lift by `lift`, hold for `hold` s.
+    fn grasp_and_lift(
+        &mut self,
+        spec: &ObjectSpec,
+        grasp: &Grasp,
+        lift: f64,
+        hold: f64,
+    ) -> sim::Result<()> {
+        let rest = spec.resting_at(0.0, 0.0, 0.0);
+        let at = rest * grasp.t_object_palm;
+        self.phase(&grasp.open, &at, 1.0)?;
+        self.phase(&grasp.closed, &at, 1.0)?;
+        let up = Isometry3::translation(0.0, 0.0, lift) * at;
+        self.phase(&grasp.closed, &up, 1.0)?;
+        self.phase(&grasp.closed, &up, hold)
+    }
+
+    /// The object's height now over its height at the start, m.
+    fn rise(&self) -> f64 {
+        match (self.trajectory.first(), self.trajectory.last()) {
+            (Some(first), Some(last)) => last.1.translation.z - first.1.translation.z,
+            _ => 0.0,
+        }
+    }
+}
+
+/// The palm `distance` back from the grasp along its own −x.
+fn back_off(grasp: &Grasp, distance: f64) -> Isometry3<f64> {
+    grasp.t_object_palm * Isometry3::translation(-distance, 0.0, 0.0)
+}
+
+#[test]
+fn the_objects_rest_stably_on_the_table() -> sim::Result<()> {
+    for kind in ObjectKind::ALL {
+        let spec = ObjectSpec::of(kind);
+        let rest = spec.resting_at(0.1, -0.05, 0.4);
+        let mut world = World::new(WorldConfig::default(), &[(spec.clone(), rest)])?;
+        world.advance(2.0, None);
+        let pose = world.object_pose(0)?;
+        let moved = (pose.translation.vector - rest.translation.vector).norm();
+        let turned = pose.rotation.angle_to(&rest.rotation);
+        let (v, _) = world.object_velocity(0)?;
+        let name = spec.name();
+        assert!(moved < 1e-3, "{name}: moved {moved} m");
+        assert!(turned < 0.5f64.to_radians(), "{name}: turned {turned} rad");
+        assert!(v.norm() < 1e-3, "{name}: still moving at {} m/s", v.norm());
+    }
+    Ok(())
+}
+
+#[test]
+fn an_allegro_power_grasp_lifts_the_bottle_and_holds_it_for_5_s() -> sim::Result<()> {
+    let bottle = ObjectSpec::bottle();
+    let grasp = Grasp::for_object(&bottle);
+    let mut trial = Trial::new(&bottle, &grasp, 1.0)?;
+    // The palm rises 14 cm: the bottle settles some 3 cm lower in the hand as it comes off the
+    // table and tilts in the wrap.
+    trial.grasp_and_lift(&bottle, &grasp, 0.14, 5.0)?;
+    let rise = trial.rise();
+    let end = trial.world.object_pose(0)?;
+    eprintln!(
+        "bottle rose {rise:.4} m, tilt {:.1}°",
+        tilt(&end).to_degrees()
+    );
+    assert!(rise > 0.1, "the bottle rose only {rise} m");
+    // Held the whole 5 s (from 3 s on): no slipping down.
+    let held: Vec<f64> = trial
+        .trajectory
+        .iter()
+        .filter(|(t, _)| *t > 3.05)
+        .map(|(_, p)| p.translation.z)
+        .collect();
+    assert!(held.len() > 1600, "{} samples of the hold", held.len());
+    let slip = held[0] - held[held.len() - 1];
+    assert!(slip < 0.005, "slipped {slip} m while held");
+    assert!(
+        tilt(&end) < 30f64.to_radians(),
+        "the bottle hangs at {} rad",
+        tilt(&end)
+    );
+    Ok(())
+}
+
+#[test]
+fn a_weak_grasp_drops_the_bottle() -> sim::Result<()> {
+    let bottle = ObjectSpec::bottle();
+    let grasp = Grasp::for_object(&bottle);
+    // Too weak from the start: it never comes up.
+    let mut weak = Trial::new(&bottle, &grasp, 0.05)?;
+    weak.grasp_and_lift(&bottle, &grasp, 0.14, 1.0)?;
+    assert!(
+        weak.rise() < 0.02,
+        "a 5 % grasp lifted the bottle {} m",
+        weak.rise()
+    );
+    // Held, then the motors weaken to 10 %: it slips out and falls back to the table.
+    let mut held = Trial::new(&bottle, &grasp, 1.0)?;
+    held.grasp_and_lift(&bottle, &grasp, 0.14, 0.5)?;
+    assert!(held.rise() > 0.1, "not lifted: {} m", held.rise());
+    held.strength = 0.1;
+    let up = held.world.palm_pose()?;
+    held.phase(&grasp.closed, &up, 2.0)?;
+    assert!(
+        held.rise() < 0.02,
+        "a 10 % grip still holds the bottle {} m up",
+        held.rise()
+    );
+    Ok(())
+}
+
+#[test]
+fn the_same_inputs_give_bit_identical_trajectories() -> sim::Result<()> {
+    let run = || -> sim::Result<Vec<u64>> {
+        let bottle = ObjectSpec::bottle();
+        let grasp = Grasp::for_object(&bottle);
+        let mut trial = Trial::new(&bottle, &grasp, 1.0)?;
+        trial.grasp_and_lift(&bottle, &grasp, 0.05, 0.5)?;
+        let (q, _) = trial.world.hand_joints()?;
+        let mut bits: Vec<u64> = q.iter().map(|v| v.to_bits()).collect();
+        for (t, p) in &trial.trajectory {
+            bits.push(t.to_bits());
+            bits.extend(p.translation.vector.iter().map(|v| v.to_bits()));
+            bits.extend(p.rotation.coords.iter().map(|v| v.to_bits()));
+        }
+        Ok(bits)
+    };
+    let (a, b) = (run()?, run()?);
+    assert!(a.len() > 1000);
+    assert!(a == b, "two runs of the same script differ");
+    Ok(())
+}

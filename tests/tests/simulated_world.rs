@@ -1,0 +1,180 @@
+//! The physics world in the simulated rig: the Allegro emulator's fingers are the world's
+//! bodies, moved by the torques the real driver sends over CAN, carried by the xArm emulator's
+//! arm; scripted task demos are recorded and evaluated by `rig eval` through it.
+
+use std::time::{Duration, Instant};
+
+use drivers::arm::Arm;
+use drivers::hand::Hand;
+use retarget::robots::{AllegroJoints, XArm6, XArm6Joints};
+use rig::cli::{DemoKind, EvalArgs, SimulateDemosArgs};
+use rig::scene::Scene;
+use rig::sim::{PhysicalWorld, SimRig};
+use sim::objects::ObjectSpec;
+use sim::{World, WorldConfig};
+
+/// Both tests run emulators in real time: one at a time on a small machine.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+#[test]
+fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
+    let _serial = one_at_a_time();
+    let scene = Scene::tabletop();
+    let bottle = ObjectSpec::bottle();
+    let world = World::new(
+        WorldConfig::default(),
+        &[(bottle.clone(), bottle.resting_at(0.1, 0.2, 0.0))],
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let initial = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+    let physics = PhysicalWorld::new(
+        world,
+        scene.t_world_robot_base(),
+        Scene::allegro_mount(),
+        &initial,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let rig =
+        SimRig::start_physical(Default::default(), &physics).unwrap_or_else(|e| panic!("{e:#}"));
+
+    // Fingers: half closed, through the driver's PD at 333 Hz and the emulator's CAN.
+    let target = AllegroJoints([
+        0.1, 0.8, 0.6, 0.5, 0.0, 0.8, 0.6, 0.5, -0.1, 0.8, 0.6, 0.5, 0.9, 0.4, 0.4, 0.4,
+    ]);
+    rig.hand
+        .set_targets(&target)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let worst = loop {
+        std::thread::sleep(Duration::from_millis(100));
+        let (q, _) = physics
+            .world
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .hand_joints()
+            .unwrap_or_else(|e| panic!("{e}"));
+        let worst = q
+            .iter()
+            .zip(&target.0)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        if worst < 0.08 || Instant::now() > deadline {
+            break worst;
+        }
+    };
+    assert!(
+        worst < 0.08,
+        "the physical fingers are {worst} rad off their targets"
+    );
+    // The driver reads the world's joints back from the emulator.
+    let measured = rig.hand.state().unwrap_or_else(|| panic!("no hand state"));
+    assert!(
+        (measured.positions.0[1] - 0.8).abs() < 0.1,
+        "{:?}",
+        measured.positions
+    );
+
+    // The arm moves; the palm follows its flange.
+    let goal = XArm6Joints([0.3, -0.2, -1.1, 0.1, 1.4, 0.2]);
+    rig.runtime
+        .block_on(async {
+            rig.arm.move_joints(&goal, 0.5, 2.0).await?;
+            rig.arm.wait_until_idle(Duration::from_secs(20)).await
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+    std::thread::sleep(Duration::from_millis(50));
+    let palm = physics
+        .world
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .palm_pose()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let arm = XArm6::builtin().unwrap_or_else(|e| panic!("{e}"));
+    let q = rig.arm_emulator.joint_reader()();
+    let expected = scene.t_world_robot_base()
+        * arm
+            .flange_pose(&q)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .isometry()
+        * Scene::allegro_mount();
+    let off = (palm.translation.vector - expected.translation.vector).norm();
+    assert!(off < 0.002, "the palm is {off} m from the flange's mount");
+    assert!(
+        (q.0[0] - goal.0[0]).abs() < 0.01,
+        "the arm did not reach its goal: {:?}",
+        q.0
+    );
+}
+
+#[test]
+fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let demos = dir.path().join("demos");
+    let mut out = Vec::new();
+    rig::commands::simulate::demos(
+        &SimulateDemosArgs {
+            task: "bottle".into(),
+            kind: DemoKind::Mocap,
+            count: 1,
+            first_seed: 3,
+            out: demos.clone(),
+            cameras: 4,
+            width: 640,
+            height: 480,
+            fps: 15.0,
+            seconds: 10.0,
+        },
+        &mut out,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let text = String::from_utf8_lossy(&out).to_string();
+    assert!(text.contains("bottle-mocap-0003: 150 frame-sets"), "{text}");
+    assert!(demos.join("bottle-mocap-0003/episode.json").exists());
+
+    let results = dir.path().join("eval");
+    let mut out = Vec::new();
+    rig::commands::eval::eval(
+        &EvalArgs {
+            task: vec!["bottle".into()],
+            method: vec!["fingertip".into()],
+            episodes: vec![demos],
+            noise: 0.0,
+            limit: None,
+            seed: 0,
+            out: results.clone(),
+        },
+        &mut out,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let text = String::from_utf8_lossy(&out).to_string();
+    assert!(text.contains("[1/1] fingertip bottle-mocap-0003"), "{text}");
+    for file in [
+        "table.md",
+        "table.csv",
+        "episodes.json",
+        "bottle-fingertip.png",
+    ] {
+        assert!(results.join(file).exists(), "no {file}: {text}");
+    }
+    let episodes: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(results.join("episodes.json")).unwrap_or_default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    // The robot executed the demo (no pre-flight refusal) and the object's error was measured.
+    let first = &episodes[0];
+    assert!(
+        first["com_error_m"].as_f64().is_some_and(f64::is_finite),
+        "{first}"
+    );
+    let csv = std::fs::read_to_string(results.join("table.csv")).unwrap_or_default();
+    assert!(
+        csv.lines()
+            .nth(1)
+            .is_some_and(|l| l.starts_with("bottle,fingertip,")),
+        "{csv}"
+    );
+}
