@@ -20,7 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 use plotters::prelude::*;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -233,21 +233,6 @@ fn target_poses(frames: &EpisodeFrames) -> anyhow::Result<Vec<Isometry3<f64>>> {
         .collect()
 }
 
-/// Upright on the table at `pose`'s place and heading.
-fn set_down(spec: &ObjectSpec, pose: &Isometry3<f64>) -> Isometry3<f64> {
-    let x = pose.rotation * Vector3::x();
-    Isometry3::from_parts(
-        Translation3::new(pose.translation.x, pose.translation.y, spec.size()[2] / 2.0),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x)),
-    )
-}
-
-/// Mean geodesic angle, rad.
-fn angle(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
-    let dot = a.coords.dot(&b.coords).abs().min(1.0);
-    2.0 * dot.acos()
-}
-
 /// The object's poses and when they were read.
 type Samples = Vec<(Instant, Isometry3<f64>)>;
 
@@ -286,7 +271,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
             return Ok(result);
         }
     };
-    let start = set_down(&spec, &targets[0]);
+    let start = crate::scene::settle(&targets[0], spec.size()[2] / 2.0);
     let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
     let scene = Scene::tabletop();
     let initial = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
@@ -402,7 +387,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
     result.orientation_error = measured
         .iter()
         .zip(&targets)
-        .map(|(m, t)| angle(&m.rotation, &t.rotation))
+        .map(|(m, t)| m.rotation.angle_to(&t.rotation))
         .sum::<f64>()
         / n;
     result.tcdm_success = distances.iter().filter(|d| **d <= 0.01).count() as f64 / n;

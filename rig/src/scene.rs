@@ -543,7 +543,7 @@ impl TeleopWorld {
 }
 
 /// A released object on the table: upright, its bottom on the table top, its yaw kept.
-fn settle(pose: &Isometry3<f64>, half_height: f64) -> Isometry3<f64> {
+pub(crate) fn settle(pose: &Isometry3<f64>, half_height: f64) -> Isometry3<f64> {
     let x = pose.rotation * Vector3::x();
     let yaw = x.y.atan2(x.x);
     Isometry3::from_parts(
