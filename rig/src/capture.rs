@@ -757,9 +757,13 @@ pub fn run(
     }
     // Host time of each pulse, for the timeline.
     let pulse_times: Arc<Mutex<HashMap<u64, Instant>>> = Arc::default();
+    // Each pulse the trigger sent, to the assembler: a pulse every camera missed is still a
+    // frame-set (with the glove's hand), not a gap in the episode.
+    let (sent_tx, sent) = std::sync::mpsc::channel::<(u64, Instant)>();
     // The trigger: a trigger box at its rate, or pulses as fast as the cameras take them.
     let trigger_thread = {
         let (queues, stop, pulse_times) = (pulse_queues.clone(), stop.clone(), pulse_times.clone());
+        let sent = sent_tx;
         let clock = clock.clone();
         std::thread::Builder::new().name("trigger".into()).spawn(
             move || -> anyhow::Result<()> {
@@ -778,6 +782,8 @@ pub fn run(
                                         .lock()
                                         .unwrap_or_else(|e| e.into_inner())
                                         .insert(p.id, p.received);
+                                    // The assembler may have finished already (a failure).
+                                    let _ = sent.send((p.id, p.received));
                                     queues.iter().for_each(|q| {
                                         q.push(p.id);
                                     })
@@ -1137,10 +1143,17 @@ pub fn run(
             .max_queue
             .max(results.len())
             .max(pulse_queues.iter().map(|q| q.len()).max().unwrap_or(0));
-        let mut sets = match results.pop(Duration::from_millis(20)) {
-            Some(frame) => assembler.push(frame),
-            None if workers_done() && results.is_empty() => break,
-            None => Vec::new(),
+        let frame = results.pop(Duration::from_millis(20));
+        let mut sets: Vec<FrameSet<Detected>> = sent
+            .try_iter()
+            .flat_map(|(pulse, at)| assembler.expect(pulse, at))
+            .collect();
+        let done = match frame {
+            Some(frame) => {
+                sets.extend(assembler.push(frame));
+                false
+            }
+            None => workers_done() && results.is_empty(),
         };
         sets.extend(assembler.tick(Instant::now()));
         dispatch(
@@ -1150,9 +1163,16 @@ pub fn run(
             &mut failure,
             &mut operator_stop,
         );
+        if done {
+            break;
+        }
     }
     stop.store(true, Ordering::Relaxed);
-    let sets = assembler.finish();
+    let mut sets: Vec<FrameSet<Detected>> = sent
+        .try_iter()
+        .flat_map(|(pulse, at)| assembler.expect(pulse, at))
+        .collect();
+    sets.extend(assembler.finish());
     dispatch(
         sets,
         &mut report,

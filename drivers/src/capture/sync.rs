@@ -240,6 +240,30 @@ impl<T> Assembler<T> {
         out
     }
 
+    /// Opens the set of a pulse the trigger has sent, before any of its frames arrives, so that
+    /// a pulse every camera missed still leaves as a set (with no frames) instead of vanishing:
+    /// what else belongs to that instant (the glove's hand) is kept. Pulse mode only; a pulse
+    /// whose set has already left is ignored.
+    pub fn expect(&mut self, key: u64, at: Instant) -> Vec<FrameSet<T>> {
+        if self.config.mode != SyncMode::Pulse || key < self.released_below {
+            return Vec::new();
+        }
+        let cameras = self.cameras;
+        self.pending.entry(key).or_insert_with(|| Pending {
+            set: FrameSet {
+                key,
+                first_received: at,
+                frames: empty(cameras),
+            },
+            time: 0.0,
+        });
+        let mut out = Vec::new();
+        while self.pending.len() > self.config.max_pending {
+            out.extend(self.release_first());
+        }
+        out
+    }
+
     /// Releases sets whose first frame is older than the latency budget.
     pub fn tick(&mut self, now: Instant) -> Vec<FrameSet<T>> {
         let mut out = Vec::new();
@@ -297,6 +321,43 @@ mod tests {
             received: at,
             payload: (),
         }
+    }
+
+    #[test]
+    fn a_pulse_every_camera_missed_still_leaves_as_an_empty_set() {
+        let t0 = Instant::now();
+        let mut a = Assembler::new(2, SyncConfig::default());
+        let mut sets = Vec::new();
+        for pulse in 0..4u64 {
+            let at = t0 + Duration::from_millis(33 * pulse);
+            sets.extend(a.expect(pulse, at));
+            if pulse == 1 {
+                continue; // both cameras dropped pulse 1
+            }
+            for camera in 0..2 {
+                sets.extend(a.push(frame(camera, pulse, at)));
+            }
+        }
+        // Announcing a pulse whose set has left changes nothing.
+        sets.extend(a.expect(0, t0));
+        sets.extend(a.finish());
+        assert_eq!(
+            sets.iter().map(|s| s.key).collect::<Vec<_>>(),
+            vec![0, 1, 2, 3]
+        );
+        assert_eq!(sets[1].present(), 0);
+        assert!(
+            sets.iter()
+                .enumerate()
+                .all(|(i, s)| (i == 1) == s.is_partial())
+        );
+        assert_eq!(a.counts()[0].missing, 1);
+        // Without frames, an announced set leaves when the latency budget runs out.
+        let mut b: Assembler<()> = Assembler::new(2, SyncConfig::default());
+        assert!(b.expect(7, t0).is_empty());
+        assert!(b.tick(t0 + Duration::from_millis(50)).is_empty());
+        let late = b.tick(t0 + Duration::from_millis(100));
+        assert_eq!(late.iter().map(|s| s.key).collect::<Vec<_>>(), vec![7]);
     }
 
     #[test]
