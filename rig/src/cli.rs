@@ -95,6 +95,11 @@ pub struct SimulateDemosArgs {
     /// its 1.5 rad/s now and then).
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
+    /// Skip the rehearsal: by default each demo is also done by the Allegro alone in the
+    /// physics world (the object's scripted grasp on the demo's palm path), which says whether
+    /// a robot hand can do it at all.
+    #[arg(long)]
+    pub no_rehearsal: bool,
 }
 
 #[derive(Debug, Args)]

@@ -37,7 +37,7 @@ use sim::{World, WorldConfig};
 use crate::episode::EpisodeKind;
 use crate::export::EpisodeFrames;
 use crate::replay::{self, ReplayConfig};
-use crate::scene::Scene;
+use crate::scene::{Demonstration, Scene};
 use crate::sim::{PhysicalWorld, SimRig};
 use crate::teleop::RobotRecord;
 use crate::wrist::{MappingConfig, MappingMode, WristMapping};
@@ -140,6 +140,12 @@ pub struct EpisodeResult {
     pub fps: f64,
     /// The replay's speed (1: the demo's).
     pub speed: f64,
+    /// Simulated seconds per wall second while the robot moved: below 1 the physics fell behind
+    /// the arm (which moves on the wall clock), and the hand's grip lags the wrist's path.
+    pub world_rate: f64,
+    /// The largest distance between the palm in the world and where R's wrist put it, at the
+    /// demo's frames, m: how well the arm followed.
+    pub palm_error: f64,
 }
 
 /// Maps a demo's H to R: the palm where the absolute teleop mapping puts it, the fingers by the
@@ -203,12 +209,7 @@ pub fn retarget_demo(
                     })?
                     .joints
             }
-            None => {
-                let c = closure.of(&fingers);
-                retarget::robots::AllegroJoints(std::array::from_fn(|j| {
-                    grasp.open.0[j] + c * (grasp.closed.0[j] - grasp.open.0[j])
-                }))
-            }
+            None => grasp.closed_by(closure.of(&fingers)),
         };
         out.push(RobotActionFrame {
             wrist: Transform::from_isometry(flange),
@@ -233,8 +234,8 @@ fn target_poses(frames: &EpisodeFrames) -> anyhow::Result<Vec<Isometry3<f64>>> {
         .collect()
 }
 
-/// The object's poses and when they were read.
-type Samples = Vec<(Instant, Isometry3<f64>)>;
+/// The object's and the palm's poses and when they were read.
+type Samples = Vec<(Instant, Isometry3<f64>, Isometry3<f64>)>;
 
 /// Retargets and executes one demo in a fresh physics world.
 pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Result<EpisodeResult> {
@@ -257,8 +258,10 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         measured: Vec::new(),
         fps: frames.fps,
         speed: 1.0,
+        world_rate: f64::NAN,
+        palm_error: f64::NAN,
     };
-    let trajectory = match retarget_demo(
+    let robot = match retarget_demo(
         frames,
         config.task,
         &config.method,
@@ -274,7 +277,20 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
     let start = crate::scene::settle(&targets[0], spec.size()[2] / 2.0);
     let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
     let scene = Scene::tabletop();
-    let initial = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+    // The arm starts where R does (the demonstrator's hand at rest, away from the object): an
+    // approach from anywhere else could sweep the hand through the object before the replay.
+    let arm = retarget::robots::XArm6::builtin()?;
+    let initial = match robot.frames().first() {
+        Some(first) => arm
+            .inverse_kinematics(
+                // R's wrist is the flange (the teleop mapping's convention).
+                &first.wrist.relabel(),
+                &drivers::xarm::emulator::EmulatorConfig::default().initial_joints,
+                &Default::default(),
+            )
+            .with_context(|| format!("episode {}: R's first wrist pose", frames.name))?,
+        None => anyhow::bail!("episode {}: R has no frames", frames.name),
+    };
     let physics = PhysicalWorld::new(
         world,
         scene.t_world_robot_base(),
@@ -291,7 +307,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
             speed,
             ..ReplayConfig::default()
         };
-        match replay::preflight(&trajectory, &initial, &replay_config) {
+        match replay::preflight(&robot, &initial, &replay_config) {
             Ok(plan) => {
                 planned = Some((plan, replay_config));
                 break;
@@ -312,21 +328,32 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         let (samples, stop, world) = (samples.clone(), stop.clone(), physics.world.clone());
         std::thread::spawn(move || {
             while !stop.load(Ordering::SeqCst) {
-                let pose = world
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .object_pose(0);
-                if let Ok(pose) = pose {
-                    samples
-                        .lock()
-                        .unwrap_or_else(|p| p.into_inner())
-                        .push((Instant::now(), pose));
+                let poses = {
+                    let world = world.lock().unwrap_or_else(|p| p.into_inner());
+                    world
+                        .object_pose(0)
+                        .and_then(|o| Ok((o, world.palm_pose()?)))
+                };
+                if let Ok((object, palm)) = poses {
+                    samples.lock().unwrap_or_else(|p| p.into_inner()).push((
+                        Instant::now(),
+                        object,
+                        palm,
+                    ));
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }
         })
     };
     let (sender, receiver) = std::sync::mpsc::channel();
+    let world_time = || {
+        physics
+            .world
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .time()
+    };
+    let (wall_start, world_start) = (Instant::now(), world_time());
     let executed = replay::execute(
         rig.runtime.handle(),
         &plan,
@@ -336,6 +363,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         Some(&sender),
     );
     std::thread::sleep(Duration::from_secs_f64(config.settle));
+    result.world_rate = (world_time() - world_start) / wall_start.elapsed().as_secs_f64().max(1e-9);
     stop.store(true, Ordering::SeqCst);
     let _ = sampler.join();
     drop(sender);
@@ -353,30 +381,44 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
             .get_or_insert("no command was streamed".into());
         return Ok(result);
     };
-    let trajectory: Vec<(f64, Isometry3<f64>)> = samples
+    let streamed: Vec<(f64, Isometry3<f64>, Isometry3<f64>)> = samples
         .iter()
-        .filter(|(at, _)| *at >= t0)
-        .map(|(at, pose)| (at.duration_since(t0).as_secs_f64(), *pose))
+        .filter(|(at, _, _)| *at >= t0)
+        .map(|(at, object, palm)| (at.duration_since(t0).as_secs_f64(), *object, *palm))
+        .collect();
+    let trajectory: Vec<(f64, Isometry3<f64>)> = streamed
+        .iter()
+        .map(|(t, object, _)| (*t, *object))
         .collect();
     anyhow::ensure!(
         !trajectory.is_empty(),
         "episode {}: no sample of the object after the replay started",
         frames.name
     );
-    // The measured pose at each demo frame's time: the nearest sample.
-    let measured: Vec<Isometry3<f64>> = (0..frames.len())
-        .map(|k| {
-            let t = k as f64 / frames.fps / replay_config.speed;
-            let n = trajectory.partition_point(|(s, _)| *s < t);
-            let i = n.min(trajectory.len() - 1);
-            let j = n.saturating_sub(1);
-            if (trajectory[j].0 - t).abs() < (trajectory[i].0 - t).abs() {
-                trajectory[j].1
-            } else {
-                trajectory[i].1
-            }
+    // The measured poses at each demo frame's time: the nearest sample.
+    let nearest = |k: usize| {
+        let t = k as f64 / frames.fps / replay_config.speed;
+        let n = streamed.partition_point(|(s, _, _)| *s < t);
+        let i = n.min(streamed.len() - 1);
+        let j = n.saturating_sub(1);
+        if (streamed[j].0 - t).abs() < (streamed[i].0 - t).abs() {
+            &streamed[j]
+        } else {
+            &streamed[i]
+        }
+    };
+    let measured: Vec<Isometry3<f64>> = (0..frames.len()).map(|k| nearest(k).1).collect();
+    // How far the arm kept the palm from R's wrist (the flange target · mount).
+    let t_world_base = scene.t_world_robot_base();
+    result.palm_error = robot
+        .frames()
+        .iter()
+        .enumerate()
+        .map(|(k, action)| {
+            let planned = t_world_base * action.wrist.isometry() * Scene::allegro_mount();
+            (nearest(k).2.translation.vector - planned.translation.vector).norm()
         })
-        .collect();
+        .fold(0.0, f64::max);
     let distances: Vec<f64> = measured
         .iter()
         .zip(&targets)
@@ -648,6 +690,53 @@ pub fn plot(results: &[EpisodeResult], title: &str, path: &Path) -> anyhow::Resu
     Ok(())
 }
 
+/// A task demo done by the Allegro alone: the demo's own palm path and grip.
+#[derive(Debug, Clone)]
+pub struct Rehearsal {
+    pub outcome: TaskOutcome,
+    /// Where the object ended against where the demo put it, horizontally, m.
+    pub place_error: f64,
+    pub success: bool,
+    /// The object (t, T_world_object), every PD period.
+    pub trajectory: Vec<(f64, Isometry3<f64>)>,
+}
+
+/// Runs a scripted task demo with the Allegro in the physics world, without retargeting or
+/// emulators: the palm exactly where the demo's palm is, the fingers on the object's scripted
+/// grasp ([`sim::grasp::Grasp`]) closed as far as the demo's hand, under the driver's PD law.
+/// It says whether the demo is one a robot hand can do at all; `settle` s run on at the end.
+pub fn rehearse(demo: &Demonstration, settle: f64) -> anyhow::Result<Rehearsal> {
+    let kind = demo
+        .task_kind()
+        .context("only the paper's task demos have an Allegro grasp to rehearse")?;
+    let spec = ObjectSpec::of(kind);
+    let start = demo.object_poses(0.0)[demo.object];
+    let mut world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
+    let grasp = sim::grasp::Grasp::for_object(&spec);
+    world.add_hand(HandSide::Right, &demo.palm(0.0), &grasp.open)?;
+    let hand = sim::grasp::ScriptedHand::allegro(HandSide::Right);
+    let mut trajectory = Vec::new();
+    let steps = ((demo.duration + settle) / hand.period).ceil() as usize;
+    for k in 1..=steps {
+        let t = k as f64 * hand.period;
+        hand.control(&mut world, &grasp.closed_by(demo.grip(t)), &demo.palm(t))?;
+        trajectory.push((world.time(), world.object_pose(0)?));
+    }
+    let outcome = sim::tasks::evaluate(&spec, &trajectory, &Criteria::default());
+    let placed = demo.object_poses(demo.duration)[demo.object];
+    let place_error = trajectory.last().map_or(f64::INFINITY, |(_, p)| {
+        (p.translation.vector - placed.translation.vector)
+            .xy()
+            .norm()
+    });
+    Ok(Rehearsal {
+        success: outcome.success && place_error <= PLACE_TOLERANCE,
+        outcome,
+        place_error,
+        trajectory,
+    })
+}
+
 /// The mocap episodes of `dirs` for `task` (by the object they track), in name order.
 pub fn demos(dirs: &[PathBuf], task: ObjectKind) -> anyhow::Result<Vec<EpisodeFrames>> {
     let episodes = crate::export::collect_episodes(dirs, false)?;
@@ -677,7 +766,7 @@ pub fn evaluate(
         let subtasks = r.outcome.as_ref().map_or(0, TaskOutcome::subtasks);
         writeln!(
             out,
-            "[{}/{}] {} {}{}: {} ({} subtasks), COM error {} m, orientation {} rad, TCDM {:.2}{} ({:.1} s)",
+            "[{}/{}] {} {}{}: {} ({} subtasks), COM error {} m, orientation {} rad, TCDM {:.2}{} ({:.1} s; the world at {:.2}× real time, the palm at most {:.1} mm off R's wrist)",
             i + 1,
             demos.len(),
             config.method.name(),
@@ -701,7 +790,9 @@ pub fn evaluate(
                     .unwrap_or_default(),
                 _ => String::new(),
             },
-            started.elapsed().as_secs_f64()
+            started.elapsed().as_secs_f64(),
+            r.world_rate,
+            r.palm_error * 1e3
         )?;
         out.flush()?;
         results.push(r);
@@ -728,6 +819,8 @@ mod tests {
             measured: Vec::new(),
             fps: 30.0,
             speed: 1.0,
+            world_rate: 1.0,
+            palm_error: 0.0,
         }
     }
 
@@ -755,6 +848,21 @@ mod tests {
             "{md}"
         );
         assert_eq!(csv(&[]).lines().count(), 1);
+    }
+
+    /// The physics validation of the bottle's grasp on a whole demo: the Allegro, on the demo's
+    /// palm path with the scripted grasp under the driver's PD and the V4 hand's joint limits,
+    /// picks the bottle and puts it down balanced where the demo did.
+    #[test]
+    fn a_bottle_demo_is_executable_by_the_allegro() {
+        let demo = Demonstration::for_task(ObjectKind::Bottle, 0, 10.0);
+        let r = rehearse(&demo, 1.0).unwrap_or_else(|e| panic!("{e:#}"));
+        assert!(
+            r.success,
+            "{:?}, {:.3} m from the demo's place",
+            r.outcome, r.place_error
+        );
+        assert!(r.outcome.max_clearance > 0.03, "{:?}", r.outcome);
     }
 
     #[test]

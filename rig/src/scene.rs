@@ -164,10 +164,13 @@ pub struct Demonstration {
     approach: Vector3<f64>,
     /// The open hand's finger angles.
     open: HandPose,
-    /// Phases (fractions of `duration`): reached, closed, carried, opened.
-    timeline: [f64; 4],
+    /// Phases (fractions of `duration`): reached, closed, lifting (the grip loaded in between),
+    /// carried, opened, leaving (the fingers off the object in between).
+    timeline: [f64; 6],
     /// How high the carry arcs over the straight path, m.
     lift: f64,
+    /// How far the object falls when let go, m.
+    drop: f64,
     /// The grasp's closure and whether it is a pinch (else a power grasp).
     closure: f64,
     pinch: bool,
@@ -182,6 +185,15 @@ pub fn task_description(kind: ObjectKind) -> &'static str {
         ObjectKind::Bowl => "bowl: pick it up keeping it upright and put it down elsewhere",
         ObjectKind::Book => "book: pick it up, stand it upright and put it down",
     }
+}
+
+/// The glove's right hand segment in the palm's frame (the segment's axes are not the palm's:
+/// x out of the palm, z along the fingers, turned by the hand model's axes).
+fn segment_from_palm() -> Isometry3<f64> {
+    let axes = UnitQuaternion::from_rotation_matrix(
+        &retarget::hand::canonical_to_wrist(HandSide::Right).rotation(),
+    );
+    Isometry3::from_parts(Translation3::identity(), axes.inverse())
 }
 
 /// Smooth 0 → 1 over `[a, b]`.
@@ -228,8 +240,9 @@ impl Demonstration {
             hand_place,
             approach: Vector3::zeros(),
             open: HandPose::relaxed(),
-            timeline: [0.25, 0.35, 0.65, 0.75],
+            timeline: [0.25, 0.35, 0.35, 0.65, 0.75, 0.75],
             lift: 0.12,
+            drop: 0.0,
             closure: 0.7,
             pinch: false,
             task_kind: None,
@@ -262,19 +275,19 @@ impl Demonstration {
             ),
             yaw * start.rotation,
         );
+        // The book is let go just above the table: it stands on the fingers that hooked its
+        // far edge, which have to come out from under it.
+        let drop = if kind == ObjectKind::Book { 0.02 } else { 0.0 };
         if kind == ObjectKind::Book {
-            // Stood on its long edge: turned a quarter about its length.
+            // Stood on its long edge, turned a quarter about its length: the far edge (in
+            // the fingers) down, the near one (under the thumb) up.
             place.rotation *=
-                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2);
-            place.translation.z = spec.size()[1] / 2.0;
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2);
+            place.translation.z = spec.size()[1] / 2.0 + drop;
         }
         let grasp = sim::grasp::Grasp::for_object(&spec);
-        // The glove's hand segment, whose axes are not the palm's (x out of the palm, z along
-        // the fingers): the palm is the segment turned by the hand model's axes.
-        let axes = UnitQuaternion::from_rotation_matrix(
-            &retarget::hand::canonical_to_wrist(HandSide::Right).rotation(),
-        );
-        let segment = Isometry3::from_parts(Translation3::identity(), axes.inverse());
+        let segment = segment_from_palm();
+        let axes = segment.rotation.inverse();
         let hand_grasp = start * grasp.t_object_palm * segment;
         let hand_place = place * grasp.t_object_palm * segment;
         // At rest the hand is already turned the way it will grasp (the arm's wrist would
@@ -290,8 +303,17 @@ impl Demonstration {
         let mut jitter = |nominal: f64| nominal * rng.random_range(0.8..1.2);
         let reach = jitter(0.25);
         let close = reach + jitter(0.1);
-        let carry = close + jitter(0.3);
-        let open = (carry + jitter(0.1)).min(0.9);
+        // The hand holds still a moment once closed, as one does before lifting something
+        // heavy: the Allegro, closing under its PD, needs that long to load its grip.
+        let lift_at = close + jitter(0.06);
+        let carry = lift_at + jitter(0.3);
+        let open = carry + jitter(0.1);
+        // And once open, so that the fingers are off the object before the hand leaves.
+        let leave = open + jitter(0.05);
+        // A fifth of the demo at least to withdraw and come back to rest: faster, the arm
+        // could not follow.
+        let scale = (0.8 / leave).min(1.0);
+        let timeline = [reach, close, lift_at, carry, open, leave].map(|p| p * scale);
         Self {
             scene,
             object: 0,
@@ -299,12 +321,13 @@ impl Demonstration {
             hand_rest,
             hand_grasp,
             hand_place,
-            // Straight in along the palm's normal, the hand open flat, as one comes at a
-            // large object.
-            approach: axes * Vector3::x() * grasp.approach,
+            // Straight in the way the grasp comes in (along the palm's normal but for the
+            // bowl's), the hand open flat, as one comes at a large object.
+            approach: axes * grasp.approach,
             open: HandPose::flat(),
-            timeline: [reach, close, carry, open],
+            timeline,
             lift: rng.random_range(0.08..0.16),
+            drop,
             closure: match kind {
                 ObjectKind::Bottle => 0.75,
                 ObjectKind::Bowl => 0.6,
@@ -332,11 +355,29 @@ impl Demonstration {
         (t / self.duration).clamp(0.0, 1.0)
     }
 
+    /// The paper's task it performs, if it is one.
+    pub fn task_kind(&self) -> Option<ObjectKind> {
+        self.task_kind
+    }
+
+    /// How far the hand has closed at `t`: 0 open … 1 the grasp's closure.
+    pub fn grip(&self, t: f64) -> f64 {
+        let s = self.phase(t);
+        let [reach, close, _, carry, open_at, _] = self.timeline;
+        ramp(s, reach, close) * (1.0 - ramp(s, carry, open_at))
+    }
+
+    /// Where the palm is at `t` (world; x out of the palm, z along the fingers, as the Allegro's
+    /// palm frame): the hand segment turned by the hand model's axes.
+    pub fn palm(&self, t: f64) -> Isometry3<f64> {
+        self.right_hand(t).1 * segment_from_palm().inverse()
+    }
+
     /// The right hand's finger pose and segment pose (world) at `t`.
     pub fn right_hand(&self, t: f64) -> (HandPose, Isometry3<f64>) {
         let s = self.phase(t);
-        let [reach, close, carry, open_at] = self.timeline;
-        let closure = ramp(s, reach, close) * (1.0 - ramp(s, carry, open_at));
+        let [reach, _, lift_at, carry, _, leave] = self.timeline;
+        let closure = self.grip(t);
         let shape = if self.pinch {
             HandPose::pinch()
         } else {
@@ -352,31 +393,39 @@ impl Demonstration {
             UnitQuaternion::identity(),
         );
         let approaching = self.approach.norm() > 0.0;
+        // Over the pre-grasp (and the retreat) the hand passes 10 cm higher first, clear of
+        // the object, as one reaches over a bowl's rim.
+        let over = |pose: Isometry3<f64>| Translation3::new(0.0, 0.0, 0.1) * pose;
         let pose = if s < reach {
-            // To the pre-grasp pose over the first 70 % of the reach, then in.
-            let (pregrasp, split) = (self.hand_grasp * back, 0.7 * reach);
-            if approaching && s < split {
-                blend(&self.hand_rest, &pregrasp, ramp(s, 0.0, split))
+            let pregrasp = self.hand_grasp * back;
+            let (a, b) = (0.5 * reach, 0.75 * reach);
+            if approaching && s < a {
+                blend(&self.hand_rest, &over(pregrasp), ramp(s, 0.0, a))
+            } else if approaching && s < b {
+                blend(&over(pregrasp), &pregrasp, ramp(s, a, b))
             } else if approaching {
-                blend(&pregrasp, &self.hand_grasp, ramp(s, split, reach))
+                blend(&pregrasp, &self.hand_grasp, ramp(s, b, reach))
             } else {
                 blend(&self.hand_rest, &self.hand_grasp, ramp(s, 0.0, reach))
             }
         } else if s < carry {
-            let u = ramp(s, close, carry);
+            let u = ramp(s, lift_at, carry);
             let mut p = blend(&self.hand_grasp, &self.hand_place, u);
             p.translation.vector.z += self.lift * (std::f64::consts::PI * u).sin();
             p
         } else if approaching {
-            // Out along the palm's normal, then back to rest.
-            let (retreat, split) = (self.hand_place * back, open_at + 0.3 * (1.0 - open_at));
-            if s < split {
-                blend(&self.hand_place, &retreat, ramp(s, open_at, split))
+            // Out the way it came in, up, then back to rest.
+            let retreat = self.hand_place * back;
+            let (a, b) = (leave + 0.25 * (1.0 - leave), leave + 0.5 * (1.0 - leave));
+            if s < a {
+                blend(&self.hand_place, &retreat, ramp(s, leave, a))
+            } else if s < b {
+                blend(&retreat, &over(retreat), ramp(s, a, b))
             } else {
-                blend(&retreat, &self.hand_rest, ramp(s, split, 1.0))
+                blend(&over(retreat), &self.hand_rest, ramp(s, b, 1.0))
             }
         } else {
-            blend(&self.hand_place, &self.hand_rest, ramp(s, open_at, 1.0))
+            blend(&self.hand_place, &self.hand_rest, ramp(s, leave, 1.0))
         };
         (HandPose::from_array(&fingers), pose)
     }
@@ -386,13 +435,13 @@ impl Demonstration {
         let s = self.phase(t);
         let carried = &self.scene.objects[self.object];
         let grip = self.hand_grasp.inverse() * carried.rest;
-        let [_, close, carry, _] = self.timeline;
+        let [_, close, _, carry, _, _] = self.timeline;
         let held = if s < close {
             carried.rest
         } else if s < carry {
             self.right_hand(t).1 * grip
         } else {
-            self.hand_place * grip
+            Translation3::new(0.0, 0.0, -self.drop) * self.hand_place * grip
         };
         self.scene
             .objects
@@ -502,7 +551,7 @@ impl TeleopWorld {
         }
         let demo = &self.script.demo;
         let s = demo.phase(self.script.now());
-        let [_, close, carry, _] = demo.timeline;
+        let [_, close, _, carry, _, _] = demo.timeline;
         let tcp = self.t_world_base * (self.tcp)();
         let carried = &demo.scene.objects[demo.object];
         state.0 = match state.0 {

@@ -68,7 +68,13 @@ impl SimRig {
             .enable_all()
             .build()
             .context("cannot start the async runtime")?;
-        let arm_emulator = runtime.block_on(XArmEmulator::start(EmulatorConfig::default()))?;
+        let arm_config = EmulatorConfig {
+            initial_joints: physics
+                .map_or(EmulatorConfig::default().initial_joints, |p| p.arm_joints),
+            ..EmulatorConfig::default()
+        };
+        let tick_hz = arm_config.tick_hz;
+        let arm_emulator = runtime.block_on(XArmEmulator::start(arm_config))?;
         let a = arm_emulator.addresses();
         let driver = runtime.block_on(XArmDriver::connect(DriverConfig::for_emulator(&a)))?;
         let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
@@ -85,7 +91,8 @@ impl SimRig {
         } = match physics {
             None => EmulatedHand::start(HandSide::Right, "in-process CAN")?,
             Some(physics) => {
-                let dynamics = physics.dynamics(Box::new(arm_emulator.joint_reader()))?;
+                let dynamics =
+                    physics.dynamics(Box::new(arm_emulator.joint_reader()), 1.0 / tick_hz)?;
                 EmulatedHand::start_with(HandSide::Right, "in-process CAN", Box::new(dynamics))?
             }
         };
@@ -170,6 +177,8 @@ pub struct PhysicalWorld {
     pub t_world_base: Isometry3<f64>,
     /// The palm on the flange (T_flange_palm).
     pub mount: Isometry3<f64>,
+    /// Where the arm's joints start.
+    pub arm_joints: XArm6Joints,
 }
 
 impl PhysicalWorld {
@@ -188,13 +197,16 @@ impl PhysicalWorld {
             world: Arc::new(Mutex::new(world)),
             t_world_base,
             mount,
+            arm_joints: *arm_joints,
         })
     }
 
-    /// The hand emulator's joint dynamics: the world, its palm following the arm's joints.
+    /// The hand emulator's joint dynamics: the world, its palm following the arm's joints (which
+    /// change every `arm_period` s).
     fn dynamics(
         &self,
         joints: Box<dyn Fn() -> XArm6Joints + Send>,
+        arm_period: f64,
     ) -> anyhow::Result<sim::PhysicsJointDynamics> {
         let arm = XArm6::builtin()?;
         let (t_world_base, mount) = (self.t_world_base, self.mount);
@@ -210,6 +222,7 @@ impl PhysicalWorld {
         Ok(sim::PhysicsJointDynamics::new(
             self.world.clone(),
             DynamicsConfig::allegro_v4(HandSide::Right)?.torque_per_unit,
+            arm_period,
             Box::new(palm),
         )?)
     }

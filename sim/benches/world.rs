@@ -5,7 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Isometry3;
 use retarget::robots::HandSide;
-use sim::grasp::{Grasp, HandPd};
+use sim::grasp::{Grasp, ScriptedHand};
 use sim::objects::{ObjectKind, ObjectSpec};
 use sim::{World, WorldConfig};
 
@@ -16,12 +16,10 @@ fn grasping() -> sim::Result<World> {
     let mut world = World::new(WorldConfig::default(), &[(bottle, rest)])?;
     let palm = rest * grasp.t_object_palm;
     world.add_hand(HandSide::Right, &palm, &grasp.open)?;
-    let pd = HandPd::allegro(HandSide::Right);
+    let hand = ScriptedHand::allegro(HandSide::Right);
     // Close on the bottle for half a second: the step measured below has its contacts.
     for _ in 0..167 {
-        let (q, v) = world.hand_joints()?;
-        world.set_hand_torques(&pd.duty(&grasp.closed, &q, &v).map(|d| d * 0.7));
-        world.advance(0.003, Some(&palm));
+        hand.control(&mut world, &grasp.closed, &palm)?;
     }
     Ok(world)
 }

@@ -78,7 +78,9 @@ impl ObjectSpec {
         }
     }
 
-    /// A cereal bowl: 20 cm across the rim, 10 cm at the foot, 8 cm deep, 4 mm ceramic wall, 0.35 kg.
+    /// A plastic serving bowl: 20 cm across the rim, 10 cm at the foot, 8 cm deep, 4 mm wall,
+    /// 0.15 kg. (A ceramic one, 0.35 kg, hangs 45–60° from the Allegro's rim pinch here: the
+    /// engine's point contacts carry no torsional friction.)
     pub fn bowl() -> Self {
         Self {
             kind: ObjectKind::Bowl,
@@ -89,7 +91,7 @@ impl ObjectSpec {
                 wall: 0.004,
                 segments: 16,
             },
-            mass: 0.35,
+            mass: 0.15,
             friction: 0.6,
         }
     }

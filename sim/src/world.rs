@@ -257,13 +257,7 @@ impl World {
         for i in 1..=n {
             if let Some(to) = t_world_palm {
                 let u = i as f64 / n as f64;
-                self.palm = Isometry3::from_parts(
-                    from.translation
-                        .vector
-                        .lerp(&to.translation.vector, u)
-                        .into(),
-                    from.rotation.slerp(&to.rotation, u),
-                );
+                self.palm = from.lerp_slerp(to, u);
             }
             self.step();
         }

@@ -1,22 +1,16 @@
 //! Physics sanity: objects rest on the table, an Allegro power grasp lifts the bottle and holds
 //! it, a weak one drops it, and the world is deterministic.
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Translation3};
 use retarget::robots::{AllegroJoints, HandSide};
-use sim::grasp::{Grasp, HandPd};
+use sim::grasp::{Grasp, ScriptedHand};
 use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::tilt;
 use sim::{World, WorldConfig};
 
-/// The Allegro control period (the driver's PD runs at 333 Hz).
-const PERIOD: f64 = 0.003;
-const TORQUE_PER_UNIT: f64 = 0.7;
-
 struct Trial {
     world: World,
-    pd: HandPd,
-    /// Scales the motors' torque (1: the real hand).
-    strength: f64,
+    hand: ScriptedHand,
     /// The object's trajectory (t, T_world_object).
     trajectory: Vec<(f64, Isometry3<f64>)>,
 }
@@ -25,12 +19,14 @@ impl Trial {
     fn new(spec: &ObjectSpec, grasp: &Grasp, strength: f64) -> sim::Result<Self> {
         let rest = spec.resting_at(0.0, 0.0, 0.0);
         let mut world = World::new(WorldConfig::default(), &[(spec.clone(), rest)])?;
-        let palm = rest * back_off(grasp, grasp.approach);
+        let palm = rest * grasp.t_object_palm * Translation3::from(-grasp.approach);
         world.add_hand(HandSide::Right, &palm, &grasp.open)?;
         Ok(Self {
             world,
-            pd: HandPd::allegro(HandSide::Right),
-            strength,
+            hand: ScriptedHand {
+                strength,
+                ..ScriptedHand::allegro(HandSide::Right)
+            },
             trajectory: Vec::new(),
         })
     }
@@ -43,21 +39,11 @@ impl Trial {
         duration: f64,
     ) -> sim::Result<()> {
         let from = self.world.palm_pose()?;
-        let n = (duration / PERIOD).round() as usize;
+        let n = (duration / self.hand.period).round() as usize;
         for i in 1..=n {
-            let (q, v) = self.world.hand_joints()?;
-            let duty = self.pd.duty(target, &q, &v);
-            self.world
-                .set_hand_torques(&duty.map(|d| d * TORQUE_PER_UNIT * self.strength));
             let u = i as f64 / n as f64;
-            let palm = Isometry3::from_parts(
-                from.translation
-                    .vector
-                    .lerp(&to.translation.vector, u)
-                    .into(),
-                from.rotation.slerp(&to.rotation, u),
-            );
-            self.world.advance(PERIOD, Some(&palm));
+            let palm = from.lerp_slerp(to, u);
+            self.hand.control(&mut self.world, target, &palm)?;
             self.trajectory
                 .push((self.world.time(), self.world.object_pose(0)?));
         }
@@ -88,11 +74,6 @@ impl Trial {
             _ => 0.0,
         }
     }
-}
-
-/// The palm `distance` back from the grasp along its own −x.
-fn back_off(grasp: &Grasp, distance: f64) -> Isometry3<f64> {
-    grasp.t_object_palm * Isometry3::translation(-distance, 0.0, 0.0)
 }
 
 #[test]
@@ -163,7 +144,7 @@ fn a_weak_grasp_drops_the_bottle() -> sim::Result<()> {
     let mut held = Trial::new(&bottle, &grasp, 1.0)?;
     held.grasp_and_lift(&bottle, &grasp, 0.14, 0.5)?;
     assert!(held.rise() > 0.1, "not lifted: {} m", held.rise());
-    held.strength = 0.1;
+    held.hand.strength = 0.1;
     let up = held.world.palm_pose()?;
     held.phase(&grasp.closed, &up, 2.0)?;
     assert!(

@@ -120,20 +120,22 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             task: "bottle".into(),
             kind: DemoKind::Mocap,
             count: 1,
-            first_seed: 3,
+            first_seed: 9,
             out: demos.clone(),
             cameras: 4,
             width: 640,
             height: 480,
             fps: 15.0,
             seconds: 10.0,
+            // The rehearsal has its own test (rig's eval module).
+            no_rehearsal: true,
         },
         &mut out,
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&out).to_string();
-    assert!(text.contains("bottle-mocap-0003: 150 frame-sets"), "{text}");
-    assert!(demos.join("bottle-mocap-0003/episode.json").exists());
+    assert!(text.contains("bottle-mocap-0009: 150 frame-sets"), "{text}");
+    assert!(demos.join("bottle-mocap-0009/episode.json").exists());
 
     let results = dir.path().join("eval");
     let mut out = Vec::new();
@@ -151,7 +153,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&out).to_string();
-    assert!(text.contains("[1/1] fingertip bottle-mocap-0003"), "{text}");
+    assert!(text.contains("[1/1] fingertip bottle-mocap-0009"), "{text}");
     for file in [
         "table.md",
         "table.csv",

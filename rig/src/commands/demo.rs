@@ -772,6 +772,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 height: 480,
                 fps: 30.0,
                 seconds: 10.0,
+                no_rehearsal: false,
             },
             out,
         )?;

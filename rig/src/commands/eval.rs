@@ -80,6 +80,8 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                     "episode": r.episode,
                     "success": r.success,
                     "replay_speed": r.speed,
+                    "world_rate": r.world_rate,
+                    "palm_error_m": r.palm_error,
                     "subtasks": r.outcome.as_ref().map_or(0, |o| o.subtasks()),
                     "com_error_m": r.com_error,
                     "orientation_error_rad": r.orientation_error,

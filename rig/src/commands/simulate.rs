@@ -6,6 +6,13 @@ use std::time::Instant;
 use crate::capture::{Control, SimCaptureConfig};
 use crate::cli::{DemoKind, EpisodeArgs, OutcomeArg, SimulateDemosArgs};
 
+/// Seconds a rehearsal runs on after the demo (the object comes to rest).
+const REHEARSAL_SETTLE: f64 = 1.0;
+
+fn yes(v: bool) -> &'static str {
+    if v { "yes" } else { "no" }
+}
+
 fn median(values: &[f64]) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
@@ -43,6 +50,7 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
     )?;
     let started = Instant::now();
     let mut tracked_fraction = Vec::new();
+    let mut rehearsals = Vec::new();
     for i in 0..args.count {
         let seed = args.first_seed + i;
         let name = format!("{}-mocap-{seed:04}", kind.name());
@@ -80,6 +88,25 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
             median(&object.position_errors) * 1e3,
             one.elapsed().as_secs_f64()
         )?;
+        if !args.no_rehearsal {
+            let demo = crate::scene::Demonstration::for_task(kind, seed, args.seconds);
+            let r = crate::eval::rehearse(&demo, REHEARSAL_SETTLE)?;
+            writeln!(
+                out,
+                "        Allegro rehearsal: {} (picked {}, placed {}, put down {:.1} cm from the demo's place, tilted up to {:.0}°){}",
+                if r.success { "success" } else { "failure" },
+                yes(r.outcome.picked),
+                yes(r.outcome.placed),
+                r.place_error * 100.0,
+                r.outcome.max_tilt.to_degrees(),
+                r.outcome
+                    .failure
+                    .as_ref()
+                    .map(|f| format!(": {f}"))
+                    .unwrap_or_default()
+            )?;
+            rehearsals.push(r);
+        }
         out.flush()?;
     }
     let wall = started.elapsed().as_secs_f64();
@@ -90,5 +117,18 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
         wall / tracked_fraction.len().max(1) as f64,
         median(&tracked_fraction) * 100.0
     )?;
+    if !rehearsals.is_empty() {
+        let count =
+            |f: fn(&crate::eval::Rehearsal) -> bool| rehearsals.iter().filter(|r| f(r)).count();
+        writeln!(
+            out,
+            "Allegro rehearsals: {} of {} succeeded (picked {}, placed {}; success also needs the object within {:.0} cm of the demo's place)",
+            count(|r| r.success),
+            rehearsals.len(),
+            count(|r| r.outcome.picked),
+            count(|r| r.outcome.placed),
+            crate::eval::PLACE_TOLERANCE * 100.0
+        )?;
+    }
     Ok(())
 }
