@@ -47,7 +47,9 @@ impl Grasp {
                 // From the side: the palm 2 cm off the bottle, the fingers wrapping around it
                 // horizontally, the thumb pressing from the palm's heel. Closing pulls the
                 // bottle some 7 cm along the palm into the pocket between fingers and thumb,
-                // where it hangs tilted about 20° (found by a search over palm placements).
+                // where it hangs tilted about 20° (found by a search over palm placements,
+                // before the PD had the V4 hand's per-joint limits; the physics tests hold it to
+                // a > 10 cm lift with them).
                 Grasp {
                     t_object_palm: Isometry3::from_parts(
                         Translation3::new(-(radius + 0.02), 0.0, 0.035),
@@ -78,8 +80,10 @@ impl Grasp {
             _ => {
                 // The book from above, palm down, the fingers across its width curling over
                 // the far long edge, the thumb on the near one. Lifted straight up 12 cm it
-                // comes up 11 cm tilted some 7° (found by a search over palm placements and
-                // closures); turned to stand on its edge, it slips out of the pinch half-way.
+                // came up 11 cm tilted some 7° (found by a search over palm placements and
+                // closures, before the PD had the V4 hand's per-joint limits; with them every
+                // demo's book still comes up); turned to stand on its edge, it slips out of the
+                // pinch half-way.
                 let size = spec.size();
                 Grasp {
                     t_object_palm: Isometry3::from_parts(
