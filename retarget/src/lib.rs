@@ -4,6 +4,8 @@ mod error;
 pub mod geometry;
 pub mod hand;
 pub mod kinematics;
+#[cfg(feature = "learned")]
+pub mod learned;
 pub mod repr;
 pub mod retargeting;
 pub mod robots;

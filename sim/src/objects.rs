@@ -182,6 +182,13 @@ impl ObjectSpec {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The object's surface, for distance queries.
+    pub fn surface(&self) -> Surface {
+        Surface {
+            shape: self.collider().build().shared_shape().clone(),
+        }
+    }
+
     /// The collider: its shape, mass (inertia from the shape) and friction.
     pub(crate) fn collider(&self) -> ColliderBuilder {
         let builder = match self.shape {
@@ -250,6 +257,45 @@ impl ObjectSpec {
     }
 }
 
+/// An object's surface: signed distances of points to it (the contact and penetration measures
+/// of the paper's Table 1), by parry's point projection on the collider's own shape.
+#[derive(Clone)]
+pub struct Surface {
+    shape: SharedShape,
+}
+
+impl std::fmt::Debug for Surface {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Surface").finish_non_exhaustive()
+    }
+}
+
+impl Surface {
+    /// The distance from `point` (world) to the surface of the object at `pose` (T_world_object),
+    /// m: positive outside, negative inside (minus the penetration depth).
+    pub fn signed_distance(&self, pose: &Isometry3<f64>, point: &Point3<f64>) -> f64 {
+        let local = convert::point(&(pose.inverse() * point));
+        // The object is a union of convex parts: inside any part is inside (as deep as the
+        // deepest part it is in); outside all, the nearest part's distance.
+        let parts: Vec<(rapier3d::math::Pose, &SharedShape)> = match self.shape.as_compound() {
+            Some(compound) => compound.shapes().iter().map(|(p, s)| (*p, s)).collect(),
+            None => vec![(rapier3d::math::Pose::IDENTITY, &self.shape)],
+        };
+        let mut outside = f64::INFINITY;
+        let mut depth: Option<f64> = None;
+        for (part_pose, shape) in parts {
+            let projection = shape.project_point(&part_pose, local, false);
+            let d = f64::from((projection.point - local).length());
+            if projection.is_inside {
+                depth = Some(depth.map_or(d, |m| m.max(d)));
+            } else {
+                outside = outside.min(d);
+            }
+        }
+        depth.map_or(outside, |d| -d)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -263,6 +309,19 @@ mod tests {
             let rest = spec.resting_at(0.1, -0.2, 0.3);
             assert!(spec.lowest_point(&rest).abs() < 1e-12, "{}", spec.name());
             assert_eq!(ObjectKind::from_name(spec.name()), Some(spec.kind));
+            let surface = spec.surface();
+            let under = rest * Point3::new(0.0, 0.0, -spec.size()[2] / 2.0 - 0.02);
+            assert!(
+                (surface.signed_distance(&rest, &under) - 0.02).abs() < 1e-4,
+                "{}: 2 cm under the bottom",
+                spec.name()
+            );
+            let inside = rest * Point3::new(0.0, 0.0, -spec.size()[2] / 2.0 + 0.002);
+            assert!(
+                surface.signed_distance(&rest, &inside) < 0.0,
+                "{}: just inside the bottom",
+                spec.name()
+            );
             let collider = spec.collider().build();
             assert!((f64::from(collider.mass()) - spec.mass).abs() < 1e-4);
         }
