@@ -53,6 +53,158 @@ pub enum Command {
     /// Retarget held-out human demos with a method, replay them in the physics world through
     /// the emulators, and tabulate how well the object followed (the paper's Tables 2 and 3).
     Eval(EvalArgs),
+    /// Train the learned retargeter's networks (the paper's Ω, ψ and Ψ) on recorded demos.
+    #[command(subcommand)]
+    Train(TrainCommand),
+    /// E: synthesise (O, H, R) triplets from teleop demos (O, R) with Ω and the task's ψ.
+    Synthesize(SynthesizeArgs),
+    /// Retarget one human demo (O, H) to a robot trajectory R for `rig replay`.
+    Retarget(RetargetArgs),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TrainCommand {
+    /// Ω: robot hand → human hand, per frame (6 × 8-head self-attention, 256 wide), on pairs
+    /// (H, R_IK) from mocap demos of every task; into MODELS/regressor.
+    Regressor(TrainRegressorArgs),
+    /// ψ: the (O, H) motion manifold of a task, on its mocap demos; into MODELS/TASK/manifold-oh.
+    ManifoldOh(TrainManifoldArgs),
+    /// Ψ: the (O, H, R) motion manifold of a task, on E's triplets (MODELS/TASK/triplets); into
+    /// MODELS/TASK/manifold-ohr.
+    ManifoldOhr(TrainManifoldArgs),
+}
+
+/// What every training takes.
+#[derive(Debug, Args)]
+pub struct TrainOptions {
+    /// The models directory (MODELS/regressor, MODELS/TASK/manifold-oh, …). A run whose
+    /// checkpoint is there resumes from it; `--fresh` starts over.
+    #[arg(long)]
+    pub models: PathBuf,
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    #[arg(long)]
+    pub batch: Option<usize>,
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Delete the model's checkpoint first instead of resuming from it.
+    #[arg(long)]
+    pub fresh: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainRegressorArgs {
+    /// Directories of mocap episodes (all tasks: Ω is shared).
+    #[arg(long, required = true, num_args = 1..)]
+    pub episodes: Vec<PathBuf>,
+    #[command(flatten)]
+    pub train: TrainOptions,
+    #[arg(long, default_value_t = 256)]
+    pub width: usize,
+    #[arg(long, default_value_t = 6)]
+    pub layers: usize,
+    #[arg(long, default_value_t = 8)]
+    pub heads: usize,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainManifoldArgs {
+    /// bottle, bowl or book.
+    #[arg(long)]
+    pub task: String,
+    /// ψ: directories of the task's mocap episodes. Ψ: not used (it trains on the triplets).
+    #[arg(long, num_args = 1..)]
+    pub episodes: Vec<PathBuf>,
+    #[command(flatten)]
+    pub train: TrainOptions,
+    /// Channels of every convolution (LAMA: 256).
+    #[arg(long, default_value_t = 256)]
+    pub width: usize,
+    /// Frames of the temporal kernel (LAMA: 25).
+    #[arg(long, default_value_t = 25)]
+    pub kernel: usize,
+    /// Pooling levels (LAMA: 3).
+    #[arg(long, default_value_t = 3)]
+    pub levels: usize,
+    /// Frames per window (LAMA: 120, 4 s at 30 fps).
+    #[arg(long, default_value_t = 120)]
+    pub window: usize,
+    /// Frames between training windows (LAMA: 10).
+    #[arg(long, default_value_t = 10)]
+    pub offset: usize,
+}
+
+/// How E and F optimise the latent.
+#[derive(Debug, Args)]
+pub struct LatentOptions {
+    #[arg(long, default_value_t = 150)]
+    pub iterations: usize,
+    #[arg(long, default_value_t = 5e-3)]
+    pub latent_rate: f64,
+    /// Frames between window starts (default: half a window).
+    #[arg(long)]
+    pub stride: Option<usize>,
+    /// F: R's wrist as Ψ decodes it (the paper), instead of the human wrist through the
+    /// registrations as the baselines map it (Ψ then gives the hand).
+    #[arg(long)]
+    pub decoded_wrist: bool,
+}
+
+impl LatentOptions {
+    pub fn config(&self) -> retarget::learned::LatentConfig {
+        retarget::learned::LatentConfig {
+            iterations: self.iterations,
+            learning_rate: self.latent_rate,
+            stride: self.stride,
+            ..Default::default()
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum HumanInitArg {
+    /// H_init = Ω(R), as the paper.
+    Regressor,
+    /// A flat open hand on R's wrist (the paper's Q2 ablation).
+    ZeroPose,
+}
+
+#[derive(Debug, Args)]
+pub struct SynthesizeArgs {
+    #[arg(long)]
+    pub task: String,
+    /// Directories of the task's teleop episodes (O, R).
+    #[arg(long, required = true, num_args = 1..)]
+    pub episodes: Vec<PathBuf>,
+    /// The models directory: Ω from MODELS/regressor, ψ from MODELS/TASK/manifold-oh.
+    #[arg(long)]
+    pub models: PathBuf,
+    #[arg(long, value_enum, default_value = "regressor")]
+    pub init: HumanInitArg,
+    /// Where the triplets go (default: MODELS/TASK/triplets, where Ψ's training reads them).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub latent: LatentOptions,
+}
+
+#[derive(Debug, Args)]
+pub struct RetargetArgs {
+    /// learned, fingertip or fingertip-midjoint (or dexpilot, direct, oracle).
+    #[arg(long)]
+    pub method: String,
+    /// The models directory (learned: MODELS/TASK/manifold-ohr).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// A mocap episode directory.
+    pub episode: PathBuf,
+    /// The robot trajectory R (JSON, as `rig replay` reads it).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub latent: LatentOptions,
 }
 
 #[derive(Debug, Subcommand)]
@@ -117,6 +269,9 @@ pub struct EvalArgs {
     /// Gaussian noise on the human hand's input (wrist position, finger points), σ in m.
     #[arg(long, default_value_t = 0.0)]
     pub noise: f64,
+    /// The models directory of the learned method (MODELS/TASK/manifold-ohr).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
     /// Evaluate at most this many episodes per task.
     #[arg(long)]
     pub limit: Option<usize>,

@@ -25,7 +25,7 @@ use plotters::prelude::*;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
-use retarget::geometry::Transform;
+use retarget::geometry::{Pelvis, Transform, Wrist};
 use retarget::hand::HandPoints;
 use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame, Trajectory};
 use retarget::retargeting::RetargeterConfig;
@@ -54,21 +54,33 @@ pub enum Method {
     /// closed as far as the human's fingers are. It tells the harness and the world apart from
     /// the retargeting: the wrist path alone, with a hand shape known to hold the object.
     Oracle,
+    /// The paper's F: R by latent optimisation through the task's Ψ ([`crate::learned`]).
+    Learned(Arc<crate::learned::Learned>),
 }
 
 impl Method {
-    /// `oracle`, or a retargeter's name.
-    pub fn parse(name: &str) -> anyhow::Result<Self> {
-        if name == "oracle" {
-            return Ok(Method::Oracle);
+    /// `oracle`, `learned` (its models under `models`), or a retargeter's name.
+    pub fn parse(name: &str, models: Option<&Path>) -> anyhow::Result<Self> {
+        match name {
+            "oracle" => Ok(Method::Oracle),
+            "learned" => {
+                let models = models.context(
+                    "--method learned needs --models DIR (the models `rig train` wrote)",
+                )?;
+                Ok(Method::Learned(Arc::new(crate::learned::Learned::new(
+                    models,
+                    retarget::learned::LatentConfig::default(),
+                ))))
+            }
+            _ => Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?)),
         }
-        Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?))
     }
 
     pub fn name(&self) -> &'static str {
         match self {
             Method::Retarget(r) => r.name(),
             Method::Oracle => "oracle",
+            Method::Learned(_) => "learned",
         }
     }
 }
@@ -148,6 +160,62 @@ pub struct EpisodeResult {
     pub palm_error: f64,
 }
 
+/// The wrist mapping of the evaluation: the absolute teleop mapping through the simulated
+/// scene's registrations (the TCP where the human wrist is).
+pub fn demo_wrist_mapping() -> WristMapping {
+    let scene = Scene::tabletop();
+    let base_from_pelvis = scene.t_world_robot_base().inverse() * scene.t_world_pelvis();
+    WristMapping::new(MappingConfig {
+        mode: MappingMode::Absolute {
+            base_from_pelvis,
+            offset: Isometry3::identity(),
+            centre: Vector3::zeros(),
+            max_correction_speed: 0.25,
+            max_correction_rate: 1.0,
+        },
+        ..MappingConfig::default()
+    })
+}
+
+/// R's wrist (the flange in the arm base frame) for a human wrist, by [`demo_wrist_mapping`].
+pub fn flange_of(mapping: &WristMapping, wrist: &Transform<Pelvis, Wrist>) -> Isometry3<f64> {
+    let tcp = mapping
+        .mapped(wrist)
+        .unwrap_or_else(|| Transform::from_isometry(Isometry3::identity()));
+    tcp.isometry() * Scene::allegro_mount().inverse()
+}
+
+/// The human wrist that R's wrist (the flange) was mapped from: the inverse of [`flange_of`].
+pub fn wrist_of(mapping: &WristMapping, flange: &Isometry3<f64>) -> Transform<Pelvis, Wrist> {
+    let tcp = Transform::from_isometry(flange * Scene::allegro_mount());
+    mapping
+        .unmapped(&tcp)
+        .unwrap_or_else(|| Transform::from_isometry(Isometry3::identity()))
+}
+
+/// A demo's H rows as a method sees them: with Gaussian noise of σ `noise` (m) on the wrist
+/// position and every finger point (the wrist's rotation channels stay as they are), drawn from
+/// `seed`.
+pub fn hand_input(frames: &EpisodeFrames, noise: f64, seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let normal = Normal::new(0.0, noise.max(0.0)).context("the noise's σ")?;
+    Ok(frames
+        .hand
+        .iter()
+        .map(|row| {
+            let mut values = row.clone();
+            if noise > 0.0 {
+                for (c, v) in values.iter_mut().enumerate() {
+                    if !(3..9).contains(&c) {
+                        *v += normal.sample(&mut rng) as f32;
+                    }
+                }
+            }
+            values
+        })
+        .collect())
+}
+
 /// Maps a demo's H to R: the palm where the absolute teleop mapping puts it, the fingers by the
 /// retargeter, noise (σ `noise` m) added to the human input first.
 pub fn retarget_demo(
@@ -157,45 +225,21 @@ pub fn retarget_demo(
     noise: f64,
     seed: u64,
 ) -> anyhow::Result<Trajectory<RobotActionFrame>> {
-    let scene = Scene::tabletop();
-    let base_from_pelvis = scene.t_world_robot_base().inverse() * scene.t_world_pelvis();
-    let mapping = WristMapping::new(MappingConfig {
-        mode: MappingMode::Absolute {
-            base_from_pelvis,
-            offset: Isometry3::identity(),
-            centre: Vector3::zeros(),
-            max_correction_speed: 0.25,
-            max_correction_rate: 1.0,
-        },
-        ..MappingConfig::default()
-    });
-    let flange_from_palm = Scene::allegro_mount().inverse();
+    if let Method::Learned(learned) = method {
+        return Ok(learned.retarget(frames, task, noise, seed)?.0);
+    }
+    let mapping = demo_wrist_mapping();
     let mut retargeter = match method {
         Method::Retarget(r) => Some(r.build(AllegroHand::builtin(HandSide::Right)?)?),
-        Method::Oracle => None,
+        Method::Oracle | Method::Learned(_) => None,
     };
     let grasp = sim::grasp::Grasp::for_object(&ObjectSpec::of(task));
     let closure = Closure::new();
-    let mut rng = StdRng::seed_from_u64(seed);
-    let normal = Normal::new(0.0, noise.max(0.0)).context("the noise's σ")?;
     let mut out = Vec::with_capacity(frames.len());
-    for (k, row) in frames.hand.iter().enumerate() {
-        let mut values = row.clone();
-        if noise > 0.0 {
-            // Wrist position (the first 3 channels) and every finger point; the wrist's
-            // rotation channels stay as they are.
-            for (c, v) in values.iter_mut().enumerate() {
-                if !(3..9).contains(&c) {
-                    *v += normal.sample(&mut rng) as f32;
-                }
-            }
-        }
-        let human = HumanHandFrame::from_channels(&values)
+    for (k, values) in hand_input(frames, noise, seed)?.iter().enumerate() {
+        let human = HumanHandFrame::from_channels(values)
             .with_context(|| format!("episode {} frame {k}: H", frames.name))?;
-        let tcp = mapping
-            .mapped(&human.wrist)
-            .context("the absolute mapping has a place for every wrist")?;
-        let flange = tcp.isometry() * flange_from_palm;
+        let flange = flange_of(&mapping, &human.wrist);
         let fingers: HandPoints = human.fingers;
         let hand = match retargeter.as_mut() {
             Some(r) => {
@@ -706,31 +750,21 @@ pub struct Rehearsal {
 /// grasp ([`sim::grasp::Grasp`]) closed as far as the demo's hand, under the driver's PD law.
 /// It says whether the demo is one a robot hand can do at all; `settle` s run on at the end.
 pub fn rehearse(demo: &Demonstration, settle: f64) -> anyhow::Result<Rehearsal> {
-    let kind = demo
-        .task_kind()
-        .context("only the paper's task demos have an Allegro grasp to rehearse")?;
-    let spec = ObjectSpec::of(kind);
-    let start = demo.object_poses(0.0)[demo.object];
-    let mut world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
-    let grasp = sim::grasp::Grasp::for_object(&spec);
-    world.add_hand(HandSide::Right, &demo.palm(0.0), &grasp.open)?;
-    let hand = sim::grasp::ScriptedHand::allegro(HandSide::Right);
+    let mut run = crate::robot_demo::Run::new(demo)?;
     let mut trajectory = Vec::new();
-    let steps = ((demo.duration + settle) / hand.period).ceil() as usize;
+    let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
     for k in 1..=steps {
-        let t = k as f64 * hand.period;
-        hand.control(&mut world, &grasp.closed_by(demo.grip(t)), &demo.palm(t))?;
-        trajectory.push((world.time(), world.object_pose(0)?));
+        let t = k as f64 * run.hand.period;
+        run.hand.control(
+            &mut run.world,
+            &run.grasp.closed_by(demo.grip(t)),
+            &demo.palm(t),
+        )?;
+        trajectory.push((run.world.time(), run.world.object_pose(0)?));
     }
-    let outcome = sim::tasks::evaluate(&spec, &trajectory, &Criteria::default());
-    let placed = demo.object_poses(demo.duration)[demo.object];
-    let place_error = trajectory.last().map_or(f64::INFINITY, |(_, p)| {
-        (p.translation.vector - placed.translation.vector)
-            .xy()
-            .norm()
-    });
+    let (outcome, place_error, success) = run.judge(demo, &trajectory);
     Ok(Rehearsal {
-        success: outcome.success && place_error <= PLACE_TOLERANCE,
+        success,
         outcome,
         place_error,
         trajectory,
@@ -739,10 +773,21 @@ pub fn rehearse(demo: &Demonstration, settle: f64) -> anyhow::Result<Rehearsal> 
 
 /// The mocap episodes of `dirs` for `task` (by the object they track), in name order.
 pub fn demos(dirs: &[PathBuf], task: ObjectKind) -> anyhow::Result<Vec<EpisodeFrames>> {
-    let episodes = crate::export::collect_episodes(dirs, false)?;
+    demos_of_kind(dirs, task, EpisodeKind::Mocap, false)
+}
+
+/// The episodes of `kind` in `dirs` for `task`, in name order; those marked as failures too with
+/// `include_failures`.
+pub fn demos_of_kind(
+    dirs: &[PathBuf],
+    task: ObjectKind,
+    kind: EpisodeKind,
+    include_failures: bool,
+) -> anyhow::Result<Vec<EpisodeFrames>> {
+    let episodes = crate::export::collect_episodes(dirs, include_failures)?;
     let mut frames = Vec::new();
     for episode in &episodes {
-        if episode.meta.kind != EpisodeKind::Mocap
+        if episode.meta.kind != kind
             || episode.meta.objects.first().map(String::as_str) != Some(task.name())
         {
             continue;

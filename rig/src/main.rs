@@ -4,7 +4,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use rig::cli::{
     BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, ExportCommand, KinematicsCommand,
-    RecordCommand, SimulateCommand,
+    RecordCommand, SimulateCommand, TrainCommand,
 };
 use rig::commands;
 
@@ -55,6 +55,19 @@ fn main() -> ExitCode {
             commands::simulate::demos(&args, &mut std::io::stdout().lock())
         }
         Command::Eval(args) => commands::eval::eval(&args, &mut std::io::stdout().lock()),
+        Command::Train(TrainCommand::Regressor(args)) => {
+            commands::learn::train_regressor(&args, &mut std::io::stdout().lock())
+        }
+        Command::Train(TrainCommand::ManifoldOh(args)) => {
+            commands::learn::train_manifold_oh(&args, &mut std::io::stdout().lock())
+        }
+        Command::Train(TrainCommand::ManifoldOhr(args)) => {
+            commands::learn::train_manifold_ohr(&args, &mut std::io::stdout().lock())
+        }
+        Command::Synthesize(args) => {
+            commands::learn::synthesize(&args, &mut std::io::stdout().lock())
+        }
+        Command::Retarget(args) => commands::learn::retarget(&args, &mut std::io::stdout().lock()),
         Command::Export(ExportCommand::Trajectories(args)) => {
             rig::export::trajectories_command(&args, &mut std::io::stdout().lock())
         }

@@ -160,6 +160,28 @@ impl WristMapping {
         }
     }
 
+    /// The human wrist the absolute mapping puts the TCP at `tcp` for: the inverse of
+    /// [`mapped`](Self::mapped); `None` in relative mode.
+    pub fn unmapped(&self, tcp: &Transform<ArmBase, Tcp>) -> Option<Transform<Pelvis, Wrist>> {
+        let MappingMode::Absolute {
+            base_from_pelvis,
+            offset,
+            centre,
+            ..
+        } = &self.config.mode
+        else {
+            return None;
+        };
+        let in_base = offset.inverse() * tcp.isometry();
+        let unscaled = centre + (in_base.translation.vector - centre) / self.config.scale;
+        let in_pelvis = base_from_pelvis.inverse()
+            * Isometry3::from_parts(Translation3::from(unscaled), in_base.rotation);
+        Some(Transform::from_isometry(Isometry3::from_parts(
+            in_pelvis.translation,
+            in_pelvis.rotation * self.wrist_axes.inverse(),
+        )))
+    }
+
     /// Engages the clutch at the current human wrist and TCP: the first target is the TCP.
     pub fn engage(&mut self, wrist: &Transform<Pelvis, Wrist>, tcp: &Transform<ArmBase, Tcp>) {
         let human = self.human(wrist);
@@ -411,6 +433,29 @@ mod tests {
             scale,
             ..MappingConfig::default()
         }
+    }
+
+    #[test]
+    fn unmapping_a_tcp_gives_back_the_wrist_that_maps_to_it() {
+        let base_from_pelvis = Isometry3::new(Vector3::new(0.4, -0.1, 0.2), Vector3::z() * 0.7);
+        let mut config = absolute(base_from_pelvis, 1.2);
+        if let MappingMode::Absolute { offset, centre, .. } = &mut config.mode {
+            *offset = Isometry3::new(Vector3::new(0.01, 0.02, -0.03), Vector3::x() * 0.1);
+            *centre = Vector3::new(0.3, 0.0, 0.1);
+        }
+        let mapping = WristMapping::new(config);
+        let wrist = Transform::from_isometry(Isometry3::new(
+            Vector3::new(0.2, 0.3, -0.1),
+            Vector3::new(0.3, -0.2, 1.0),
+        ));
+        let tcp = mapping
+            .mapped(&wrist)
+            .unwrap_or_else(|| panic!("an absolute mapping"));
+        let back = mapping
+            .unmapped(&tcp)
+            .unwrap_or_else(|| panic!("an absolute mapping"));
+        let err = back.isometry().inverse() * wrist.isometry();
+        assert!(err.translation.vector.norm() < 1e-12 && err.rotation.angle() < 1e-12);
     }
 
     #[test]

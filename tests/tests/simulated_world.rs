@@ -145,6 +145,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             method: vec!["fingertip".into()],
             episodes: vec![demos],
             noise: 0.0,
+            models: None,
             limit: None,
             seed: 0,
             out: results.clone(),

@@ -477,3 +477,51 @@ impl Drop for GloveEmulator {
         self.stop();
     }
 }
+
+/// The glove as the driver reads it, without a network: each sample of the source is encoded as
+/// the emulator streams it (metres, with the scale information) and decoded by the driver's own
+/// codec and hand extraction. For recordings whose glove is scripted rather than streamed (the
+/// simulated rig's scripted robot demonstrator).
+#[derive(Debug)]
+pub struct OfflineGlove {
+    source: HandModelSource,
+    config: GloveEmulatorConfig,
+    reassembler: crate::glove::codec::Reassembler,
+    extractor: crate::glove::hands::HandExtractor,
+    counter: u32,
+}
+
+impl OfflineGlove {
+    pub fn new(source: HandModelSource) -> Self {
+        let mut extractor =
+            crate::glove::hands::HandExtractor::new(crate::glove::hands::PositionUnits::Metres);
+        extractor.apply_scale_info(&source.scale_info(), 0);
+        Self {
+            source,
+            config: GloveEmulatorConfig::to((std::net::Ipv4Addr::LOCALHOST, 0).into()),
+            reassembler: Default::default(),
+            extractor,
+            counter: 0,
+        }
+    }
+
+    /// The hands of the sample at `t` (s on the source's timeline).
+    pub fn hands_at(
+        &mut self,
+        t: f64,
+    ) -> Result<crate::glove::hands::HandsSample, crate::glove::hands::SampleError> {
+        let frame = self.source.frame(t);
+        let datagrams = sample_datagrams(&frame, self.counter, (t * 1000.0) as u32, &self.config);
+        self.counter = self.counter.wrapping_add(1);
+        let mut sample = None;
+        for bytes in datagrams {
+            if let Ok(Datagram::Pose { header, items }) = Datagram::decode(&bytes) {
+                sample = self.reassembler.push(header, items).or(sample);
+            }
+        }
+        match sample {
+            Some(s) => self.extractor.extract(&s),
+            None => Err(crate::glove::hands::SampleError::Incomplete),
+        }
+    }
+}

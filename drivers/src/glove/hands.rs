@@ -36,6 +36,8 @@ pub enum SampleError {
     MissingSegment { id: i32 },
     #[error("segment {id} has a zero or non-finite quaternion")]
     BadQuaternion { id: i32 },
+    #[error("the sample's datagrams did not join into a whole sample")]
+    Incomplete,
 }
 
 /// The two hands of one sample.

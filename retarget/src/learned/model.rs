@@ -27,7 +27,8 @@ pub struct ModelInfo {
     pub train_examples: usize,
     pub validation_examples: usize,
     pub backend: String,
-    /// Wall time of the training, s (summed over resumed runs).
+    /// Wall time of the training run that finished the model, s (a resumed run counts from
+    /// where it resumed).
     pub seconds: f64,
 }
 

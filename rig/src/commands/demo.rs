@@ -782,6 +782,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 method: vec!["fingertip".into(), "fingertip-midjoint".into()],
                 episodes: vec![demos],
                 noise: 0.0,
+                models: None,
                 limit: None,
                 seed: 0,
                 out: root.join("eval"),

@@ -5,6 +5,7 @@ pub mod demo;
 pub mod emulate;
 pub mod eval;
 pub mod kinematics;
+pub mod learn;
 pub mod replay;
 pub mod simulate;
 pub mod teleop;

@@ -9,22 +9,73 @@ use crate::cli::{DemoKind, EpisodeArgs, OutcomeArg, SimulateDemosArgs};
 /// Seconds a rehearsal runs on after the demo (the object comes to rest).
 const REHEARSAL_SETTLE: f64 = 1.0;
 
-fn yes(v: bool) -> &'static str {
-    if v { "yes" } else { "no" }
-}
-
 fn median(values: &[f64]) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// Robot demos: the scripted robot demonstrator ([`crate::robot_demo`]) on each seed's demo.
+fn teleop_demos(
+    args: &SimulateDemosArgs,
+    kind: sim::objects::ObjectKind,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    writeln!(
+        out,
+        "{} robot teleop demos of the {} task into {} (the Allegro on the demo's palm path in the physics world, {} Hz, {} s each; seeds {}…{})",
+        args.count,
+        kind.name(),
+        args.out.display(),
+        args.fps,
+        args.seconds,
+        args.first_seed,
+        args.first_seed + args.count - 1
+    )?;
+    let started = Instant::now();
+    let (mut recorded, mut succeeded, mut picked) = (0usize, 0usize, 0usize);
+    for i in 0..args.count {
+        let seed = args.first_seed + i;
+        let name = format!("{}-teleop-{seed:04}", kind.name());
+        if args.out.join(&name).join("episode.json").exists() {
+            writeln!(out, "  {name}: already recorded, kept")?;
+            continue;
+        }
+        let one = Instant::now();
+        let demo = crate::scene::Demonstration::for_task(kind, seed, args.seconds);
+        let r = crate::robot_demo::record(
+            &demo,
+            &name,
+            &args.out,
+            args.fps,
+            REHEARSAL_SETTLE,
+            500_000_000,
+        )?;
+        recorded += 1;
+        succeeded += r.success as usize;
+        picked += r.outcome.picked as usize;
+        writeln!(
+            out,
+            "  [{}/{}] {name}: {} frame-sets, {}, {:.1} s wall",
+            i + 1,
+            args.count,
+            r.frames,
+            crate::robot_demo::verdict(r.success, &r.outcome, r.place_error),
+            one.elapsed().as_secs_f64()
+        )?;
+        out.flush()?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    writeln!(
+        out,
+        "{recorded} robot demos in {wall:.0} s ({:.1} s each); teleop success {succeeded} of {recorded} (picked {picked})",
+        wall / recorded.max(1) as f64
+    )?;
+    Ok(())
+}
+
 pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let kind = crate::capture::task_kind(&args.task)?;
-    anyhow::ensure!(
-        args.kind == DemoKind::Mocap,
-        "--kind teleop: the scripted teleoperator through the physics world is not built yet (see the issue note); --kind mocap records the human demonstrator"
-    );
     anyhow::ensure!(args.count > 0, "--count must be at least 1");
     let mut episode = EpisodeArgs {
         out: args.out.clone(),
@@ -34,6 +85,9 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
         progress: false,
     };
     crate::record::prepare(&episode, out)?;
+    if args.kind == DemoKind::Teleop {
+        return teleop_demos(args, kind, out);
+    }
     writeln!(
         out,
         "{} mocap demos of the {} task into {} ({} cameras {}×{} at {} Hz, {} s each; seeds {}…{})",
@@ -93,17 +147,8 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
             let r = crate::eval::rehearse(&demo, REHEARSAL_SETTLE)?;
             writeln!(
                 out,
-                "        Allegro rehearsal: {} (picked {}, placed {}, put down {:.1} cm from the demo's place, tilted up to {:.0}°){}",
-                if r.success { "success" } else { "failure" },
-                yes(r.outcome.picked),
-                yes(r.outcome.placed),
-                r.place_error * 100.0,
-                r.outcome.max_tilt.to_degrees(),
-                r.outcome
-                    .failure
-                    .as_ref()
-                    .map(|f| format!(": {f}"))
-                    .unwrap_or_default()
+                "        Allegro rehearsal: {}",
+                crate::robot_demo::verdict(r.success, &r.outcome, r.place_error)
             )?;
             rehearsals.push(r);
         }

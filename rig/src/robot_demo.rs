@@ -1,0 +1,277 @@
+//! The simulated rig's scripted robot demonstrator: a task demo done by the Allegro in the physics
+//! world (the demo's palm path, the fingers on the object's Allegro grasp closed as far as the
+//! demo's hand, under the driver's PD law), recorded as a teleop episode: O is the object the
+//! physics moved, R the actions (the flange on the palm's path, the hand targets), beside the
+//! operator's glove hand H as the glove driver reads it, and the hand's measured joints.
+//!
+//! What it is not: the arm is not simulated (the palm follows the path exactly, the arm's joints
+//! in the log are the inverse kinematics of it), no cameras track the object (O is the engine's
+//! pose), and the teleop loop's wrist mapping, filters and limits are not in between. It gives E
+//! teleop demos (O, R) whose O is what a robot hand made of the task, which is what E needs.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::Context;
+use drivers::glove::emulator::{HandModelSource, OfflineGlove};
+use retarget::geometry::Transform;
+use retarget::repr::FrameRecord;
+use retarget::robots::{HandSide, IkOptions, XArm6, XArm6Joints};
+use sim::objects::ObjectSpec;
+use sim::tasks::{Criteria, TaskOutcome};
+use sim::{World, WorldConfig};
+
+use crate::episode::{
+    ActionRecord, ArmStateRecord, EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter,
+    FrameSetRecord, HandRecord, HandStateRecord, ObjectPoseRecord, ObjectsRecord, Outcome,
+    PoseRecord, Topic, TruthRecord,
+};
+use crate::eval::PLACE_TOLERANCE;
+use crate::scene::{Demonstration, Scene};
+
+/// What one robot demo did.
+#[derive(Debug, Clone)]
+pub struct RobotDemo {
+    pub dir: PathBuf,
+    pub frames: u64,
+    pub outcome: TaskOutcome,
+    /// Where the object ended against where the demo put it, horizontally, m.
+    pub place_error: f64,
+    pub success: bool,
+}
+
+/// A task demo done by the Allegro alone in a fresh physics world: the object where the demo's
+/// starts, the hand open at the demo's first palm pose.
+pub(crate) struct Run {
+    pub spec: ObjectSpec,
+    pub world: World,
+    pub grasp: sim::grasp::Grasp,
+    pub hand: sim::grasp::ScriptedHand,
+}
+
+impl Run {
+    pub fn new(demo: &Demonstration) -> anyhow::Result<Self> {
+        let kind = demo
+            .task_kind()
+            .context("only the paper's task demos have an Allegro grasp")?;
+        let spec = ObjectSpec::of(kind);
+        let start = demo.object_poses(0.0)[demo.object];
+        let mut world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
+        let grasp = sim::grasp::Grasp::for_object(&spec);
+        world.add_hand(HandSide::Right, &demo.palm(0.0), &grasp.open)?;
+        Ok(Self {
+            spec,
+            world,
+            grasp,
+            hand: sim::grasp::ScriptedHand::allegro(HandSide::Right),
+        })
+    }
+
+    /// The task's verdict on the object's trajectory, how far from the demo's place it ended
+    /// (horizontally, m), and whether that is a success (the task's criteria and within
+    /// [`PLACE_TOLERANCE`]).
+    pub fn judge(
+        &self,
+        demo: &Demonstration,
+        trajectory: &[(f64, nalgebra::Isometry3<f64>)],
+    ) -> (TaskOutcome, f64, bool) {
+        let outcome = sim::tasks::evaluate(&self.spec, trajectory, &Criteria::default());
+        let placed = demo.object_poses(demo.duration)[demo.object];
+        let place_error = trajectory.last().map_or(f64::INFINITY, |(_, p)| {
+            (p.translation.vector - placed.translation.vector)
+                .xy()
+                .norm()
+        });
+        let success = outcome.success && place_error <= PLACE_TOLERANCE;
+        (outcome, place_error, success)
+    }
+}
+
+/// How a demo by the robot went, in words.
+pub fn verdict(success: bool, outcome: &TaskOutcome, place_error: f64) -> String {
+    let yes = |v: bool| if v { "yes" } else { "no" };
+    format!(
+        "{} (picked {}, placed {}, put down {:.1} cm from the demo's place, tilted up to {:.0}°){}",
+        if success { "success" } else { "failure" },
+        yes(outcome.picked),
+        yes(outcome.placed),
+        place_error * 100.0,
+        outcome.max_tilt.to_degrees(),
+        outcome
+            .failure
+            .as_ref()
+            .map(|f| format!(": {f}"))
+            .unwrap_or_default()
+    )
+}
+
+/// Records `demo` done by the robot as the teleop episode `root/name`, `fps` frame-sets per
+/// second, running on `settle` s after the demo.
+pub fn record(
+    demo: &Demonstration,
+    name: &str,
+    root: &Path,
+    fps: f64,
+    settle: f64,
+    min_free_bytes: u64,
+) -> anyhow::Result<RobotDemo> {
+    let mut run = Run::new(demo)?;
+    let kind = run.spec.kind;
+    let mut glove = OfflineGlove::new(HandModelSource {
+        script: Some(Arc::new(demo.clone())),
+        ..HandModelSource::default()
+    });
+    let arm = XArm6::builtin()?;
+    let base_from_world = Scene::tabletop().t_world_robot_base().inverse();
+    let flange_from_palm = Scene::allegro_mount().inverse();
+    let mut joints: XArm6Joints = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+
+    let meta = EpisodeMeta {
+        name: name.to_string(),
+        kind: EpisodeKind::Teleop,
+        task: demo.task(),
+        objects: vec![kind.name().to_string()],
+        cameras: Vec::new(),
+        fps,
+        width: 0,
+        height: 0,
+        started_unix_ms: 0,
+        status: EpisodeStatus::Recording,
+        outcome: None,
+        frame_sets: 0,
+        duration_s: 0.0,
+        simulated: true,
+        notes: vec![
+            "scripted robot demonstrator: the Allegro on the demo's palm path in the physics \
+             world; O is the engine's object pose (no cameras), the arm's joints are the IK of \
+             the flange path"
+                .into(),
+        ],
+    };
+    let mut log = EpisodeWriter::create(root, meta, min_free_bytes)?;
+    let mut trajectory = Vec::new();
+    let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
+    let mut index = 0u64;
+    for k in 0..=steps {
+        let t = k as f64 * run.hand.period;
+        let target = run.grasp.closed_by(demo.grip(t));
+        if k > 0 {
+            run.hand.control(&mut run.world, &target, &demo.palm(t))?;
+        }
+        let object = run.world.object_pose(0)?;
+        trajectory.push((run.world.time(), object));
+        if (index as f64) / fps > run.world.time() + 1e-9 {
+            continue;
+        }
+        // A frame-set: what the rig would log at this pulse.
+        let now = run.world.time();
+        let palm = demo.palm(now);
+        let flange = base_from_world * palm * flange_from_palm;
+        joints = arm
+            .inverse_kinematics(
+                &Transform::from_isometry(flange),
+                &joints,
+                &IkOptions::default(),
+            )
+            .unwrap_or(joints);
+        let (positions, velocities) = run.world.hand_joints()?;
+        let pose = PoseRecord::from_isometry(&object);
+        let right = glove
+            .hands_at(now)
+            .with_context(|| format!("{name}: the glove at {now:.3} s"))?
+            .right
+            .map(|h| h.to_channels());
+        log.write(
+            Topic::FrameSet,
+            now,
+            &FrameSetRecord {
+                index,
+                pulse: index,
+                t: now,
+                frames: Vec::new(),
+            },
+        )?;
+        log.write(
+            Topic::Objects,
+            now,
+            &ObjectsRecord {
+                index,
+                t: now,
+                objects: vec![ObjectPoseRecord {
+                    name: kind.name().to_string(),
+                    pose: Some(pose),
+                    cameras: 0,
+                    rms_px: None,
+                    lost_reason: None,
+                }],
+            },
+        )?;
+        log.write(
+            Topic::Truth,
+            now,
+            &TruthRecord {
+                index,
+                t: now,
+                objects: vec![pose],
+            },
+        )?;
+        log.write(
+            Topic::Hand,
+            now,
+            &HandRecord {
+                index,
+                t: now,
+                right,
+                age_s: Some(0.0),
+                interpolated: false,
+            },
+        )?;
+        log.write(
+            Topic::Action,
+            now,
+            &ActionRecord {
+                t: now,
+                wrist: PoseRecord::from_isometry(&flange),
+                hand: target.0.to_vec(),
+                clamped: false,
+            },
+        )?;
+        log.write(
+            Topic::ArmState,
+            now,
+            &ArmStateRecord {
+                t: now,
+                joints: joints.0,
+                tcp: PoseRecord::from_isometry(&(base_from_world * palm)),
+            },
+        )?;
+        log.write(
+            Topic::HandState,
+            now,
+            &HandStateRecord {
+                t: now,
+                positions: positions.to_vec(),
+                velocities: velocities.to_vec(),
+            },
+        )?;
+        log.maybe_flush()?;
+        index += 1;
+    }
+    let (outcome, place_error, success) = run.judge(demo, &trajectory);
+    let meta = log.finish(
+        EpisodeStatus::Complete,
+        Some(if success {
+            Outcome::Success
+        } else {
+            Outcome::Failure
+        }),
+        Vec::new(),
+    )?;
+    Ok(RobotDemo {
+        dir: root.join(&meta.name),
+        frames: meta.frame_sets,
+        outcome,
+        place_error,
+        success,
+    })
+}

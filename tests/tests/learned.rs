@@ -1,0 +1,199 @@
+//! The learned retargeter end to end on the simulated rig's episodes, with networks small enough
+//! for a test: robot demos recorded by the scripted robot demonstrator, Ω and ψ trained on their
+//! (H, R_IK) pairs and (O, H) windows, E's triplets written and read back, Ψ trained on them, and
+//! F retargeting a demo into a trajectory `rig replay` reads.
+
+use retarget::learned::model::PairEpisode;
+use retarget::learned::{
+    LatentConfig, Layout, ManifoldConfig, ManifoldModel, RegressorConfig, RegressorModel,
+    TrainConfig,
+};
+use retarget::repr::RobotActionFrame;
+use retarget::robots::{AllegroHand, HandSide};
+use rig::cli::{DemoKind, SimulateDemosArgs};
+use rig::eval::{self, Method};
+use rig::export::EpisodeFrames;
+use rig::learned::{self as rl, HumanInit, Learned, Triplet};
+use sim::objects::ObjectKind;
+
+type Error = Box<dyn std::error::Error>;
+
+fn tiny_training(epochs: usize) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        batch: 16,
+        learning_rate: 2e-3,
+        weight_decay: 0.0,
+        input_noise: 0.0,
+        seed: 3,
+    }
+}
+
+fn tiny_manifold(layout: Layout) -> ManifoldConfig {
+    ManifoldConfig {
+        width: 16,
+        kernel: 5,
+        levels: 2,
+        window: 40,
+        dropout: 0.0,
+        ..ManifoldConfig::new(layout)
+    }
+}
+
+#[test]
+fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Result<(), Error> {
+    let dir = tempfile::tempdir()?;
+    let episodes = dir.path().join("teleop");
+    let mut log = Vec::new();
+    rig::commands::simulate::demos(
+        &SimulateDemosArgs {
+            task: "bottle".into(),
+            kind: DemoKind::Teleop,
+            count: 3,
+            out: episodes.clone(),
+            first_seed: 0,
+            cameras: 0,
+            width: 640,
+            height: 480,
+            fps: 30.0,
+            seconds: 6.0,
+            no_rehearsal: true,
+        },
+        &mut log,
+    )?;
+    let log = String::from_utf8(log)?;
+    assert!(log.contains("3 robot demos"), "{log}");
+    let demos = eval::demos_of_kind(
+        std::slice::from_ref(&episodes),
+        ObjectKind::Bottle,
+        rig::episode::EpisodeKind::Teleop,
+        true,
+    )?;
+    assert_eq!(demos.len(), 3);
+    let first: &EpisodeFrames = &demos[0];
+    let robot = first.robot.as_ref().ok_or("a teleop episode has R")?;
+    assert_eq!(robot.action.len(), first.len());
+    assert!(
+        first.hand_valid.iter().all(|v| *v),
+        "the glove's H in every frame"
+    );
+
+    // Ω on (H, R_IK) of the demos' glove hands.
+    let models = dir.path().join("models");
+    let hand = AllegroHand::builtin(HandSide::Right)?;
+    let pairs: Vec<PairEpisode> = demos
+        .iter()
+        .map(|f| rl::regressor_pairs(f, ObjectKind::Bottle, &hand))
+        .collect::<anyhow::Result<_>>()?;
+    let omega = RegressorModel::fit(
+        &pairs,
+        &RegressorConfig {
+            width: 16,
+            heads: 2,
+            layers: 1,
+            feed_forward: 32,
+            dropout: 0.0,
+        },
+        &tiny_training(2),
+        &rl::regressor_dir(&models),
+        &mut |_| {},
+    )?;
+    assert_eq!(omega.history.len(), 2);
+
+    // ψ on (O, H).
+    let oh: Vec<_> = demos
+        .iter()
+        .map(|f| Ok((f.name.clone(), rl::object_human(f)?)))
+        .collect::<anyhow::Result<_>>()?;
+    let psi = ManifoldModel::fit(
+        Some("bottle"),
+        &oh,
+        &tiny_manifold(Layout::object_human()),
+        &tiny_training(3),
+        10,
+        &rl::manifold_oh_dir(&models, ObjectKind::Bottle),
+        &mut |_| {},
+    )?;
+
+    // E: a triplet per demo, written where Ψ's training reads them.
+    let latent = LatentConfig {
+        iterations: 5,
+        ..LatentConfig::default()
+    };
+    let triplets_dir = rl::triplets_dir(&models, ObjectKind::Bottle);
+    for f in &demos {
+        let t = rl::synthesize(
+            f,
+            ObjectKind::Bottle,
+            HumanInit::Regressor,
+            Some(&omega),
+            &psi,
+            &latent,
+            &mut |_, _| {},
+        )?;
+        assert_eq!(t.human.frames(), f.len());
+        assert!(
+            t.report.final_loss <= t.report.initial_loss,
+            "{:?}",
+            t.report
+        );
+        assert!(
+            t.contacts_init.held_frames > 0,
+            "the robot lifted the bottle in {}",
+            f.name
+        );
+        t.write(&triplets_dir)?;
+    }
+    let triplets = Triplet::read_all(&triplets_dir)?;
+    assert_eq!(triplets.len(), 3);
+    // The zero-pose start of the ablation needs no Ω.
+    let zero = rl::synthesize(
+        first,
+        ObjectKind::Bottle,
+        HumanInit::ZeroPose,
+        None,
+        &psi,
+        &latent,
+        &mut |_, _| {},
+    )?;
+    assert_ne!(zero.human_init, triplets[0].human_init);
+
+    // Ψ on the triplets, then F through the learned method as `rig eval` and `rig retarget`
+    // call it.
+    let ohr: Vec<_> = triplets
+        .iter()
+        .map(|t| Ok((t.name.clone(), t.object_human_robot()?)))
+        .collect::<anyhow::Result<_>>()?;
+    ManifoldModel::fit(
+        Some("bottle"),
+        &ohr,
+        &tiny_manifold(Layout::object_human_robot()),
+        &tiny_training(3),
+        10,
+        &rl::manifold_ohr_dir(&models, ObjectKind::Bottle),
+        &mut |_| {},
+    )?;
+    let method = Method::Learned(std::sync::Arc::new(Learned::new(&models, latent)));
+    let r = eval::retarget_demo(first, ObjectKind::Bottle, &method, 0.0, 0)?;
+    assert_eq!(r.len(), first.len());
+    let file = dir.path().join("r.json");
+    rig::replay::TrajectoryFile::from_trajectory(&r)?.save(&file)?;
+    let back = rig::replay::TrajectoryFile::load(&file)?;
+    assert_eq!(back.len(), r.len());
+    let in_limits = back
+        .frames()
+        .iter()
+        .all(|a: &RobotActionFrame| a.wrist.translation().norm() < 2.0);
+    assert!(in_limits, "R's wrist stays within reach of the arm's base");
+
+    // Without Ψ for a task the method says which model is missing and how to train it.
+    let Err(missing) = eval::retarget_demo(first, ObjectKind::Bowl, &method, 0.0, 0) else {
+        return Err("no bowl Ψ was trained".into());
+    };
+    let message = format!("{missing:#}");
+    assert!(
+        message.contains("rig train manifold-ohr --task bowl"),
+        "{message}"
+    );
+    Ok(())
+}
