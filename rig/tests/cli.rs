@@ -361,9 +361,17 @@ fn eval_and_simulate_name_what_they_refuse() {
         ),
         (
             vec![
-                "simulate", "demos", "--task", "bottle", "--kind", "teleop", "--out", &out,
+                "eval",
+                "--task",
+                "bottle",
+                "--method",
+                "learned",
+                "--episodes",
+                &out,
+                "--out",
+                &out,
             ],
-            "--kind teleop",
+            "--method learned needs --models",
         ),
     ];
     for (args, message) in cases {
