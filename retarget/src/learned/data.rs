@@ -164,14 +164,6 @@ impl Normaliser {
             .map(|(i, v)| v * self.std[i % c] + self.mean[i % c])
             .collect()
     }
-
-    /// The normalisation of a sub-range of the channels.
-    pub fn part(&self, range: std::ops::Range<usize>) -> Self {
-        Self {
-            mean: self.mean[range.clone()].to_vec(),
-            std: self.std[range].to_vec(),
-        }
-    }
 }
 
 /// Where the windows of a sequence of `frames` frames start: every `stride` frames, and a last

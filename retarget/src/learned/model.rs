@@ -107,18 +107,6 @@ fn load_weights<M: Module>(dir: &Path, net: M) -> Result<M, LearnedError> {
         .valid())
 }
 
-/// The kind of a model directory (`regressor`, `manifold`), read from its card.
-pub fn model_kind(dir: &Path) -> Result<String, LearnedError> {
-    #[derive(Deserialize)]
-    struct Kind {
-        kind: String,
-    }
-    let path = dir.join(CARD);
-    let text = std::fs::read(&path).map_err(|e| LearnedError::io(&path, e))?;
-    let k: Kind = serde_json::from_slice(&text).map_err(|e| LearnedError::json(&path, e))?;
-    Ok(k.kind)
-}
-
 /// One episode's (robot hand, human fingers) pairs for Ω.
 #[derive(Debug, Clone)]
 pub struct PairEpisode {
