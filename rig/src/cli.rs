@@ -139,9 +139,9 @@ pub struct TrainManifoldArgs {
 /// How E and F optimise the latent.
 #[derive(Debug, Args)]
 pub struct LatentOptions {
-    #[arg(long, default_value_t = 150)]
+    #[arg(long, default_value_t = retarget::learned::LatentConfig::default().iterations)]
     pub iterations: usize,
-    #[arg(long, default_value_t = 5e-3)]
+    #[arg(long, default_value_t = retarget::learned::LatentConfig::default().learning_rate)]
     pub latent_rate: f64,
     /// Frames between window starts (default: half a window).
     #[arg(long)]
@@ -150,6 +150,19 @@ pub struct LatentOptions {
     /// registrations as the baselines map it (Ψ then gives the hand).
     #[arg(long)]
     pub decoded_wrist: bool,
+}
+
+impl Default for LatentOptions {
+    /// As the command line's defaults.
+    fn default() -> Self {
+        let config = retarget::learned::LatentConfig::default();
+        Self {
+            iterations: config.iterations,
+            latent_rate: config.learning_rate,
+            stride: config.stride,
+            decoded_wrist: false,
+        }
+    }
 }
 
 impl LatentOptions {
@@ -280,6 +293,9 @@ pub struct EvalArgs {
     /// Where the table (CSV, Markdown), the per-episode results and the plots go.
     #[arg(long)]
     pub out: PathBuf,
+    /// How the learned method optimises Ψ's latent.
+    #[command(flatten)]
+    pub latent: LatentOptions,
 }
 
 #[derive(Debug, Subcommand)]

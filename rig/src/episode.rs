@@ -426,7 +426,16 @@ pub struct EpisodeWriter {
     last_sync: Instant,
     min_free_bytes: u64,
     last_t: f64,
+    /// Offline: the episode's own timeline closes the chunks (see [`EpisodeWriter::create_offline`]).
+    offline: Option<OfflineClock>,
     _lock: nix::fcntl::Flock<File>,
+}
+
+/// Where an offline recording's chunks were last closed and synced, s on its timeline.
+#[derive(Debug, Clone, Copy)]
+struct OfflineClock {
+    flushed_at: f64,
+    synced_at: f64,
 }
 
 impl std::fmt::Debug for EpisodeWriter {
@@ -453,6 +462,35 @@ impl EpisodeWriter {
         mut meta: EpisodeMeta,
         min_free_bytes: u64,
     ) -> Result<Self, EpisodeError> {
+        meta.started_unix_ms = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_millis() as u64)
+            .unwrap_or(0);
+        Self::open(root, meta, min_free_bytes, None)
+    }
+
+    /// As [`EpisodeWriter::create`], for an episode computed rather than captured (a scripted
+    /// demonstration in the physics world): nothing of the wall clock goes into it. Its start is
+    /// `meta.started_unix_ms` as given, and its chunks are closed every [`FLUSH_EVERY`] and synced
+    /// every second of the episode's own timeline. The same inputs give the same bytes.
+    pub fn create_offline(
+        root: &Path,
+        meta: EpisodeMeta,
+        min_free_bytes: u64,
+    ) -> Result<Self, EpisodeError> {
+        let clock = OfflineClock {
+            flushed_at: 0.0,
+            synced_at: 0.0,
+        };
+        Self::open(root, meta, min_free_bytes, Some(clock))
+    }
+
+    fn open(
+        root: &Path,
+        mut meta: EpisodeMeta,
+        min_free_bytes: u64,
+        offline: Option<OfflineClock>,
+    ) -> Result<Self, EpisodeError> {
         let dir = root.join(&meta.name);
         if dir.exists() {
             return Err(EpisodeError::Io {
@@ -474,10 +512,6 @@ impl EpisodeWriter {
             });
         }
         meta.status = EpisodeStatus::Recording;
-        meta.started_unix_ms = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_millis() as u64)
-            .unwrap_or(0);
         meta.store(&dir)?;
         let path = dir.join(LOG);
         let file = File::create(&path).map_err(io_error(&path))?;
@@ -497,6 +531,7 @@ impl EpisodeWriter {
             last_sync: now,
             min_free_bytes,
             last_t: 0.0,
+            offline,
             _lock: lock,
         };
         Ok(writer)
@@ -560,8 +595,28 @@ impl EpisodeWriter {
     }
 
     /// Closes the chunk and hands it to the operating system when [`FLUSH_EVERY`] has passed,
-    /// syncs to the disk every second and checks the free space then.
+    /// syncs to the disk every second and checks the free space then. An offline episode's
+    /// chunks follow its own timeline instead.
     pub fn maybe_flush(&mut self) -> Result<(), EpisodeError> {
+        if let Some(clock) = self.offline {
+            let t = self.last_t;
+            if t - clock.flushed_at < FLUSH_EVERY.as_secs_f64() {
+                return Ok(());
+            }
+            let path = self.log_path();
+            self.log.flush().map_err(log_error(&path))?;
+            let synced_at = if t - clock.synced_at >= SYNC_EVERY.as_secs_f64() {
+                self.sync()?;
+                t
+            } else {
+                clock.synced_at
+            };
+            self.offline = Some(OfflineClock {
+                flushed_at: t,
+                synced_at,
+            });
+            return Ok(());
+        }
         let now = Instant::now();
         if now.duration_since(self.last_flush) < FLUSH_EVERY {
             return Ok(());

@@ -59,18 +59,22 @@ pub enum Method {
 }
 
 impl Method {
-    /// `oracle`, `learned` (its models under `models`), or a retargeter's name.
-    pub fn parse(name: &str, models: Option<&Path>) -> anyhow::Result<Self> {
+    /// `oracle`, `learned` (its models under `models`, its latent optimised as `latent` says),
+    /// or a retargeter's name.
+    pub fn parse(
+        name: &str,
+        models: Option<&Path>,
+        latent: &crate::cli::LatentOptions,
+    ) -> anyhow::Result<Self> {
         match name {
             "oracle" => Ok(Method::Oracle),
             "learned" => {
                 let models = models.context(
                     "--method learned needs --models DIR (the models `rig train` wrote)",
                 )?;
-                Ok(Method::Learned(Arc::new(crate::learned::Learned::new(
-                    models,
-                    retarget::learned::LatentConfig::default(),
-                ))))
+                let mut learned = crate::learned::Learned::new(models, latent.config());
+                learned.decoded_wrist = latent.decoded_wrist;
+                Ok(Method::Learned(Arc::new(learned)))
             }
             _ => Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?)),
         }

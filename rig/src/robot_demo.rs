@@ -135,6 +135,7 @@ pub fn record(
         fps,
         width: 0,
         height: 0,
+        // The simulated clock starts at the epoch: nothing of the wall clock goes in.
         started_unix_ms: 0,
         status: EpisodeStatus::Recording,
         outcome: None,
@@ -148,7 +149,8 @@ pub fn record(
                 .into(),
         ],
     };
-    let mut log = EpisodeWriter::create(root, meta, min_free_bytes)?;
+    // Computed, not captured: the episode's bytes depend on the demo alone.
+    let mut log = EpisodeWriter::create_offline(root, meta, min_free_bytes)?;
     let mut trajectory = Vec::new();
     let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
     let mut index = 0u64;
@@ -274,4 +276,39 @@ pub fn record(
         place_error,
         success,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The same seed gives the same episode, byte for byte: metadata and log.
+    #[test]
+    fn a_robot_demo_is_byte_identical_when_recorded_twice() {
+        let demo = Demonstration::for_task(sim::objects::ObjectKind::Bottle, 7, 3.0);
+        let temp = || tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let roots = [temp(), temp()];
+        let files: Vec<_> = roots
+            .iter()
+            .map(|root| {
+                let r = record(&demo, "bottle-teleop-0007", root.path(), 30.0, 0.5, 0)
+                    .unwrap_or_else(|e| panic!("record: {e:#}"));
+                assert!(r.frames > 90, "{} frame-sets", r.frames);
+                [crate::episode::META, crate::episode::LOG]
+                    .map(|f| std::fs::read(r.dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}")))
+            })
+            .collect();
+        for (i, name) in [crate::episode::META, crate::episode::LOG]
+            .iter()
+            .enumerate()
+        {
+            assert!(!files[0][i].is_empty(), "{name} is empty");
+            assert!(
+                files[0][i] == files[1][i],
+                "{name} differs between two recordings of the same seed ({} and {} bytes)",
+                files[0][i].len(),
+                files[1][i].len()
+            );
+        }
+    }
 }

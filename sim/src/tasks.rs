@@ -23,6 +23,9 @@ pub struct Criteria {
     pub bowl_max_tilt: f64,
     /// Standing (book): its face normal within this of horizontal, rad.
     pub standing_tolerance: f64,
+    /// The object left the table (off its edge or through it) once its lowest point is this far
+    /// below the table top, m.
+    pub below_table: f64,
 }
 
 impl Default for Criteria {
@@ -35,6 +38,7 @@ impl Default for Criteria {
             upright_tolerance: 15f64.to_radians(),
             bowl_max_tilt: 45f64.to_radians(),
             standing_tolerance: 20f64.to_radians(),
+            below_table: 0.02,
         }
     }
 }
@@ -85,16 +89,28 @@ pub fn evaluate(
         return outcome;
     };
     let mut picked_at = None;
+    let mut left_at = None;
+    let mut lowest = f64::INFINITY;
     for (t, pose) in trajectory {
         let clearance = spec.lowest_point(pose);
         outcome.max_clearance = outcome.max_clearance.max(clearance);
         outcome.max_tilt = outcome.max_tilt.max(tilt(pose));
+        lowest = lowest.min(clearance);
         if picked_at.is_none() && clearance > criteria.lift_clearance {
             picked_at = Some(*t);
         }
+        if left_at.is_none() && clearance < -criteria.below_table {
+            left_at = Some(*t);
+        }
     }
     outcome.picked = picked_at.is_some();
-    if spec.kind == ObjectKind::Bowl && outcome.max_tilt > criteria.bowl_max_tilt {
+    if let Some(t) = left_at {
+        outcome.failure = Some(format!(
+            "the {} left the table at {t:.2} s (off its edge or through it): its lowest point went {:.0} mm below the table top",
+            spec.name(),
+            -lowest * 1e3
+        ));
+    } else if spec.kind == ObjectKind::Bowl && outcome.max_tilt > criteria.bowl_max_tilt {
         outcome.failure = Some(format!(
             "the bowl tilted {:.0}° (more than {:.0}°)",
             outcome.max_tilt.to_degrees(),
@@ -113,7 +129,8 @@ pub fn evaluate(
             (w[1].1.translation.vector - w[0].1.translation.vector).norm() / dt
         })
         .fold(0.0, f64::max);
-    let resting = spec.lowest_point(&last) <= criteria.contact_height
+    let resting = (-criteria.below_table..=criteria.contact_height)
+        .contains(&spec.lowest_point(&last))
         && fastest <= criteria.rest_speed
         && window.len() >= 2;
     let final_tilt = tilt(&last);
@@ -133,9 +150,11 @@ pub fn evaluate(
             ))
         } else if !resting {
             Some(format!(
-                "not put down at rest: lowest point {:.1} mm above the table, {:.3} m/s",
+                "not put down at rest: lowest point {:.1} mm above the table, {:.3} m/s, tilted {:.0}°{}",
                 spec.lowest_point(&last) * 1e3,
-                fastest
+                fastest,
+                final_tilt.to_degrees(),
+                if balanced { "" } else { ", not balanced" }
             ))
         } else if !balanced {
             Some(match spec.kind {
@@ -242,5 +261,17 @@ mod tests {
         );
         let stood = evaluate(&book, &lifted(&book, standing), &criteria);
         assert!(stood.success, "{stood:?}");
+
+        // Pushed off the edge: upright and still on the floor below, but not placed.
+        let mut fallen = bottle.resting_at(0.9, 0.0, 0.0);
+        fallen.translation.vector.z -= 0.75;
+        let outcome = evaluate(&bottle, &lifted(&bottle, fallen), &criteria);
+        assert!(outcome.picked && !outcome.placed && !outcome.success);
+        let failure = outcome.failure.unwrap_or_default();
+        assert!(
+            failure.contains("the bottle left the table at 2.00 s")
+                && failure.contains("750 mm below"),
+            "{failure}"
+        );
     }
 }

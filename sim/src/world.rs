@@ -22,6 +22,9 @@ pub struct WorldConfig {
     pub table_size: [f64; 2],
     /// Friction of the table top (laminate).
     pub table_friction: f64,
+    /// How far below the table top the floor is, m: an object pushed off the table lands there
+    /// (and the task fails, [`crate::tasks::Criteria::below_table`]) instead of falling forever.
+    pub floor_depth: f64,
     pub hand: HandPhysics,
 }
 
@@ -32,6 +35,7 @@ impl Default for WorldConfig {
             solver_iterations: 16,
             table_size: [1.6, 1.2],
             table_friction: 0.5,
+            floor_depth: 0.75,
             hand: HandPhysics::default(),
         }
     }
@@ -65,6 +69,30 @@ impl std::fmt::Debug for World {
     }
 }
 
+/// A fixed box of half-extents `half` (m) whose top face is at height `top`, touching the hand
+/// and the objects: the table, the floor.
+fn fixed_slab(physics: &mut PhysicsWorld, half: [f64; 3], top: f64, friction: f64) {
+    let [hx, hy, hz] = half.map(|h| h as f32);
+    let body = physics.bodies.insert(
+        RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(
+            0.0,
+            0.0,
+            top as f32 - hz,
+        )),
+    );
+    physics.colliders.insert_with_parent(
+        ColliderBuilder::cuboid(hx, hy, hz)
+            .friction(friction as f32)
+            .collision_groups(InteractionGroups::new(
+                TABLE,
+                HAND | OBJECTS,
+                InteractionTestMode::And,
+            )),
+        body,
+        &mut physics.bodies,
+    );
+}
+
 impl World {
     /// A table with `objects` at their poses (T_world_object) and no hand.
     pub fn new(config: WorldConfig, objects: &[(ObjectSpec, Isometry3<f64>)]) -> Result<Self> {
@@ -82,20 +110,22 @@ impl World {
         // Objects are decimetres across: tolerances scale with this.
         physics.integration_parameters.length_unit = 0.1;
 
-        let [tx, ty] = config.table_size.map(|s| (s / 2.0) as f32);
-        let table = physics.bodies.insert(
-            RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, -0.025)),
-        );
-        physics.colliders.insert_with_parent(
-            ColliderBuilder::cuboid(tx, ty, 0.025)
-                .friction(config.table_friction as f32)
-                .collision_groups(InteractionGroups::new(
-                    TABLE,
-                    HAND | OBJECTS,
-                    InteractionTestMode::And,
-                )),
-            table,
-            &mut physics.bodies,
+        if !config.floor_depth.is_finite() || config.floor_depth <= 0.05 {
+            return Err(Error::Invalid {
+                what: "the floor's depth below the table top (m)",
+                expected: "more than the table's 5 cm thickness",
+                value: config.floor_depth,
+            });
+        }
+        let [tx, ty] = config.table_size.map(|s| s / 2.0);
+        let friction = config.table_friction;
+        fixed_slab(&mut physics, [tx, ty, 0.025], 0.0, friction);
+        // The floor, 10 × 10 m, `floor_depth` below the table top.
+        fixed_slab(
+            &mut physics,
+            [5.0, 5.0, 0.05],
+            -config.floor_depth,
+            friction,
         );
         let mut bodies = Vec::with_capacity(objects.len());
         for (spec, pose) in objects {

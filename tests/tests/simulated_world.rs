@@ -149,6 +149,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             limit: None,
             seed: 0,
             out: results.clone(),
+            latent: Default::default(),
         },
         &mut out,
     )

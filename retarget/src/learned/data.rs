@@ -80,7 +80,39 @@ impl Layout {
         let names: Vec<&str> = self.streams.iter().map(|s| s.name()).collect();
         format!("({})", names.join(", "))
     }
+
+    /// The smallest standard deviation of each channel of a frame for the manifolds'
+    /// normalisation: the scale below which a change does not matter to the task, so that a
+    /// channel that hardly moves in the training demos is not blown up when a new motion moves it.
+    /// An upright bowl's rotation entries (its axes' z components) vary by a thousandth over the
+    /// human demos; scaled by that, the robot tilting it by 50° weighed 10⁵ times a centimetre of
+    /// its position in the latent optimisation's O loss, and E then traded the hand away for it.
+    pub fn std_floors(&self) -> Vec<f32> {
+        let mut floors = Vec::with_capacity(self.channels());
+        for stream in &self.streams {
+            // Every stream starts with a pose: position (m), then the 6D rotation.
+            floors.extend([POSITION_FLOOR; 3]);
+            floors.extend([ROTATION_FLOOR; 6]);
+            let rest = stream.channels() - 9;
+            floors.extend(std::iter::repeat_n(
+                match stream {
+                    Stream::Object => 0.0,
+                    Stream::Human => FINGER_POINT_FLOOR,
+                    Stream::Robot => JOINT_FLOOR,
+                },
+                rest,
+            ));
+        }
+        floors
+    }
 }
+
+/// The manifolds' normalisation floors ([`Layout::std_floors`]): 1 cm of a position, 0.05 of a
+/// 6D rotation entry (about 3°), 5 mm of a finger point, 0.05 rad of an Allegro joint.
+pub const POSITION_FLOOR: f32 = 0.01;
+pub const ROTATION_FLOOR: f32 = 0.05;
+pub const FINGER_POINT_FLOOR: f32 = 0.005;
+pub const JOINT_FLOOR: f32 = 0.05;
 
 /// The smallest standard deviation a channel is divided by: a channel that (nearly) never moves
 /// in the training set (a joint at its limit, a rotation entry of an upright object) keeps its
@@ -100,6 +132,16 @@ impl Normaliser {
     /// all sequences.
     pub fn fit<'a>(
         sequences: impl IntoIterator<Item = &'a ChannelMatrix>,
+    ) -> Result<Self, LearnedError> {
+        Self::fit_floored(sequences, &[])
+    }
+
+    /// As [`Normaliser::fit`], channel `c`'s standard deviation floored at `floors[c]` where
+    /// that is larger than [`MIN_STD`] (`floors` may be empty, or must have a floor for every
+    /// channel).
+    pub fn fit_floored<'a>(
+        sequences: impl IntoIterator<Item = &'a ChannelMatrix>,
+        floors: &[f32],
     ) -> Result<Self, LearnedError> {
         let mut sum: Vec<f64> = Vec::new();
         let mut sum_sq: Vec<f64> = Vec::new();
@@ -128,14 +170,23 @@ impl Normaliser {
                 "no frames to fit a normalisation to".into(),
             ));
         }
+        if !floors.is_empty() && floors.len() != sum.len() {
+            return Err(LearnedError::Data(format!(
+                "{} normalisation floors for {} channels",
+                floors.len(),
+                sum.len()
+            )));
+        }
         let n = count as f64;
         let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
         let std = sum
             .iter()
             .zip(&sum_sq)
-            .map(|(s, q)| {
+            .enumerate()
+            .map(|(c, (s, q))| {
                 let var = (q / n - (s / n) * (s / n)).max(0.0);
-                (var.sqrt() as f32).max(MIN_STD)
+                let floor = floors.get(c).copied().unwrap_or(0.0).max(MIN_STD);
+                (var.sqrt() as f32).max(floor)
             })
             .collect();
         Ok(Self { mean, std })
@@ -219,6 +270,31 @@ mod tests {
             window(&m, 0, 4),
             vec![1.0, 2.0, 3.0, 4.0, 3.0, 4.0, 3.0, 4.0]
         );
+        Ok(())
+    }
+
+    #[test]
+    fn the_manifolds_floors_follow_each_streams_quantities() -> Result<(), LearnedError> {
+        let layout = Layout::object_human_robot();
+        let floors = layout.std_floors();
+        assert_eq!(floors.len(), layout.channels());
+        assert_eq!(floors[..3], [POSITION_FLOOR; 3]);
+        assert_eq!(floors[3..9], [ROTATION_FLOOR; 6]);
+        assert_eq!(floors[9..12], [POSITION_FLOOR; 3]);
+        assert!(floors[18..90].iter().all(|&f| f == FINGER_POINT_FLOOR));
+        assert!(floors[99..].iter().all(|&f| f == JOINT_FLOOR));
+
+        // An upright object's rotation entry that barely moves keeps the floor's scale: a tilt of
+        // 0.5 in it is 10 normalised units, not 500.
+        let m = ChannelMatrix::new(3, 2, vec![0.0, 0.001, 0.1, -0.001, 0.2, 0.0])?;
+        let n = Normaliser::fit_floored([&m], &[POSITION_FLOOR, ROTATION_FLOOR])?;
+        assert_eq!(n.std[1], ROTATION_FLOOR);
+        assert!(
+            (n.std[0] - 0.0816).abs() < 1e-3,
+            "a moving channel keeps its own std"
+        );
+        assert!((n.normalise(&[0.1, 0.5])[1] - 10.0).abs() < 1e-3);
+        assert!(Normaliser::fit_floored([&m], &[0.01]).is_err());
         Ok(())
     }
 

@@ -326,7 +326,7 @@ impl ManifoldModel {
         let started = Instant::now();
         let (train_idx, val_idx) = split(episodes.len(), train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i].1).collect::<Vec<_>>();
-        let normaliser = Normaliser::fit(pick(&train_idx))?;
+        let normaliser = Normaliser::fit_floored(pick(&train_idx), &config.layout.std_floors())?;
         let data = Split {
             train: manifold_samples(&pick(&train_idx), &normaliser, config.window, offset)?,
             validation: manifold_samples(&pick(&val_idx), &normaliser, config.window, offset)?,

@@ -786,6 +786,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 limit: None,
                 seed: 0,
                 out: root.join("eval"),
+                latent: Default::default(),
             },
             out,
         )

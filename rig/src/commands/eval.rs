@@ -23,7 +23,7 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let methods = args
         .method
         .iter()
-        .map(|m| Method::parse(m, args.models.as_deref()))
+        .map(|m| Method::parse(m, args.models.as_deref(), &args.latent))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let mut rows: Vec<TableRow> = Vec::new();
     let mut per_episode = Vec::new();

@@ -512,18 +512,7 @@ pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> 
                 args.episode.display()
             )
         })?;
-    let method = match args.method.as_str() {
-        "learned" => {
-            let models = args
-                .models
-                .as_deref()
-                .context("--method learned needs --models DIR")?;
-            let mut learned = rl::Learned::new(models, args.latent.config());
-            learned.decoded_wrist = args.latent.decoded_wrist;
-            Method::Learned(std::sync::Arc::new(learned))
-        }
-        other => Method::parse(other, args.models.as_deref())?,
-    };
+    let method = Method::parse(&args.method, args.models.as_deref(), &args.latent)?;
     let started = Instant::now();
     let r = eval::retarget_demo(&frames, task, &method, 0.0, 0)?;
     let seconds = started.elapsed().as_secs_f64();
