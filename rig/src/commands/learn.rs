@@ -62,6 +62,21 @@ fn prepare(dir: &Path, fresh: bool, out: &mut dyn Write) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A log axis's tick as three significant digits: its ticks are decimal fractions, which binary
+/// floats print as 0.30000000000000004.
+fn tick_label(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let decimals = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    let text = format!("{v:.decimals$}");
+    if text.contains('.') {
+        text.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        text
+    }
+}
+
 /// A progress bar over the training steps, and a line per epoch on `out`.
 fn training_progress<'a>(out: &'a mut dyn Write, what: &'a str) -> impl FnMut(Progress) + 'a {
     let bar = ProgressBar::new(0).with_style(bar_style());
@@ -122,6 +137,8 @@ pub fn plot_losses(history: &[EpochLoss], title: &str, path: &Path) -> anyhow::R
         .configure_mesh()
         .x_desc("epoch")
         .y_desc("loss (normalised units)")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| tick_label(*v))
         .draw()
         .map_err(|e| fail(e.to_string()))?;
     let train: Vec<(f64, f64)> = history
@@ -527,4 +544,19 @@ pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> 
         args.out.display()
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick_label;
+
+    #[test]
+    fn log_axis_ticks_read_as_three_significant_digits() {
+        assert_eq!(tick_label(0.30000000000000004), "0.3");
+        assert_eq!(tick_label(0.6000000000000001), "0.6");
+        assert_eq!(tick_label(0.00134), "0.00134");
+        assert_eq!(tick_label(2.0), "2");
+        assert_eq!(tick_label(150.0), "150");
+        assert_eq!(tick_label(0.0), "0");
+    }
 }
