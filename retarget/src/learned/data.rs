@@ -84,9 +84,10 @@ impl Layout {
     /// The smallest standard deviation of each channel of a frame for the manifolds'
     /// normalisation: the scale below which a change does not matter to the task, so that a
     /// channel that hardly moves in the training demos is not blown up when a new motion moves it.
-    /// An upright bowl's rotation entries (its axes' z components) vary by a thousandth over the
-    /// human demos; scaled by that, the robot tilting it by 50° weighed 10⁵ times a centimetre of
-    /// its position in the latent optimisation's O loss, and E then traded the hand away for it.
+    /// An upright bowl's axes' z components (two of its 6D rotation entries) spread by only
+    /// 0.017–0.022 over the human demos; the robot demos tilt them by up to 0.99 and 0.47, 58 and
+    /// 22 of those deviations, so they dominated the latent optimisation's O loss (a squared 3400
+    /// and 460 against 4–7 for the position channels) and E traded the hand away for them.
     pub fn std_floors(&self) -> Vec<f32> {
         let mut floors = Vec::with_capacity(self.channels());
         for stream in &self.streams {
