@@ -624,8 +624,16 @@ pub fn run(
     };
     let started = Instant::now();
     let (width, height) = (cameras[0].intrinsics.width, cameras[0].intrinsics.height);
+    // A stepped simulated capture is computed, not captured against the wall clock: its episode
+    // is written on its own timeline, so the same seed gives the same bytes.
+    let offline = matches!(clock, Clock::Stepped { .. }) && truth.is_some();
+    let create = if offline {
+        EpisodeWriter::create_offline
+    } else {
+        EpisodeWriter::create
+    };
     let mut writer = match record {
-        Some(r) => Some(EpisodeWriter::create(
+        Some(r) => Some(create(
             &r.root,
             EpisodeMeta {
                 name: r.name.clone(),
@@ -919,6 +927,8 @@ pub fn run(
         // The scene's own time (the simulated rig renders pulse k at k / fps).
         let scene_t = if free_run { t } else { set.key as f64 / fps };
         // Per camera: (video frame, received) where present, and its detections (none if absent).
+        // A stepped capture runs on simulated time, in which a frame arrives at its pulse: how
+        // long this machine took to render it is not part of the episode.
         let (frames, detections): (Vec<Option<(u64, f64)>>, Vec<_>) = set
             .frames
             .into_iter()
@@ -926,7 +936,11 @@ pub fn run(
                 Some(f) => (
                     Some((
                         f.payload.video_frame.unwrap_or(f.sequence),
-                        f.received.saturating_duration_since(origin).as_secs_f64(),
+                        if stepped {
+                            t
+                        } else {
+                            f.received.saturating_duration_since(origin).as_secs_f64()
+                        },
                     )),
                     f.payload.markers,
                 ),

@@ -219,7 +219,8 @@ pub struct MarkerRecord {
 pub struct CameraFrameRecord {
     /// Its index in the camera's video.
     pub video_frame: u64,
-    /// When the host had it, s on the episode's timeline.
+    /// When the host had it, s on the episode's timeline (a stepped simulated capture's frames
+    /// arrive at their pulse).
     pub received_s: f64,
     pub markers: Vec<MarkerRecord>,
 }

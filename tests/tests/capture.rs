@@ -209,6 +209,73 @@ fn the_simulated_capture_tracks_every_frame_set() {
     assert!(report.max_queue <= 4 * 8);
 }
 
+/// A stepped simulated capture runs on simulated time: the same task demo recorded twice gives
+/// the same episode, byte for byte (metadata, log and every camera's video).
+#[test]
+fn a_stepped_task_capture_is_byte_identical_when_recorded_twice() {
+    let config = rig::capture::SimCaptureConfig {
+        cameras: 3,
+        seconds: 1.0,
+        task: Some((sim::objects::ObjectKind::Bottle, 5)),
+        ..rig::capture::SimCaptureConfig::default()
+    };
+    let roots = [(); 2].map(|()| tempfile::tempdir().unwrap_or_else(|e| panic!("{e}")));
+    let files: Vec<Vec<(String, Vec<u8>)>> = roots
+        .iter()
+        .map(|root| {
+            let settings = rig::capture::RecordSettings {
+                root: root.path().to_owned(),
+                name: "bottle-mocap-0005".into(),
+                min_free_bytes: 0,
+                outcome: None,
+            };
+            let report = rig::capture::run_sim(&config, Some(&settings), &mut |_| {
+                rig::capture::Control::Continue
+            })
+            .unwrap_or_else(|e| panic!("{e:#}"));
+            assert_eq!(report.episode.map(|m| m.frame_sets), Some(30));
+            let dir = root.path().join("bottle-mocap-0005");
+            let mut names: Vec<String> = std::fs::read_dir(&dir)
+                .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+                .map(|entry| {
+                    let entry = entry.unwrap_or_else(|e| panic!("{e}"));
+                    entry.file_name().to_string_lossy().into_owned()
+                })
+                .collect();
+            names.sort();
+            names
+                .into_iter()
+                .map(|name| {
+                    let bytes =
+                        std::fs::read(dir.join(&name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+                    (name, bytes)
+                })
+                .collect()
+        })
+        .collect();
+    let names: Vec<&str> = files[0].iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "cam00.avi",
+            "cam01.avi",
+            "cam02.avi",
+            "episode.json",
+            "log.mcap"
+        ]
+    );
+    assert_eq!(files[0].len(), files[1].len());
+    for ((name, a), (_, b)) in files[0].iter().zip(&files[1]) {
+        assert!(!a.is_empty(), "{name} is empty");
+        assert!(
+            a == b,
+            "{name} differs between two recordings of the same seed ({} and {} bytes)",
+            a.len(),
+            b.len()
+        );
+    }
+}
+
 /// Paced by the trigger emulator, a machine that cannot keep up drops frames, and every pulse of
 /// every camera is still accounted for: delivered, late or dropped; the glove streams over UDP.
 #[test]
