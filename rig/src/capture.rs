@@ -482,6 +482,13 @@ pub fn run_sim(
     run(pipeline, record, watch)
 }
 
+/// The simulated rig's cameras: `count` of them on a ring 1.8 m around the table, alternately
+/// 1.4 and 1.9 m high, looking at its centre (the same rig for every capture).
+pub fn sim_cameras(count: usize, width: u32, height: u32) -> Vec<Camera> {
+    let focal = 900.0 * f64::from(width) / 1280.0;
+    calibration::synthetic::ring_rig(count, 1.8, width, height, focal, 7)
+}
+
 /// The simulated rig's capture, and the trigger box emulator it needs in real time (keep it
 /// while the capture runs).
 pub fn sim_pipeline(
@@ -499,15 +506,7 @@ pub fn sim_pipeline(
     // Tracking order: the task's object first.
     let mut order: Vec<usize> = vec![object];
     order.extend((0..demo.scene.objects.len()).filter(|&i| i != object));
-    let focal = 900.0 * f64::from(config.width) / 1280.0;
-    let cameras: Vec<Camera> = calibration::synthetic::ring_rig(
-        config.cameras,
-        1.8,
-        config.width,
-        config.height,
-        focal,
-        7,
-    );
+    let cameras = sim_cameras(config.cameras, config.width, config.height);
     let pulses = (config.seconds * config.fps).round().max(1.0) as u64;
     let inputs = cameras
         .into_iter()

@@ -248,6 +248,8 @@ pub struct SimulateDemosArgs {
     /// The directory of episodes.
     #[arg(long)]
     pub out: PathBuf,
+    /// Synthetic cameras filming the demo (their images recorded, the object tracked from them).
+    /// Teleop demos take 0: O is then the physics engine's pose, and nothing is rendered.
     #[arg(long, default_value_t = 8)]
     pub cameras: usize,
     #[arg(long, default_value_t = 640)]

@@ -4,15 +4,20 @@
 //! physics moved, R the actions (the flange on the palm's path, the hand targets), beside the
 //! operator's glove hand H as the glove driver reads it, and the hand's measured joints.
 //!
-//! What it is not: the arm is not simulated (the palm follows the path exactly, the arm's joints
-//! in the log are the inverse kinematics of it), no cameras track the object (O is the engine's
-//! pose), and the teleop loop's wrist mapping, filters and limits are not in between. It gives E
-//! teleop demos (O, R) whose O is what a robot hand made of the task, which is what E needs.
+//! With cameras, O is what the rig's tracker measures from the synthetic cameras looking at the
+//! physics world ([`crate::offline_cameras`]), the engine's pose kept beside it as the truth;
+//! without, O is the engine's pose. What it is not: the arm is not simulated (the palm follows the
+//! path exactly, the arm's joints in the log are the inverse kinematics of it), the robot is not
+//! rendered (it hides no marker), and the teleop loop's wrist mapping, filters and limits are not
+//! in between. It gives E teleop demos (O, R) whose O is what a robot hand made of the task, which
+//! is what E needs.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::Context;
+use calibration::camera::Camera;
+use calibration::tracking::TrackerOptions;
 use drivers::glove::emulator::{HandModelSource, OfflineGlove};
 use retarget::geometry::Transform;
 use retarget::repr::FrameRecord;
@@ -27,6 +32,7 @@ use crate::episode::{
     PoseRecord, Topic, TruthRecord,
 };
 use crate::eval::PLACE_TOLERANCE;
+use crate::offline_cameras::OfflineCameras;
 use crate::scene::{Demonstration, Scene};
 
 /// What one robot demo did.
@@ -38,6 +44,12 @@ pub struct RobotDemo {
     /// Where the object ended against where the demo put it, horizontally, m.
     pub place_error: f64,
     pub success: bool,
+    /// Frame-sets whose object the tracker measured, of all (`None` without cameras).
+    pub tracked: Option<(u64, u64)>,
+    /// The tracked positions' errors against the engine's, m.
+    pub position_errors: Vec<f64>,
+    /// Simulated seconds (the demo and the settling after it).
+    pub simulated_s: f64,
 }
 
 /// A task demo done by the Allegro alone in a fresh physics world: the object where the demo's
@@ -106,7 +118,8 @@ pub fn verdict(success: bool, outcome: &TaskOutcome, place_error: f64) -> String
 }
 
 /// Records `demo` done by the robot as the teleop episode `root/name`, `fps` frame-sets per
-/// second, running on `settle` s after the demo.
+/// second, running on `settle` s after the demo. With `cameras`, they film the world and the
+/// tracker measures O from their images; without, O is the engine's pose.
 pub fn record(
     demo: &Demonstration,
     name: &str,
@@ -114,6 +127,7 @@ pub fn record(
     fps: f64,
     settle: f64,
     min_free_bytes: u64,
+    cameras: Vec<Camera>,
 ) -> anyhow::Result<RobotDemo> {
     let mut run = Run::new(demo)?;
     let kind = run.spec.kind;
@@ -126,15 +140,28 @@ pub fn record(
     let flange_from_palm = Scene::allegro_mount().inverse();
     let mut joints: XArm6Joints = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
 
+    let object_model = &demo.scene.objects[demo.object];
+    let (width, height) = cameras
+        .first()
+        .map_or((0, 0), |c| (c.intrinsics.width, c.intrinsics.height));
+    let measured = if cameras.is_empty() {
+        "O is the engine's object pose (no cameras)".to_string()
+    } else {
+        format!(
+            "O is tracked from {} synthetic cameras filming the physics world (the robot not \
+             rendered), the engine's pose in /rig/truth",
+            cameras.len()
+        )
+    };
     let meta = EpisodeMeta {
         name: name.to_string(),
         kind: EpisodeKind::Teleop,
         task: demo.task(),
         objects: vec![kind.name().to_string()],
-        cameras: Vec::new(),
+        cameras: cameras.iter().map(|c| c.name.clone()).collect(),
         fps,
-        width: 0,
-        height: 0,
+        width,
+        height,
         // The simulated clock starts at the epoch: nothing of the wall clock goes in.
         started_unix_ms: 0,
         status: EpisodeStatus::Recording,
@@ -142,15 +169,29 @@ pub fn record(
         frame_sets: 0,
         duration_s: 0.0,
         simulated: true,
-        notes: vec![
+        notes: vec![format!(
             "scripted robot demonstrator: the Allegro on the demo's palm path in the physics \
-             world; O is the engine's object pose (no cameras), the arm's joints are the IK of \
-             the flange path"
-                .into(),
-        ],
+             world; {measured}; the arm's joints are the IK of the flange path"
+        )],
     };
     // Computed, not captured: the episode's bytes depend on the demo alone.
     let mut log = EpisodeWriter::create_offline(root, meta, min_free_bytes)?;
+    let mut filming = if cameras.is_empty() {
+        None
+    } else {
+        // As the live capture of a task demo: a pose needs two views.
+        let options = TrackerOptions {
+            min_cameras: 2,
+            ..TrackerOptions::default()
+        };
+        Some(OfflineCameras::start(
+            cameras,
+            object_model.model.clone(),
+            options,
+            Some((log.dir(), fps)),
+        )?)
+    };
+    let (mut tracked, mut position_errors) = (0u64, Vec::new());
     let mut trajectory = Vec::new();
     let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
     let mut index = 0u64;
@@ -178,6 +219,28 @@ pub fn record(
             .unwrap_or(joints);
         let (positions, velocities) = run.world.hand_joints()?;
         let pose = PoseRecord::from_isometry(&object);
+        let (frames, measured) = match filming.as_mut() {
+            Some(cameras) => {
+                let captured = cameras
+                    .capture(index, now, object_model.surfaces(&object))
+                    .with_context(|| format!("{name}: the cameras at {now:.3} s"))?;
+                if let Some(p) = captured.pose {
+                    tracked += 1;
+                    position_errors.push((p.translation.vector - object.translation.vector).norm());
+                }
+                (captured.frames, captured.object)
+            }
+            None => (
+                Vec::new(),
+                ObjectPoseRecord {
+                    name: kind.name().to_string(),
+                    pose: Some(pose),
+                    cameras: 0,
+                    rms_px: None,
+                    lost_reason: None,
+                },
+            ),
+        };
         let right = glove
             .hands_at(now)
             .with_context(|| format!("{name}: the glove at {now:.3} s"))?
@@ -190,7 +253,7 @@ pub fn record(
                 index,
                 pulse: index,
                 t: now,
-                frames: Vec::new(),
+                frames,
             },
         )?;
         log.write(
@@ -199,13 +262,7 @@ pub fn record(
             &ObjectsRecord {
                 index,
                 t: now,
-                objects: vec![ObjectPoseRecord {
-                    name: kind.name().to_string(),
-                    pose: Some(pose),
-                    cameras: 0,
-                    rms_px: None,
-                    lost_reason: None,
-                }],
+                objects: vec![measured],
             },
         )?;
         log.write(
@@ -259,6 +316,10 @@ pub fn record(
         log.maybe_flush()?;
         index += 1;
     }
+    let filmed = filming.is_some();
+    if let Some(cameras) = filming {
+        cameras.finish()?;
+    }
     let (outcome, place_error, success) = run.judge(demo, &trajectory);
     let meta = log.finish(
         EpisodeStatus::Complete,
@@ -275,6 +336,9 @@ pub fn record(
         outcome,
         place_error,
         success,
+        tracked: filmed.then_some((tracked, meta.frame_sets)),
+        position_errors,
+        simulated_s: run.world.time(),
     })
 }
 
@@ -282,26 +346,50 @@ pub fn record(
 mod tests {
     use super::*;
 
-    /// The same seed gives the same episode, byte for byte: metadata and log.
+    /// The same seed gives the same episode, byte for byte: metadata, log and videos; the
+    /// cameras' tracker measures the object close to the engine's pose.
     #[test]
     fn a_robot_demo_is_byte_identical_when_recorded_twice() {
         let demo = Demonstration::for_task(sim::objects::ObjectKind::Bottle, 7, 3.0);
         let temp = || tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
         let roots = [temp(), temp()];
+        let names = [
+            crate::episode::META,
+            crate::episode::LOG,
+            "cam00.avi",
+            "cam01.avi",
+            "cam02.avi",
+            "cam03.avi",
+        ];
         let files: Vec<_> = roots
             .iter()
             .map(|root| {
-                let r = record(&demo, "bottle-teleop-0007", root.path(), 30.0, 0.5, 0)
-                    .unwrap_or_else(|e| panic!("record: {e:#}"));
+                let cameras = crate::capture::sim_cameras(4, 640, 480);
+                let r = record(
+                    &demo,
+                    "bottle-teleop-0007",
+                    root.path(),
+                    30.0,
+                    0.5,
+                    0,
+                    cameras,
+                )
+                .unwrap_or_else(|e| panic!("record: {e:#}"));
                 assert!(r.frames > 90, "{} frame-sets", r.frames);
-                [crate::episode::META, crate::episode::LOG]
-                    .map(|f| std::fs::read(r.dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}")))
+                let (tracked, sets) = r.tracked.unwrap_or_else(|| panic!("no tracking"));
+                assert_eq!(sets, r.frames);
+                assert!(
+                    2 * tracked > sets,
+                    "tracked in {tracked} of {sets} frame-sets"
+                );
+                let mut errors = r.position_errors.clone();
+                errors.sort_by(f64::total_cmp);
+                let median = errors[errors.len() / 2];
+                assert!(median > 0.0 && median < 5e-3, "median error {median} m");
+                names.map(|f| std::fs::read(r.dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}")))
             })
             .collect();
-        for (i, name) in [crate::episode::META, crate::episode::LOG]
-            .iter()
-            .enumerate()
-        {
+        for (i, name) in names.iter().enumerate() {
             assert!(!files[0][i].is_empty(), "{name} is empty");
             assert!(
                 files[0][i] == files[1][i],

@@ -21,9 +21,17 @@ fn teleop_demos(
     kind: sim::objects::ObjectKind,
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
+    let filmed = if args.cameras == 0 {
+        "O the engine's pose, no cameras".to_string()
+    } else {
+        format!(
+            "O tracked from {} cameras {}×{}",
+            args.cameras, args.width, args.height
+        )
+    };
     writeln!(
         out,
-        "{} robot teleop demos of the {} task into {} (the Allegro on the demo's palm path in the physics world, {} Hz, {} s each; seeds {}…{})",
+        "{} robot teleop demos of the {} task into {} (the Allegro on the demo's palm path in the physics world, {filmed}, {} Hz, {} s each; seeds {}…{})",
         args.count,
         kind.name(),
         args.out.display(),
@@ -34,6 +42,7 @@ fn teleop_demos(
     )?;
     let started = Instant::now();
     let (mut recorded, mut succeeded, mut picked) = (0usize, 0usize, 0usize);
+    let (mut simulated, mut tracked_fraction) = (0.0, Vec::new());
     for i in 0..args.count {
         let seed = args.first_seed + i;
         let name = format!("{}-teleop-{seed:04}", kind.name());
@@ -50,26 +59,50 @@ fn teleop_demos(
             args.fps,
             REHEARSAL_SETTLE,
             500_000_000,
+            crate::capture::sim_cameras(args.cameras, args.width, args.height),
         )?;
+        let wall = one.elapsed().as_secs_f64();
         recorded += 1;
         succeeded += r.success as usize;
         picked += r.outcome.picked as usize;
+        simulated += r.simulated_s;
+        let tracking = match r.tracked {
+            Some((tracked, sets)) => {
+                let share = tracked as f64 / sets.max(1) as f64;
+                tracked_fraction.push(share);
+                format!(
+                    ", object tracked in {:.0} % (position error median {:.2} mm)",
+                    share * 100.0,
+                    median(&r.position_errors) * 1e3
+                )
+            }
+            None => String::new(),
+        };
         writeln!(
             out,
-            "  [{}/{}] {name}: {} frame-sets, {}, {:.1} s wall",
+            "  [{}/{}] {name}: {} frame-sets{tracking}, {}, {wall:.1} s wall ({:.2} simulated s per wall s)",
             i + 1,
             args.count,
             r.frames,
             crate::robot_demo::verdict(r.success, &r.outcome, r.place_error),
-            one.elapsed().as_secs_f64()
+            r.simulated_s / wall
         )?;
         out.flush()?;
     }
     let wall = started.elapsed().as_secs_f64();
     writeln!(
         out,
-        "{recorded} robot demos in {wall:.0} s ({:.1} s each); teleop success {succeeded} of {recorded} (picked {picked})",
-        wall / recorded.max(1) as f64
+        "{recorded} robot demos in {wall:.0} s ({:.1} s each, {:.2} simulated s per wall s{}); teleop success {succeeded} of {recorded} (picked {picked})",
+        wall / recorded.max(1) as f64,
+        simulated / wall,
+        if tracked_fraction.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; object tracked in {:.0} % of frame-sets, median over demos",
+                median(&tracked_fraction) * 100.0
+            )
+        }
     )?;
     Ok(())
 }
