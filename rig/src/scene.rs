@@ -18,7 +18,7 @@ use drivers::glove::emulator::HandScript;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use retarget::hand::HandPose;
+use retarget::hand::{HandPoint, HandPose, HandShape, HumanHand};
 use retarget::robots::HandSide;
 use sim::objects::{ObjectKind, ObjectSpec};
 
@@ -174,6 +174,12 @@ pub struct Demonstration {
     /// The grasp's closure and whether it is a pinch (else a power grasp).
     closure: f64,
     pinch: bool,
+    /// The closed hand of a task demo, fitted to the object ([`fitted_grasp`]); it replaces the
+    /// closure above.
+    grasp_shape: Option<HandPose>,
+    /// The human hand segment against the palm path (in the segment's frame): a human hand,
+    /// smaller than the Allegro, holds the object from closer in.
+    hand_offset: Isometry3<f64>,
     /// The paper's task it performs, if it is one.
     task_kind: Option<ObjectKind>,
 }
@@ -194,6 +200,178 @@ fn segment_from_palm() -> Isometry3<f64> {
         &retarget::hand::canonical_to_wrist(HandSide::Right).rotation(),
     );
     Isometry3::from_parts(Translation3::identity(), axes.inverse())
+}
+
+/// How far a closed finger's pad presses into the object it holds, m: the fingertip points of
+/// the hand model are on the bone's axis, and a grasping pad gives a few millimetres.
+const PAD_DEPTH: f64 = 0.004;
+
+/// The points of each digit of the hand model (thumb, index, middle, ring, little), the
+/// joint-angle slots of [`HandPose::to_array`] that move them.
+const DIGITS: [([HandPoint; 3], std::ops::Range<usize>); 5] = [
+    (
+        [HandPoint::FirstMcp, HandPoint::FirstIp, HandPoint::FirstTip],
+        0..4,
+    ),
+    (
+        [
+            HandPoint::SecondPip,
+            HandPoint::SecondDip,
+            HandPoint::SecondTip,
+        ],
+        4..8,
+    ),
+    (
+        [
+            HandPoint::ThirdPip,
+            HandPoint::ThirdDip,
+            HandPoint::ThirdTip,
+        ],
+        8..12,
+    ),
+    (
+        [
+            HandPoint::FourthPip,
+            HandPoint::FourthDip,
+            HandPoint::FourthTip,
+        ],
+        12..16,
+    ),
+    (
+        [
+            HandPoint::FifthPip,
+            HandPoint::FifthDip,
+            HandPoint::FifthTip,
+        ],
+        16..20,
+    ),
+];
+
+/// The human hand's grasp of `spec` at `object` with the hand segment at `hand` (world): each
+/// digit closes on its own from `open` toward `full`, its two proximal joints by one fraction
+/// and its two distal ones by another, to where its deepest point presses [`PAD_DEPTH`] into
+/// the object with the least flexion, as a hand closing around something does (or, where it
+/// cannot reach the object, as close as it gets). The glove's hand model (the emulator's) gives
+/// the points.
+pub fn fitted_grasp(
+    open: &HandPose,
+    full: &HandPose,
+    hand: &Isometry3<f64>,
+    spec: &ObjectSpec,
+    object: &Isometry3<f64>,
+) -> HandPose {
+    const STEPS: u32 = 40;
+    let model = HumanHand::new(HandSide::Right, HandShape::default());
+    let surface = spec.surface();
+    let (open, full) = (open.to_array(), full.to_array());
+    let mut fitted = open;
+    for (points, slots) in DIGITS {
+        // Proximal joints (abduction and MCP; the thumb's CMC) by `a`, distal ones by `b`.
+        let at = |a: f64, b: f64| {
+            let mut q = open;
+            for (j, i) in slots.clone().enumerate() {
+                let c = if j < 2 { a } else { b };
+                q[i] = open[i] + c * (full[i] - open[i]);
+            }
+            q
+        };
+        // The digit's deepest point into the object (negative inside).
+        let depth = |a: f64, b: f64| {
+            let p = model.points(&HandPose::from_array(&at(a, b)));
+            points
+                .iter()
+                .map(|&k| surface.signed_distance(object, &(hand * p.get(k))))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let cost = |a: f64, b: f64| (depth(a, b) + PAD_DEPTH).abs() + 0.002 * (a + b);
+        let grid = |k: u32| f64::from(k) / f64::from(STEPS);
+        let (mut a, mut b, mut best) = (0.0, 0.0, f64::INFINITY);
+        for i in 0..=STEPS {
+            for j in 0..=STEPS {
+                let c = cost(grid(i), grid(j));
+                if c < best {
+                    (a, b, best) = (grid(i), grid(j), c);
+                }
+            }
+        }
+        // Between grid steps: the distal closure at which the pad presses just so.
+        let step = 1.0 / f64::from(STEPS);
+        let (mut lo, mut hi) = ((b - step).max(0.0), (b + step).min(1.0));
+        let pressed = |b: f64| depth(a, b) <= -PAD_DEPTH;
+        if !pressed(lo) && pressed(hi) {
+            for _ in 0..10 {
+                let mid = 0.5 * (lo + hi);
+                if pressed(mid) { hi = mid } else { lo = mid }
+            }
+            b = hi;
+        }
+        let q = at(a, b);
+        fitted[slots.clone()].copy_from_slice(&q[slots]);
+    }
+    HandPose::from_array(&fitted)
+}
+
+/// How many digits hold an object: thumb and index in a pinch, three in a power grasp.
+fn digits_on(pinch: bool) -> usize {
+    if pinch { 2 } else { 3 }
+}
+
+/// The palm's points: the carpometacarpal joints and the fingers' knuckles.
+const PALM_POINTS: [HandPoint; 9] = [
+    HandPoint::FirstCmc,
+    HandPoint::SecondCmc,
+    HandPoint::ThirdCmc,
+    HandPoint::FourthCmc,
+    HandPoint::FifthCmc,
+    HandPoint::SecondMcp,
+    HandPoint::ThirdMcp,
+    HandPoint::FourthMcp,
+    HandPoint::FifthMcp,
+];
+
+/// The fitted grasp ([`fitted_grasp`]) of a hand segment at `hand`, moved toward the object
+/// along the palm's normal by the least of 0, 2, …, 30 mm at which `digits` digits touch it
+/// (else as far as it goes before the palm's knuckles would sink into it), and that move (in
+/// the segment's frame).
+fn closer_grasp(
+    full: &HandPose,
+    digits: usize,
+    hand: &Isometry3<f64>,
+    spec: &ObjectSpec,
+    object: &Isometry3<f64>,
+) -> (HandPose, Isometry3<f64>) {
+    let model = HumanHand::new(HandSide::Right, HandShape::default());
+    let surface = spec.surface();
+    let segment = segment_from_palm();
+    let mut last = (HandPose::flat(), Isometry3::identity());
+    for mm in (0..=30).step_by(2) {
+        let offset =
+            segment.inverse() * Isometry3::translation(f64::from(mm) * 1e-3, 0.0, 0.0) * segment;
+        let at = hand * offset;
+        let shape = fitted_grasp(&HandPose::flat(), full, &at, spec, object);
+        let points = model.points(&shape);
+        let palm_inside = PALM_POINTS
+            .iter()
+            .any(|&k| surface.signed_distance(object, &(at * points.get(k))) < 0.0);
+        if palm_inside && mm > 0 {
+            break;
+        }
+        let touching = DIGITS
+            .iter()
+            .filter(|(digit, _)| {
+                let deepest = digit
+                    .iter()
+                    .map(|&k| surface.signed_distance(object, &(at * points.get(k))))
+                    .fold(f64::INFINITY, f64::min);
+                deepest <= 0.0
+            })
+            .count();
+        last = (shape, offset);
+        if touching >= digits {
+            break;
+        }
+    }
+    last
 }
 
 /// Smooth 0 → 1 over `[a, b]`.
@@ -245,6 +423,8 @@ impl Demonstration {
             drop: 0.0,
             closure: 0.7,
             pinch: false,
+            grasp_shape: None,
+            hand_offset: Isometry3::identity(),
             task_kind: None,
         }
     }
@@ -300,6 +480,19 @@ impl Demonstration {
             ),
             hand_grasp.rotation,
         );
+        let pinch = kind == ObjectKind::Bowl;
+        // The thumb's path: toward the index for a pinch, around the object for a power grasp;
+        // the fingers may close as far as a fist.
+        let full = HandPose {
+            thumb: if pinch {
+                HandPose::pinch().thumb
+            } else {
+                HandPose::power_grasp(1.0).thumb
+            },
+            ..HandPose::power_grasp(1.0)
+        };
+        let (grasp_shape, hand_offset) =
+            closer_grasp(&full, digits_on(pinch), &hand_grasp, &spec, &start);
         let mut jitter = |nominal: f64| nominal * rng.random_range(0.8..1.2);
         let reach = jitter(0.25);
         let close = reach + jitter(0.1);
@@ -334,7 +527,9 @@ impl Demonstration {
                 ObjectKind::Book => 0.65,
             } + rng.random_range(-0.05..0.05),
             // The bowl's rim between thumb and fingers.
-            pinch: kind == ObjectKind::Bowl,
+            pinch,
+            grasp_shape: Some(grasp_shape),
+            hand_offset,
             task_kind: Some(kind),
         }
     }
@@ -370,18 +565,25 @@ impl Demonstration {
     /// Where the palm is at `t` (world; x out of the palm, z along the fingers, as the Allegro's
     /// palm frame): the hand segment turned by the hand model's axes.
     pub fn palm(&self, t: f64) -> Isometry3<f64> {
-        self.right_hand(t).1 * segment_from_palm().inverse()
+        self.hand_path(t).1 * segment_from_palm().inverse()
     }
 
     /// The right hand's finger pose and segment pose (world) at `t`.
     pub fn right_hand(&self, t: f64) -> (HandPose, Isometry3<f64>) {
+        let (fingers, segment) = self.hand_path(t);
+        (fingers, segment * self.hand_offset)
+    }
+
+    /// The finger pose, and the hand segment's pose on the palm's path (before
+    /// `hand_offset`).
+    fn hand_path(&self, t: f64) -> (HandPose, Isometry3<f64>) {
         let s = self.phase(t);
         let [reach, _, lift_at, carry, _, leave] = self.timeline;
         let closure = self.grip(t);
-        let shape = if self.pinch {
-            HandPose::pinch()
-        } else {
-            HandPose::power_grasp(self.closure)
+        let shape = match self.grasp_shape {
+            Some(shape) => shape,
+            None if self.pinch => HandPose::pinch(),
+            None => HandPose::power_grasp(self.closure),
         };
         let (open, closed) = (self.open.to_array(), shape.to_array());
         let mut fingers = [0.0; 20];
@@ -439,7 +641,7 @@ impl Demonstration {
         let held = if s < close {
             carried.rest
         } else if s < carry {
-            self.right_hand(t).1 * grip
+            self.hand_path(t).1 * grip
         } else {
             Translation3::new(0.0, 0.0, -self.drop) * self.hand_place * grip
         };
@@ -649,6 +851,46 @@ mod tests {
                 .norm()
                 < 1e-12
         );
+    }
+
+    /// The task demos' hand closes on the object: while it is carried, at least three digits of
+    /// every demo touch it, none deeper than a pad gives.
+    #[test]
+    fn the_human_hand_closes_on_the_object_it_carries() {
+        let model = HumanHand::new(HandSide::Right, HandShape::default());
+        for kind in ObjectKind::ALL {
+            let spec = ObjectSpec::of(kind);
+            let surface = spec.surface();
+            for seed in 0..4 {
+                let demo = Demonstration::for_task(kind, seed, 10.0);
+                let [_, _, lift_at, carry, _, _] = demo.timeline;
+                let t = 0.5 * (lift_at + carry) * demo.duration;
+                assert!((demo.grip(t) - 1.0).abs() < 1e-9);
+                let (fingers, hand) = demo.right_hand(t);
+                let object = demo.object_poses(t)[0];
+                let points = model.points(&fingers);
+                let depths: Vec<f64> = DIGITS
+                    .iter()
+                    .map(|(digit, _)| {
+                        digit
+                            .iter()
+                            .map(|&k| surface.signed_distance(&object, &(hand * points.get(k))))
+                            .fold(f64::INFINITY, f64::min)
+                    })
+                    .collect();
+                let touching = depths.iter().filter(|&&d| d <= 0.0).count();
+                assert!(
+                    touching >= digits_on(demo.pinch),
+                    "{} seed {seed}: digits' depths {depths:?} m",
+                    kind.name()
+                );
+                assert!(
+                    depths.iter().all(|&d| d > -PAD_DEPTH - 1e-3),
+                    "{} seed {seed}: a digit {depths:?} m deep",
+                    kind.name()
+                );
+            }
+        }
     }
 
     #[test]
