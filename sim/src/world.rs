@@ -3,7 +3,7 @@
 use nalgebra::{Isometry3, Vector3};
 use rapier3d::prelude::{
     ColliderBuilder, InteractionGroups, InteractionTestMode, PhysicsWorld, RigidBodyBuilder,
-    RigidBodyHandle,
+    RigidBodyHandle, SharedShape,
 };
 use retarget::robots::{AllegroJoints, HandSide};
 
@@ -69,19 +69,13 @@ impl std::fmt::Debug for World {
     }
 }
 
-/// A fixed box of half-extents `half` (m) whose top face is at height `top`, touching the hand
-/// and the objects: the table, the floor.
-fn fixed_slab(physics: &mut PhysicsWorld, half: [f64; 3], top: f64, friction: f64) {
-    let [hx, hy, hz] = half.map(|h| h as f32);
+/// A fixed `shape` at height `z` (m) touching the hand and the objects: the table, the floor.
+fn fixed_shape(physics: &mut PhysicsWorld, shape: SharedShape, z: f64, friction: f64) {
     let body = physics.bodies.insert(
-        RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(
-            0.0,
-            0.0,
-            top as f32 - hz,
-        )),
+        RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, z as f32)),
     );
     physics.colliders.insert_with_parent(
-        ColliderBuilder::cuboid(hx, hy, hz)
+        ColliderBuilder::new(shape)
             .friction(friction as f32)
             .collision_groups(InteractionGroups::new(
                 TABLE,
@@ -119,14 +113,12 @@ impl World {
         }
         let [tx, ty] = config.table_size.map(|s| s / 2.0);
         let friction = config.table_friction;
-        fixed_slab(&mut physics, [tx, ty, 0.025], 0.0, friction);
-        // The floor, 10 × 10 m, `floor_depth` below the table top.
-        fixed_slab(
-            &mut physics,
-            [5.0, 5.0, 0.05],
-            -config.floor_depth,
-            friction,
-        );
+        let table = SharedShape::cuboid(tx as f32, ty as f32, 0.025);
+        fixed_shape(&mut physics, table, -0.025, friction);
+        // The floor, `floor_depth` below the table top and without end: a tipped bottle rolls
+        // (rapier has no rolling resistance) and once rolled off a 10-m floor it fell for ever.
+        let floor = SharedShape::halfspace(rapier3d::math::Vector::new(0.0, 0.0, 1.0));
+        fixed_shape(&mut physics, floor, -config.floor_depth, friction);
         let mut bodies = Vec::with_capacity(objects.len());
         for (spec, pose) in objects {
             let handle = physics.bodies.insert(
