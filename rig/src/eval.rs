@@ -409,6 +409,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         &rig.arm,
         &rig.hand,
         Some(&sender),
+        &crate::teleop::EStop::default(),
     );
     std::thread::sleep(Duration::from_secs_f64(config.settle));
     result.world_rate = (world_time() - world_start) / wall_start.elapsed().as_secs_f64().max(1e-9);

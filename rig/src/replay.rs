@@ -6,7 +6,8 @@
 //! hand's joint limits; any failure names the frame and the joint or axis. Then a slow approach
 //! move (mode 0) to the first pose, time-parametrised servo streaming at 250 Hz interpolating the
 //! IK solutions, hand targets at the trajectory's rate, and tracking monitored every cycle: a
-//! deviation beyond the threshold stops the arm.
+//! deviation beyond the threshold stops the arm. The e-stop (Ctrl-C in `rig replay`) stops the
+//! arm and switches the hand off, during the approach or the streaming.
 
 use std::path::Path;
 use std::sync::mpsc::Sender;
@@ -22,7 +23,7 @@ use retarget::repr::{ChannelMatrix, FrameRecord, RobotActionFrame, Trajectory};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
 use serde::{Deserialize, Serialize};
 
-use crate::teleop::{RobotRecord, StateLog};
+use crate::teleop::{EStop, RobotRecord, StateLog, emergency_stop};
 
 /// The file form of an R trajectory: rows of 25 channels (see [`RobotActionFrame`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -231,7 +232,8 @@ fn interpolate(a: &XArm6Joints, b: &XArm6Joints, s: f64) -> XArm6Joints {
 
 /// Executes a checked plan on the arm and hand. With `record`, every command sent (as R: the
 /// flange of the commanded joints and the hand targets), the measured arm and hand and the
-/// events (approach, abort) go there as they happen.
+/// events (approach, abort) go there as they happen. Once `estop` is triggered the arm is
+/// stopped and the hand switched off, and the replay ends with an error saying where.
 pub fn execute<A: Arm + 'static>(
     runtime: &tokio::runtime::Handle,
     plan: &Plan,
@@ -239,6 +241,7 @@ pub fn execute<A: Arm + 'static>(
     arm: &SafeArm<A>,
     hand: &dyn Hand,
     record: Option<&Sender<RobotRecord>>,
+    estop: &EStop,
 ) -> anyhow::Result<ReplayReport> {
     let event = |text: String| {
         if let Some(r) = record {
@@ -253,15 +256,33 @@ pub fn execute<A: Arm + 'static>(
     // Approach the first pose slowly with a queued move.
     let first = plan.arm[0];
     let started = Instant::now();
-    runtime.block_on(async {
+    let stopped = |at: &str| -> anyhow::Error {
+        emergency_stop(runtime, arm, hand);
+        let text = format!("replay stopped by the e-stop {at}: the arm stopped, the hand off");
+        event(text.clone());
+        anyhow::anyhow!(text)
+    };
+    let estop_pressed = async {
+        while !estop.triggered() {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    };
+    let approached = runtime.block_on(async {
         arm.set_mode(ArmMode::Position).await?;
         arm.set_state(ArmStateCommand::Run).await?;
         arm.move_joints(&first, config.approach_speed, 2.0).await?;
-        arm.wait_until_idle(Duration::from_secs(60)).await?;
+        tokio::select! {
+            idle = arm.wait_until_idle(Duration::from_secs(60)) => idle?,
+            () = estop_pressed => return anyhow::Ok(false),
+        }
         arm.set_mode(ArmMode::Servo).await?;
         arm.set_state(ArmStateCommand::Run).await?;
-        arm.arm_streaming().await
+        arm.arm_streaming().await?;
+        anyhow::Ok(true)
     })?;
+    if !approached {
+        return Err(stopped("during the approach to the first pose"));
+    }
     hand.set_targets(&plan.hand[0])?;
     let approach = started.elapsed();
     event(format!(
@@ -290,6 +311,10 @@ pub fn execute<A: Arm + 'static>(
         cycle += 1;
         let x = t * plan.rate_hz * config.speed;
         let k = (x.floor() as usize).min(plan.arm.len() - 1);
+        if estop.triggered() {
+            arm.disarm_streaming();
+            return Err(stopped(&format!("at frame {k} of {}", plan.arm.len())));
+        }
         let next = (k + 1).min(plan.arm.len() - 1);
         let command = interpolate(&plan.arm[k], &plan.arm[next], x - k as f64);
         // Tracking: the state measured now against the previous cycle's command.

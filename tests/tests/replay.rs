@@ -75,9 +75,8 @@ fn the_preflight_names_the_frame_and_the_joint() {
     assert!(err.contains("frame "), "{err}");
 }
 
-#[test]
-fn the_shipped_trajectory_replays_on_the_emulators() {
-    let _serial = one_at_a_time();
+/// The simulated rig and the shipped trajectory's plan from where its arm stands.
+fn shipped_plan() -> (SimRig, ReplayConfig, replay::Plan) {
     let trajectory = TrajectoryFile::load(&asset("trajectories/demo_grasp_r.json"))
         .unwrap_or_else(|e| panic!("{e:#}"));
     let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
@@ -87,6 +86,13 @@ fn the_shipped_trajectory_replays_on_the_emulators() {
         .unwrap_or_else(|e| panic!("{e}"));
     let config = ReplayConfig::default();
     let plan = replay::preflight(&trajectory, &seed, &config).unwrap_or_else(|e| panic!("{e:#}"));
+    (rig, config, plan)
+}
+
+#[test]
+fn the_shipped_trajectory_replays_on_the_emulators() {
+    let _serial = one_at_a_time();
+    let (rig, config, plan) = shipped_plan();
     let report = replay::execute(
         rig.runtime.handle(),
         &plan,
@@ -94,6 +100,7 @@ fn the_shipped_trajectory_replays_on_the_emulators() {
         &rig.arm,
         &rig.hand,
         None,
+        &rig::teleop::EStop::default(),
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
     println!(
@@ -102,6 +109,64 @@ fn the_shipped_trajectory_replays_on_the_emulators() {
     );
     assert_eq!(report.frames, 91);
     assert!(report.arm_max < 0.05, "{report:?}");
+}
+
+/// The e-stop during the streaming: the arm stops (state 4), the hand is switched off, and the
+/// replay ends with an error naming the frame it had reached.
+#[test]
+fn the_estop_stops_a_replay_in_its_tracks() {
+    let _serial = one_at_a_time();
+    let (rig, config, plan) = shipped_plan();
+    let estop = rig::teleop::EStop::default();
+    let (sender, records) = std::sync::mpsc::channel();
+    let result = std::thread::scope(|scope| {
+        let trigger = estop.clone();
+        // The operator presses the e-stop once 100 servo commands (0.4 s) have gone out.
+        scope.spawn(move || {
+            let mut actions = 0;
+            for record in records {
+                if matches!(record, rig::teleop::RobotRecord::Action { .. }) {
+                    actions += 1;
+                    if actions == 100 {
+                        trigger.trigger();
+                    }
+                }
+            }
+        });
+        let result = replay::execute(
+            rig.runtime.handle(),
+            &plan,
+            &config,
+            &rig.arm,
+            &rig.hand,
+            Some(&sender),
+            &estop,
+        );
+        drop(sender);
+        result
+    });
+    let err = match result {
+        Ok(report) => panic!("the replay ran to its end despite the e-stop: {report:?}"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(
+        err.contains("replay stopped by the e-stop at frame") && err.contains("of 91"),
+        "{err}"
+    );
+    assert_eq!(
+        rig.arm_emulator.with_controller(|c| c.state()),
+        drivers::xarm::emulator::state::STOPPED
+    );
+    // The driver's last frame (servo off) is on the CAN bus when it returns; the emulator takes
+    // it on its own thread.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
+    while rig.hand_emulator.servo_on() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the hand was not switched off"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
 }
 
 #[test]

@@ -511,6 +511,7 @@ fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
         &rig.arm,
         &rig.hand,
         None,
+        &crate::teleop::EStop::default(),
     )?;
     writeln!(
         out,

@@ -80,6 +80,9 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         )?),
         None => None,
     };
+    // Ctrl-C (or SIGTERM) stops the arm and switches the hand off, then the command returns.
+    let estop = crate::teleop::EStop::default();
+    crate::commands::teleop::estop_on_signal(runtime.handle(), &estop)?;
     let result = replay::execute(
         runtime.handle(),
         &plan,
@@ -87,6 +90,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         arm,
         hand,
         recorder.as_ref().map(|r| &r.sender),
+        &estop,
     );
     if let Some(recorder) = recorder {
         let meta = recorder.finish(result.as_ref().err())?;
