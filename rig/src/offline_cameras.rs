@@ -128,10 +128,6 @@ impl OfflineCameras {
         })
     }
 
-    pub fn names(&self) -> Vec<String> {
-        self.cameras.iter().map(|c| c.name.clone()).collect()
-    }
-
     /// Frame `index` of `surfaces`, `t` s on the episode's timeline: rendered, recorded and
     /// detected by every camera, then tracked.
     pub fn capture(
