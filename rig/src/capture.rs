@@ -1060,13 +1060,7 @@ pub fn run(
                             f.map(|(video_frame, received_s)| CameraFrameRecord {
                                 video_frame,
                                 received_s,
-                                markers: markers
-                                    .iter()
-                                    .map(|m| MarkerRecord {
-                                        id: m.id,
-                                        corners: m.corners.map(|p| [p.x as f32, p.y as f32]),
-                                    })
-                                    .collect(),
+                                markers: markers.iter().map(MarkerRecord::from).collect(),
                             })
                         })
                         .collect(),

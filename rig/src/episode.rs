@@ -214,6 +214,15 @@ pub struct MarkerRecord {
     pub corners: [[f32; 2]; 4],
 }
 
+impl From<&calibration::markers::Marker> for MarkerRecord {
+    fn from(m: &calibration::markers::Marker) -> Self {
+        Self {
+            id: m.id,
+            corners: m.corners.map(|p| [p.x as f32, p.y as f32]),
+        }
+    }
+}
+
 /// One camera's frame in a frame-set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CameraFrameRecord {

@@ -156,13 +156,7 @@ impl OfflineCameras {
                 Some(CameraFrameRecord {
                     video_frame: index,
                     received_s: t,
-                    markers: markers
-                        .iter()
-                        .map(|m| MarkerRecord {
-                            id: m.id,
-                            corners: m.corners.map(|p| [p.x as f32, p.y as f32]),
-                        })
-                        .collect(),
+                    markers: markers.iter().map(MarkerRecord::from).collect(),
                 })
             })
             .collect();
