@@ -311,7 +311,8 @@ pub fn fitted_grasp(
     HandPose::from_array(&fitted)
 }
 
-/// How many digits hold an object: thumb and index in a pinch, three in a power grasp.
+/// How many digits must touch an object: two for a pinch (the bowl's rim between the thumb and
+/// a finger), three for a power grasp.
 fn digits_on(pinch: bool) -> usize {
     if pinch { 2 } else { 3 }
 }
