@@ -92,8 +92,7 @@ impl OfflineCameras {
                     let settings = RenderSettings::default();
                     let name = camera.name.clone();
                     let mut one = |index: u64, surfaces: &[Surface]| -> anyhow::Result<_> {
-                        // The live synthetic camera's seed for this camera and frame.
-                        let seed = (c as u64).wrapping_mul(1_000_003).wrapping_add(index);
+                        let seed = drivers::capture::frame_seed(c as u64, index);
                         let image = renderer
                             .render(&camera, surfaces, &settings, seed)
                             .with_context(|| format!("camera {name}: rendering frame {index}"))?;

@@ -18,7 +18,7 @@ use drivers::glove::emulator::HandScript;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use retarget::hand::{HandPoint, HandPose, HandShape, HumanHand};
+use retarget::hand::{HandPoint, HandPoints, HandPose, HandShape, HumanHand};
 use retarget::robots::HandSide;
 use sim::objects::{ObjectKind, ObjectSpec};
 
@@ -247,6 +247,21 @@ const DIGITS: [([HandPoint; 3], std::ops::Range<usize>); 5] = [
     ),
 ];
 
+/// How deep the deepest of a digit's `digit` points (of `points`, in the frame of the hand
+/// segment at `hand`) is inside the object at `object`, m: negative inside, positive outside.
+fn deepest(
+    digit: &[HandPoint],
+    points: &HandPoints,
+    hand: &Isometry3<f64>,
+    surface: &sim::objects::Surface,
+    object: &Isometry3<f64>,
+) -> f64 {
+    digit
+        .iter()
+        .map(|&k| surface.signed_distance(object, &(hand * points.get(k))))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// The human hand's grasp of `spec` at `object` with the hand segment at `hand` (world): each
 /// digit closes on its own from `open` toward `full`, its two proximal joints by one fraction
 /// and its two distal ones by another, to where its deepest point presses [`PAD_DEPTH`] into
@@ -275,13 +290,9 @@ pub fn fitted_grasp(
             }
             q
         };
-        // The digit's deepest point into the object (negative inside).
         let depth = |a: f64, b: f64| {
             let p = model.points(&HandPose::from_array(&at(a, b)));
-            points
-                .iter()
-                .map(|&k| surface.signed_distance(object, &(hand * p.get(k))))
-                .fold(f64::INFINITY, f64::min)
+            deepest(&points, &p, hand, &surface, object)
         };
         let cost = |a: f64, b: f64| (depth(a, b) + PAD_DEPTH).abs() + 0.002 * (a + b);
         let grid = |k: u32| f64::from(k) / f64::from(STEPS);
@@ -359,13 +370,7 @@ fn closer_grasp(
         }
         let touching = DIGITS
             .iter()
-            .filter(|(digit, _)| {
-                let deepest = digit
-                    .iter()
-                    .map(|&k| surface.signed_distance(object, &(at * points.get(k))))
-                    .fold(f64::INFINITY, f64::min);
-                deepest <= 0.0
-            })
+            .filter(|(digit, _)| deepest(digit, &points, &at, &surface, object) <= 0.0)
             .count();
         last = (shape, offset);
         if touching >= digits {
@@ -872,12 +877,7 @@ mod tests {
                 let points = model.points(&fingers);
                 let depths: Vec<f64> = DIGITS
                     .iter()
-                    .map(|(digit, _)| {
-                        digit
-                            .iter()
-                            .map(|&k| surface.signed_distance(&object, &(hand * points.get(k))))
-                            .fold(f64::INFINITY, f64::min)
-                    })
+                    .map(|(digit, _)| deepest(digit, &points, &hand, &surface, &object))
                     .collect();
                 let touching = depths.iter().filter(|&&d| d <= 0.0).count();
                 assert!(

@@ -297,6 +297,13 @@ impl FrameSource for FolderSource {
     }
 }
 
+/// The render noise seed of frame `sequence` of the synthetic camera seeded `camera` (the same
+/// rule for every synthetic camera, live or offline, so that a frame's image depends on these
+/// two alone).
+pub fn frame_seed(camera: u64, sequence: u64) -> u64 {
+    camera.wrapping_mul(1_000_003).wrapping_add(sequence)
+}
+
 /// A synthetic camera: the renderer of `calibration` looking at a scene that a closure builds for
 /// each frame time. Frames come as fast as they render; the timestamps are `sequence / fps`.
 pub struct SyntheticSource {
@@ -364,10 +371,7 @@ impl FrameSource for SyntheticSource {
         }
         let t = Duration::from_secs_f64(self.sequence as f64 / self.fps);
         let surfaces = (self.scene)(t);
-        let seed = self
-            .seed
-            .wrapping_mul(1_000_003)
-            .wrapping_add(self.sequence);
+        let seed = frame_seed(self.seed, self.sequence);
         let image = self
             .renderer
             .render(&self.camera, &surfaces, &self.settings, seed)
