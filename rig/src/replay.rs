@@ -116,6 +116,10 @@ pub struct Plan {
     pub peak_joint_speed: f64,
 }
 
+/// How far past a hand joint's limit a value may read and still count as at the limit, rad: an
+/// f32's rounding at the Allegro's largest limits (≈ 1.2e-7) with room to spare.
+const F32_ROUNDING: f64 = 1e-6;
+
 /// Checks the whole trajectory and solves the IK of every wrist target, seeded from `seed` (the
 /// arm's current joints). Errors name the frame and the joint or axis.
 pub fn preflight(
@@ -203,10 +207,25 @@ pub fn preflight(
                 );
             }
         }
-        hand.check_limits(&frame.hand)
-            .with_context(|| format!("frame {k}: hand"))?;
+        // An R file holds f32: a hand joint the retargeter put at its limit reads back up to
+        // half an f32 step past it. That much is snapped onto the limit; more is refused.
+        let hand_joints = AllegroJoints(
+            hand.tree()
+                .clamped(&frame.hand.0)?
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("frame {k}: the hand has 16 joints"))?,
+        );
+        if hand_joints
+            .0
+            .iter()
+            .zip(frame.hand.0)
+            .any(|(a, b)| (a - b).abs() > F32_ROUNDING)
+        {
+            hand.check_limits(&frame.hand)
+                .with_context(|| format!("frame {k}: hand"))?;
+        }
         plan.arm.push(solved);
-        plan.hand.push(frame.hand);
+        plan.hand.push(hand_joints);
         q = solved;
     }
     Ok(plan)

@@ -199,3 +199,35 @@ fn a_trajectory_file_with_a_bad_row_is_refused_with_its_number() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_hand_joint_at_its_limit_survives_the_trajectory_file() {
+    // `rig retarget` clamps the Allegro's joints into their limits and writes f32: joint_3.0's
+    // upper limit, 1.618, reads back as 1.6180000305…, past it.
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.path().join("at-limit.json");
+    let t = replay::demo_trajectory(1.0).unwrap_or_else(|e| panic!("{e:#}"));
+    let mut frames = t.frames().to_vec();
+    frames[10].hand.0[3] = 1.618;
+    let t = Trajectory::new(t.rate_hz(), frames).unwrap_or_else(|e| panic!("{e}"));
+    TrajectoryFile::from_trajectory(&t)
+        .and_then(|f| f.save(&path))
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let loaded = TrajectoryFile::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
+    assert!(loaded.frames()[10].hand.0[3] > 1.618);
+    let plan = replay::preflight(&loaded, &seed(), &ReplayConfig::default())
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(plan.hand[10].0[3], 1.618);
+    // A thousandth of a radian past is no rounding: refused, named.
+    let mut frames = loaded.frames().to_vec();
+    frames[10].hand.0[3] = 1.619;
+    let t = Trajectory::new(loaded.rate_hz(), frames).unwrap_or_else(|e| panic!("{e}"));
+    let err = replay::preflight(&t, &seed(), &ReplayConfig::default())
+        .err()
+        .map(|e| format!("{e:#}"))
+        .unwrap_or_default();
+    assert!(
+        err.contains("frame 10") && err.contains("joint_3.0"),
+        "{err}"
+    );
+}
