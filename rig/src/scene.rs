@@ -148,6 +148,11 @@ impl Scene {
     }
 }
 
+/// How far out from the xArm's base axis a task demo may take the flange, m: beyond, in the
+/// book's pose, the elbow has to swing faster than the replay's joint speed limit (the xArm6
+/// reaches 0.7 m in the best pose).
+const ARM_REACH: f64 = 0.57;
+
 /// The demonstrator's script for one episode: pick up `object`, carry it forward, turn it, put it
 /// down, let go and withdraw, over `duration` seconds.
 #[derive(Debug, Clone)]
@@ -159,6 +164,8 @@ pub struct Demonstration {
     hand_rest: Isometry3<f64>,
     hand_grasp: Isometry3<f64>,
     hand_place: Isometry3<f64>,
+    /// Where the hand comes to rest at the end (world).
+    hand_end: Isometry3<f64>,
     /// Where the hand comes in from (and leaves to) in its own frame: back along the palm's
     /// normal, m (zero: straight from rest).
     approach: Vector3<f64>,
@@ -422,6 +429,7 @@ impl Demonstration {
             hand_rest,
             hand_grasp,
             hand_place,
+            hand_end: hand_rest,
             approach: Vector3::zeros(),
             open: HandPose::relaxed(),
             timeline: [0.25, 0.35, 0.35, 0.65, 0.75, 0.75],
@@ -453,34 +461,70 @@ impl Demonstration {
         let heading: f64 = rng.random_range(-0.6..0.9);
         let distance = rng.random_range(0.08..0.18);
         let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-0.5..0.5));
-        let mut place = Isometry3::from_parts(
-            Translation3::new(
-                start.translation.x + distance * heading.cos(),
-                start.translation.y + distance * heading.sin(),
-                start.translation.z,
-            ),
-            yaw * start.rotation,
-        );
         // The book is let go just above the table: it stands on the fingers that hooked its
         // far edge, which have to come out from under it.
         let drop = if kind == ObjectKind::Book { 0.02 } else { 0.0 };
-        if kind == ObjectKind::Book {
-            // Stood on its long edge, turned a quarter about its length: the far edge (in
-            // the fingers) down, the near one (under the thumb) up.
-            place.rotation *=
-                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2);
-            place.translation.z = spec.size()[1] / 2.0 + drop;
-        }
+        let place_at = |distance: f64| {
+            let mut place = Isometry3::from_parts(
+                Translation3::new(
+                    start.translation.x + distance * heading.cos(),
+                    start.translation.y + distance * heading.sin(),
+                    start.translation.z,
+                ),
+                yaw * start.rotation,
+            );
+            if kind == ObjectKind::Book {
+                // Stood on its long edge, turned a quarter about its length: the far edge (in
+                // the fingers) down, the near one (under the thumb) up.
+                place.rotation *= UnitQuaternion::from_axis_angle(
+                    &Vector3::x_axis(),
+                    -std::f64::consts::FRAC_PI_2,
+                );
+                place.translation.z = spec.size()[1] / 2.0 + drop;
+            }
+            place
+        };
         let grasp = sim::grasp::Grasp::for_object(&spec);
         let segment = segment_from_palm();
         let axes = segment.rotation.inverse();
         let hand_grasp = start * grasp.t_object_palm * segment;
+        let approach = axes * grasp.approach;
+        let back = Isometry3::from_parts(Translation3::from(-approach), UnitQuaternion::identity());
+        // The place is within the arm's reach, and so is the way out after it (the
+        // demonstrator works in the robot's workspace): where the flange would be too far out
+        // the place comes nearer the arm's base.
+        let t_world_base = scene.t_world_robot_base();
+        let reach = |place: &Isometry3<f64>| {
+            let hand = place * grasp.t_object_palm * segment;
+            [hand, hand * back]
+                .iter()
+                .map(|h| {
+                    let flange = t_world_base.inverse()
+                        * h
+                        * segment.inverse()
+                        * Scene::allegro_mount().inverse();
+                    flange.translation.vector.xy().norm()
+                })
+                .fold(0.0, f64::max)
+        };
+        let mut place = place_at(distance);
+        for _ in 0..5 {
+            let excess = reach(&place) - ARM_REACH;
+            if excess <= 0.0 {
+                break;
+            }
+            let toward = (t_world_base.translation.vector - place.translation.vector)
+                .xy()
+                .normalize();
+            place.translation.x += toward.x * (excess + 1e-3);
+            place.translation.y += toward.y * (excess + 1e-3);
+        }
         let hand_place = place * grasp.t_object_palm * segment;
         // At rest the hand is already turned the way it will grasp (the arm's wrist would
         // otherwise have to turn faster than it may on the way).
         let hand_rest = Isometry3::from_parts(
             Translation3::new(
-                -0.25 + rng.random_range(-0.03..0.03),
+                -0.12 + rng.random_range(-0.03..0.03),
                 -0.3 + rng.random_range(-0.03..0.03),
                 0.25 + rng.random_range(-0.03..0.03),
             ),
@@ -511,7 +555,7 @@ impl Demonstration {
         let leave = open + jitter(0.05);
         // A fifth of the demo at least to withdraw and come back to rest: faster, the arm
         // could not follow.
-        let scale = (0.8 / leave).min(1.0);
+        let scale = (0.75 / leave).min(1.0);
         let timeline = [reach, close, lift_at, carry, open, leave].map(|p| p * scale);
         Self {
             scene,
@@ -520,9 +564,12 @@ impl Demonstration {
             hand_rest,
             hand_grasp,
             hand_place,
+            // Back at rest the hand stays turned the way it put the object down: turning back
+            // on the way, the arm's wrist would have to turn faster than it may.
+            hand_end: Isometry3::from_parts(hand_rest.translation, hand_place.rotation),
             // Straight in the way the grasp comes in (along the palm's normal but for the
             // bowl's), the hand open flat, as one comes at a large object.
-            approach: axes * grasp.approach,
+            approach,
             open: HandPose::flat(),
             timeline,
             lift: rng.random_range(0.08..0.16),
@@ -606,7 +653,7 @@ impl Demonstration {
         let over = |pose: Isometry3<f64>| Translation3::new(0.0, 0.0, 0.1) * pose;
         let pose = if s < reach {
             let pregrasp = self.hand_grasp * back;
-            let (a, b) = (0.5 * reach, 0.75 * reach);
+            let (a, b) = (0.5 * reach, 0.8 * reach);
             if approaching && s < a {
                 blend(&self.hand_rest, &over(pregrasp), ramp(s, 0.0, a))
             } else if approaching && s < b {
@@ -624,16 +671,16 @@ impl Demonstration {
         } else if approaching {
             // Out the way it came in, up, then back to rest.
             let retreat = self.hand_place * back;
-            let (a, b) = (leave + 0.25 * (1.0 - leave), leave + 0.5 * (1.0 - leave));
+            let (a, b) = (leave + 0.25 * (1.0 - leave), leave + 0.4 * (1.0 - leave));
             if s < a {
                 blend(&self.hand_place, &retreat, ramp(s, leave, a))
             } else if s < b {
                 blend(&retreat, &over(retreat), ramp(s, a, b))
             } else {
-                blend(&over(retreat), &self.hand_rest, ramp(s, b, 1.0))
+                blend(&over(retreat), &self.hand_end, ramp(s, b, 1.0))
             }
         } else {
-            blend(&self.hand_place, &self.hand_rest, ramp(s, leave, 1.0))
+            blend(&self.hand_place, &self.hand_end, ramp(s, leave, 1.0))
         };
         (HandPose::from_array(&fingers), pose)
     }
@@ -828,6 +875,9 @@ impl HandScript for Demonstration {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use retarget::geometry::Transform;
+    use retarget::repr::{RobotActionFrame, Trajectory};
+    use retarget::robots::AllegroJoints;
 
     #[test]
     fn the_carried_object_moves_with_the_hand_and_comes_to_rest() {
@@ -857,6 +907,59 @@ mod tests {
                 .norm()
                 < 1e-12
         );
+    }
+
+    /// Every task demo's palm path is one the xArm can follow at the demo's pace, or at 0.8 of
+    /// it now and then (as `rig eval` slows a replay down): its flange's inverse kinematics stays
+    /// within the joint limits and the replay's joint speed limit at 30 Hz, as `rig replay`'s
+    /// pre-flight checks it.
+    #[test]
+    fn the_arm_can_follow_every_task_demo_at_its_pace() {
+        let arm = retarget::robots::XArm6::builtin().unwrap_or_else(|e| panic!("{e}"));
+        let rate = 30.0;
+        let (mut refused, mut slowed) = (Vec::new(), Vec::new());
+        for kind in ObjectKind::ALL {
+            for seed in 0..20 {
+                let demo = Demonstration::for_task(kind, seed, 10.0);
+                let t_base_world = demo.scene.t_world_robot_base().inverse();
+                let frames: Vec<RobotActionFrame> = (0..=(10.0 * rate) as usize)
+                    .map(|k| {
+                        let flange = t_base_world
+                            * demo.palm(k as f64 / rate)
+                            * Scene::allegro_mount().inverse();
+                        RobotActionFrame {
+                            wrist: Transform::from_isometry(flange),
+                            hand: AllegroJoints::home(),
+                        }
+                    })
+                    .collect();
+                let trajectory = Trajectory::new(rate, frames).unwrap_or_else(|e| panic!("{e}"));
+                let initial = arm
+                    .inverse_kinematics(
+                        &trajectory.frames()[0].wrist.relabel(),
+                        &drivers::xarm::emulator::EmulatorConfig::default().initial_joints,
+                        &Default::default(),
+                    )
+                    .unwrap_or_else(|e| panic!("{} seed {seed}: {e}", kind.name()));
+                let at = |speed: f64| {
+                    let config = crate::replay::ReplayConfig {
+                        speed,
+                        ..Default::default()
+                    };
+                    crate::replay::preflight(&trajectory, &initial, &config)
+                        .map_err(|e| format!("{} seed {seed} at {speed}×: {e:#}", kind.name()))
+                };
+                if let Err(e) = at(1.0) {
+                    slowed.push(e);
+                    if let Err(e) = at(0.8) {
+                        refused.push(e);
+                    }
+                }
+            }
+        }
+        assert!(refused.is_empty(), "{}", refused.join("\n"));
+        // 5 of 60 at most: these are the odd ones, not the rule.
+        assert!(slowed.len() <= 5, "{}", slowed.join("\n"));
     }
 
     /// The task demos' hand closes on the object: while it is carried, at least three digits of
