@@ -162,6 +162,8 @@ pub struct EpisodeResult {
     /// The largest distance between the palm in the world and where R's wrist put it, at the
     /// demo's frames, m: how well the arm followed.
     pub palm_error: f64,
+    /// How far (horizontally) from the demo's place the object ended, m (NaN if not replayed).
+    pub place_error: f64,
 }
 
 /// The wrist mapping of the evaluation: the absolute teleop mapping through the simulated
@@ -308,6 +310,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         speed: 1.0,
         world_rate: f64::NAN,
         palm_error: f64::NAN,
+        place_error: f64::NAN,
     };
     let robot = match retarget_demo(
         frames,
@@ -488,16 +491,17 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         .map(|p| p.translation.vector.into())
         .collect();
     let outcome = sim::tasks::evaluate(&spec, &trajectory, &Criteria::default());
-    let placed_near = match (trajectory.last(), targets.last()) {
-        (Some((_, m)), Some(t)) => {
-            (m.translation.vector - t.translation.vector).xy().norm() <= PLACE_TOLERANCE
-        }
-        _ => false,
+    let place_error = match (trajectory.last(), targets.last()) {
+        (Some((_, m)), Some(t)) => (m.translation.vector - t.translation.vector).xy().norm(),
+        _ => f64::INFINITY,
     };
+    result.place_error = place_error;
+    let placed_near = place_error <= PLACE_TOLERANCE;
     result.success = result.failure.is_none() && outcome.success && placed_near;
     if result.failure.is_none() && outcome.success && !placed_near {
         result.failure = Some(format!(
-            "put down more than {:.0} cm from where the demo put it",
+            "put down {:.1} cm from where the demo put it (more than {:.0} cm)",
+            place_error * 100.0,
             PLACE_TOLERANCE * 100.0
         ));
     }
@@ -871,6 +875,7 @@ mod tests {
             speed: 1.0,
             world_rate: 1.0,
             palm_error: 0.0,
+            place_error: 0.0,
         }
     }
 

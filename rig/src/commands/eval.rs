@@ -82,6 +82,7 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                     "replay_speed": r.speed,
                     "world_rate": r.world_rate,
                     "palm_error_m": r.palm_error,
+                    "place_error_m": r.place_error,
                     "subtasks": r.outcome.as_ref().map_or(0, |o| o.subtasks()),
                     "com_error_m": r.com_error,
                     "orientation_error_rad": r.orientation_error,
