@@ -145,7 +145,11 @@ pub struct EpisodeResult {
     /// Why the robot did not execute it (pre-flight or replay failure), if it did not.
     pub failure: Option<String>,
     pub outcome: Option<TaskOutcome>,
+    /// Both subtasks and the place within [`PLACE_TOLERANCE`] of the demo's.
     pub success: bool,
+    /// The paper's success: both subtasks (picked; put down at rest and balanced; the bowl
+    /// never tilted past 45°), wherever the object was put down.
+    pub paper_success: bool,
     pub com_error: f64,
     pub orientation_error: f64,
     pub tcdm_success: f64,
@@ -297,6 +301,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         failure: None,
         outcome: None,
         success: false,
+        paper_success: false,
         com_error: f64::NAN,
         orientation_error: f64::NAN,
         tcdm_success: 0.0,
@@ -496,6 +501,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         _ => f64::INFINITY,
     };
     result.place_error = place_error;
+    result.paper_success = result.failure.is_none() && outcome.success;
     let placed_near = place_error <= PLACE_TOLERANCE;
     result.success = result.failure.is_none() && outcome.success && placed_near;
     if result.failure.is_none() && outcome.success && !placed_near {
@@ -524,6 +530,9 @@ pub struct TableRow {
     pub com_error_all: f64,
     pub subtasks: f64,
     pub success_rate: f64,
+    /// Of episodes with both subtasks done, wherever the object was put down (the paper's
+    /// success).
+    pub paper_success_rate: f64,
     pub tcdm_success: f64,
     pub tcdm_frobenius: f64,
 }
@@ -556,6 +565,7 @@ pub fn summarize(task: &str, method: &str, noise: f64, results: &[EpisodeResult]
                 .map(|r| r.outcome.as_ref().map_or(0.0, |o| f64::from(o.subtasks()))),
         ),
         success_rate: mean(results.iter().map(|r| f64::from(u8::from(r.success)))),
+        paper_success_rate: mean(results.iter().map(|r| f64::from(u8::from(r.paper_success)))),
         tcdm_success: mean(results.iter().map(|r| r.tcdm_success)),
         tcdm_frobenius: mean(
             results
@@ -598,6 +608,7 @@ pub fn total(rows: &[&TableRow]) -> Option<TableRow> {
         com_error_all: weighted(|r| r.com_error_all, |r| r.episodes),
         subtasks: weighted(|r| r.subtasks, |r| r.episodes),
         success_rate: weighted(|r| r.success_rate, |r| r.episodes),
+        paper_success_rate: weighted(|r| r.paper_success_rate, |r| r.episodes),
         tcdm_success: weighted(|r| r.tcdm_success, |r| r.episodes),
         tcdm_frobenius: weighted(|r| r.tcdm_frobenius, |r| r.episodes),
     })
@@ -611,7 +622,7 @@ fn cell(v: f64, digits: usize) -> String {
     }
 }
 
-pub const TABLE_HEADER: [&str; 12] = [
+pub const TABLE_HEADER: [&str; 13] = [
     "task",
     "method",
     "noise (m)",
@@ -622,6 +633,7 @@ pub const TABLE_HEADER: [&str; 12] = [
     "COM error, all (m)",
     "subtasks (of 2)",
     "success rate",
+    "pick and place (paper's success)",
     "TCDM 1 cm frames",
     "TCDM ‖·‖F/N",
 ];
@@ -638,6 +650,7 @@ fn row_cells(r: &TableRow) -> Vec<String> {
         cell(r.com_error_all, 4),
         cell(r.subtasks, 2),
         cell(r.success_rate, 2),
+        cell(r.paper_success_rate, 2),
         cell(r.tcdm_success, 3),
         cell(r.tcdm_frobenius, 5),
     ]
@@ -865,6 +878,7 @@ mod tests {
             failure: None,
             outcome: None,
             success,
+            paper_success: success,
             com_error: com,
             orientation_error: 0.1,
             tcdm_success: 0.5,
@@ -891,6 +905,16 @@ mod tests {
         assert!((a.com_error - 0.02).abs() < 1e-12);
         assert!((a.com_error_all - 0.16).abs() < 1e-12);
         assert!((a.success_rate - 0.5).abs() < 1e-12);
+        assert!((a.paper_success_rate - 0.5).abs() < 1e-12);
+        // Picked and put down balanced, but 8 cm from the demo's place: the paper's success,
+        // not ours.
+        let far = EpisodeResult {
+            paper_success: true,
+            place_error: 0.08,
+            ..result(false, 0.05)
+        };
+        let f = summarize("bottle", "learned", 0.0, &[far]);
+        assert_eq!((f.success_rate, f.paper_success_rate), (0.0, 1.0));
         let b = summarize("bowl", "fingertip", 0.0, &[result(false, 0.4)]);
         assert!(b.com_error.is_nan());
         let t = total(&[&a, &b]).unwrap_or_else(|| panic!("no total"));

@@ -79,6 +79,7 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                     "noise": args.noise,
                     "episode": r.episode,
                     "success": r.success,
+                    "paper_success": r.paper_success,
                     "replay_speed": r.speed,
                     "world_rate": r.world_rate,
                     "palm_error_m": r.palm_error,
