@@ -93,22 +93,51 @@ fn shipped_plan() -> (SimRig, ReplayConfig, replay::Plan) {
 fn the_shipped_trajectory_replays_on_the_emulators() {
     let _serial = one_at_a_time();
     let (rig, config, plan) = shipped_plan();
-    let report = replay::execute(
-        rig.runtime.handle(),
-        &plan,
-        &config,
-        &rig.arm,
-        &rig.hand,
-        None,
-        &rig::teleop::EStop::default(),
-    )
-    .unwrap_or_else(|e| panic!("{e:#}"));
+    let report = execute(&rig, &plan, &config, None, &rig::teleop::EStop::default())
+        .unwrap_or_else(|e| panic!("{e:#}"));
     println!(
         "replay: {} frames, arm joint tracking RMS {:.5} rad (max {:.5}), hand RMS {:.4} rad",
         report.frames, report.arm_rms, report.arm_max, report.hand_rms
     );
     assert_eq!(report.frames, 91);
     assert!(report.arm_max < 0.05, "{report:?}");
+}
+
+/// The plan executed on the simulated rig.
+fn execute(
+    rig: &SimRig,
+    plan: &replay::Plan,
+    config: &ReplayConfig,
+    record: Option<&std::sync::mpsc::Sender<rig::teleop::RobotRecord>>,
+    estop: &rig::teleop::EStop,
+) -> anyhow::Result<replay::ReplayReport> {
+    replay::execute(
+        rig.runtime.handle(),
+        plan,
+        config,
+        &rig.arm,
+        &rig.hand,
+        record,
+        estop,
+    )
+}
+
+/// What the e-stop leaves: the arm stopped (state 4), the hand switched off.
+fn assert_stopped(rig: &SimRig) {
+    assert_eq!(
+        rig.arm_emulator.with_controller(|c| c.state()),
+        drivers::xarm::emulator::state::STOPPED
+    );
+    // The driver's last frame (servo off) is on the CAN bus when it returns; the emulator takes
+    // it on its own thread.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
+    while rig.hand_emulator.servo_on() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the hand was not switched off"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
 }
 
 /// The e-stop during the streaming: the arm stops (state 4), the hand is switched off, and the
@@ -133,15 +162,7 @@ fn the_estop_stops_a_replay_in_its_tracks() {
                 }
             }
         });
-        let result = replay::execute(
-            rig.runtime.handle(),
-            &plan,
-            &config,
-            &rig.arm,
-            &rig.hand,
-            Some(&sender),
-            &estop,
-        );
+        let result = execute(&rig, &plan, &config, Some(&sender), &estop);
         drop(sender);
         result
     });
@@ -153,20 +174,48 @@ fn the_estop_stops_a_replay_in_its_tracks() {
         err.contains("replay stopped by the e-stop at frame") && err.contains("of 91"),
         "{err}"
     );
-    assert_eq!(
-        rig.arm_emulator.with_controller(|c| c.state()),
-        drivers::xarm::emulator::state::STOPPED
+    assert_stopped(&rig);
+}
+
+/// The e-stop during the slow approach to the first pose: the queued move is cut short, the arm
+/// stopped (state 4) where it had got to, the hand off.
+#[test]
+fn the_estop_stops_a_replay_during_its_approach() {
+    let _serial = one_at_a_time();
+    let (rig, config, mut plan) = shipped_plan();
+    let start = rig.arm_emulator.with_controller(|c| c.joints());
+    // The first pose half a radian of J1 away: a 1.7 s approach at 0.3 rad/s.
+    plan.arm[0].0[0] = start.0[0] + 0.5;
+    let estop = rig::teleop::EStop::default();
+    let result = std::thread::scope(|scope| {
+        let trigger = estop.clone();
+        let emulator = &rig.arm_emulator;
+        // The operator presses the e-stop once the arm has turned 0.1 rad toward it.
+        scope.spawn(move || {
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+            while emulator.with_controller(|c| c.joints()).0[0] < start.0[0] + 0.1 {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "the approach never started"
+                );
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            trigger.trigger();
+        });
+        execute(&rig, &plan, &config, None, &estop)
+    });
+    let err = match result {
+        Ok(report) => panic!("the replay ran to its end despite the e-stop: {report:?}"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(
+        err.contains("replay stopped by the e-stop during the approach to the first pose"),
+        "{err}"
     );
-    // The driver's last frame (servo off) is on the CAN bus when it returns; the emulator takes
-    // it on its own thread.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
-    while rig.hand_emulator.servo_on() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the hand was not switched off"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(1));
-    }
+    // Stopped on the way: J1 well short of the first pose.
+    let stopped = rig.arm_emulator.with_controller(|c| c.joints()).0[0];
+    assert!(stopped < start.0[0] + 0.3, "J1 at {stopped} rad");
+    assert_stopped(&rig);
 }
 
 #[test]
