@@ -25,6 +25,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use opencv::core::{Mat, Size};
 use opencv::prelude::*;
 use opencv::videoio::{CAP_FFMPEG, CAP_OPENCV_MJPEG, VideoCapture, VideoWriter};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// The metadata file.
@@ -182,7 +183,7 @@ impl EpisodeMeta {
 }
 
 /// A pose: position (m) and quaternion (x, y, z, w).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PoseRecord {
     pub position: [f64; 3],
     pub quaternion: [f64; 4],
@@ -208,7 +209,7 @@ impl PoseRecord {
 }
 
 /// One detected marker.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct MarkerRecord {
     pub id: u32,
     pub corners: [[f32; 2]; 4],
@@ -224,7 +225,7 @@ impl From<&calibration::markers::Marker> for MarkerRecord {
 }
 
 /// One camera's frame in a frame-set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CameraFrameRecord {
     /// Its index in the camera's video.
     pub video_frame: u64,
@@ -235,7 +236,7 @@ pub struct CameraFrameRecord {
 }
 
 /// `/rig/frameset`: the frame-index ↔ timestamp table and the detections.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct FrameSetRecord {
     pub index: u64,
     pub pulse: u64,
@@ -247,7 +248,7 @@ pub struct FrameSetRecord {
 }
 
 /// One object in `/rig/objects`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ObjectPoseRecord {
     pub name: String,
     /// `None` when the tracker lost it.
@@ -258,7 +259,7 @@ pub struct ObjectPoseRecord {
 }
 
 /// `/rig/objects`: the tracker's poses at a frame-set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ObjectsRecord {
     pub index: u64,
     pub t: f64,
@@ -266,7 +267,7 @@ pub struct ObjectsRecord {
 }
 
 /// `/rig/glove`: a glove sample as it arrived (H vectors, 81 channels, see `retarget::repr`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct GloveRecord {
     pub counter: u32,
     pub time_code_ms: u32,
@@ -276,7 +277,7 @@ pub struct GloveRecord {
 }
 
 /// `/rig/hand`: the right hand at a frame-set's time.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct HandRecord {
     pub index: u64,
     pub t: f64,
@@ -288,7 +289,7 @@ pub struct HandRecord {
 }
 
 /// `/rig/truth`: the simulated rig's true object poses at a frame-set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TruthRecord {
     pub index: u64,
     pub t: f64,
@@ -296,7 +297,7 @@ pub struct TruthRecord {
 }
 
 /// `/rig/action` (teleop): an action actually sent, R's 25 channels.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ActionRecord {
     pub t: f64,
     /// The servo target as the flange pose in the arm's base frame (R's wrist).
@@ -308,7 +309,7 @@ pub struct ActionRecord {
 }
 
 /// `/rig/arm` (teleop): the arm's measured state, one per report packet.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ArmStateRecord {
     pub t: f64,
     pub joints: [f64; 6],
@@ -317,7 +318,7 @@ pub struct ArmStateRecord {
 
 /// `/rig/allegro` (teleop): the hand's measured joints, sampled by the teleop loop (up to its
 /// rate) whenever the PD loop has a new state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct HandStateRecord {
     pub t: f64,
     pub positions: Vec<f64>,
@@ -325,7 +326,7 @@ pub struct HandStateRecord {
 }
 
 /// `/rig/event` (teleop): a watchdog, the deadman, the e-stop.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EventRecord {
     pub t: f64,
     pub text: String,
@@ -372,6 +373,23 @@ impl Topic {
         }
     }
 
+    /// The JSON Schema of the topic's messages (its record type's), as the log declares it
+    /// for viewers such as Foxglove.
+    pub fn schema(self) -> serde_json::Value {
+        let schema = match self {
+            Topic::FrameSet => schemars::schema_for!(FrameSetRecord),
+            Topic::Objects => schemars::schema_for!(ObjectsRecord),
+            Topic::Glove => schemars::schema_for!(GloveRecord),
+            Topic::Hand => schemars::schema_for!(HandRecord),
+            Topic::Truth => schemars::schema_for!(TruthRecord),
+            Topic::Action => schemars::schema_for!(ActionRecord),
+            Topic::ArmState => schemars::schema_for!(ArmStateRecord),
+            Topic::HandState => schemars::schema_for!(HandStateRecord),
+            Topic::Event => schemars::schema_for!(EventRecord),
+        };
+        schema.to_value()
+    }
+
     fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|t| t.name() == name)
     }
@@ -411,7 +429,7 @@ fn open_log(
             .add_schema(
                 &format!("rig.{topic:?}"),
                 "jsonschema",
-                br#"{"type":"object"}"#,
+                topic.schema().to_string().as_bytes(),
             )
             .map_err(log_error(path))?;
         let id = log
@@ -1136,6 +1154,69 @@ mod tests {
         assert_eq!(episode.frame_sets.len(), 5);
         assert_eq!(episode.frame_sets[4], set(4, 4));
         assert!(episode.meta.notes[0].contains("MB free"));
+    }
+
+    /// Every channel of the log declares its record type's JSON Schema, and the messages on it
+    /// have the fields it names.
+    #[test]
+    fn the_log_declares_each_topics_schema() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let mut writer = EpisodeWriter::create(root.path(), meta("schemas"), 0)
+            .unwrap_or_else(|e| panic!("create: {e}"));
+        writer
+            .write(Topic::FrameSet, 0.0, &set(0, 0))
+            .unwrap_or_else(|e| panic!("write: {e}"));
+        let event = EventRecord {
+            t: 0.5,
+            text: "e-stop".into(),
+        };
+        writer
+            .write(Topic::Event, 0.5, &event)
+            .unwrap_or_else(|e| panic!("write: {e}"));
+        writer
+            .finish(EpisodeStatus::Complete, None, Vec::new())
+            .unwrap_or_else(|e| panic!("finish: {e}"));
+        let bytes = std::fs::read(root.path().join("schemas").join(LOG))
+            .unwrap_or_else(|e| panic!("read: {e}"));
+        let mut seen = Vec::new();
+        for message in mcap::MessageStream::new(&bytes).unwrap_or_else(|e| panic!("{e}")) {
+            let m = message.unwrap_or_else(|e| panic!("{e}"));
+            let topic = Topic::from_name(&m.channel.topic)
+                .unwrap_or_else(|| panic!("topic {}", m.channel.topic));
+            let declared = m
+                .channel
+                .schema
+                .as_ref()
+                .unwrap_or_else(|| panic!("{} has no schema", m.channel.topic));
+            assert_eq!(declared.encoding, "jsonschema");
+            let schema: serde_json::Value = serde_json::from_slice(&declared.data)
+                .unwrap_or_else(|e| panic!("{}: {e}", m.channel.topic));
+            assert_eq!(schema, topic.schema());
+            let data: serde_json::Value =
+                serde_json::from_slice(&m.data).unwrap_or_else(|e| panic!("{e}"));
+            let fields: Vec<&String> = data
+                .as_object()
+                .map(|o| o.keys().collect())
+                .unwrap_or_default();
+            let properties = schema["properties"]
+                .as_object()
+                .unwrap_or_else(|| panic!("{schema}"));
+            assert!(
+                fields.iter().all(|f| properties.contains_key(*f)),
+                "{}: {fields:?} against {schema}",
+                m.channel.topic
+            );
+            let required = schema["required"].as_array().cloned().unwrap_or_default();
+            assert!(
+                required
+                    .iter()
+                    .all(|r| r.as_str().is_some_and(|r| data.get(r).is_some())),
+                "{}: {data} lacks one of {required:?}",
+                m.channel.topic
+            );
+            seen.push(schema["title"].as_str().unwrap_or_default().to_owned());
+        }
+        assert_eq!(seen, ["FrameSetRecord", "EventRecord"]);
     }
 
     #[test]
