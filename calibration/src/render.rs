@@ -11,8 +11,6 @@ use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector3};
 use opencv::core::{Mat, Rect, Scalar, Size};
 use opencv::prelude::*;
 use opencv::{core as cvcore, imgproc};
-use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
 
 use crate::CalibrationError;
 use crate::board::Board;
@@ -226,6 +224,19 @@ impl Renderer {
         settings: &RenderSettings,
         seed: u64,
     ) -> Result<Mat, CalibrationError> {
+        let (ideal, drawn) = self.compose(camera, surfaces, settings)?;
+        let image = self.downsample(&camera.intrinsics, settings, &ideal, drawn)?;
+        finish(image, settings, seed)
+    }
+
+    /// The supersampled ideal canvas with the surfaces drawn, and the part of it they were drawn
+    /// on (the rest is background).
+    fn compose(
+        &mut self,
+        camera: &Camera,
+        surfaces: &[Surface],
+        settings: &RenderSettings,
+    ) -> Result<(Mat, Option<Rect>), CalibrationError> {
         let ss = settings.supersample.max(1) | 1;
         let k = camera.intrinsics;
         let canvas = self.canvas(&k, ss)?;
@@ -266,6 +277,8 @@ impl Renderer {
             order.push(((Point3::from(mid) - centre).norm(), surface));
         }
         order.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // The part of the canvas any surface was drawn on; the rest is background.
+        let mut drawn: Option<Rect> = None;
         for (_, surface) in order {
             let t = camera.t_cam_world * surface.t_world_surface;
             let r = t.rotation.to_rotation_matrix();
@@ -316,6 +329,7 @@ impl Renderer {
             ])
             .map_err(cv_error("homography"))?;
             let rect = Rect::new(x0, y0, x1 - x0, y1 - y0);
+            drawn = Some(drawn.map_or(rect, |d| union(d, rect)));
             let size = Size::new(rect.width, rect.height);
             let warp = |src: &Mat, border: i32| -> Result<Mat, CalibrationError> {
                 let mut out = Mat::default();
@@ -357,36 +371,171 @@ impl Renderer {
             imgproc::blend_linear(&behind, &colour, &beta, &alpha, &mut roi)
                 .map_err(cv_error("compositing"))?;
         }
-        // Average the supersamples over each camera pixel.
-        let mut image = Mat::default();
-        match &canvas.map {
-            None => imgproc::resize(
-                &ideal,
-                &mut image,
-                Size::new(k.width as i32, k.height as i32),
-                0.0,
-                0.0,
-                imgproc::INTER_AREA,
-            )
-            .map_err(cv_error("downsampling"))?,
-            Some((mx, my)) => {
-                let mut boxed = Mat::default();
-                imgproc::blur_def(&ideal, &mut boxed, Size::new(ss as i32, ss as i32))
+        Ok((ideal, drawn))
+    }
+
+    /// Averages the supersamples over each camera pixel (through its distortion). Only where
+    /// something was `drawn`: averaging and resampling a uniform background gives the
+    /// background, exactly.
+    fn downsample(
+        &mut self,
+        k: &Intrinsics,
+        settings: &RenderSettings,
+        ideal: &Mat,
+        drawn: Option<Rect>,
+    ) -> Result<Mat, CalibrationError> {
+        let ss = settings.supersample.max(1) | 1;
+        let canvas = self.canvas(k, ss)?;
+        let (cw, ch) = (canvas.width * ss as i32, canvas.height * ss as i32);
+        let (w, h) = (k.width as i32, k.height as i32);
+        let mut image = Mat::new_rows_cols_with_default(
+            h,
+            w,
+            cvcore::CV_8UC1,
+            Scalar::all(f64::from(settings.background)),
+        )
+        .map_err(cv_error("render image"))?;
+        let ss = ss as i32;
+        if let Some(drawn) = drawn {
+            match &canvas.map {
+                None => {
+                    // Whole camera pixels (ss × ss blocks) around what was drawn.
+                    let out = clip(
+                        Rect::new(
+                            drawn.x / ss - 1,
+                            drawn.y / ss - 1,
+                            (drawn.x + drawn.width) / ss - drawn.x / ss + 3,
+                            (drawn.y + drawn.height) / ss - drawn.y / ss + 3,
+                        ),
+                        w,
+                        h,
+                    );
+                    let source = Mat::roi(
+                        ideal,
+                        Rect::new(out.x * ss, out.y * ss, out.width * ss, out.height * ss),
+                    )
                     .map_err(cv_error("downsampling"))?;
-                imgproc::remap(
-                    &boxed,
-                    &mut image,
-                    mx,
-                    my,
-                    imgproc::INTER_LINEAR,
-                    cvcore::BORDER_REPLICATE,
-                    Scalar::default(),
-                )
-                .map_err(cv_error("distorting"))?;
+                    let mut roi =
+                        Mat::roi_mut(&mut image, out).map_err(cv_error("downsampling"))?;
+                    imgproc::resize(&source, &mut roi, out.size(), 0.0, 0.0, imgproc::INTER_AREA)
+                        .map_err(cv_error("downsampling"))?;
+                }
+                Some((mx, my)) => {
+                    // The box average reaches ss/2 beyond what was drawn, the bilinear
+                    // resampling one more pixel.
+                    let grown = clip(grow(drawn, ss + 2), cw, ch);
+                    let source = Mat::roi(ideal, grown).map_err(cv_error("downsampling"))?;
+                    let mut boxed = Mat::default();
+                    // A region of the canvas: its border comes from the canvas around it, as
+                    // when the whole canvas is averaged.
+                    imgproc::blur_def(&source, &mut boxed, Size::new(ss, ss))
+                        .map_err(cv_error("downsampling"))?;
+                    if let Some(out) = pixels_seeing(mx, my, grown, w, h)? {
+                        let shifted = |map: &Mat, by: i32| -> Result<Mat, CalibrationError> {
+                            let part = Mat::roi(map, out).map_err(cv_error("distortion map"))?;
+                            let mut moved = Mat::default();
+                            cvcore::subtract(
+                                &part,
+                                &Scalar::all(f64::from(by)),
+                                &mut moved,
+                                &cvcore::no_array(),
+                                -1,
+                            )
+                            .map_err(cv_error("distortion map"))?;
+                            Ok(moved)
+                        };
+                        let (sx, sy) = (shifted(mx, grown.x)?, shifted(my, grown.y)?);
+                        let mut roi =
+                            Mat::roi_mut(&mut image, out).map_err(cv_error("distorting"))?;
+                        // Rays landing outside the region see its edge, background.
+                        imgproc::remap(
+                            &boxed,
+                            &mut roi,
+                            &sx,
+                            &sy,
+                            imgproc::INTER_LINEAR,
+                            cvcore::BORDER_REPLICATE,
+                            Scalar::default(),
+                        )
+                        .map_err(cv_error("distorting"))?;
+                    }
+                }
             }
         }
-        finish(image, settings, seed)
+        Ok(image)
     }
+}
+
+fn union(a: Rect, b: Rect) -> Rect {
+    let (x0, y0) = (a.x.min(b.x), a.y.min(b.y));
+    let x1 = (a.x + a.width).max(b.x + b.width);
+    let y1 = (a.y + a.height).max(b.y + b.height);
+    Rect::new(x0, y0, x1 - x0, y1 - y0)
+}
+
+fn grow(r: Rect, by: i32) -> Rect {
+    Rect::new(r.x - by, r.y - by, r.width + 2 * by, r.height + 2 * by)
+}
+
+/// `r` within a `width × height` image.
+fn clip(r: Rect, width: i32, height: i32) -> Rect {
+    let (x0, y0) = (r.x.clamp(0, width), r.y.clamp(0, height));
+    let x1 = (r.x + r.width).clamp(x0, width);
+    let y1 = (r.y + r.height).clamp(y0, height);
+    Rect::new(x0, y0, x1 - x0, y1 - y0)
+}
+
+/// The camera pixels whose rays land in `region` of the canvas (a rectangle holding them all,
+/// `None` if none does). The map is smooth: it is sampled every `STEP` pixels against the
+/// region grown by what `STEP` pixels can span, and the pixels found grown by `STEP`.
+fn pixels_seeing(
+    mx: &Mat,
+    my: &Mat,
+    region: Rect,
+    width: i32,
+    height: i32,
+) -> Result<Option<Rect>, CalibrationError> {
+    const STEP: i32 = 8;
+    let (dx, dy) = (
+        mx.data_typed::<f32>().map_err(cv_error("distortion map"))?,
+        my.data_typed::<f32>().map_err(cv_error("distortion map"))?,
+    );
+    // How far apart (canvas pixels) the rays of two neighbouring samples land at most.
+    let at = |x: i32, y: i32| {
+        let i = (y * width + x) as usize;
+        (dx[i], dy[i])
+    };
+    let mut reach = 0.0f32;
+    let mut samples = Vec::new();
+    for y in (0..height).step_by(STEP as usize).chain([height - 1]) {
+        for x in (0..width).step_by(STEP as usize).chain([width - 1]) {
+            samples.push((x, y, at(x, y)));
+        }
+    }
+    for &(x, y, (sx, sy)) in &samples {
+        for (nx, ny) in [
+            ((x + STEP).min(width - 1), y),
+            (x, (y + STEP).min(height - 1)),
+        ] {
+            let (tx, ty) = at(nx, ny);
+            reach = reach.max((tx - sx).abs()).max((ty - sy).abs());
+        }
+    }
+    // A pixel is within STEP of a sample along each axis.
+    let margin = 2.0 * reach.ceil() + 1.0;
+    let (lo_x, lo_y) = (region.x as f32 - margin, region.y as f32 - margin);
+    let (hi_x, hi_y) = (
+        (region.x + region.width) as f32 + margin,
+        (region.y + region.height) as f32 + margin,
+    );
+    let mut found: Option<Rect> = None;
+    for &(x, y, (sx, sy)) in &samples {
+        if sx >= lo_x && sx < hi_x && sy >= lo_y && sy < hi_y {
+            let r = Rect::new(x, y, 1, 1);
+            found = Some(found.map_or(r, |f| union(f, r)));
+        }
+    }
+    Ok(found.map(|f| clip(grow(f, STEP), width, height)))
 }
 
 /// Blur, exposure and noise.
@@ -410,19 +559,30 @@ fn finish(image: Mat, settings: &RenderSettings, seed: u64) -> Result<Mat, Calib
         .convert_to(&mut radiance, cvcore::CV_32F, settings.gain, 0.0)
         .map_err(cv_error("exposure"))?;
     if settings.noise_sigma > 0.0 {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let normal = Normal::new(0.0f32, settings.noise_sigma as f32).map_err(|e| {
-            CalibrationError::Vision {
-                what: "noise".into(),
-                detail: e.to_string(),
-            }
-        })?;
-        let data = radiance
-            .data_typed_mut::<f32>()
+        // OpenCV's generator (multiply-with-carry, its Ziggurat normal), seeded: some five times
+        // faster here than rand's per-pixel sampling.
+        let mut noise = Mat::new_rows_cols_with_default(
+            radiance.rows(),
+            radiance.cols(),
+            cvcore::CV_32F,
+            Scalar::default(),
+        )
+        .map_err(cv_error("noise"))?;
+        cvcore::RNG::new(seed)
+            .and_then(|mut rng| {
+                rng.fill(
+                    &mut noise,
+                    cvcore::RNG_NORMAL,
+                    &Scalar::all(0.0),
+                    &Scalar::all(settings.noise_sigma),
+                    false,
+                )
+            })
             .map_err(cv_error("noise"))?;
-        for v in data.iter_mut() {
-            *v += normal.sample(&mut rng);
-        }
+        let mut noisy = Mat::default();
+        cvcore::add(&radiance, &noise, &mut noisy, &cvcore::no_array(), -1)
+            .map_err(cv_error("noise"))?;
+        radiance = noisy;
     }
     let mut out = Mat::default();
     radiance
@@ -555,6 +715,72 @@ pub fn board_image(
                 }
             }
             Ok((image, texel, margin_px))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The downsampling limited to what was drawn gives the same image, pixel for pixel, as
+    /// averaging and resampling the whole canvas; with distortion and without, for surfaces in
+    /// the middle, at the edge and out of view.
+    #[test]
+    fn downsampling_what_was_drawn_equals_downsampling_everything() {
+        let distorted = crate::synthetic::ring_rig(2, 1.8, 320, 240, 225.0, 7)
+            .into_iter()
+            .next()
+            .unwrap_or_else(|| panic!("no camera"));
+        let mut pinhole = distorted.clone();
+        pinhole.intrinsics.distortion = Default::default();
+        let settings = RenderSettings::default();
+        let dictionary = crate::board::Dictionary::Dict4x4_50;
+        for camera in [distorted, pinhole] {
+            let k = camera.intrinsics;
+            // Markers half a metre in front of the camera: at the centre, near a corner, far
+            // off to the side.
+            let at = |x: f64, y: f64| {
+                camera.t_cam_world.inverse()
+                    * Isometry3::from_parts(
+                        nalgebra::Translation3::new(x, y, 0.5),
+                        nalgebra::UnitQuaternion::from_axis_angle(
+                            &Vector3::x_axis(),
+                            std::f64::consts::PI,
+                        ),
+                    )
+            };
+            for (x, y) in [(0.0, 0.0), (0.3, 0.2), (3.0, 0.0)] {
+                let surfaces = [Surface::marker(dictionary, 3, 0.05, at(x, y), 10)
+                    .unwrap_or_else(|e| panic!("{e}"))];
+                let mut renderer = Renderer::new();
+                let (ideal, drawn) = renderer
+                    .compose(&camera, &surfaces, &settings)
+                    .unwrap_or_else(|e| panic!("{e}"));
+                let whole = Rect::new(0, 0, ideal.cols(), ideal.rows());
+                let part = renderer
+                    .downsample(&k, &settings, &ideal, drawn)
+                    .unwrap_or_else(|e| panic!("{e}"));
+                let all = renderer
+                    .downsample(&k, &settings, &ideal, Some(whole))
+                    .unwrap_or_else(|e| panic!("{e}"));
+                let (a, b) = (
+                    part.data_bytes().unwrap_or_else(|e| panic!("{e}")),
+                    all.data_bytes().unwrap_or_else(|e| panic!("{e}")),
+                );
+                let differ = a.iter().zip(b).filter(|(p, q)| p != q).count();
+                assert_eq!(differ, 0, "marker at ({x}, {y}): {differ} pixels differ");
+                let marked = b.iter().filter(|&&v| v != settings.background).count();
+                if x < 1.0 {
+                    let d = drawn.unwrap_or_else(|| panic!("nothing drawn at ({x}, {y})"));
+                    assert!(
+                        d.area() * 10 < whole.area() && marked > 100,
+                        "marker at ({x}, {y}): drawn {d:?}, {marked} pixels"
+                    );
+                } else {
+                    assert_eq!(marked, 0, "marker at ({x}, {y}) is out of view");
+                }
+            }
         }
     }
 }
