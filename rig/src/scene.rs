@@ -464,26 +464,21 @@ impl Demonstration {
         // The book is let go just above the table: it stands on the fingers that hooked its
         // far edge, which have to come out from under it.
         let drop = if kind == ObjectKind::Book { 0.02 } else { 0.0 };
-        let place_at = |distance: f64| {
-            let mut place = Isometry3::from_parts(
-                Translation3::new(
-                    start.translation.x + distance * heading.cos(),
-                    start.translation.y + distance * heading.sin(),
-                    start.translation.z,
-                ),
-                yaw * start.rotation,
-            );
-            if kind == ObjectKind::Book {
-                // Stood on its long edge, turned a quarter about its length: the far edge (in
-                // the fingers) down, the near one (under the thumb) up.
-                place.rotation *= UnitQuaternion::from_axis_angle(
-                    &Vector3::x_axis(),
-                    -std::f64::consts::FRAC_PI_2,
-                );
-                place.translation.z = spec.size()[1] / 2.0 + drop;
-            }
-            place
-        };
+        let mut place = Isometry3::from_parts(
+            Translation3::new(
+                start.translation.x + distance * heading.cos(),
+                start.translation.y + distance * heading.sin(),
+                start.translation.z,
+            ),
+            yaw * start.rotation,
+        );
+        if kind == ObjectKind::Book {
+            // Stood on its long edge, turned a quarter about its length: the far edge (in
+            // the fingers) down, the near one (under the thumb) up.
+            place.rotation *=
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2);
+            place.translation.z = spec.size()[1] / 2.0 + drop;
+        }
         let grasp = sim::grasp::Grasp::for_object(&spec);
         let segment = segment_from_palm();
         let axes = segment.rotation.inverse();
@@ -507,7 +502,6 @@ impl Demonstration {
                 })
                 .fold(0.0, f64::max)
         };
-        let mut place = place_at(distance);
         for _ in 0..5 {
             let excess = reach(&place) - ARM_REACH;
             if excess <= 0.0 {
@@ -553,7 +547,7 @@ impl Demonstration {
         let open = carry + jitter(0.1);
         // And once open, so that the fingers are off the object before the hand leaves.
         let leave = open + jitter(0.05);
-        // A fifth of the demo at least to withdraw and come back to rest: faster, the arm
+        // A quarter of the demo at least to withdraw and come back to rest: faster, the arm
         // could not follow.
         let scale = (0.75 / leave).min(1.0);
         let timeline = [reach, close, lift_at, carry, open, leave].map(|p| p * scale);
