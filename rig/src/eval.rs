@@ -530,8 +530,8 @@ pub struct TableRow {
     pub com_error_all: f64,
     pub subtasks: f64,
     pub success_rate: f64,
-    /// Of episodes with both subtasks done, wherever the object was put down (the paper's
-    /// success).
+    /// The share of episodes with both subtasks done, wherever the object was put down (the
+    /// paper's success).
     pub paper_success_rate: f64,
     pub tcdm_success: f64,
     pub tcdm_frobenius: f64,
