@@ -191,9 +191,59 @@ struct Canvas {
     cy: f64,
     width: i32,
     height: i32,
-    /// For each camera pixel, where its ray lands in the supersampled canvas (`None` without
-    /// distortion: a plain area resize does).
-    map: Option<(Mat, Mat)>,
+    /// For each camera pixel, where its ray lands in the supersampled canvas, and a sparse
+    /// sample of it (`None` without distortion: a plain area resize does).
+    map: Option<(Mat, Mat, RaySamples)>,
+}
+
+/// Where the rays of every `STEP`-th camera pixel land in the canvas, and how far apart those of
+/// neighbouring samples land at most: fixed per camera, so found once with its map.
+#[derive(Debug)]
+struct RaySamples {
+    /// (x, y) of the camera pixel, (x, y) in the canvas.
+    points: Vec<(i32, i32, f32, f32)>,
+    /// Canvas pixels to grow a region by so that every camera pixel whose ray lands in it is
+    /// within `STEP` of a sample landing in the grown region.
+    margin: f32,
+}
+
+/// The spacing of [`RaySamples`], camera pixels.
+const STEP: i32 = 8;
+
+impl RaySamples {
+    fn of(mx: &Mat, my: &Mat, width: i32, height: i32) -> Result<Self, CalibrationError> {
+        let (dx, dy) = (
+            mx.data_typed::<f32>().map_err(cv_error("distortion map"))?,
+            my.data_typed::<f32>().map_err(cv_error("distortion map"))?,
+        );
+        let at = |x: i32, y: i32| {
+            let i = (y * width + x) as usize;
+            (dx[i], dy[i])
+        };
+        let mut points = Vec::new();
+        for y in (0..height).step_by(STEP as usize).chain([height - 1]) {
+            for x in (0..width).step_by(STEP as usize).chain([width - 1]) {
+                let (sx, sy) = at(x, y);
+                points.push((x, y, sx, sy));
+            }
+        }
+        // How far apart (canvas pixels) the rays of two neighbouring samples land at most.
+        let mut reach = 0.0f32;
+        for &(x, y, sx, sy) in &points {
+            for (nx, ny) in [
+                ((x + STEP).min(width - 1), y),
+                (x, (y + STEP).min(height - 1)),
+            ] {
+                let (tx, ty) = at(nx, ny);
+                reach = reach.max((tx - sx).abs()).max((ty - sy).abs());
+            }
+        }
+        // A pixel is within STEP of a sample along each axis.
+        Ok(Self {
+            points,
+            margin: 2.0 * reach.ceil() + 1.0,
+        })
+    }
 }
 
 /// Renders surfaces into calibrated cameras; keeps each camera's distortion map.
@@ -420,7 +470,7 @@ impl Renderer {
                     imgproc::resize(&source, &mut roi, out.size(), 0.0, 0.0, imgproc::INTER_AREA)
                         .map_err(cv_error("downsampling"))?;
                 }
-                Some((mx, my)) => {
+                Some((mx, my, samples)) => {
                     // The box average reaches ss/2 beyond what was drawn, the bilinear
                     // resampling one more pixel.
                     let grown = clip(grow(drawn, ss + 2), cw, ch);
@@ -430,7 +480,7 @@ impl Renderer {
                     // when the whole canvas is averaged.
                     imgproc::blur_def(&source, &mut boxed, Size::new(ss, ss))
                         .map_err(cv_error("downsampling"))?;
-                    if let Some(out) = pixels_seeing(mx, my, grown, w, h)? {
+                    if let Some(out) = pixels_seeing(samples, grown, w, h) {
                         let shifted = |map: &Mat, by: i32| -> Result<Mat, CalibrationError> {
                             let part = Mat::roi(map, out).map_err(cv_error("distortion map"))?;
                             let mut moved = Mat::default();
@@ -486,56 +536,23 @@ fn clip(r: Rect, width: i32, height: i32) -> Rect {
 }
 
 /// The camera pixels whose rays land in `region` of the canvas (a rectangle holding them all,
-/// `None` if none does). The map is smooth: it is sampled every `STEP` pixels against the
-/// region grown by what `STEP` pixels can span, and the pixels found grown by `STEP`.
-fn pixels_seeing(
-    mx: &Mat,
-    my: &Mat,
-    region: Rect,
-    width: i32,
-    height: i32,
-) -> Result<Option<Rect>, CalibrationError> {
-    const STEP: i32 = 8;
-    let (dx, dy) = (
-        mx.data_typed::<f32>().map_err(cv_error("distortion map"))?,
-        my.data_typed::<f32>().map_err(cv_error("distortion map"))?,
-    );
-    // How far apart (canvas pixels) the rays of two neighbouring samples land at most.
-    let at = |x: i32, y: i32| {
-        let i = (y * width + x) as usize;
-        (dx[i], dy[i])
-    };
-    let mut reach = 0.0f32;
-    let mut samples = Vec::new();
-    for y in (0..height).step_by(STEP as usize).chain([height - 1]) {
-        for x in (0..width).step_by(STEP as usize).chain([width - 1]) {
-            samples.push((x, y, at(x, y)));
-        }
-    }
-    for &(x, y, (sx, sy)) in &samples {
-        for (nx, ny) in [
-            ((x + STEP).min(width - 1), y),
-            (x, (y + STEP).min(height - 1)),
-        ] {
-            let (tx, ty) = at(nx, ny);
-            reach = reach.max((tx - sx).abs()).max((ty - sy).abs());
-        }
-    }
-    // A pixel is within STEP of a sample along each axis.
-    let margin = 2.0 * reach.ceil() + 1.0;
+/// `None` if none does): the samples landing in the region grown by their margin, grown by
+/// `STEP` (the map is smooth).
+fn pixels_seeing(samples: &RaySamples, region: Rect, width: i32, height: i32) -> Option<Rect> {
+    let margin = samples.margin;
     let (lo_x, lo_y) = (region.x as f32 - margin, region.y as f32 - margin);
     let (hi_x, hi_y) = (
         (region.x + region.width) as f32 + margin,
         (region.y + region.height) as f32 + margin,
     );
     let mut found: Option<Rect> = None;
-    for &(x, y, (sx, sy)) in &samples {
+    for &(x, y, sx, sy) in &samples.points {
         if sx >= lo_x && sx < hi_x && sy >= lo_y && sy < hi_y {
             let r = Rect::new(x, y, 1, 1);
             found = Some(found.map_or(r, |f| union(f, r)));
         }
     }
-    Ok(found.map(|f| clip(grow(f, STEP), width, height)))
+    found.map(|f| clip(grow(f, STEP), width, height))
 }
 
 /// Blur, exposure and noise.
@@ -647,7 +664,10 @@ fn build_canvas(k: &Intrinsics, ss: u32) -> Result<Canvas, CalibrationError> {
         cy,
         width,
         height,
-        map: Some((mx, my)),
+        map: Some({
+            let samples = RaySamples::of(&mx, &my, w as i32, h as i32)?;
+            (mx, my, samples)
+        }),
     })
 }
 
