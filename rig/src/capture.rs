@@ -12,7 +12,7 @@
 
 use std::collections::HashMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -45,6 +45,12 @@ use crate::episode::{
 use crate::scene::{Demonstration, Scene};
 use crate::teleop::RobotRecord;
 use sim::objects::ObjectKind;
+
+/// The results queue holds this many frame-sets' worth of frames before it drops the oldest.
+const RESULT_SETS: usize = 4;
+/// Pulses a stepped capture lets the cameras have beyond the last frame-set handled (fewer than
+/// [`RESULT_SETS`], so that its results queue never drops).
+const STEPPED_IN_FLIGHT: u64 = 2;
 
 /// Settings of a simulated capture.
 #[derive(Debug, Clone, PartialEq)]
@@ -673,8 +679,11 @@ pub fn run(
     let pulse_queues: Vec<Arc<DropOldest<u64>>> = (0..count)
         .map(|_| Arc::new(DropOldest::new(queue_depth)))
         .collect();
-    let results: Arc<DropOldest<Frame<Detected>>> = Arc::new(DropOldest::new(4 * count));
+    let results: Arc<DropOldest<Frame<Detected>>> = Arc::new(DropOldest::new(RESULT_SETS * count));
     let stop = Arc::new(AtomicBool::new(false));
+    // Frame-sets handled so far: a stepped trigger keeps at most `STEPPED_IN_FLIGHT` pulses
+    // ahead of them, so that the results queue (which drops the oldest) never fills.
+    let handled = Arc::new(AtomicU64::new(0));
     let dictionary = objects[0].dictionary;
     let stages: Arc<Mutex<StageTimes>> = Arc::default();
     let origin = Instant::now();
@@ -769,7 +778,12 @@ pub fn run(
     let (sent_tx, sent) = std::sync::mpsc::channel::<(u64, Instant)>();
     // The trigger: a trigger box at its rate, or pulses as fast as the cameras take them.
     let trigger_thread = {
-        let (queues, stop, pulse_times) = (pulse_queues.clone(), stop.clone(), pulse_times.clone());
+        let (queues, stop, pulse_times, handled) = (
+            pulse_queues.clone(),
+            stop.clone(),
+            pulse_times.clone(),
+            handled.clone(),
+        );
         let sent = sent_tx;
         let clock = clock.clone();
         std::thread::Builder::new().name("trigger".into()).spawn(
@@ -809,8 +823,11 @@ pub fn run(
                     }
                     Clock::Stepped { pulses } => {
                         for k in 0..pulses {
-                            // Wait until every camera has room: nothing is dropped in this mode.
-                            while queues.iter().any(|q| !q.is_empty())
+                            // Nothing is dropped in this mode: wait until every camera has taken
+                            // its last pulse and the frame-sets have caught up, however slow the
+                            // tracking and logging are beside the rendering.
+                            while (queues.iter().any(|q| !q.is_empty())
+                                || k >= handled.load(Ordering::Acquire) + STEPPED_IN_FLIGHT)
                                 && !stop.load(Ordering::Relaxed)
                             {
                                 std::thread::sleep(Duration::from_micros(200));
@@ -1170,6 +1187,7 @@ pub fn run(
             &mut failure,
             &mut operator_stop,
         );
+        handled.store(report.sets, Ordering::Release);
         if done {
             break;
         }

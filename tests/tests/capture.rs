@@ -209,6 +209,30 @@ fn the_simulated_capture_tracks_every_frame_set() {
     assert!(report.max_queue <= 4 * 8);
 }
 
+/// A stepped capture processes every pulse however slow its consumer: cameras that render faster
+/// than the frame-sets are tracked and logged wait for them instead of overrunning the results
+/// queue (which drops the oldest).
+#[test]
+fn a_stepped_capture_waits_for_a_slow_consumer() {
+    let config = rig::capture::SimCaptureConfig {
+        cameras: 2,
+        width: 320,
+        height: 240,
+        seconds: 1.0,
+        ..rig::capture::SimCaptureConfig::default()
+    };
+    // A consumer far slower than the cameras: each frame-set takes 40 ms to "log".
+    let report = rig::capture::run_sim(&config, None, &mut |_| {
+        std::thread::sleep(Duration::from_millis(40));
+        rig::capture::Control::Continue
+    })
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(report.result_drops, 0, "{report:?}");
+    assert!(report.worker_drops.iter().all(|&d| d == 0), "{report:?}");
+    assert_eq!(report.sets, 30, "{report:?}");
+    assert_eq!(report.partial_sets, 0);
+}
+
 /// A stepped simulated capture runs on simulated time: the same task demo recorded twice gives
 /// the same episode, byte for byte (metadata, log and every camera's video).
 #[test]
