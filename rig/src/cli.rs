@@ -150,6 +150,10 @@ pub struct LatentOptions {
     /// registrations as the baselines map it (Ψ then gives the hand).
     #[arg(long)]
     pub decoded_wrist: bool,
+    /// With --decoded-wrist: how Ψ's correction of the wrist (decoded less the human wrist) is
+    /// low-passed, σ of a Gaussian in s; 0 takes Ψ's wrist as it decodes it.
+    #[arg(long, default_value_t = crate::learned::WRIST_SMOOTHING_S)]
+    pub wrist_smoothing: f64,
 }
 
 impl Default for LatentOptions {
@@ -161,6 +165,7 @@ impl Default for LatentOptions {
             latent_rate: config.learning_rate,
             stride: config.stride,
             decoded_wrist: false,
+            wrist_smoothing: crate::learned::WRIST_SMOOTHING_S,
         }
     }
 }

@@ -74,6 +74,7 @@ impl Method {
                 )?;
                 let mut learned = crate::learned::Learned::new(models, latent.config());
                 learned.decoded_wrist = latent.decoded_wrist;
+                learned.wrist_smoothing_s = latent.wrist_smoothing;
                 Ok(Method::Learned(Arc::new(learned)))
             }
             _ => Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?)),

@@ -349,16 +349,69 @@ fn initial_r(m: &ChannelMatrix, start: usize) -> Vec<Vec<f32>> {
         .collect()
 }
 
+/// σ (s) of the low-pass on Ψ's correction of the wrist, by default.
+pub const WRIST_SMOOTHING_S: f64 = 0.5;
+
+/// Ψ's decoded wrists as a correction of the initial ones, low-passed: the correction (a shift
+/// and a rotation, in the arm base's frame) is averaged under a Gaussian of σ `sigma_frames`
+/// (truncated at 3σ and at the ends), then applied to the initial wrist. What Ψ decodes jitters
+/// by millimetres to centimetres from frame to frame, faster than the arm may move; what it
+/// means to change (where the hand should be for the object to go where the demo's went) is slow.
+pub fn smoothed_wrists(
+    init: &[Isometry3<f64>],
+    decoded: &[Isometry3<f64>],
+    sigma_frames: f64,
+) -> Vec<Isometry3<f64>> {
+    let corrections: Vec<(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)> = init
+        .iter()
+        .zip(decoded)
+        .map(|(i, d)| {
+            (
+                d.translation.vector - i.translation.vector,
+                (d.rotation * i.rotation.inverse()).scaled_axis(),
+            )
+        })
+        .collect();
+    if sigma_frames <= 0.0 {
+        return decoded.to_vec();
+    }
+    let reach = (3.0 * sigma_frames).ceil() as isize;
+    let n = corrections.len() as isize;
+    init.iter()
+        .enumerate()
+        .map(|(t, i)| {
+            let (mut shift, mut turn, mut total) =
+                (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros(), 0.0);
+            for k in (t as isize - reach).max(0)..(t as isize + reach + 1).min(n) {
+                let x = (k - t as isize) as f64 / sigma_frames;
+                let w = (-0.5 * x * x).exp();
+                let (s, r) = &corrections[k as usize];
+                shift += w * s;
+                turn += w * r;
+                total += w;
+            }
+            Isometry3::from_parts(
+                (i.translation.vector + shift / total).into(),
+                nalgebra::UnitQuaternion::from_scaled_axis(turn / total) * i.rotation,
+            )
+        })
+        .collect()
+}
+
 /// The learned method: each task's Ψ under a models directory, loaded on first use.
 #[derive(Debug)]
 pub struct Learned {
     models: PathBuf,
     latent: LatentConfig,
-    /// R's wrist as Ψ decodes it (the paper); otherwise R_init's, the human wrist through the
-    /// registrations as every method maps it, and Ψ gives the hand. A Ψ trained on little data
-    /// decodes a wrist that jitters by centimetres from frame to frame, which the replay's
-    /// pre-flight refuses.
+    /// R's wrist as Ψ decodes it (the paper), its correction of R_init's low-passed by
+    /// `wrist_smoothing_s`; otherwise R_init's, the human wrist through the registrations as
+    /// every method maps it, and Ψ gives the hand. A Ψ trained on little data decodes a wrist
+    /// that jitters by centimetres from frame to frame, which the replay's pre-flight refuses
+    /// unless it is smoothed.
     pub decoded_wrist: bool,
+    /// With `decoded_wrist`: σ (s) of the Gaussian that low-passes Ψ's correction of the wrist
+    /// (decoded less R_init's); 0 keeps the decoded wrist as it is.
+    pub wrist_smoothing_s: f64,
     loaded: Mutex<HashMap<ObjectKind, Arc<ManifoldModel>>>,
 }
 
@@ -368,6 +421,7 @@ impl Learned {
             models: models.to_path_buf(),
             latent,
             decoded_wrist: false,
+            wrist_smoothing_s: WRIST_SMOOTHING_S,
             loaded: Mutex::new(HashMap::new()),
         }
     }
@@ -406,6 +460,11 @@ impl Learned {
     ) -> anyhow::Result<(Trajectory<RobotActionFrame>, LatentReport)> {
         let model = self.model(task)?;
         let r_init = eval::retarget_demo(frames, task, &fingertip(), noise, seed)?;
+        let init_wrists: Vec<Isometry3<f64>> = r_init
+            .frames()
+            .iter()
+            .map(|a| *a.wrist.isometry())
+            .collect();
         let hand = eval::hand_input(frames, noise, seed)?;
         let object = rows_matrix(&frames.object, ObjectFrame::CHANNELS)?;
         let initial = ChannelMatrix::hstack(&[
@@ -434,6 +493,15 @@ impl Learned {
             .to_vec();
         for a in &mut actions {
             hand.tree().clamp_in_place(&mut a.hand.0)?;
+        }
+        if self.decoded_wrist && self.wrist_smoothing_s > 0.0 {
+            let decoded: Vec<Isometry3<f64>> =
+                actions.iter().map(|a| *a.wrist.isometry()).collect();
+            let smoothed =
+                smoothed_wrists(&init_wrists, &decoded, self.wrist_smoothing_s * frames.fps);
+            for (a, w) in actions.iter_mut().zip(smoothed) {
+                a.wrist = retarget::geometry::Transform::from_isometry(w);
+            }
         }
         Ok((Trajectory::new(frames.fps, actions)?, report))
     }

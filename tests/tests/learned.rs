@@ -197,3 +197,68 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
     );
     Ok(())
 }
+
+/// `--decoded-wrist`: Ψ's correction of the wrist is kept where it is slow (a hand held 5 cm
+/// and 0.1 rad off the human's) and its frame-to-frame jitter (±1 cm, ±0.05 rad on alternate
+/// frames) is averaged away; without jitter the correction comes through unchanged.
+#[test]
+fn the_decoded_wrist_keeps_its_slow_correction_and_loses_its_jitter() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let init: Vec<Isometry3<f64>> = (0..300)
+        .map(|t| {
+            let s = t as f64 / 30.0;
+            Isometry3::from_parts(
+                Translation3::new(0.3 + 0.02 * s, -0.1 + 0.01 * s, 0.2),
+                UnitQuaternion::from_euler_angles(0.1 * s, -0.05 * s, 0.2),
+            )
+        })
+        .collect();
+    let offset = |jitter: f64| -> Vec<Isometry3<f64>> {
+        init.iter()
+            .enumerate()
+            .map(|(t, w)| {
+                let sign = if t % 2 == 0 { 1.0 } else { -1.0 };
+                let turn =
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.1 + sign * jitter * 5.0);
+                Isometry3::from_parts(
+                    (w.translation.vector + Vector3::new(0.05 + sign * jitter, 0.0, 0.0)).into(),
+                    turn * w.rotation,
+                )
+            })
+            .collect()
+    };
+    let correction = |a: &Isometry3<f64>, w: &Isometry3<f64>| {
+        (
+            a.translation.vector - w.translation.vector,
+            (a.rotation * w.rotation.inverse()).scaled_axis(),
+        )
+    };
+    // No jitter: the constant correction everywhere, the ends included.
+    let steady = rl::smoothed_wrists(&init, &offset(0.0), 15.0);
+    for (a, w) in steady.iter().zip(&init) {
+        let (shift, turn) = correction(a, w);
+        assert!(
+            (shift - Vector3::new(0.05, 0.0, 0.0)).norm() < 1e-9,
+            "{shift}"
+        );
+        assert!((turn - Vector3::new(0.0, 0.0, 0.1)).norm() < 1e-9, "{turn}");
+    }
+    // Jitter: gone away from the ends, where the window is whole.
+    let noisy = offset(0.01);
+    let smoothed = rl::smoothed_wrists(&init, &noisy, 15.0);
+    for t in 45..255 {
+        let (shift, turn) = correction(&smoothed[t], &init[t]);
+        assert!(
+            (shift - Vector3::new(0.05, 0.0, 0.0)).norm() < 1e-4,
+            "frame {t}: {shift}"
+        );
+        assert!(
+            (turn - Vector3::new(0.0, 0.0, 0.1)).norm() < 1e-3,
+            "frame {t}: {turn}"
+        );
+        let (raw, _) = correction(&noisy[t], &init[t]);
+        assert!((raw - Vector3::new(0.05, 0.0, 0.0)).norm() > 9e-3);
+    }
+    // σ 0: the decoded wrist as it is.
+    assert_eq!(rl::smoothed_wrists(&init, &noisy, 0.0), noisy);
+}
