@@ -327,6 +327,11 @@ impl Renderer {
             order.push(((Point3::from(mid) - centre).norm(), surface));
         }
         order.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // Inverse depth of what is drawn at each canvas pixel (0: nothing): a surface is drawn
+        // far to near, and only where nothing nearer is already there, so that a hand against
+        // a face, or a long forearm behind an object, hides what it is in front of.
+        let mut nearest = Mat::new_rows_cols_with_default(ch, cw, cvcore::CV_32F, Scalar::all(0.0))
+            .map_err(cv_error("depth canvas"))?;
         // The part of the canvas any surface was drawn on; the rest is background.
         let mut drawn: Option<Rect> = None;
         for (_, surface) in order {
@@ -372,6 +377,12 @@ impl Renderer {
                 1.0,
             );
             let hr = shift * h;
+            // The surface's inverse depth over the region is affine in the canvas pixel: the
+            // last row of the inverse of the texture → region homography (singular only for a
+            // surface seen edge-on, which shows nothing).
+            let Some(depth) = hr.try_inverse().map(|inv| inv.row(2).into_owned()) else {
+                continue;
+            };
             let hmat = Mat::from_slice_2d(&[
                 [hr[(0, 0)], hr[(0, 1)], hr[(0, 2)]],
                 [hr[(1, 0)], hr[(1, 1)], hr[(1, 2)]],
@@ -404,6 +415,12 @@ impl Renderer {
             coverage
                 .convert_to(&mut alpha, cvcore::CV_32F, 1.0 / 255.0, 0.0)
                 .map_err(cv_error("coverage"))?;
+            depth_test(
+                &mut alpha,
+                &mut nearest,
+                rect,
+                [depth[0] as f32, depth[1] as f32, depth[2] as f32],
+            )?;
             let mut beta = Mat::default();
             cvcore::subtract(
                 &Scalar::all(1.0),
@@ -739,9 +756,112 @@ pub fn board_image(
     }
 }
 
+/// How much nearer than what is there a surface must be to be drawn over it, relative (1 mm at
+/// 2 m): a marker on a face, in its plane, is drawn over it as the far-to-near order has it.
+const DEPTH_TOLERANCE: f32 = 5e-4;
+
+/// Keeps a surface's coverage `alpha` (its region `rect`) only where it is at least as near as
+/// what `nearest` holds, by its inverse depth `g · (x, y, 1)` at region pixel (x, y), and
+/// records it there where it covers the pixel.
+fn depth_test(
+    alpha: &mut Mat,
+    nearest: &mut Mat,
+    rect: Rect,
+    g: [f32; 3],
+) -> Result<(), CalibrationError> {
+    let mut region = Mat::roi_mut(nearest, rect).map_err(cv_error("depth region"))?;
+    for y in 0..rect.height {
+        let row = region.at_row_mut::<f32>(y).map_err(cv_error("depth row"))?;
+        let coverage = alpha
+            .at_row_mut::<f32>(y)
+            .map_err(cv_error("coverage row"))?;
+        let base = g[1] * y as f32 + g[2];
+        for (x, (near, a)) in row.iter_mut().zip(coverage.iter_mut()).enumerate() {
+            if *a <= 0.0 {
+                continue;
+            }
+            let w = base + g[0] * x as f32;
+            if w < *near * (1.0 - DEPTH_TOLERANCE) {
+                *a = 0.0;
+            } else if *a >= 0.5 {
+                *near = w;
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A surface behind another is hidden by it even where the far-to-near order (by their
+    /// middles) draws it last: a long strip whose near end is in front of a small square,
+    /// though the strip's middle is farther from the camera than the square.
+    #[test]
+    fn a_surface_behind_another_is_hidden_where_it_is_behind() {
+        let mut camera = crate::synthetic::ring_rig(2, 1.8, 320, 240, 225.0, 7)
+            .into_iter()
+            .next()
+            .unwrap_or_else(|| panic!("no camera"));
+        camera.intrinsics.distortion = Default::default();
+        let world = camera.t_cam_world.inverse();
+        // Camera frame: z forward. The strip runs 2 m from 0.6 m away on the left to 2.4 m on
+        // the right, facing the camera; the square, 1.2 m away, behind its near end.
+        let along = Vector3::new(0.5, 0.0, 1.0).normalize();
+        let facing = |x: Vector3<f64>, centre: Vector3<f64>| {
+            let y = Vector3::y();
+            let mut z = x.cross(&y);
+            if z.dot(&centre) > 0.0 {
+                z = -z;
+            }
+            let y = z.cross(&x);
+            world
+                * Isometry3::from_parts(
+                    nalgebra::Translation3::from(centre),
+                    nalgebra::UnitQuaternion::from_rotation_matrix(
+                        &nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+                            x, y, z,
+                        ])),
+                    ),
+                )
+        };
+        let strip_centre = Vector3::new(0.5, 0.0, 1.5);
+        let behind = (strip_centre - along * 0.8) * (1.2 / (strip_centre - along * 0.8).z);
+        let strip = || {
+            Surface::plain(2.0, 0.2, 220, facing(along, strip_centre))
+                .unwrap_or_else(|e| panic!("{e}"))
+        };
+        let square = || {
+            Surface::plain(0.05, 0.05, 20, facing(Vector3::x(), behind))
+                .unwrap_or_else(|e| panic!("{e}"))
+        };
+        assert!(
+            strip_centre.norm() > behind.norm(),
+            "the strip is drawn first"
+        );
+        let pixel = camera
+            .intrinsics
+            .project(&Point3::from(behind))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let settings = RenderSettings::default();
+        let mut renderer = Renderer::new();
+        let level = |surfaces: &[Surface], renderer: &mut Renderer| -> u8 {
+            let image = renderer
+                .render(&camera, surfaces, &settings, 0)
+                .unwrap_or_else(|e| panic!("{e}"));
+            *image
+                .at_2d::<u8>(pixel.y.round() as i32, pixel.x.round() as i32)
+                .unwrap_or_else(|e| panic!("{e}"))
+        };
+        // In view on its own, hidden behind the strip.
+        assert!(level(&[square()], &mut renderer) < 40);
+        let both = level(&[strip(), square()], &mut renderer);
+        assert!(
+            both > 200,
+            "the square shows through the strip: level {both}"
+        );
+    }
 
     /// The downsampling limited to what was drawn gives the same image, pixel for pixel, as
     /// averaging and resampling the whole canvas; with distortion and without, for surfaces in
