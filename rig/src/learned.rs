@@ -357,11 +357,15 @@ pub const WRIST_SMOOTHING_S: f64 = 0.5;
 /// (truncated at 3σ and at the ends), then applied to the initial wrist. What Ψ decodes jitters
 /// by millimetres to centimetres from frame to frame, faster than the arm may move; what it
 /// means to change (where the hand should be for the object to go where the demo's went) is slow.
+/// Both paths have a wrist per frame; σ 0 gives the decoded path back.
 pub fn smoothed_wrists(
     init: &[Isometry3<f64>],
     decoded: &[Isometry3<f64>],
     sigma_frames: f64,
 ) -> Vec<Isometry3<f64>> {
+    if sigma_frames <= 0.0 || init.len() != decoded.len() {
+        return decoded.to_vec();
+    }
     let corrections: Vec<(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)> = init
         .iter()
         .zip(decoded)
@@ -372,9 +376,6 @@ pub fn smoothed_wrists(
             )
         })
         .collect();
-    if sigma_frames <= 0.0 {
-        return decoded.to_vec();
-    }
     let reach = (3.0 * sigma_frames).ceil() as isize;
     let n = corrections.len() as isize;
     init.iter()
