@@ -701,13 +701,116 @@ impl Demonstration {
     }
 
     /// The rendered scene at `t`.
+    /// What the cameras see at `t`: the objects and the demonstrator's gloved right hand and
+    /// forearm, which hide the markers behind them.
     pub fn surfaces(&self, t: f64) -> Vec<Surface> {
-        self.object_poses(t)
+        let mut surfaces: Vec<Surface> = self
+            .object_poses(t)
             .iter()
             .zip(&self.scene.objects)
             .flat_map(|(pose, o)| o.surfaces(pose))
-            .collect()
+            .collect();
+        let (fingers, segment) = self.right_hand(t);
+        surfaces.extend(hand_surfaces(&fingers, &segment));
+        surfaces
     }
+}
+
+/// The grey level of the mocap glove and the suit's sleeve (dark fabric).
+const GLOVE_LEVEL: u8 = 60;
+
+/// A gloved right hand with its finger pose, the hand segment at `segment` (world), and its
+/// forearm, as the renderer's flat surfaces: each finger bone two crossed strips, the palm a
+/// plate 2.4 cm thick, the forearm a 25 cm box behind the wrist. Only what hides markers
+/// matters here, not what the hand looks like.
+pub fn hand_surfaces(fingers: &HandPose, segment: &Isometry3<f64>) -> Vec<Surface> {
+    use HandPoint as P;
+    let points = HumanHand::new(HandSide::Right, HandShape::default()).points(fingers);
+    let at = |p: P| segment * points.get(p);
+    let wrist = segment * nalgebra::Point3::origin();
+    // The palm's axes: across the knuckles, toward them from the heel, and their normal.
+    let knuckles = nalgebra::center(&at(P::SecondMcp), &at(P::FifthMcp));
+    let heel = nalgebra::center(&at(P::SecondCmc), &at(P::FifthCmc));
+    let across = (at(P::SecondMcp) - at(P::FifthMcp)).normalize();
+    let along = (knuckles - heel).normalize();
+    let normal = across.cross(&along).normalize();
+    let frame = |x: Vector3<f64>, y: Vector3<f64>, centre: nalgebra::Point3<f64>| {
+        let y = (y - x * x.dot(&y)).normalize();
+        Isometry3::from_parts(
+            Translation3::from(centre.coords),
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                nalgebra::Matrix3::from_columns(&[x, y, x.cross(&y)]),
+            )),
+        )
+    };
+    let mut out = Vec::new();
+    let mut plain = |w: f64, h: f64, pose: Isometry3<f64>| {
+        if let Ok(surface) = Surface::plain(w, h, GLOVE_LEVEL, pose) {
+            out.push(surface);
+        }
+    };
+    let bones = [
+        (P::FirstCmc, P::FirstMcp),
+        (P::FirstMcp, P::FirstIp),
+        (P::FirstIp, P::FirstTip),
+        (P::SecondMcp, P::SecondPip),
+        (P::SecondPip, P::SecondDip),
+        (P::SecondDip, P::SecondTip),
+        (P::ThirdMcp, P::ThirdPip),
+        (P::ThirdPip, P::ThirdDip),
+        (P::ThirdDip, P::ThirdTip),
+        (P::FourthMcp, P::FourthPip),
+        (P::FourthPip, P::FourthDip),
+        (P::FourthDip, P::FourthTip),
+        (P::FifthMcp, P::FifthPip),
+        (P::FifthPip, P::FifthDip),
+        (P::FifthDip, P::FifthTip),
+    ];
+    for (a, b) in bones {
+        let (a, b) = (at(a), at(b));
+        let length = (b - a).norm();
+        if length < 1e-6 {
+            continue;
+        }
+        let d = (b - a) / length;
+        let mid = nalgebra::center(&a, &b);
+        // A bone is a square rod 1.8 cm thick: four faces, each facing out (the renderer
+        // draws a surface from its front only).
+        let side = if (normal.cross(&d)).norm() > 0.1 {
+            normal
+        } else {
+            across
+        };
+        let side = (side - d * d.dot(&side)).normalize();
+        for axis in [side, -side, d.cross(&side), -d.cross(&side)] {
+            plain(length, 0.018, frame(d, axis.cross(&d), mid + axis * 0.009));
+        }
+    }
+    // The palm: a plate, its two faces facing out.
+    let centre = nalgebra::center(&knuckles, &heel);
+    let (width, length) = (
+        (at(P::SecondMcp) - at(P::FifthMcp)).norm() + 0.02,
+        (knuckles - heel).norm() + 0.02,
+    );
+    plain(width, length, frame(across, along, centre + normal * 0.012));
+    plain(length, width, frame(along, across, centre - normal * 0.012));
+    // The forearm back from the wrist, 7 cm across the palm's width and 5 cm thick: each face,
+    // `offset` out along `axis` and facing that way, spans the arm's length and `size`.
+    let (arm, width, thickness) = (0.25, 0.07, 0.05);
+    let middle = wrist - along * (arm / 2.0);
+    for (axis, offset, size) in [
+        (normal, thickness / 2.0, width),
+        (-normal, thickness / 2.0, width),
+        (across, width / 2.0, thickness),
+        (-across, width / 2.0, thickness),
+    ] {
+        plain(
+            arm,
+            size,
+            frame(along, axis.cross(&along), middle + axis * offset),
+        );
+    }
+    out
 }
 
 /// The demonstration on a clock that starts at `epoch` (before it the hand rests): the glove

@@ -233,6 +233,57 @@ fn a_stepped_capture_waits_for_a_slow_consumer() {
     assert_eq!(report.partial_sets, 0);
 }
 
+/// The demonstrator's gloved hand and forearm are in the cameras' views of a task demo: while
+/// the hand carries the bottle they hide some of its markers from some of the six cameras, and
+/// not all of them.
+#[test]
+fn the_demonstrators_hand_hides_markers_it_is_in_front_of() {
+    let demo = rig::scene::Demonstration::for_task(sim::objects::ObjectKind::Bottle, 200, 10.0);
+    let cameras = rig::capture::sim_cameras(6, 640, 480);
+    let settings = RenderSettings::default();
+    let mut renderer = calibration::render::Renderer::new();
+    let mut detector = calibration::markers::detector(
+        calibration::board::Dictionary::Dict4x4_50,
+        &calibration::markers::DetectorConfig::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (mut with_hand, mut without) = (0, 0);
+    let held: Vec<f64> = (0..20)
+        .map(|k| f64::from(k) * 0.5)
+        .filter(|&t| demo.grip(t) > 0.99)
+        .collect();
+    assert!(held.len() >= 4, "the bottle is held at {held:?} s");
+    for &t in &held {
+        let objects: Vec<Surface> = demo
+            .object_poses(t)
+            .iter()
+            .zip(&demo.scene.objects)
+            .flat_map(|(pose, o)| o.surfaces(pose))
+            .collect();
+        let everything = demo.surfaces(t);
+        assert!(everything.len() > objects.len() + 60, "no hand drawn");
+        for (c, camera) in cameras.iter().enumerate() {
+            let mut seen = |surfaces: &[Surface]| {
+                let image = renderer
+                    .render(camera, surfaces, &settings, c as u64)
+                    .unwrap_or_else(|e| panic!("{e}"));
+                detector
+                    .detect(&image)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .iter()
+                    .filter(|m| m.id < 5)
+                    .count()
+            };
+            with_hand += seen(&everything);
+            without += seen(&objects);
+        }
+    }
+    assert!(
+        with_hand < without && with_hand > 0,
+        "the bottle's markers seen {with_hand} times with the hand in view, {without} without"
+    );
+}
+
 /// A stepped simulated capture runs on simulated time: the same task demo recorded twice gives
 /// the same episode, byte for byte (metadata, log and every camera's video).
 #[test]
