@@ -1,8 +1,9 @@
 //! A synthetic camera renderer with ground truth: planar textured surfaces (boards, markers on
 //! objects, plain occluders) drawn into any calibrated camera.
 //!
-//! Each surface is warped projectively into a supersampled ideal pinhole image (painter's order,
-//! far to near, so nearer surfaces occlude farther ones; surfaces seen from behind are culled),
+//! Each surface is warped projectively into a supersampled ideal pinhole image (far to near, with
+//! a per-pixel depth test, so nearer surfaces occlude farther ones; surfaces seen from behind are
+//! culled),
 //! averaged down to the camera's pixels through its distortion model, then blurred, scaled for
 //! exposure and given Gaussian noise from a seeded generator. Pixel convention: OpenCV's (centre of
 //! the top-left pixel at (0, 0)), so that `Camera::project_world` of a point gives its true pixel.

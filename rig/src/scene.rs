@@ -700,7 +700,6 @@ impl Demonstration {
             .collect()
     }
 
-    /// The rendered scene at `t`.
     /// What the cameras see at `t`: the objects and the demonstrator's gloved right hand and
     /// forearm, which hide the markers behind them.
     pub fn surfaces(&self, t: f64) -> Vec<Surface> {
@@ -720,8 +719,8 @@ impl Demonstration {
 const GLOVE_LEVEL: u8 = 60;
 
 /// A gloved right hand with its finger pose, the hand segment at `segment` (world), and its
-/// forearm, as the renderer's flat surfaces: each finger bone two crossed strips, the palm a
-/// plate 2.4 cm thick, the forearm a 25 cm box behind the wrist. Only what hides markers
+/// forearm, as the renderer's flat surfaces: each finger bone a square rod 1.8 cm thick, the palm
+/// a plate 2.4 cm thick, the forearm a 25 cm box behind the wrist. Only what hides markers
 /// matters here, not what the hand looks like.
 pub fn hand_surfaces(fingers: &HandPose, segment: &Isometry3<f64>) -> Vec<Surface> {
     use HandPoint as P;
