@@ -22,6 +22,21 @@ pub fn profile_dir() -> PathBuf {
         .unwrap_or_else(|| panic!("unexpected test binary location {}", exe.display()))
 }
 
+/// Waits (up to `within`) until the hand emulator has switched its servo off, failing the test
+/// with `what` otherwise. A driver's last frame (servo off) is on the CAN bus when its stop
+/// returns; the emulator takes it on its own thread, so a test must wait for it, not look once.
+pub fn wait_until_servo_off(
+    emulator: &drivers::allegro::emulator::AllegroEmulator,
+    within: std::time::Duration,
+    what: &str,
+) {
+    let deadline = std::time::Instant::now() + within;
+    while emulator.servo_on() {
+        assert!(std::time::Instant::now() < deadline, "{what}");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
 /// Runs a command and fails the test with its output if it fails.
 pub fn run(cmd: &mut std::process::Command, what: &str) {
     let output = cmd

@@ -54,11 +54,7 @@ fn wait_cycles(hand: &AllegroDriver, cycles: u64) {
 }
 
 fn wait_servo_off(emulator: &AllegroEmulator) {
-    let deadline = Instant::now() + Duration::from_secs(1);
-    while emulator.servo_on() {
-        assert!(Instant::now() < deadline, "the servo stayed on");
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    rig_tests::wait_until_servo_off(emulator, Duration::from_secs(1), "the servo stayed on");
     assert_eq!(emulator.applied_pwm(), [0; 16]);
 }
 
@@ -167,11 +163,7 @@ fn losing_the_position_stream_cuts_torque_and_servo_within_3_periods() {
     wait_cycles(&hand, 50);
     assert!(emulator.servo_on());
     emulator.pause_position_stream(true);
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while emulator.servo_on() {
-        assert!(Instant::now() < deadline, "the servo stayed on");
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    rig_tests::wait_until_servo_off(&emulator, Duration::from_secs(2), "the servo stayed on");
     let (last_set, off) = emulator.stream_and_servo_off_times();
     let gap = match (last_set, off) {
         (Some(a), Some(b)) => b.saturating_duration_since(a),

@@ -128,16 +128,11 @@ fn assert_stopped(rig: &SimRig) {
         rig.arm_emulator.with_controller(|c| c.state()),
         drivers::xarm::emulator::state::STOPPED
     );
-    // The driver's last frame (servo off) is on the CAN bus when it returns; the emulator takes
-    // it on its own thread.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
-    while rig.hand_emulator.servo_on() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the hand was not switched off"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(1));
-    }
+    rig_tests::wait_until_servo_off(
+        &rig.hand_emulator,
+        std::time::Duration::from_secs(1),
+        "the hand was not switched off",
+    );
 }
 
 /// The e-stop during the streaming: the arm stops (state 4), the hand is switched off, and the

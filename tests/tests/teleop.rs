@@ -96,7 +96,11 @@ fn cutting_the_glove_stream_pauses_the_arm_within_150_ms() {
         rig.arm_emulator.with_controller(|c| c.state()),
         state::STOPPED
     );
-    assert!(!rig.hand_emulator.servo_on());
+    rig_tests::wait_until_servo_off(
+        &rig.hand_emulator,
+        Duration::from_secs(1),
+        "the e-stop did not switch the hand off",
+    );
 }
 
 /// Waits (polling the emulator, up to 5 s) until the arm is paused (`true`) or running again;
