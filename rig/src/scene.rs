@@ -447,23 +447,35 @@ impl Demonstration {
     /// starts somewhere on the table at some yaw, the hand grasps it the way the Allegro grasp
     /// of that object holds it ([`sim::grasp::Grasp`]: the human demo is something a robot hand
     /// could do), carries it along an arc of random height to a random place and puts it down:
-    /// the bottle upright, the bowl upright, the book stood on its long edge. Timing varies by
+    /// the bottle upright, the bowl upright, the book stood on a short edge. Timing varies by
     /// some ±20 % per phase.
     pub fn for_task(kind: ObjectKind, seed: u64, duration: f64) -> Self {
         let mut rng = StdRng::seed_from_u64(seed);
         let spec = ObjectSpec::of(kind);
+        // The book lies across the table (its length along y): turned to stand about its
+        // width from lying along x, the xArm's wrist passes near its singularity on the way
+        // (joint 4 past 1.5 rad/s in 16 of 20 demos); and turned the other way round (−90°)
+        // it stands less often in the Allegro's pinch (0 of 20 robot demos, against 10).
+        let across = if kind == ObjectKind::Book {
+            std::f64::consts::FRAC_PI_2
+        } else {
+            0.0
+        };
         let start = spec.resting_at(
             rng.random_range(-0.02..0.08),
             rng.random_range(-0.22..-0.08),
-            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5) + across,
         );
         let scene = Scene::task(kind, start);
         let heading: f64 = rng.random_range(-0.6..0.9);
         let distance = rng.random_range(0.08..0.18);
         let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-0.5..0.5));
-        // The book is let go just above the table: it stands on the fingers that hooked its
-        // far edge, which have to come out from under it.
-        let drop = if kind == ObjectKind::Book { 0.02 } else { 0.0 };
+        // The book is let go 3.5 cm above the table: the Allegro's pinch across its width
+        // lets it slide some 2.5 cm down on the way, and a book still held as its edge meets
+        // the table is pushed along in the fingers (lying along x, robot demos of seeds
+        // 100–119: let go at 1 cm, 14 of 20 stood but 6–7 cm off the demo's place; at 3.5 cm
+        // 15 stood within 5 cm, and 15 of seeds 200–219; at 4.5 cm 9, more toppling).
+        let drop = if kind == ObjectKind::Book { 0.035 } else { 0.0 };
         let mut place = Isometry3::from_parts(
             Translation3::new(
                 start.translation.x + distance * heading.cos(),
@@ -473,11 +485,12 @@ impl Demonstration {
             yaw * start.rotation,
         );
         if kind == ObjectKind::Book {
-            // Stood on its long edge, turned a quarter about its length: the far edge (in
-            // the fingers) down, the near one (under the thumb) up.
+            // Stood on a short edge, turned a quarter about its width (the axis of the pinch
+            // across it): the −x end down, the +x end up. Stood on a long edge, one of the two
+            // the hand holds would be the one it stands on.
             place.rotation *=
-                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2);
-            place.translation.z = spec.size()[1] / 2.0 + drop;
+                UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::FRAC_PI_2);
+            place.translation.z = spec.size()[0] / 2.0 + drop;
         }
         let grasp = sim::grasp::Grasp::for_object(&spec);
         let segment = segment_from_palm();

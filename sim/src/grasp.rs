@@ -78,16 +78,17 @@ impl Grasp {
                 }
             }
             _ => {
-                // The book from above, palm down, the fingers across its width curling over
-                // the far long edge, the thumb on the near one. Lifted straight up 12 cm it
-                // came up 11 cm tilted some 7° (found by a search over palm placements and
-                // closures, before the PD had the V4 hand's per-joint limits; with them every
-                // demo's book still comes up); turned to stand on its edge, it slips out of the
-                // pinch half-way.
+                // The book from above, palm down over its middle, the fingers across its width
+                // curling over the far long edge, the thumb on the near one. Lifted straight up
+                // 12 cm it came up 11 cm tilted some 7° (found by a search over palm placements
+                // and closures, before the PD had the V4 hand's per-joint limits). Turned about
+                // the width to stand on a short edge, it hangs in the pinch and slides some
+                // 2.5 cm: with the palm over the middle (its weight under the pinch) it stood in
+                // 15 of 20 robot demos; 1–2 cm off the middle it tips out of the pinch, half-way.
                 let size = spec.size();
                 Grasp {
                     t_object_palm: Isometry3::from_parts(
-                        Translation3::new(0.03, -0.02, size[2] / 2.0 + 0.03),
+                        Translation3::new(0.0, -0.02, size[2] / 2.0 + 0.03),
                         palm_axes(-Vector3::z(), Vector3::y()),
                     ),
                     approach: Vector3::new(0.05, 0.0, 0.0),
