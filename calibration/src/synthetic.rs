@@ -276,15 +276,17 @@ pub fn object_surfaces(
 /// A box of `size` metres (x, y, z; the object frame at its centre) with `length`-metre markers
 /// of `dictionary` on its top and its four sides, as many per face as fit side by side with
 /// 0.4 of a marker between them for their white borders (ids from `first_id`: top, +x, −x, +y,
-/// −y, left to right). Across a face a marker needs only its own quiet zone (0.15 of its
-/// length); a face too small for one marker gets none. The bottom stands on the table and
-/// carries none.
+/// −y, left to right; then the bottom's). Across a face a marker needs only its own quiet zone
+/// (0.15 of its length); a face too small for one marker gets none. The bottom, which stands on
+/// the table, carries markers only with `tag_bottom` (a book's back cover, seen once the book is
+/// stood up).
 pub fn marker_box(
     name: &str,
     size: [f64; 3],
     length: f64,
     dictionary: crate::board::Dictionary,
     first_id: u32,
+    tag_bottom: bool,
 ) -> crate::tracking::ObjectModel {
     let [sx, sy, sz] = size;
     // (normal, marker x, marker y, face extent along x, along y, half-depth along the normal).
@@ -294,10 +296,16 @@ pub fn marker_box(
         (-Vector3::x(), -Vector3::y(), Vector3::z(), sy, sz, sx / 2.0),
         (Vector3::y(), -Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
         (-Vector3::y(), Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
+        (-Vector3::z(), Vector3::x(), -Vector3::y(), sx, sy, sz / 2.0),
     ];
     let pitch = 1.4 * length;
     let mut markers = Vec::new();
-    for (z, x, y, along, across, depth) in faces {
+    let tagged = if tag_bottom {
+        faces.len()
+    } else {
+        faces.len() - 1
+    };
+    for (z, x, y, along, across, depth) in faces.into_iter().take(tagged) {
         if across < 1.15 * length {
             continue;
         }
@@ -326,14 +334,13 @@ pub fn marker_box(
     }
 }
 
-/// The surfaces of a box of `size` with the markers of `model` on it (see [`marker_box`]) at
-/// `t_world_object`: its six faces in a light grey, the markers half a millimetre in front.
-pub fn box_surfaces(
-    model: &crate::tracking::ObjectModel,
+/// The six faces of a box of `size` (m; x, y, z) at `t_world_box` (its centre), each facing out
+/// and of one grey `level`.
+pub fn plain_box(
     size: [f64; 3],
-    t_world_object: &Isometry3<f64>,
+    level: u8,
+    t_world_box: &Isometry3<f64>,
 ) -> Result<Vec<crate::render::Surface>, crate::CalibrationError> {
-    use crate::render::Surface;
     let [sx, sy, sz] = size;
     let faces = [
         (Vector3::z(), Vector3::x(), Vector3::y(), sx, sy, sz / 2.0),
@@ -343,15 +350,28 @@ pub fn box_surfaces(
         (Vector3::y(), -Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
         (-Vector3::y(), Vector3::x(), Vector3::z(), sx, sz, sy / 2.0),
     ];
-    let mut out = Vec::with_capacity(6 + model.markers.len());
-    for (z, x, y, w, h, depth) in faces {
-        let rotation =
-            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
-                nalgebra::Matrix3::from_columns(&[x, y, z]),
-            ));
-        let pose = t_world_object * Isometry3::from_parts(Translation3::from(z * depth), rotation);
-        out.push(Surface::plain(w, h, 235, pose)?);
-    }
+    faces
+        .into_iter()
+        .map(|(z, x, y, w, h, depth)| {
+            let rotation =
+                UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                    nalgebra::Matrix3::from_columns(&[x, y, z]),
+                ));
+            let pose = t_world_box * Isometry3::from_parts(Translation3::from(z * depth), rotation);
+            crate::render::Surface::plain(w, h, level, pose)
+        })
+        .collect()
+}
+
+/// The surfaces of a box of `size` with the markers of `model` on it (see [`marker_box`]) at
+/// `t_world_object`: its six faces in a light grey, the markers half a millimetre in front.
+pub fn box_surfaces(
+    model: &crate::tracking::ObjectModel,
+    size: [f64; 3],
+    t_world_object: &Isometry3<f64>,
+) -> Result<Vec<crate::render::Surface>, crate::CalibrationError> {
+    use crate::render::Surface;
+    let mut out = plain_box(size, 235, t_world_object)?;
     for m in &model.markers {
         out.push(Surface::marker(
             model.dictionary,

@@ -6,10 +6,10 @@
 //!
 //! With cameras, O is what the rig's tracker measures from the synthetic cameras looking at the
 //! physics world ([`crate::offline_cameras`]), the engine's pose kept beside it as the truth;
-//! without, O is the engine's pose. What it is not: the arm is not simulated (the palm follows the
-//! path exactly, the arm's joints in the log are the inverse kinematics of it), the robot is not
-//! rendered (it hides no marker), and the teleop loop's wrist mapping, filters and limits are not
-//! in between. It gives E teleop demos (O, R) whose O is what a robot hand made of the task, which
+//! without, O is the engine's pose; the cameras see the Allegro's links where the engine has
+//! them, hiding the markers behind them. What it is not: the arm is not simulated (the palm
+//! follows the path exactly, the arm's joints in the log are the inverse kinematics of it) nor
+//! rendered, and the teleop loop's wrist mapping, filters and limits are not in between. It gives E teleop demos (O, R) whose O is what a robot hand made of the task, which
 //! is what E needs.
 
 use std::path::{Path, PathBuf};
@@ -221,8 +221,10 @@ pub fn record(
         let pose = PoseRecord::from_isometry(&object);
         let (frames, measured) = match filming.as_mut() {
             Some(cameras) => {
+                let mut surfaces = object_model.surfaces(&object);
+                surfaces.extend(crate::scene::allegro_surfaces(&run.world.hand_parts()));
                 let captured = cameras
-                    .capture(index, now, object_model.surfaces(&object))
+                    .capture(index, now, surfaces)
                     .with_context(|| format!("{name}: the cameras at {now:.3} s"))?;
                 if let Some(p) = captured.pose {
                     tracked += 1;
@@ -345,6 +347,66 @@ pub fn record(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cameras see the Allegro: while it holds the bottle (seed 200, 6 cameras, every half
+    /// second), fewer of the bottle's markers are detected with its links drawn than without,
+    /// and some are.
+    #[test]
+    fn the_allegro_hides_markers_it_is_in_front_of() {
+        let demo = Demonstration::for_task(sim::objects::ObjectKind::Bottle, 200, 10.0);
+        let mut run = Run::new(&demo).unwrap_or_else(|e| panic!("{e:#}"));
+        let object = &demo.scene.objects[demo.object];
+        let cameras = crate::capture::sim_cameras(6, 640, 480);
+        let settings = calibration::render::RenderSettings::default();
+        let mut renderer = calibration::render::Renderer::new();
+        let mut detector = calibration::markers::detector(
+            object.model.dictionary,
+            &calibration::markers::DetectorConfig::default(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let ids: Vec<u32> = object.model.markers.iter().map(|m| m.id).collect();
+        let (mut with_hand, mut without, mut looks) = (0, 0, 0);
+        let mut next = 0.0;
+        let mut t = 0.0;
+        while t < 6.0 {
+            t += run.hand.period;
+            let target = run.grasp.closed_by(demo.grip(t));
+            run.hand
+                .control(&mut run.world, &target, &demo.palm(t))
+                .unwrap_or_else(|e| panic!("{e}"));
+            if demo.grip(t) < 0.99 || t < next {
+                continue;
+            }
+            next = t + 0.5;
+            looks += 1;
+            let pose = run.world.object_pose(0).unwrap_or_else(|e| panic!("{e}"));
+            let bare = object.surfaces(&pose);
+            let hand = crate::scene::allegro_surfaces(&run.world.hand_parts());
+            assert!(hand.len() >= 6 * 20, "{} surfaces of the hand", hand.len());
+            let mut everything = object.surfaces(&pose);
+            everything.extend(hand);
+            for (c, camera) in cameras.iter().enumerate() {
+                let mut seen = |surfaces: &[calibration::render::Surface]| {
+                    let image = renderer
+                        .render(camera, surfaces, &settings, c as u64)
+                        .unwrap_or_else(|e| panic!("{e}"));
+                    detector
+                        .detect(&image)
+                        .unwrap_or_else(|e| panic!("{e}"))
+                        .iter()
+                        .filter(|m| ids.contains(&m.id))
+                        .count()
+                };
+                with_hand += seen(&everything);
+                without += seen(&bare);
+            }
+        }
+        assert!(looks >= 3, "the bottle was held at {looks} looks");
+        assert!(
+            with_hand < without && with_hand > 0,
+            "the bottle's markers seen {with_hand} times with the Allegro in view, {without} without"
+        );
+    }
 
     /// The same seed gives the same episode, byte for byte: metadata, log and videos; the
     /// cameras' tracker measures the object close to the engine's pose.

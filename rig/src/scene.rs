@@ -61,6 +61,7 @@ impl Scene {
                     0.07,
                     Dictionary::Dict4x4_50,
                     first_id,
+                    false,
                 ),
                 size,
                 rest: Isometry3::from_parts(
@@ -79,7 +80,8 @@ impl Scene {
     }
 
     /// The table with one task object of the physics world (its size; markers on its bounding
-    /// box's faces, as tags stuck flat on it would be) standing at `rest`.
+    /// box's faces, as tags stuck flat on it would be, the book's on both covers: it is stood
+    /// up, and the hand lies on its front) standing at `rest`.
     pub fn task(kind: ObjectKind, rest: Isometry3<f64>) -> Self {
         let spec = ObjectSpec::of(kind);
         let size = spec.size();
@@ -97,6 +99,7 @@ impl Scene {
                     marker,
                     Dictionary::Dict4x4_50,
                     first_id,
+                    kind == ObjectKind::Book,
                 ),
                 size,
                 rest,
@@ -731,6 +734,31 @@ impl Demonstration {
 /// The grey level of the mocap glove and the suit's sleeve (dark fabric).
 const GLOVE_LEVEL: u8 = 60;
 
+/// The grey levels of the Allegro's links (black anodised) and of its fingertips' pads.
+const ALLEGRO_LEVEL: u8 = 35;
+const ALLEGRO_TIP_LEVEL: u8 = 110;
+
+/// What the cameras see of the Allegro in the physics world: its palm's and finger links' boxes,
+/// and each rounded fingertip as the cube around its ball (the renderer draws flat surfaces).
+/// The xArm's links are not drawn: the world does not have them.
+pub fn allegro_surfaces(parts: &[sim::HandPart]) -> Vec<Surface> {
+    let mut out = Vec::new();
+    for part in parts {
+        let (size, level, pose) = match part {
+            sim::HandPart::Box { pose, size } => (*size, ALLEGRO_LEVEL, *pose),
+            sim::HandPart::Tip { centre, radius } => (
+                [2.0 * radius; 3],
+                ALLEGRO_TIP_LEVEL,
+                Isometry3::translation(centre.x, centre.y, centre.z),
+            ),
+        };
+        if let Ok(faces) = calibration::synthetic::plain_box(size, level, &pose) {
+            out.extend(faces);
+        }
+    }
+    out
+}
+
 /// A gloved right hand with its finger pose, the hand segment at `segment` (world), and its
 /// forearm, as the renderer's flat surfaces: each finger bone a square rod 1.8 cm thick, the palm
 /// a plate 2.4 cm thick, the forearm a 25 cm box behind the wrist. Only what hides markers
@@ -1116,6 +1144,41 @@ mod tests {
             count += o.model.markers.len();
         }
         assert_eq!(ids.len(), count, "marker ids are shared between objects");
+    }
+
+    /// The book, stood up, shows both covers: each carries two markers, flat on it and facing
+    /// out (a marker turned the wrong way round would be seen mirrored, a different id or none).
+    #[test]
+    fn the_book_is_tagged_on_both_covers() {
+        let spec = ObjectSpec::book();
+        let scene = Scene::task(ObjectKind::Book, spec.resting_at(0.0, 0.0, 0.0));
+        let half = spec.size()[2] / 2.0;
+        let facing = |out: f64| {
+            scene.objects[0]
+                .model
+                .markers
+                .iter()
+                .filter(|m| {
+                    let normal = m.t_object_marker.rotation * Vector3::z();
+                    (normal.z - out).abs() < 1e-9
+                        && (m.t_object_marker.translation.z - out * (half + 0.0005)).abs() < 1e-9
+                })
+                .map(|m| m.id)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(facing(1.0), [40, 41]);
+        assert_eq!(facing(-1.0), [42, 43]);
+        // The bottle and the bowl stand on their bottoms, which stay bare.
+        for kind in [ObjectKind::Bottle, ObjectKind::Bowl] {
+            let scene = Scene::task(kind, ObjectSpec::of(kind).resting_at(0.0, 0.0, 0.0));
+            assert!(
+                scene.objects[0]
+                    .model
+                    .markers
+                    .iter()
+                    .all(|m| (m.t_object_marker.rotation * Vector3::z()).z > -0.5)
+            );
+        }
     }
 
     #[test]

@@ -304,6 +304,11 @@ impl PhysicalHand {
         self.palm
     }
 
+    /// The finger links' bodies.
+    pub(crate) fn links(&self) -> &[RigidBodyHandle] {
+        &self.links
+    }
+
     /// Applies joint torques (N·m, CAN order) for the next step: `+τ` on each child link about
     /// the joint axis, `−τ` on its parent.
     pub(crate) fn apply_torques(&self, torques: &[f64; 16], bodies: &mut RigidBodySet) {

@@ -1,6 +1,6 @@
 //! The physics world: a table, the task objects, the hand; a fixed step on a simulated clock.
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
     ColliderBuilder, InteractionGroups, InteractionTestMode, PhysicsWorld, RigidBodyBuilder,
     RigidBodyHandle, SharedShape,
@@ -46,6 +46,18 @@ impl Default for WorldConfig {
 struct Body {
     spec: ObjectSpec,
     handle: RigidBodyHandle,
+}
+
+/// One of the hand's collision shapes where it is: what a camera sees of the hand.
+#[derive(Debug, Clone, PartialEq)]
+pub enum HandPart {
+    /// A box (the palm's, a finger link's): T_world_box at its centre, and its edge lengths, m.
+    Box {
+        pose: Isometry3<f64>,
+        size: [f64; 3],
+    },
+    /// A rounded fingertip: its centre (world) and radius, m.
+    Tip { centre: Point3<f64>, radius: f64 },
 }
 
 /// The simulated tabletop. Nothing in it reads the wall clock: its time is `steps × dt`.
@@ -241,6 +253,37 @@ impl World {
         let hand = self.hand.as_ref().ok_or(Error::NoHand)?;
         let body = self.physics.bodies.get(hand.palm()).ok_or(Error::NoHand)?;
         Ok(convert::isometry(body.position()))
+    }
+
+    /// The hand's collision shapes (the palm's and the finger links' boxes, the fingertips'
+    /// balls) where they are at the end of the last step; none without a hand.
+    pub fn hand_parts(&self) -> Vec<HandPart> {
+        let Some(hand) = &self.hand else {
+            return Vec::new();
+        };
+        let bodies = std::iter::once(hand.palm()).chain(hand.links().iter().copied());
+        let colliders = bodies
+            .filter_map(|b| self.physics.bodies.get(b))
+            .flat_map(|b| b.colliders().iter())
+            .filter_map(|&c| self.physics.colliders.get(c));
+        let mut parts = Vec::new();
+        for collider in colliders {
+            let pose = convert::isometry(collider.position());
+            let shape = collider.shape();
+            if let Some(cuboid) = shape.as_cuboid() {
+                let half = convert::vector3(cuboid.half_extents);
+                parts.push(HandPart::Box {
+                    pose,
+                    size: [2.0 * half.x, 2.0 * half.y, 2.0 * half.z],
+                });
+            } else if let Some(ball) = shape.as_ball() {
+                parts.push(HandPart::Tip {
+                    centre: Point3::from(pose.translation.vector),
+                    radius: f64::from(ball.radius),
+                });
+            }
+        }
+        parts
     }
 
     /// Joint angles (rad) and velocities (rad/s) of the hand, CAN order.
