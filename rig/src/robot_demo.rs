@@ -9,8 +9,9 @@
 //! without, O is the engine's pose; the cameras see the Allegro's links where the engine has
 //! them, hiding the markers behind them. What it is not: the arm is not simulated (the palm
 //! follows the path exactly, the arm's joints in the log are the inverse kinematics of it) nor
-//! rendered, and the teleop loop's wrist mapping, filters and limits are not in between. It gives E teleop demos (O, R) whose O is what a robot hand made of the task, which
-//! is what E needs.
+//! rendered, and the teleop loop's wrist mapping, filters and limits are not in between. It
+//! gives E teleop demos (O, R) whose O is what a robot hand made of the task, which is what E
+//! needs.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

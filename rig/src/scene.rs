@@ -457,8 +457,8 @@ impl Demonstration {
         let spec = ObjectSpec::of(kind);
         // The book lies across the table (its length along y): turned to stand about its
         // width from lying along x, the xArm's wrist passes near its singularity on the way
-        // (joint 4 past 1.5 rad/s in 16 of 20 demos); and turned the other way round (−90°)
-        // it stands less often in the Allegro's pinch (0 of 20 robot demos, against 10).
+        // (joint 4 past 1.5 rad/s in most of 20 demos); and turned the other way round (−90°)
+        // it stands less often in the Allegro's pinch (0 of 20 robot demos, against 11).
         let across = if kind == ObjectKind::Book {
             std::f64::consts::FRAC_PI_2
         } else {

@@ -79,12 +79,13 @@ impl Grasp {
             }
             _ => {
                 // The book from above, palm down over its middle, the fingers across its width
-                // curling over the far long edge, the thumb on the near one. Lifted straight up
-                // 12 cm it came up 11 cm tilted some 7° (found by a search over palm placements
-                // and closures, before the PD had the V4 hand's per-joint limits). Turned about
-                // the width to stand on a short edge, it hangs in the pinch and slides some
-                // 2.5 cm: with the palm over the middle (its weight under the pinch) it stood in
-                // 15 of 20 robot demos; 1–2 cm off the middle it tips out of the pinch, half-way.
+                // curling over the far long edge, the thumb on the near one. With the palm 3 cm
+                // off the middle, lifted straight up 12 cm it came up 11 cm tilted some 7° (found
+                // by a search over palm placements and closures, before the PD had the V4 hand's
+                // per-joint limits). Turned about the width to stand on a short edge, it hangs in
+                // the pinch and slides some 2.5 cm: with the palm over the middle (its weight
+                // under the pinch) it stood in 58 of 100 robot demos; 1–2 cm off the middle it
+                // tips out of the pinch half-way.
                 let size = spec.size();
                 Grasp {
                     t_object_palm: Isometry3::from_parts(
