@@ -4,8 +4,9 @@
 //! Each surface is warped projectively into a supersampled ideal pinhole image (far to near, with
 //! a per-pixel depth test, so nearer surfaces occlude farther ones; surfaces seen from behind are
 //! culled), averaged down to the camera's pixels through its distortion model, then blurred,
-//! scaled for exposure and given Gaussian noise from a seeded generator. Pixel convention: OpenCV's (centre of
-//! the top-left pixel at (0, 0)), so that `Camera::project_world` of a point gives its true pixel.
+//! scaled for exposure and given Gaussian noise from a seeded generator. Pixel convention:
+//! OpenCV's (centre of the top-left pixel at (0, 0)), so that `Camera::project_world` of a point
+//! gives its true pixel.
 
 use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector3};
 use opencv::core::{Mat, Rect, Scalar, Size};
