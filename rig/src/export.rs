@@ -4,9 +4,11 @@
 //! Both read the same per-frame table of an episode ([`EpisodeFrames`]): one row per frame-set
 //! at the capture rate, O from the tracker's pose of the task's object, H from the glove's hand
 //! at the frame-set's time, and for teleop episodes R (the action in force at that time: the
-//! flange target and the hand targets actually sent) and the measured arm and hand joints. A frame where the tracker lost the object (or no glove sample was
-//! young enough) repeats the nearest valid value and says so in `object_tracked` /
-//! `hand_valid`.
+//! flange target and the hand targets actually sent) and the measured arm and hand joints. A frame
+//! where the tracker lost the object (or no glove sample was young enough) repeats the nearest
+//! valid value and says so in `object_tracked` / `hand_valid`; where the glove's hand held the
+//! task's object through such a gap, the object is carried with the hand instead
+//! ([`crate::object_gaps`]) and `object_carried` says so.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -29,9 +31,11 @@ use retarget::geometry::Transform;
 use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame};
 use retarget::robots::AllegroJoints;
 use serde_json::json;
+use sim::objects::{ObjectKind, ObjectSpec};
 
 use crate::cli::ExportArgs;
 use crate::episode::{self, Episode, EpisodeKind, EpisodeStatus, Outcome};
+use crate::scene::task_description;
 
 /// An episode as rows at its capture rate.
 #[derive(Debug, Clone)]
@@ -46,6 +50,8 @@ pub struct EpisodeFrames {
     /// O, 9 channels per frame.
     pub object: Vec<Vec<f32>>,
     pub object_tracked: Vec<bool>,
+    /// Untracked frames whose O was carried with the glove's hand ([`crate::object_gaps`]).
+    pub object_carried: Vec<bool>,
     /// H, 81 channels per frame.
     pub hand: Vec<Vec<f32>>,
     pub hand_valid: Vec<bool>,
@@ -174,6 +180,58 @@ fn hold(values: Vec<Option<Vec<f32>>>, what: &str, episode: &str) -> anyhow::Res
         .collect())
 }
 
+/// Fills the tracking gaps of a paper task's object (bottle, bowl, book) in `object` where the
+/// glove's hand carried it, and returns the frames it carried. Only the simulated rig's task
+/// demos are filled: the object's geometry is the task's ([`ObjectSpec`]; the table-top scene's
+/// objects are other boxes) and the glove's pelvis frame is placed in the world by the simulated
+/// rig's registration. A real rig's episodes do not record theirs yet, so their gaps keep the
+/// last tracked pose.
+fn carry_task_object(
+    meta: &episode::EpisodeMeta,
+    tracked: &[bool],
+    hand: &[Vec<f32>],
+    object: &mut [Vec<f32>],
+) -> anyhow::Result<Vec<bool>> {
+    let kind = meta
+        .objects
+        .first()
+        .and_then(|o| ObjectKind::from_name(o))
+        .filter(|&kind| meta.simulated && meta.task.ends_with(task_description(kind)));
+    let Some(kind) = kind else {
+        return Ok(vec![false; object.len()]);
+    };
+    let mut poses = object
+        .iter()
+        .enumerate()
+        .map(|(k, row)| {
+            ObjectFrame::from_channels(row)
+                .map(|o| *o.pose.isometry())
+                .with_context(|| format!("frame {k}: O"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let hands = hand
+        .iter()
+        .enumerate()
+        .map(|(k, row)| HumanHandFrame::from_channels(row).with_context(|| format!("frame {k}: H")))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let fill = crate::object_gaps::carry_through_gaps(
+        &mut poses,
+        tracked,
+        &hands,
+        &crate::scene::Scene::tabletop().t_world_pelvis(),
+        &ObjectSpec::of(kind),
+    );
+    for ((row, pose), tracked) in object.iter_mut().zip(&poses).zip(tracked) {
+        if !tracked {
+            *row = ObjectFrame {
+                pose: Transform::from_isometry(*pose),
+            }
+            .to_channels();
+        }
+    }
+    Ok(fill.carried)
+}
+
 impl EpisodeFrames {
     pub fn from_episode(episode: &Episode) -> anyhow::Result<Self> {
         let meta = &episode.meta;
@@ -229,7 +287,7 @@ impl EpisodeFrames {
                     .filter(|h| h.len() == HumanHandFrame::CHANNELS),
             );
         }
-        let object_tracked = object.iter().map(Option::is_some).collect();
+        let object_tracked: Vec<bool> = object.iter().map(Option::is_some).collect();
         let hand_valid = hand.iter().map(Option::is_some).collect();
         let task_object = meta.objects.first().map(String::as_str).unwrap_or("object");
         let times: Vec<f64> = sets.iter().map(|s| s.t).collect();
@@ -239,6 +297,14 @@ impl EpisodeFrames {
             // Refused above.
             EpisodeKind::Replay => None,
         };
+        let hand = hold(hand, "a glove hand", &name)?;
+        let mut object = hold(
+            object,
+            &format!("a tracked pose of the {task_object}"),
+            &name,
+        )?;
+        let object_carried = carry_task_object(meta, &object_tracked, &hand, &mut object)
+            .with_context(|| format!("episode {name}: filling the {task_object}'s gaps"))?;
         Ok(Self {
             name: name.clone(),
             task: meta.task.clone(),
@@ -246,13 +312,10 @@ impl EpisodeFrames {
             outcome: meta.outcome,
             fps: meta.fps,
             t: times,
-            object: hold(
-                object,
-                &format!("a tracked pose of the {task_object}"),
-                &name,
-            )?,
+            object,
             object_tracked,
-            hand: hold(hand, "a glove hand", &name)?,
+            object_carried,
+            hand,
             hand_valid,
             video_frames: (0..meta.cameras.len())
                 .map(|c| {
@@ -828,9 +891,64 @@ pub fn lerobot(
     Ok(info)
 }
 
-/// Writes `OUT/<episode>.parquet` per episode (columns `t`, `O`, `object_tracked`, `H`,
-/// `hand_valid`; the rate, task, kind, outcome and channel names in the file's metadata) and
-/// `OUT/index.json`.
+/// The simulated rig's true pose of the task's object at each frame-set (the log's truth, in
+/// frame-set order), as O rows; `None` for a real rig's episode or where a frame-set has none.
+fn object_truth(episode: &Episode) -> Option<Vec<Vec<f32>>> {
+    let truth: BTreeMap<u64, Vec<f32>> = episode
+        .truth
+        .iter()
+        .filter_map(|r| {
+            r.objects.first().map(|p| {
+                let o = ObjectFrame {
+                    pose: Transform::from_isometry(p.isometry()),
+                };
+                (r.index, o.to_channels())
+            })
+        })
+        .collect();
+    let mut sets = episode.frame_sets.clone();
+    sets.sort_by_key(|s| s.index);
+    sets.iter().map(|s| truth.get(&s.index).cloned()).collect()
+}
+
+/// How far O is from the truth (`truth`, O rows), median and largest position error, m, over
+/// the tracked frames, the carried ones and the rest (at rest where last seen, or let go).
+fn truth_errors(truth: &[Vec<f32>], f: &EpisodeFrames) -> serde_json::Value {
+    let mut errors: [Vec<f64>; 3] = Default::default();
+    for (k, (t, o)) in truth.iter().zip(&f.object).enumerate() {
+        let e = (0..3)
+            .map(|a| f64::from(o[a] - t[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let class = if f.object_tracked[k] {
+            0
+        } else if f.object_carried[k] {
+            1
+        } else {
+            2
+        };
+        errors[class].push(e);
+    }
+    let summary = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        json!({
+            "frames": v.len(),
+            "median": v.get(v.len() / 2),
+            "max": v.last(),
+        })
+    };
+    let [tracked, carried, held] = &mut errors;
+    json!({
+        "tracked": summary(tracked),
+        "carried": summary(carried),
+        "held": summary(held),
+    })
+}
+
+/// Writes `OUT/<episode>.parquet` per episode (columns `t`, `O`, `object_tracked`,
+/// `object_carried`, `H`, `hand_valid`, on the simulated rig `O_truth`, and for teleop episodes
+/// `R`, `action_valid`, `state`; the rate, task, kind, outcome and channel names in the file's
+/// metadata) and `OUT/index.json` (with, on the simulated rig, O's error against the truth).
 pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_json::Value> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut index = Vec::new();
@@ -855,6 +973,7 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
             Field::new("t", DataType::Float64, false),
             Field::new("O", fixed_list_type(ObjectFrame::CHANNELS), false),
             Field::new("object_tracked", DataType::Boolean, false),
+            Field::new("object_carried", DataType::Boolean, false),
             Field::new("H", fixed_list_type(HumanHandFrame::CHANNELS), false),
             Field::new("hand_valid", DataType::Boolean, false),
         ];
@@ -862,9 +981,19 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
             Arc::new(Float64Array::from(f.t.clone())),
             fixed_list(&f.object, ObjectFrame::CHANNELS)?,
             Arc::new(BooleanArray::from(f.object_tracked.clone())),
+            Arc::new(BooleanArray::from(f.object_carried.clone())),
             fixed_list(&f.hand, HumanHandFrame::CHANNELS)?,
             Arc::new(BooleanArray::from(f.hand_valid.clone())),
         ];
+        let truth = object_truth(episode);
+        if let Some(truth) = &truth {
+            fields.push(Field::new(
+                "O_truth",
+                fixed_list_type(ObjectFrame::CHANNELS),
+                false,
+            ));
+            columns.push(fixed_list(truth, ObjectFrame::CHANNELS)?);
+        }
         if let Some(r) = &f.robot {
             metadata.insert(
                 "R".to_owned(),
@@ -898,6 +1027,8 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
             "fps": f.fps,
             "frames": f.len(),
             "object_tracked": f.object_tracked.iter().filter(|&&v| v).count(),
+            "object_carried": f.object_carried.iter().filter(|&&v| v).count(),
+            "object_error_m": truth.as_ref().map(|t| truth_errors(t, &f)),
             "hand_valid": f.hand_valid.iter().filter(|&&v| v).count(),
             "action_valid": f.robot.as_ref().map(|r| r.action_valid.iter().filter(|&&v| v).count()),
         }));
@@ -935,10 +1066,11 @@ pub fn trajectories_command(args: &ExportArgs, out: &mut dyn Write) -> anyhow::R
     for e in index["episodes"].as_array().into_iter().flatten() {
         writeln!(
             out,
-            "{}: {} frames, object tracked in {}, hand in {}",
+            "{}: {} frames, object tracked in {} (carried with the hand in {} more), hand in {}",
             args.out.join(e["file"].as_str().unwrap_or("")).display(),
             e["frames"],
             e["object_tracked"],
+            e["object_carried"],
             e["hand_valid"]
         )?;
     }

@@ -10,6 +10,7 @@ pub mod eval;
 pub mod export;
 pub mod learned;
 pub mod liveview;
+pub mod object_gaps;
 pub mod offline_cameras;
 pub mod record;
 pub mod replay;

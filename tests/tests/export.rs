@@ -151,3 +151,49 @@ fn check_arrays(path: &Path, episode: &Episode) {
         errors[errors.len() / 2]
     );
 }
+
+/// A task demo of the book: the hand, palm down on the cover, hides its markers from every
+/// camera while it lifts and stands the book up. The training arrays carry the book with the
+/// glove's hand through those gaps; without that, O would sit on the table until the book is
+/// seen again, standing.
+#[test]
+fn the_book_is_carried_with_the_hand_where_the_cameras_lose_it() {
+    let root = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let config = SimCaptureConfig {
+        cameras: 6,
+        seconds: 4.0,
+        task: Some((sim::objects::ObjectKind::Book, 100)),
+        ..SimCaptureConfig::default()
+    };
+    let settings = RecordSettings {
+        root: root.path().to_owned(),
+        name: "book-mocap-0100".into(),
+        min_free_bytes: 0,
+        outcome: None,
+    };
+    run_sim(&config, Some(&settings), &mut |_| Control::Continue)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let episodes = rig::export::collect_episodes(&[root.path().to_owned()], true)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let index = rig::export::trajectories(&episodes, &root.path().join("arrays"))
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let e = &index["episodes"][0];
+    let (tracked, carried) = (
+        e["object_tracked"].as_u64().unwrap_or(0),
+        e["object_carried"].as_u64().unwrap_or(0),
+    );
+    assert!(carried >= 20, "{e}");
+    assert!(
+        tracked + carried < 120,
+        "{e}: every frame tracked or carried"
+    );
+    let error = |class: &str, stat: &str| {
+        e["object_error_m"][class][stat]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{e}: no {class} {stat}"))
+    };
+    assert!(error("carried", "median") < 0.015, "{e}");
+    assert!(error("carried", "max") < 0.05, "{e}");
+    // The frames neither tracked nor carried: the book at rest, or let go.
+    assert!(error("held", "median") < 0.015, "{e}");
+}
