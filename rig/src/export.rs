@@ -181,11 +181,12 @@ fn hold(values: Vec<Option<Vec<f32>>>, what: &str, episode: &str) -> anyhow::Res
 }
 
 /// Fills the tracking gaps of a paper task's object (bottle, bowl, book) in `object` where the
-/// glove's hand carried it, and returns the frames it carried. Only the simulated rig's task
-/// demos are filled: the object's geometry is the task's ([`ObjectSpec`]; the table-top scene's
-/// objects are other boxes) and the glove's pelvis frame is placed in the world by the simulated
-/// rig's registration. A real rig's episodes do not record theirs yet, so their gaps keep the
-/// last tracked pose.
+/// glove's hand carried it, and returns the frames it carried. Only the simulated rig's human
+/// task demos are filled: the object's geometry is the task's ([`ObjectSpec`]; the table-top
+/// scene's objects are other boxes) and the glove's pelvis frame is placed in the world by the
+/// simulated rig's registration. A real rig's episodes do not record theirs yet, so their gaps
+/// keep the last tracked pose; so do teleop episodes, where the robot's hand, not the glove,
+/// holds the object.
 fn carry_task_object(
     meta: &episode::EpisodeMeta,
     tracked: &[bool],
@@ -196,7 +197,9 @@ fn carry_task_object(
         .objects
         .first()
         .and_then(|o| ObjectKind::from_name(o))
-        .filter(|&kind| meta.simulated && meta.task.ends_with(task_description(kind)));
+        .filter(|&kind| {
+            meta.simulated && meta.kind == EpisodeKind::Mocap && meta.task == task_description(kind)
+        });
     let Some(kind) = kind else {
         return Ok(vec![false; object.len()]);
     };
