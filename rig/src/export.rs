@@ -6,9 +6,9 @@
 //! at the frame-set's time, and for teleop episodes R (the action in force at that time: the
 //! flange target and the hand targets actually sent) and the measured arm and hand joints. A frame
 //! where the tracker lost the object (or no glove sample was young enough) repeats the nearest
-//! valid value and says so in `object_tracked` / `hand_valid`; where the glove's hand held the
-//! task's object through such a gap, the object is carried with the hand instead
-//! ([`crate::object_gaps`]) and `object_carried` says so.
+//! valid value and says so in `object_tracked` / `hand_valid`; in the simulated rig's human task
+//! demos the task's object is instead carried with the glove's hand where the hand held it
+//! (`object_carried` says so), and rests on the table where it did not ([`crate::object_gaps`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;

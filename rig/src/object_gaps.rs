@@ -1,8 +1,8 @@
 //! The task object's tracking gaps, filled where the hand carried it.
 //!
 //! The cameras lose a held object whenever the hand covers its markers: the book, held palm-down
-//! over its top cover, is tracked in a fifth of a demo's frame-sets, and in none of those while
-//! it is lifted and stood up. Repeating the last tracked pose there makes a staircase: the book
+//! over its top cover, is tracked in a fifth of a demo's frame-sets, and in one in twelve of those
+//! where it is lifted and stood up. Repeating the last tracked pose there makes a staircase: the book
 //! sits on the table while the hand lifts it, then jumps to where it stands. This is the "rigid
 //! body" gap fill of motion-capture tools, relative to the hand: through a gap, a frame where at
 //! least [`CARRY_TIPS`] of the glove's fingertips are within [`CARRY_DISTANCE`] of the object's
@@ -11,8 +11,7 @@
 //! any other frame the object rests on the table below where it was (it falls there when let go
 //! in the air). Where a tracked pose ends the gap, what the carry got wrong (a grasp that
 //! slipped) is spread over the carried frames, so the fill meets the tracked pose without a
-//! jump. A gap before the first tracked frame keeps the
-//! first tracked pose.
+//! jump. A gap before the first tracked frame keeps the first tracked pose.
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use retarget::hand::HandPoint;
@@ -151,9 +150,11 @@ pub fn carry_through_gaps(
                 }
                 let s = done as f64 / (carried + 1) as f64;
                 let p = &mut object[j];
+                // The share s of the turn about its own axis (a slerp from the identity, which
+                // cannot fail on a half turn).
                 *p = Isometry3::from_parts(
                     Translation3::from(p.translation.vector + shift * s),
-                    UnitQuaternion::identity().slerp(&turn, s) * p.rotation,
+                    UnitQuaternion::from_scaled_axis(turn.scaled_axis() * s) * p.rotation,
                 );
             }
         }
