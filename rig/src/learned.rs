@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 use retarget::hand::{HandPoint, HandPose, HumanHand};
 use retarget::learned::data::Stream;
 use retarget::learned::model::PairEpisode;
@@ -33,6 +33,7 @@ use sim::objects::{ObjectKind, ObjectSpec};
 
 use crate::eval::{self, Method};
 use crate::export::EpisodeFrames;
+use crate::object_gaps::hand_point_distances;
 use crate::scene::Scene;
 
 /// Ω's directory under a models directory.
@@ -161,13 +162,7 @@ pub fn contacts(
         let h = HumanHandFrame::from_channels(h).with_context(|| format!("frame {k}: H"))?;
         let world_from_wrist: Isometry3<f64> = world_from_pelvis * h.wrist.isometry();
         let measure = |points: &[HandPoint]| -> (f64, f64) {
-            let d: Vec<f64> = points
-                .iter()
-                .map(|p| {
-                    let world: Point3<f64> = world_from_wrist * h.fingers.get(*p);
-                    surface.signed_distance(&pose, &world)
-                })
-                .collect();
+            let d = hand_point_distances(&surface, &pose, &world_from_wrist, &h, points);
             let n = d.len() as f64;
             (
                 d.iter().map(|x| x.max(0.0)).sum::<f64>() / n,

@@ -33,22 +33,32 @@ pub struct GapFill {
     pub mismatches: Vec<(f64, f64)>,
 }
 
-/// Whether the hand `h` (H, the wrist seen from the pelvis) touches the object at `pose`
-/// (world) with at least [`CARRY_TIPS`] fingertips.
-fn carries(
+/// The signed distances (positive outside, negative inside) of the hand's `points` to the surface
+/// of the object at `pose` (world), the hand's wrist at `world_from_wrist`: the paper's contact
+/// measure (`rig::learned::contacts`) and the test of a holding hand here.
+pub fn hand_point_distances(
     surface: &Surface,
     pose: &Isometry3<f64>,
     world_from_wrist: &Isometry3<f64>,
     h: &HumanHandFrame,
-) -> bool {
-    HandPoint::TIPS
+    points: &[HandPoint],
+) -> Vec<f64> {
+    points
         .iter()
-        .filter(|p| {
-            let tip: Point3<f64> = world_from_wrist * h.fingers.get(**p);
-            surface.signed_distance(pose, &tip) < CARRY_DISTANCE
+        .map(|p| {
+            let world: Point3<f64> = world_from_wrist * h.fingers.get(*p);
+            surface.signed_distance(pose, &world)
         })
-        .count()
-        >= CARRY_TIPS
+        .collect()
+}
+
+/// What a gap is filled from: the glove's hand per frame, placed in the world, and the object's
+/// geometry.
+struct Carrier<'a> {
+    hand: &'a [HumanHandFrame],
+    world_from_pelvis: &'a Isometry3<f64>,
+    spec: &'a ObjectSpec,
+    surface: Surface,
 }
 
 /// The object through a gap: where it is, and while the hand holds it, its pose in the wrist
@@ -58,39 +68,53 @@ struct Carry {
     grip: Option<Isometry3<f64>>,
 }
 
-impl Carry {
-    /// Moves on to frame `j` (after `j - 1`); returns whether the hand carried the object there.
-    fn advance(
-        &mut self,
-        j: usize,
-        wrist: &dyn Fn(usize) -> Isometry3<f64>,
-        hand: &[HumanHandFrame],
-        spec: &ObjectSpec,
-        surface: &Surface,
-    ) -> bool {
-        let w = wrist(j);
-        if !carries(surface, &self.pose, &w, &hand[j]) {
+impl Carrier<'_> {
+    fn wrist(&self, k: usize) -> Isometry3<f64> {
+        self.world_from_pelvis * self.hand[k].wrist.isometry()
+    }
+
+    /// Whether the hand at frame `k` touches the object at `pose` with at least [`CARRY_TIPS`]
+    /// fingertips.
+    fn holds(&self, pose: &Isometry3<f64>, k: usize) -> bool {
+        hand_point_distances(
+            &self.surface,
+            pose,
+            &self.wrist(k),
+            &self.hand[k],
+            &HandPoint::TIPS,
+        )
+        .iter()
+        .filter(|d| **d < CARRY_DISTANCE)
+        .count()
+            >= CARRY_TIPS
+    }
+
+    /// Moves `carry` on to frame `j` (after `j - 1`); returns whether the hand carried the
+    /// object there.
+    fn advance(&self, carry: &mut Carry, j: usize) -> bool {
+        if !self.holds(&carry.pose, j) {
             // Not held: it rests on the table, or falls onto it when let go above it.
-            self.grip = None;
-            let low = spec.lowest_point(&self.pose);
+            carry.grip = None;
+            let low = self.spec.lowest_point(&carry.pose);
             if low > 0.0 {
-                self.pose.translation.vector.z -= low;
+                carry.pose.translation.vector.z -= low;
             }
             return false;
         }
         // Held since the last frame: the object keeps its pose in the wrist frame.
-        let grip = *self
+        let w = self.wrist(j);
+        let grip = *carry
             .grip
-            .get_or_insert_with(|| wrist(j - 1).inverse() * self.pose);
+            .get_or_insert_with(|| self.wrist(j - 1).inverse() * carry.pose);
         let mut pose = w * grip;
         // The table holds up what the hand presses on: the object is lifted out of it, and the
         // hand slides against it (the grip is taken again).
-        let low = spec.lowest_point(&pose);
+        let low = self.spec.lowest_point(&pose);
         if low < 0.0 {
             pose.translation.vector.z -= low;
-            self.grip = Some(w.inverse() * pose);
+            carry.grip = Some(w.inverse() * pose);
         }
-        self.pose = pose;
+        carry.pose = pose;
         true
     }
 }
@@ -106,9 +130,13 @@ pub fn carry_through_gaps(
     world_from_pelvis: &Isometry3<f64>,
     spec: &ObjectSpec,
 ) -> GapFill {
-    let surface = &spec.surface();
+    let carrier = Carrier {
+        hand,
+        world_from_pelvis,
+        spec,
+        surface: spec.surface(),
+    };
     let n = object.len().min(tracked.len()).min(hand.len());
-    let wrist = |k: usize| -> Isometry3<f64> { world_from_pelvis * hand[k].wrist.isometry() };
     let mut fill = GapFill {
         carried: vec![false; object.len()],
         mismatches: Vec::new(),
@@ -125,19 +153,19 @@ pub fn carry_through_gaps(
         let start = k;
         let end = (start..n).find(|&j| tracked[j]).unwrap_or(n);
         // Through the gap: the object moves with the wrist on the frames the hand holds it.
-        let mut state = Carry {
+        let mut carry = Carry {
             pose: object[start - 1],
             grip: None,
         };
         for j in start..end {
-            fill.carried[j] = state.advance(j, &wrist, hand, spec, surface);
-            object[j] = state.pose;
+            fill.carried[j] = carrier.advance(&mut carry, j);
+            object[j] = carry.pose;
         }
         let carried = fill.carried[start..end].iter().filter(|&&c| c).count();
         if end < n && carried > 0 {
             // Where the carry would have put it on the tracked frame, against where it was.
-            state.advance(end, &wrist, hand, spec, surface);
-            let predicted = state.pose;
+            carrier.advance(&mut carry, end);
+            let predicted = carry.pose;
             let measured = object[end];
             let shift = measured.translation.vector - predicted.translation.vector;
             let turn = measured.rotation * predicted.rotation.inverse();
