@@ -9,5 +9,6 @@ pub mod glove;
 pub mod hand;
 pub mod pacer;
 pub mod safety;
+pub mod source;
 pub mod trigger;
 pub mod xarm;

@@ -11,7 +11,9 @@
 //! port = "/dev/ttyACM0"
 //!
 //! [glove]                                    # the MVN stream; without it: no hand
-//! listen = "0.0.0.0:9763"
+//! listen = "192.168.1.10:9763"               # this machine's address on the rig's network
+//! source = "192.168.1.20"                    # the MVN host (IP or IP:port): required, other
+//!                                            # senders are dropped
 //! units = "auto"                             # auto, metres or centimetres
 //!
 //! [[cameras]]
@@ -63,6 +65,9 @@ struct RigFile {
     _arm: Option<toml::Table>,
     #[serde(default, rename = "hand")]
     _hand: Option<toml::Table>,
+    /// The deadman pendant, read by `rig teleop` / `rig record teleop`.
+    #[serde(default, rename = "deadman")]
+    _deadman: Option<toml::Table>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -76,8 +81,27 @@ struct TriggerSection {
 #[serde(deny_unknown_fields)]
 pub(crate) struct GloveSection {
     pub(crate) listen: std::net::SocketAddr,
+    /// The MVN host: an IP or IP:port. Required: datagrams from anywhere else are dropped.
+    #[serde(default)]
+    pub(crate) source: Option<String>,
     #[serde(default)]
     pub(crate) units: Option<String>,
+}
+
+/// The `[glove] source` of a rig file (`what` names the file in the error): required, so that
+/// only the rig's MVN host drives it.
+pub(crate) fn glove_source(
+    glove: &GloveSection,
+    what: &str,
+) -> anyhow::Result<drivers::source::SourceFilter> {
+    let source = glove.source.as_deref().with_context(|| {
+        format!(
+            "{what}: [glove] source is required: the MVN host's address (e.g. source = \"192.168.1.20\"); datagrams from any other sender are dropped"
+        )
+    })?;
+    source
+        .parse()
+        .with_context(|| format!("{what}: [glove] source = {source:?}"))
 }
 
 #[derive(Debug, Deserialize)]
@@ -121,15 +145,22 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
         }
     };
     let what = path.display();
-    if !(file.fps.is_finite() && file.fps > 0.0 && file.fps <= 240.0) {
-        bail!("{what}: fps must be between 0 and 240, got {}", file.fps);
-    }
+    check_values(&file, &what.to_string(), seconds)?;
     if file.cameras.is_empty() {
         bail!("{what}: no [[cameras]]");
     }
     if file.objects.is_empty() {
         bail!("{what}: no objects to track");
     }
+    // The glove's settings are checked before any camera opens.
+    let glove = match &file.glove {
+        None => GloveInput::None,
+        Some(g) => GloveInput::Receive {
+            address: g.listen,
+            units: glove_units(g.units.as_deref(), &what.to_string())?,
+            source: glove_source(g, &what.to_string())?,
+        },
+    };
     let (calibrated, _) = calibration::aniposelib::load(&resolve(&file.calibration))?;
     let objects = file
         .objects
@@ -227,13 +258,6 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
             frames,
         },
     };
-    let glove = match &file.glove {
-        None => GloveInput::None,
-        Some(g) => GloveInput::Receive {
-            address: g.listen,
-            units: glove_units(g.units.as_deref(), &what.to_string())?,
-        },
-    };
     Ok(Pipeline {
         cameras,
         task: file
@@ -251,4 +275,71 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
         tracker: calibration::tracking::TrackerOptions::default(),
         robot: None,
     })
+}
+
+/// The highest camera image side a rig file may ask for, pixels.
+const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// The rig file's numbers, checked before anything is opened; each error names the file (`what`)
+/// and the key. `seconds` is the capture's length from the command line.
+fn check_values(file: &RigFile, what: &str, seconds: Option<f64>) -> anyhow::Result<()> {
+    if !(file.fps.is_finite() && file.fps > 0.0 && file.fps <= 240.0) {
+        bail!(
+            "{what}: fps = {}: must be more than 0 and at most 240",
+            file.fps
+        );
+    }
+    if let Some(s) = seconds
+        && !(s > 0.0 && s <= crate::cli_values::MAX_SECONDS)
+    {
+        bail!(
+            "{what}: a capture of {s} s: the seconds must be more than 0 and at most {}",
+            crate::cli_values::MAX_SECONDS
+        );
+    }
+    // Frames of one set must not be grouped across frames: at most one frame period.
+    let frame_ms = 1000.0 / file.fps;
+    if let Some(t) = file.sync_tolerance_ms
+        && !(t > 0.0 && t <= frame_ms)
+    {
+        bail!(
+            "{what}: sync_tolerance_ms = {t}: must be more than 0 and at most {frame_ms:.1} (one frame at {} fps)",
+            file.fps
+        );
+    }
+    if let Some(t) = &file.trigger
+        && t.port.trim().is_empty()
+    {
+        bail!("{what}: [trigger] port is empty: the trigger box's serial port (e.g. /dev/ttyACM0)");
+    }
+    let mut names = std::collections::HashSet::new();
+    for (i, c) in file.cameras.iter().enumerate() {
+        if c.name.trim().is_empty() {
+            bail!("{what}: [[cameras]] number {}: the name is empty", i + 1);
+        }
+        if !names.insert(c.name.as_str()) {
+            bail!("{what}: camera {}: listed twice in [[cameras]]", c.name);
+        }
+        for (key, side) in [("width", c.width), ("height", c.height)] {
+            if let Some(side) = side
+                && !(16..=MAX_IMAGE_SIDE).contains(&side)
+            {
+                bail!(
+                    "{what}: camera {}: {key} = {side}: must be from 16 to {MAX_IMAGE_SIDE} pixels",
+                    c.name
+                );
+            }
+        }
+        // Backend units: V4L2 counts 100 µs steps (up to 10 s here); some OpenCV backends take
+        // log2 seconds, down to -20.
+        if let Some(exposure) = c.exposure
+            && !(-20.0..=100_000.0).contains(&exposure)
+        {
+            bail!(
+                "{what}: camera {}: exposure = {exposure}: must be between -20 and 100000 (backend units; V4L2: 100 µs steps)",
+                c.name
+            );
+        }
+    }
+    Ok(())
 }

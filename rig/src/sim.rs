@@ -12,9 +12,9 @@ use drivers::allegro::emulator::{
 };
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
 use drivers::can::CanNetwork;
-use drivers::glove::GloveReceiver;
 use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource};
 use drivers::glove::hands::PositionUnits;
+use drivers::glove::{GloveReceiver, SourceFilter};
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator};
@@ -98,13 +98,19 @@ impl SimRig {
         };
 
         let (glove, glove_emulator) = runtime.block_on(async {
-            let glove =
-                GloveReceiver::bind(([127, 0, 0, 1], 0).into(), PositionUnits::Auto).await?;
+            let glove = GloveReceiver::bind(
+                ([127, 0, 0, 1], 0).into(),
+                PositionUnits::Auto,
+                SourceFilter::Only([127, 0, 0, 1].into()),
+            )
+            .await?;
             let emulator = GloveEmulator::start(
                 GloveEmulatorConfig::to(glove.local_address()),
                 Box::new(hands),
             )
             .await?;
+            // Only the rig's own emulator drives it.
+            glove.set_source(SourceFilter::OnlyAddr(emulator.local_address()));
             anyhow::Ok((glove, emulator))
         })?;
         let deadline = Instant::now() + Duration::from_secs(5);

@@ -4,15 +4,21 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use drivers::glove::GloveReceiver;
 use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource, MotionSource};
 use drivers::glove::hands::PositionUnits;
+use drivers::glove::{GloveReceiver, SourceFilter};
 use retarget::geometry::{Pelvis, Transform, Wrist};
 use retarget::robots::HandSide;
 
+/// A receiver on a free loopback port that takes every sender (the emulator's port is known
+/// only once it runs).
 async fn receiver(units: PositionUnits) -> GloveReceiver {
-    let any: SocketAddr = ([127, 0, 0, 1], 0).into();
-    GloveReceiver::bind(any, units)
+    receiver_from(units, SourceFilter::Any).await
+}
+
+async fn receiver_from(units: PositionUnits, source: SourceFilter) -> GloveReceiver {
+    let local: SocketAddr = ([127, 0, 0, 1], 0).into();
+    GloveReceiver::bind(local, units, source)
         .await
         .unwrap_or_else(|e| panic!("{e}"))
 }
@@ -178,4 +184,288 @@ async fn garbage_and_truncated_datagrams_are_rejected_and_counted() {
     // Only the real sample made a hand sample; nothing panicked, and the reasons are kept.
     assert_eq!(stats.samples, 1, "{stats:?}");
     assert!(rx.last_error().is_some());
+}
+
+async fn udp() -> tokio::net::UdpSocket {
+    tokio::net::UdpSocket::bind("127.0.0.1:0")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Sends the datagrams of sample `counter` of the hand model, moved by `shift` metres (a forger's
+/// wrist somewhere else).
+async fn send_sample(
+    socket: &tokio::net::UdpSocket,
+    to: SocketAddr,
+    counter: u32,
+    shift: f64,
+    edit: impl Fn(&mut drivers::glove::emulator::BodyFrame),
+) {
+    let config = GloveEmulatorConfig::to(to);
+    let mut frame = HandModelSource::default().frame(f64::from(counter % 1000) / 120.0);
+    for (_, pose) in &mut frame.segments {
+        pose.translation.vector.x += shift;
+    }
+    edit(&mut frame);
+    for d in drivers::glove::emulator::sample_datagrams(&frame, counter, 0, &config) {
+        socket
+            .send_to(&d, to)
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+/// Polls `done` until it holds or 5 s pass.
+async fn until(done: impl Fn() -> bool) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+    while !done() && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+}
+
+/// Collects samples until `n` arrived or 2 s pass without one.
+async fn collect(
+    subscription: &mut tokio::sync::broadcast::Receiver<drivers::glove::GloveSample>,
+    n: usize,
+) -> Vec<drivers::glove::GloveSample> {
+    let mut got = Vec::new();
+    while got.len() < n {
+        match tokio::time::timeout(Duration::from_secs(2), subscription.recv()).await {
+            Ok(Ok(sample)) => got.push(sample),
+            _ => break,
+        }
+    }
+    got
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_sender_is_dropped_and_counted_while_the_genuine_stream_keeps_flowing() {
+    let (genuine, forger) = (udp().await, udp().await);
+    let genuine_address = genuine.local_addr().unwrap_or_else(|e| panic!("{e}"));
+    let forger_address = forger.local_addr().unwrap_or_else(|e| panic!("{e}"));
+    let rx = receiver_from(
+        PositionUnits::Metres,
+        SourceFilter::OnlyAddr(genuine_address),
+    )
+    .await;
+    let to = rx.local_address();
+    let mut subscription = rx.subscribe();
+    // The forger first (far-ahead counters, the wrist 0.2 m away), then both interleaved. Each
+    // sample is waited for before the next (a loopback burst can overflow the socket buffer).
+    let mut spoofed = 0;
+    for i in 0..20u32 {
+        send_sample(&forger, to, 1_000_000 + i, 0.2, |_| {}).await;
+        spoofed += 2;
+        until(|| rx.stats().spoofed == spoofed).await;
+    }
+    let mut got = Vec::new();
+    for i in 0..40u32 {
+        send_sample(&genuine, to, i, 0.0, |_| {}).await;
+        got.extend(collect(&mut subscription, 1).await);
+        send_sample(&forger, to, 1_000_100 + i, 0.2, |_| {}).await;
+        spoofed += 2;
+        until(|| rx.stats().spoofed == spoofed).await;
+    }
+    let stats = rx.stats();
+    println!("forged samples sent: 60 (120 datagrams); genuine: 40; {stats:?}");
+    let counters: Vec<u32> = got.iter().map(|s| s.sample_counter).collect();
+    assert_eq!(counters, (0..40).collect::<Vec<_>>(), "{stats:?}");
+    let stats = rx.stats();
+    assert_eq!(stats.spoofed, 120, "{stats:?}");
+    assert_eq!(stats.samples, 40, "{stats:?}");
+    assert_eq!(stats.last_spoofed_from, Some(forger_address));
+    let error = rx.last_error().unwrap_or_default();
+    assert!(
+        error.contains(&forger_address.to_string()) && error.contains("not the MVN host"),
+        "{error}"
+    );
+    // The hand is the genuine one (fingertips estimated: no scale information was sent): the
+    // forged wrist, 0.2 m away, never came through.
+    let worst = worst_error(&got, 120.0);
+    assert!(worst < 1e-4, "{worst}");
+
+    // By host: another loopback address (Linux routes all of 127/8 to lo) is not the MVN host.
+    match tokio::net::UdpSocket::bind("127.0.0.2:0").await {
+        Ok(other_host) => {
+            rx.set_source(SourceFilter::Only([127, 0, 0, 1].into()));
+            send_sample(&other_host, to, 2_000_000, 0.2, |_| {}).await;
+            send_sample(&genuine, to, 40, 0.0, |_| {}).await;
+            let got = collect(&mut subscription, 1).await;
+            assert_eq!(
+                got.iter().map(|s| s.sample_counter).collect::<Vec<_>>(),
+                [40]
+            );
+            until(|| rx.stats().spoofed == 122).await;
+            assert_eq!(rx.stats().spoofed, 122, "{:?}", rx.stats());
+        }
+        Err(e) => println!("skipped the by-host check: cannot bind 127.0.0.2 ({e})"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_far_ahead_counter_from_another_sender_does_not_lock_out_the_genuine_one() {
+    // Even taking every sender, one forged datagram far ahead must not make the genuine samples
+    // look old: order is kept per sender.
+    let rx = receiver(PositionUnits::Metres).await;
+    let to = rx.local_address();
+    let (genuine, forger) = (udp().await, udp().await);
+    let mut subscription = rx.subscribe();
+    send_sample(&forger, to, 2_000_000_000, 0.2, |_| {}).await;
+    let forged = collect(&mut subscription, 1).await;
+    assert_eq!(forged.len(), 1, "{:?}", rx.stats());
+    let mut got = Vec::new();
+    for i in 0..30u32 {
+        send_sample(&genuine, to, i, 0.0, |_| {}).await;
+        got.extend(collect(&mut subscription, 1).await);
+    }
+    println!(
+        "after one forged far-ahead sample: {} of 30 genuine samples delivered; {:?}",
+        got.len(),
+        rx.stats()
+    );
+    assert_eq!(
+        got.iter().map(|s| s.sample_counter).collect::<Vec<_>>(),
+        (0..30).collect::<Vec<_>>()
+    );
+    // The genuine sender's own order still holds: its duplicates and old samples are dropped.
+    send_sample(&genuine, to, 29, 0.0, |_| {}).await;
+    send_sample(&genuine, to, 3, 0.0, |_| {}).await;
+    send_sample(&genuine, to, 30, 0.0, |_| {}).await;
+    let got = collect(&mut subscription, 1).await;
+    assert_eq!(
+        got.iter().map(|s| s.sample_counter).collect::<Vec<_>>(),
+        [30]
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn non_finite_positions_and_quaternions_are_refused() {
+    use drivers::glove::codec::segment;
+    let rx = receiver(PositionUnits::Metres).await;
+    let to = rx.local_address();
+    let socket = udp().await;
+    let mut subscription = rx.subscribe();
+    let set = |id: i32, value: f64, rotation: bool| {
+        move |frame: &mut drivers::glove::emulator::BodyFrame| {
+            for (segment_id, pose) in &mut frame.segments {
+                if *segment_id == id {
+                    if rotation {
+                        pose.rotation = nalgebra::UnitQuaternion::new_unchecked(
+                            nalgebra::Quaternion::new(value, 0.0, 0.0, 0.0),
+                        );
+                    } else {
+                        pose.translation.vector.y = value;
+                    }
+                }
+            }
+        }
+    };
+    // The right wrist at NaN, at infinity; a finger segment at NaN; a NaN quaternion.
+    send_sample(
+        &socket,
+        to,
+        1,
+        0.0,
+        set(segment::RIGHT_HAND, f64::NAN, false),
+    )
+    .await;
+    send_sample(
+        &socket,
+        to,
+        2,
+        0.0,
+        set(segment::RIGHT_HAND, f64::INFINITY, false),
+    )
+    .await;
+    send_sample(&socket, to, 3, 0.0, set(50, f64::NAN, false)).await;
+    send_sample(
+        &socket,
+        to,
+        4,
+        0.0,
+        set(segment::RIGHT_HAND, f64::NAN, true),
+    )
+    .await;
+    send_sample(&socket, to, 5, 0.0, |_| {}).await;
+    let got = collect(&mut subscription, 1).await;
+    let stats = rx.stats();
+    assert_eq!(
+        got.iter().map(|s| s.sample_counter).collect::<Vec<_>>(),
+        [5],
+        "{stats:?}"
+    );
+    assert_eq!(stats.bad_samples, 4, "{stats:?}");
+    assert!(got.iter().all(|s| {
+        s.right.is_some_and(|r| {
+            r.wrist
+                .isometry()
+                .translation
+                .vector
+                .iter()
+                .all(|v| v.is_finite())
+                && r.fingers
+                    .0
+                    .iter()
+                    .all(|p| p.coords.iter().all(|v| v.is_finite()))
+        })
+    }));
+    let error = rx.last_error().unwrap_or_default();
+    assert!(error.contains("quaternion"), "{error}");
+}
+
+#[test]
+fn a_rig_file_without_the_mvn_host_is_refused_before_anything_connects() {
+    // An arm "controller" that records whether anyone connected.
+    let arm = std::net::TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    arm.set_nonblocking(true).unwrap_or_else(|e| panic!("{e}"));
+    let port = arm.local_addr().unwrap_or_else(|e| panic!("{e}")).port();
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.path().join("rig.toml");
+    let robot = format!(
+        "[arm]\nhost = \"127.0.0.1\"\ncommand_port = {port}\nreal_time_port = {port}\n\n[hand]\ncan = \"emulated\"\n\n"
+    );
+    for (glove, want) in [
+        (
+            "[glove]\nlisten = \"127.0.0.1:0\"\n",
+            "[glove] source is required",
+        ),
+        (
+            "[glove]\nlisten = \"127.0.0.1:0\"\nsource = \"0.0.0.0\"\n",
+            "[glove] source = \"0.0.0.0\"",
+        ),
+        (
+            "[glove]\nlisten = \"127.0.0.1:0\"\nsource = \"mvn-host\"\n",
+            "[glove] source = \"mvn-host\"",
+        ),
+    ] {
+        std::fs::write(&path, format!("{robot}{glove}")).unwrap_or_else(|e| panic!("{e}"));
+        let refused = rig::devices::Robot::open(&path, true).map(|_| ());
+        let message = refused.err().map(|e| format!("{e:#}")).unwrap_or_default();
+        assert!(
+            message.contains(want) && message.contains("rig.toml"),
+            "{glove:?}: {message}"
+        );
+        assert!(
+            arm.accept()
+                .is_err_and(|e| e.kind() == std::io::ErrorKind::WouldBlock),
+            "{glove:?}: the arm was connected to before the file was checked"
+        );
+    }
+}
+
+#[test]
+fn a_capture_rig_file_without_the_mvn_host_is_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.path().join("rig.toml");
+    std::fs::write(
+        &path,
+        "calibration = \"missing.toml\"\nobjects = [\"missing-object.toml\"]\nfps = 30.0\n\n[glove]\nlisten = \"127.0.0.1:0\"\n\n[[cameras]]\nname = \"cam00\"\nsource = \"folder:missing\"\n",
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let refused = rig::rigconfig::load(&path, None).map(|_| ());
+    let message = refused.err().map(|e| format!("{e:#}")).unwrap_or_default();
+    assert!(
+        message.contains("[glove] source is required") && message.contains("rig.toml"),
+        "{message}"
+    );
 }

@@ -36,6 +36,8 @@ pub enum SampleError {
     MissingSegment { id: i32 },
     #[error("segment {id} has a zero or non-finite quaternion")]
     BadQuaternion { id: i32 },
+    #[error("segment {id} has a non-finite position {position:?}")]
+    BadPosition { id: i32, position: [f32; 3] },
     #[error("the sample's datagrams did not join into a whole sample")]
     Incomplete,
 }
@@ -129,7 +131,8 @@ impl HandExtractor {
     /// Takes the fingertip points ("…Tip" on a distal segment) of scale information.
     pub fn apply_scale_info(&mut self, info: &ScaleInfo, props: u8) {
         for point in &info.points {
-            if !point.name.contains("Tip") {
+            // A non-finite offset would put every fingertip at NaN: the fallback tip is kept.
+            if !point.name.contains("Tip") || !point.offset.iter().all(|v| v.is_finite()) {
                 continue;
             }
             for side in [HandSide::Right, HandSide::Left] {
@@ -178,6 +181,21 @@ impl HandExtractor {
                 .find(|s| s.segment_id == id)
                 .ok_or(SampleError::MissingSegment { id })
         };
+        // Nothing non-finite reaches a hand frame (and the arm that follows it): one such
+        // segment refuses the whole sample.
+        for item in &sample.items {
+            if !item.position.iter().all(|v| v.is_finite()) {
+                return Err(SampleError::BadPosition {
+                    id: item.segment_id,
+                    position: item.position,
+                });
+            }
+            if !item.quaternion.iter().all(|v| v.is_finite()) {
+                return Err(SampleError::BadQuaternion {
+                    id: item.segment_id,
+                });
+            }
+        }
         let pelvis_item = find(segment::PELVIS)?;
         let scale = self.scale_for(pelvis_item.position[2] as f64)?;
         let pose_of = |id: i32| -> Result<Isometry3<f64>, SampleError> {
