@@ -101,6 +101,41 @@ pub enum SafetyViolation {
     WatchdogTripped { silent_ms: f64, timeout_ms: f64 },
     #[error("servo streaming is not armed: call arm_streaming first")]
     NotArmed,
+    /// No real-time report younger than the limit: the rig is blind to where the arm is.
+    #[error(
+        "real-time reports stopped {age_ms:.0} ms ago (limit {limit_ms:.0} ms){}: streaming stopped, the arm stopped",
+        detail.as_deref().map(|d| format!(" ({d})")).unwrap_or_default()
+    )]
+    StaleState {
+        age_ms: f64,
+        limit_ms: f64,
+        /// Why the stream went quiet, when the driver knows (closed, garbled, rejected values).
+        detail: Option<String>,
+    },
+    /// No real-time report has arrived on this connection.
+    #[error("no real-time report has arrived: the rig does not move an arm it cannot see")]
+    NoState,
+    /// The controller left the running states without the rig asking for it: another client,
+    /// the pendant or an e-stop stopped (4, 6), paused (3) or reset (5) it. Never re-armed.
+    #[error(
+        "the controller went to state {state} ({}) without the rig asking: stopped by another client or an e-stop; the rig does not re-arm it (clear it at the controller and start again)",
+        state_name(*state)
+    )]
+    ExternalStop { state: u8 },
+}
+
+/// The controller's name of a state (report byte 4, register 13).
+pub fn state_name(state: u8) -> &'static str {
+    match state {
+        0 => "ready to run",
+        1 => "moving",
+        2 => "ready",
+        3 => "paused",
+        4 => "stopped",
+        5 => "system reset",
+        6 => "decelerating to a stop",
+        _ => "unknown",
+    }
 }
 
 /// Errors of an arm, naming the device.
@@ -156,6 +191,13 @@ pub enum ArmError {
         #[source]
         source: Box<retarget::Error>,
     },
+    /// The controller is stopped (state ≥ 4, as the UFACTORY SDK reads it: an emergency stop)
+    /// or paused (3) while the rig waited for it to finish a move.
+    #[error(
+        "{device}: the controller is in state {state} ({}) while the rig waited for its move: stopped or paused by another client or an e-stop",
+        state_name(*state)
+    )]
+    Stopped { device: String, state: u8 },
     #[error("{device}: safety: {violation}")]
     Safety {
         device: String,
@@ -193,8 +235,9 @@ pub trait Arm: Send + Sync {
         speed: f64,
         acceleration: f64,
     ) -> Result<(), ArmError>;
-    /// Waits until the queue has run (state no longer "moving"); a controller error is returned
-    /// as [`ArmError::Controller`].
+    /// Waits until the queue has run (state 2, ready); a controller error is returned as
+    /// [`ArmError::Controller`], a stop, pause or reset meanwhile (states 3 to 6) as
+    /// [`ArmError::Stopped`].
     async fn wait_until_idle(&self, timeout: Duration) -> Result<(), ArmError>;
 
     /// Streams a joint target (mode 1).
@@ -215,4 +258,15 @@ pub trait Arm: Send + Sync {
 
     /// The newest real-time state sample, if one has arrived.
     fn latest_state(&self) -> Option<ArmStateSample>;
+
+    /// How old the newest real-time report is (`None` before the first one).
+    fn report_age(&self) -> Option<Duration> {
+        self.latest_state().map(|s| s.received.elapsed())
+    }
+
+    /// Why the real-time reports went quiet, if the implementation knows: the stream closed, a
+    /// garbled packet, reports rejected for non-finite values.
+    fn report_problem(&self) -> Option<String> {
+        None
+    }
 }

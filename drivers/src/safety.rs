@@ -7,6 +7,23 @@
 //! watchdog: once streaming is armed, a gap of more than `watchdog_timeout` between servo targets
 //! pauses the arm (set state 3) and refuses further targets until [`SafeArm::arm_streaming`] is
 //! called again, which re-seeds the target from the current pose so that nothing jumps on resume.
+//!
+//! Motion only on fresh, finite, expected state:
+//! - a servo target (and arming) is refused unless the newest real-time report is younger than
+//!   `max_state_age`; the same watchdog task, while streaming is armed, **stops** the arm (state 4)
+//!   once the newest report is older than that and keeps the reason ([`SafeArm::check_state`]).
+//!   A stop rather than a pause: the rig is blind, so the queue is cleared and nothing resumes
+//!   until someone brings the arm up again; a pause would keep the last target alive for a
+//!   resume that nothing could check;
+//! - a stop, pause or reset the rig did not ask for (another SDK client, the pendant, an e-stop;
+//!   states 3 to 6 in the reports while armed, or seen while waiting for a move) is latched as an
+//!   external stop: from then on every call that would arm the controller again (motion enable,
+//!   set mode, set state 0, TCP offset, clean error, arming the stream) is refused. The rig's own
+//!   bring-up (before its first successful set state 0) is free; its own pauses and stops may be
+//!   resumed.
+//!
+//! Every limit comparison is written so that NaN fails it (`(..=limit).contains(&v)` is false
+//! for NaN, where `v > limit` would be false too and let it through).
 
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -55,6 +72,8 @@ pub struct SafetyConfig {
     pub workspace: WorkspaceBox,
     /// Longest gap between servo targets before the arm is paused.
     pub watchdog_timeout: Duration,
+    /// Oldest real-time report that servo streaming goes on with; beyond it the arm is stopped.
+    pub max_state_age: Duration,
 }
 
 impl Default for SafetyConfig {
@@ -67,6 +86,7 @@ impl Default for SafetyConfig {
             max_cartesian_step: 0.008,
             workspace: WorkspaceBox::default(),
             watchdog_timeout: Duration::from_millis(100),
+            max_state_age: Duration::from_millis(100),
         }
     }
 }
@@ -79,6 +99,41 @@ struct Stream {
     tcp: Option<Isometry3<f64>>,
     last_sent: Option<Instant>,
     tripped: Option<SafetyViolation>,
+    /// When streaming was armed: reports that arrived before say nothing of the armed state.
+    armed_at: Option<Instant>,
+    /// Consecutive reports since arming in a state the rig did not ask for, and the last one
+    /// counted (its sequence number: the watchdog may look twice at one report).
+    foreign_reports: u32,
+    last_foreign: Option<u64>,
+    /// Who put the controller where it is.
+    own: Ownership,
+}
+
+/// What the rig itself asked of the controller since its last set state 0.
+#[derive(Debug, Default, Clone, Copy)]
+struct Ownership {
+    /// A set state 0 succeeded: from then on a stop, pause or reset is either ours or someone
+    /// else's.
+    session: bool,
+    paused: bool,
+    stopped: bool,
+    /// Motion enable, set mode, TCP offset, collision sensitivity, clean error (state 5).
+    reset: bool,
+    /// Someone else stopped, paused or reset the controller (the state seen): never re-armed.
+    external: Option<u8>,
+}
+
+impl Ownership {
+    /// Whether the rig itself put the controller in `state`.
+    fn ours(&self, state: u8) -> bool {
+        match state {
+            0..=2 => true,
+            3 => self.paused,
+            4 | 6 => self.stopped,
+            5 => self.reset,
+            _ => false,
+        }
+    }
 }
 
 /// The safety decorator.
@@ -207,7 +262,7 @@ impl<A: Arm + 'static> SafeArm<A> {
                 what: format!("{what} speed ({speed})"),
             }));
         }
-        if speed > limit {
+        if !(..=limit).contains(&speed) {
             return Err(self.refuse(SafetyViolation::Speed {
                 what: what.to_owned(),
                 requested: speed,
@@ -234,7 +289,7 @@ impl<A: Arm + 'static> SafeArm<A> {
         if let (Some(q), Some(last)) = (joints, &stream.joints) {
             for (i, (a, b)) in q.0.iter().zip(last.0).enumerate() {
                 let step = (a - b).abs();
-                if step > max_step {
+                if !(..=max_step).contains(&step) {
                     return Err(self.refuse(SafetyViolation::JointStep {
                         joint: XArm6::JOINT_NAMES[i].to_owned(),
                         step,
@@ -246,7 +301,7 @@ impl<A: Arm + 'static> SafeArm<A> {
         }
         if let Some(last) = &stream.tcp {
             let step = (tcp.translation.vector - last.translation.vector).norm();
-            if step > self.config.max_cartesian_step {
+            if !(..=self.config.max_cartesian_step).contains(&step) {
                 return Err(self.refuse(SafetyViolation::CartesianStep {
                     step_mm: step * 1000.0,
                     limit_mm: self.config.max_cartesian_step * 1000.0,
@@ -256,22 +311,40 @@ impl<A: Arm + 'static> SafeArm<A> {
         Ok(())
     }
 
-    /// Arms servo streaming: reads the current joints and pose, makes them the reference for the
-    /// step checks, sends them as the servo target (so that resuming does not jump to a stale
-    /// target), sets the state to run, and starts the watchdog.
+    /// Arms servo streaming: checks that the controller is where the rig left it (never
+    /// re-arming an arm someone else stopped) and that the real-time state is fresh, reads the
+    /// current joints and pose, makes them the reference for the step checks, sends them as the
+    /// servo target (so that resuming does not jump to a stale target), sets the state to run,
+    /// and starts the watchdog.
     pub async fn arm_streaming(&self) -> Result<(), ArmError> {
+        self.guard_arming().await?;
+        self.wait_fresh().await.map_err(|v| self.refuse(v))?;
         let joints = self.inner.joints().await?;
+        if let Some(v) = joints.0.iter().find(|v| !v.is_finite()) {
+            return Err(self.refuse(SafetyViolation::NonFinite {
+                what: format!("the measured joints ({v})"),
+            }));
+        }
         let tcp = self.tcp_of(&joints)?;
         self.inner.servo_joints(&joints).await?;
         self.inner.set_state(ArmStateCommand::Run).await?;
         {
             let mut s = lock(&self.stream);
+            let now = Instant::now();
+            let own = Ownership {
+                session: true,
+                ..Ownership::default()
+            };
             *s = Stream {
                 armed: true,
                 joints: Some(joints),
                 tcp: Some(tcp),
-                last_sent: Some(Instant::now()),
+                last_sent: Some(now),
                 tripped: None,
+                armed_at: Some(now),
+                foreign_reports: 0,
+                last_foreign: None,
+                own,
             };
         }
         let mut watchdog = lock(&self.watchdog);
@@ -279,7 +352,7 @@ impl<A: Arm + 'static> SafeArm<A> {
             *watchdog = Some(tokio::spawn(run_watchdog(
                 self.inner.clone(),
                 self.stream.clone(),
-                self.config.watchdog_timeout,
+                self.config,
             )));
         }
         Ok(())
@@ -290,47 +363,251 @@ impl<A: Arm + 'static> SafeArm<A> {
         lock(&self.stream).armed = false;
     }
 
-    /// The watchdog's verdict, once it has paused the arm.
+    /// The watchdog's verdict, once it has paused or stopped the arm.
     pub fn watchdog_tripped(&self) -> Option<SafetyViolation> {
         lock(&self.stream).tripped.clone()
     }
+
+    /// What keeps the arm from moving now, if anything: a watchdog verdict (servo gap, stale
+    /// reports, an external stop), an external stop seen earlier, no report or a stale one.
+    /// Returns the newest (fresh, finite) state otherwise. Loops call it every cycle so that
+    /// they end naming the lost stream, not a joint deviation measured on stale state.
+    pub fn check_state(&self) -> Result<ArmStateSample, ArmError> {
+        {
+            let s = lock(&self.stream);
+            if let Some(v) = &s.tripped {
+                return Err(self.refuse(v.clone()));
+            }
+            if let Some(state) = s.own.external {
+                return Err(self.refuse(SafetyViolation::ExternalStop { state }));
+            }
+        }
+        fresh_state(&*self.inner, self.config.max_state_age).map_err(|v| self.refuse(v))
+    }
+
+    /// As [`check_state`](Self::check_state), but right after connecting, when the first report
+    /// may still be on its way, waits for it (up to five times `max_state_age`).
+    pub async fn wait_for_state(&self) -> Result<ArmStateSample, ArmError> {
+        match self.check_state() {
+            Err(ArmError::Safety {
+                violation: SafetyViolation::NoState,
+                ..
+            }) => self.wait_fresh().await.map_err(|v| self.refuse(v)),
+            other => other,
+        }
+    }
+
+    /// The newest report once it is fresh; a missing one is waited for (five `max_state_age`).
+    async fn wait_fresh(&self) -> Result<ArmStateSample, SafetyViolation> {
+        let deadline = Instant::now() + 5 * self.config.max_state_age;
+        loop {
+            match fresh_state(&*self.inner, self.config.max_state_age) {
+                Err(SafetyViolation::NoState) if Instant::now() < deadline => {
+                    tokio::time::sleep(Duration::from_millis(2)).await;
+                }
+                other => return other,
+            }
+        }
+    }
+
+    /// Refuses to arm the controller again once someone else stopped, paused or reset it. Before
+    /// the rig's first set state 0 (its bring-up) anything goes.
+    async fn guard_arming(&self) -> Result<(), ArmError> {
+        let own = {
+            let s = lock(&self.stream);
+            if let Some(state) = s.own.external {
+                return Err(self.refuse(SafetyViolation::ExternalStop { state }));
+            }
+            s.own
+        };
+        if !own.session {
+            return Ok(());
+        }
+        let status = self.inner.status().await?;
+        if status.error.is_set() {
+            return Err(ArmError::Controller {
+                device: self.device.clone(),
+                error: status.error,
+                warning: status.warning,
+            });
+        }
+        if own.ours(status.state) {
+            return Ok(());
+        }
+        Err(self.refuse(self.latch_external(status.state)))
+    }
+
+    /// Someone else put the controller in `state`: stream disarmed, arming refused from now on.
+    fn latch_external(&self, state: u8) -> SafetyViolation {
+        let mut s = lock(&self.stream);
+        s.armed = false;
+        s.own.external = Some(state);
+        tracing::error!(
+            "{}: the controller went to state {state} without the rig asking: not re-arming it",
+            self.device
+        );
+        SafetyViolation::ExternalStop { state }
+    }
+
+    /// Notes a system reset the rig is about to ask for (state 5 follows).
+    fn resetting(&self) {
+        let mut s = lock(&self.stream);
+        s.armed = false;
+        s.own.reset = true;
+    }
+
+    /// A servo target the controller refused as not ready: if someone else stopped, paused or
+    /// reset it meanwhile, that is the error (latched); otherwise the controller's own.
+    async fn explain(&self, error: ArmError) -> ArmError {
+        if !matches!(error, ArmError::Rejected { .. } | ArmError::NotReady { .. }) {
+            return error;
+        }
+        let own = lock(&self.stream).own;
+        match self.inner.status().await {
+            Ok(status) if own.session && !status.error.is_set() && !own.ours(status.state) => {
+                self.refuse(self.latch_external(status.state))
+            }
+            _ => error,
+        }
+    }
+
+    /// A stale or missing state found by a servo call: latched, the arm stopped at once.
+    async fn blind(&self, violation: SafetyViolation) -> ArmError {
+        let first = {
+            let mut s = lock(&self.stream);
+            let first = s.armed && s.tripped.is_none();
+            if first {
+                s.armed = false;
+                s.tripped = Some(violation.clone());
+                s.own.stopped = true;
+            }
+            first
+        };
+        if first {
+            tracing::error!("{}: {violation}", self.device);
+            if let Err(e) = self.inner.set_state(ArmStateCommand::Stop).await {
+                tracing::error!("{}: could not stop the arm: {e}", self.device);
+            }
+        }
+        self.refuse(violation)
+    }
+}
+
+/// The newest real-time report if it is younger than `limit`, else why not.
+fn fresh_state<A: Arm + ?Sized>(
+    inner: &A,
+    limit: Duration,
+) -> Result<ArmStateSample, SafetyViolation> {
+    let sample = inner.latest_state().ok_or(SafetyViolation::NoState)?;
+    let age = sample.received.elapsed();
+    if age > limit {
+        return Err(SafetyViolation::StaleState {
+            age_ms: age.as_secs_f64() * 1000.0,
+            limit_ms: limit.as_secs_f64() * 1000.0,
+            detail: inner.report_problem(),
+        });
+    }
+    Ok(sample)
+}
+
+/// What the watchdog does about a verdict.
+enum Action {
+    Pause,
+    Stop,
+    Nothing,
+}
+
+/// One look at the stream while it is armed: the verdict and what to do, if anything is wrong.
+fn watch_once<A: Arm + ?Sized>(
+    inner: &A,
+    s: &mut Stream,
+    config: &SafetyConfig,
+) -> Option<(SafetyViolation, Action)> {
+    if !s.armed || s.tripped.is_some() {
+        return None;
+    }
+    let timeout = config.watchdog_timeout;
+    if let Some(t) = s.last_sent
+        && t.elapsed() > timeout
+    {
+        let silent = t.elapsed();
+        s.own.paused = true;
+        return Some((
+            SafetyViolation::WatchdogTripped {
+                silent_ms: silent.as_secs_f64() * 1000.0,
+                timeout_ms: timeout.as_secs_f64() * 1000.0,
+            },
+            Action::Pause,
+        ));
+    }
+    let sample = match fresh_state(inner, config.max_state_age) {
+        Ok(sample) => sample,
+        Err(SafetyViolation::NoState)
+            if s.armed_at
+                .is_some_and(|t| t.elapsed() <= config.max_state_age) =>
+        {
+            return None;
+        }
+        Err(v) => {
+            s.own.stopped = true;
+            return Some((v, Action::Stop));
+        }
+    };
+    // Only reports that arrived after arming, and two in a row: one in flight while the rig
+    // set state 0 may still show the reset before it.
+    if s.armed_at.is_some_and(|t| sample.received > t) && !s.own.ours(sample.state) {
+        if s.last_foreign == Some(sample.sequence) {
+            return None;
+        }
+        s.last_foreign = Some(sample.sequence);
+        s.foreign_reports += 1;
+        if s.foreign_reports >= 2 {
+            s.own.external = Some(sample.state);
+            return Some((
+                SafetyViolation::ExternalStop {
+                    state: sample.state,
+                },
+                Action::Nothing,
+            ));
+        }
+    } else {
+        s.foreign_reports = 0;
+    }
+    None
 }
 
 async fn run_watchdog<A: Arm + 'static>(
     inner: Arc<A>,
     stream: Arc<Mutex<Stream>>,
-    timeout: Duration,
+    config: SafetyConfig,
 ) {
-    let check = (timeout / 10).max(Duration::from_millis(1));
+    let check =
+        (config.watchdog_timeout.min(config.max_state_age) / 10).max(Duration::from_millis(1));
     loop {
         tokio::time::sleep(check).await;
-        let silent = {
+        let verdict = {
             let mut s = lock(&stream);
-            match s.last_sent {
-                Some(t) if s.armed && s.tripped.is_none() && t.elapsed() > timeout => {
-                    let silent = t.elapsed();
-                    s.armed = false;
-                    s.tripped = Some(SafetyViolation::WatchdogTripped {
-                        silent_ms: silent.as_secs_f64() * 1000.0,
-                        timeout_ms: timeout.as_secs_f64() * 1000.0,
-                    });
-                    Some(silent)
-                }
-                _ => None,
+            let verdict = watch_once(&*inner, &mut s, &config);
+            if let Some((v, _)) = &verdict {
+                s.armed = false;
+                s.tripped = Some(v.clone());
             }
+            verdict
         };
-        if let Some(silent) = silent {
-            tracing::warn!(
-                "{}: no servo target for {:.0} ms: pausing the arm",
-                inner.device(),
-                silent.as_secs_f64() * 1000.0
+        let Some((violation, action)) = verdict else {
+            continue;
+        };
+        tracing::warn!("{}: {violation}", inner.device());
+        let (state, what) = match action {
+            Action::Pause => (ArmStateCommand::Pause, "pause"),
+            Action::Stop => (ArmStateCommand::Stop, "stop"),
+            Action::Nothing => continue,
+        };
+        if let Err(e) = inner.set_state(state).await {
+            tracing::error!(
+                "{}: the watchdog could not {what} the arm: {e}",
+                inner.device()
             );
-            if let Err(e) = inner.set_state(ArmStateCommand::Pause).await {
-                tracing::error!(
-                    "{}: the watchdog could not pause the arm: {e}",
-                    inner.device()
-                );
-            }
         }
     }
 }
@@ -350,18 +627,52 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
     }
 
     async fn motion_enable(&self, enable: bool) -> Result<(), ArmError> {
+        if enable {
+            self.guard_arming().await?;
+            self.resetting();
+        } else {
+            let mut s = lock(&self.stream);
+            s.armed = false;
+            s.own.stopped = true;
+        }
         self.inner.motion_enable(enable).await
     }
 
     async fn set_mode(&self, mode: ArmMode) -> Result<(), ArmError> {
-        if mode != ArmMode::Servo {
-            self.disarm_streaming();
-        }
+        self.guard_arming().await?;
+        self.resetting();
         self.inner.set_mode(mode).await
     }
 
     async fn set_state(&self, state: ArmStateCommand) -> Result<(), ArmError> {
-        self.inner.set_state(state).await
+        match state {
+            ArmStateCommand::Run => {
+                self.guard_arming().await?;
+                self.inner.set_state(state).await?;
+                let mut s = lock(&self.stream);
+                s.own = Ownership {
+                    session: true,
+                    ..Ownership::default()
+                };
+                Ok(())
+            }
+            ArmStateCommand::Pause => {
+                {
+                    let mut s = lock(&self.stream);
+                    s.armed = false;
+                    s.own.paused = true;
+                }
+                self.inner.set_state(state).await
+            }
+            ArmStateCommand::Stop => {
+                {
+                    let mut s = lock(&self.stream);
+                    s.armed = false;
+                    s.own.stopped = true;
+                }
+                self.inner.set_state(state).await
+            }
+        }
     }
 
     async fn status(&self) -> Result<ArmStatus, ArmError> {
@@ -392,7 +703,17 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
     }
 
     async fn wait_until_idle(&self, timeout: Duration) -> Result<(), ArmError> {
-        self.inner.wait_until_idle(timeout).await
+        match self.inner.wait_until_idle(timeout).await {
+            Err(ArmError::Stopped { device, state }) => {
+                let own = lock(&self.stream).own;
+                if !own.session || own.ours(state) {
+                    Err(ArmError::Stopped { device, state })
+                } else {
+                    Err(self.refuse(self.latch_external(state)))
+                }
+            }
+            other => other,
+        }
     }
 
     async fn servo_joints(&self, target: &XArm6Joints) -> Result<(), ArmError> {
@@ -400,7 +721,12 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
         let tcp = self.tcp_of(target)?;
         self.check_pose(&tcp)?;
         self.check_stream_step(&lock(&self.stream), Some(target), &tcp)?;
-        self.inner.servo_joints(target).await?;
+        if let Err(v) = fresh_state(&*self.inner, self.config.max_state_age) {
+            return Err(self.blind(v).await);
+        }
+        if let Err(e) = self.inner.servo_joints(target).await {
+            return Err(self.explain(e).await);
+        }
         let mut s = lock(&self.stream);
         s.joints = Some(*target);
         s.tcp = Some(tcp);
@@ -412,7 +738,12 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
         let tcp = *target.isometry();
         self.check_pose(&tcp)?;
         self.check_stream_step(&lock(&self.stream), None, &tcp)?;
-        self.inner.servo_cartesian(target).await?;
+        if let Err(v) = fresh_state(&*self.inner, self.config.max_state_age) {
+            return Err(self.blind(v).await);
+        }
+        if let Err(e) = self.inner.servo_cartesian(target).await {
+            return Err(self.explain(e).await);
+        }
         let mut s = lock(&self.stream);
         // The controller solves the IK: the joints of this target are not known here.
         s.joints = None;
@@ -430,16 +761,32 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
     }
 
     async fn set_tcp_offset(&self, offset: &Transform<Flange, Tcp>) -> Result<(), ArmError> {
+        let iso = offset.isometry();
+        let t = iso.translation.vector;
+        if t.iter()
+            .chain(iso.rotation.coords.iter())
+            .any(|v| !v.is_finite())
+        {
+            return Err(self.refuse(SafetyViolation::NonFinite {
+                what: "TCP offset".into(),
+            }));
+        }
+        self.guard_arming().await?;
+        self.resetting();
         self.inner.set_tcp_offset(offset).await?;
         *lock(&self.tcp_offset) = *offset.isometry();
         Ok(())
     }
 
     async fn set_collision_sensitivity(&self, level: u8) -> Result<(), ArmError> {
+        self.guard_arming().await?;
+        self.resetting();
         self.inner.set_collision_sensitivity(level).await
     }
 
     async fn clean_error(&self) -> Result<(), ArmError> {
+        self.guard_arming().await?;
+        self.resetting();
         self.inner.clean_error().await
     }
 
@@ -448,11 +795,48 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
     }
 
     async fn stop(&self) -> Result<(), ArmError> {
-        self.disarm_streaming();
+        {
+            let mut s = lock(&self.stream);
+            s.armed = false;
+            s.own.stopped = true;
+        }
         self.inner.stop().await
     }
 
     fn latest_state(&self) -> Option<ArmStateSample> {
         self.inner.latest_state()
+    }
+
+    fn report_age(&self) -> Option<Duration> {
+        self.inner.report_age()
+    }
+
+    fn report_problem(&self) -> Option<String> {
+        self.inner.report_problem()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_rigs_own_stops_pauses_and_resets_are_its_own() {
+        let mut own = Ownership {
+            session: true,
+            ..Ownership::default()
+        };
+        for state in 0..=2 {
+            assert!(own.ours(state), "{state}");
+        }
+        for state in 3..=15 {
+            assert!(!own.ours(state), "{state}");
+        }
+        own.paused = true;
+        assert!(own.ours(3) && !own.ours(4) && !own.ours(5));
+        own.stopped = true;
+        assert!(own.ours(4) && own.ours(6) && !own.ours(5));
+        own.reset = true;
+        assert!(own.ours(5) && !own.ours(7));
     }
 }

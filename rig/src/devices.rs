@@ -14,10 +14,20 @@
 //! side = "right"
 //!
 //! [glove]
-//! listen = "0.0.0.0:9763"
+//! listen = "192.168.1.10:9763"           # this machine's address on the rig's network
+//! source = "192.168.1.20"                # the MVN host: required, others are dropped
+//!
+//! [deadman]                              # the pendant (`rig teleop`, docs/teleop.md)
+//! listen = "192.168.1.10:9870"
+//! source = "192.168.1.30"
+//! key_file = "pendant.key"               # hex, at least 32 bytes, chmod 600
 //! ```
 //!
 //! The capture's sections of the same file (`docs/rig-file.md`) are ignored here.
+//!
+//! Every value is checked before anything connects (`tcp_offset`: finite, each axis and the
+//! distance within [`TCP_OFFSET_MAX_M`], angles within ±2π). [`Robot::read_arm`] is the read-only
+//! path of `rig replay --dry-run`: it sends nothing that changes the controller.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -31,8 +41,8 @@ use drivers::can::{CanNetwork, SocketCanBus};
 use drivers::glove::GloveReceiver;
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
-use retarget::geometry::{Rpy, Transform};
-use retarget::robots::{HandSide, XArm6};
+use retarget::geometry::{Flange, Rpy, Tcp, Transform};
+use retarget::robots::{HandSide, XArm6, XArm6Joints};
 use serde::Deserialize;
 
 use crate::rigconfig::GloveSection;
@@ -70,6 +80,83 @@ struct HandSection {
     side: Option<String>,
 }
 
+/// Largest TCP offset accepted from a rig file, m (each axis and the distance): an Allegro palm
+/// sits about 0.1 m from the flange; 0.3 m covers any tool this rig carries and catches a file
+/// written in millimetres.
+pub const TCP_OFFSET_MAX_M: f64 = 0.3;
+
+/// The arm's joints read by [`Robot::read_arm`].
+#[derive(Debug, Clone)]
+pub struct ArmReading {
+    pub device: String,
+    pub joints: XArm6Joints,
+}
+
+/// `[arm]` checked: the driver settings and the TCP offset, every value named on failure.
+fn arm_settings(
+    arm: &ArmSection,
+    what: &str,
+) -> anyhow::Result<(DriverConfig, Option<Transform<Flange, Tcp>>)> {
+    for (key, port) in [
+        ("command_port", arm.command_port),
+        ("real_time_port", arm.real_time_port),
+    ] {
+        anyhow::ensure!(
+            port != Some(0),
+            "{what}: [arm] {key} = 0: a port is 1 to 65535"
+        );
+    }
+    anyhow::ensure!(
+        !arm.host.is_unspecified() && !arm.host.is_multicast(),
+        "{what}: [arm] host = {}: the controller's own address",
+        arm.host
+    );
+    let tcp_offset = match arm.tcp_offset {
+        None => None,
+        Some(v) => Some(tcp_offset(v).with_context(|| {
+            format!(
+                "{what}: [arm] tcp_offset = [{}]",
+                v.map(|x| x.to_string()).join(", ")
+            )
+        })?),
+    };
+    let defaults = DriverConfig::default();
+    let config = DriverConfig {
+        host: arm.host,
+        command_port: arm.command_port.unwrap_or(defaults.command_port),
+        real_time_port: arm.real_time_port.unwrap_or(defaults.real_time_port),
+        ..defaults
+    };
+    Ok((config, tcp_offset))
+}
+
+/// A rig file's `tcp_offset` (x, y, z in m, roll, pitch, yaw in rad), inside the envelope: every
+/// value finite, each axis and the distance at most [`TCP_OFFSET_MAX_M`], each angle within ±2π.
+pub fn tcp_offset(v: [f64; 6]) -> anyhow::Result<Transform<Flange, Tcp>> {
+    let [x, y, z, roll, pitch, yaw] = v;
+    for (name, value) in [("x", x), ("y", y), ("z", z)] {
+        anyhow::ensure!(
+            value.is_finite() && value.abs() <= TCP_OFFSET_MAX_M,
+            "{name} = {value} m is outside ±{TCP_OFFSET_MAX_M} m (metres, not millimetres)"
+        );
+    }
+    let distance = (x * x + y * y + z * z).sqrt();
+    anyhow::ensure!(
+        distance <= TCP_OFFSET_MAX_M,
+        "the offset is {distance:.3} m from the flange, more than {TCP_OFFSET_MAX_M} m"
+    );
+    for (name, value) in [("roll", roll), ("pitch", pitch), ("yaw", yaw)] {
+        anyhow::ensure!(
+            value.is_finite() && value.abs() <= std::f64::consts::TAU,
+            "{name} = {value} rad is outside ±2π rad"
+        );
+    }
+    Ok(Transform::from_rpy(
+        nalgebra::Vector3::new(x, y, z),
+        Rpy::new(roll, pitch, yaw),
+    ))
+}
+
 /// The devices of a rig file. Dropping it closes them.
 pub struct Robot {
     pub runtime: tokio::runtime::Runtime,
@@ -90,17 +177,23 @@ impl std::fmt::Debug for Robot {
     }
 }
 
+/// Reads the robot sections of the rig file at `path` (the errors name it).
+fn read_robot_file(path: &Path) -> anyhow::Result<RobotFile> {
+    let what = path.display();
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the rig file {what}"))?;
+    toml::from_str(&text).with_context(|| format!("the rig file {what} is not valid"))
+}
+
 impl Robot {
     /// Connects to the arm (enabled, position mode, TCP offset set), starts the hand's PD loop,
     /// and listens for the glove when `glove` and the file has a `[glove]`.
     pub fn open(path: &Path, glove: bool) -> anyhow::Result<Self> {
         let what = path.display();
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the rig file {what}"))?;
-        let file: RobotFile =
-            toml::from_str(&text).with_context(|| format!("the rig file {what} is not valid"))?;
+        let mut file = read_robot_file(path)?;
         let arm_section = file
             .arm
+            .take()
             .with_context(|| format!("{what} has no [arm] section (host = the xArm's address)"))?;
         let hand_section = file
             .hand
@@ -110,32 +203,37 @@ impl Robot {
             "left" => HandSide::Left,
             other => bail!("{what}: [hand] side {other:?}: right or left"),
         };
+        // The arm's settings are checked before anything connects.
+        let (config, tcp_offset) = arm_settings(&arm_section, &what.to_string())?;
+        anyhow::ensure!(
+            !hand_section.can.trim().is_empty(),
+            "{what}: [hand] can is empty: the SocketCAN interface (e.g. \"can0\") or \"emulated\""
+        );
+        // The glove's settings are checked before anything connects.
+        let glove_settings = match (glove, &file.glove) {
+            (false, _) => None,
+            (true, None) => {
+                bail!("{what} has no [glove] section (listen = the MVN stream's address)")
+            }
+            (true, Some(g)) => Some((
+                g.listen,
+                crate::rigconfig::glove_units(g.units.as_deref(), &what.to_string())?,
+                crate::rigconfig::glove_source(g, &what.to_string())?,
+            )),
+        };
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()
             .context("cannot start the async runtime")?;
-        let defaults = DriverConfig::default();
-        let config = DriverConfig {
-            host: arm_section.host,
-            command_port: arm_section.command_port.unwrap_or(defaults.command_port),
-            real_time_port: arm_section
-                .real_time_port
-                .unwrap_or(defaults.real_time_port),
-            ..defaults
-        };
         let driver = runtime
             .block_on(XArmDriver::connect(config))
             .with_context(|| format!("{what}: [arm] at {}", arm_section.host))?;
         let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
         runtime.block_on(async {
             arm.motion_enable(true).await?;
-            if let Some([x, y, z, roll, pitch, yaw]) = arm_section.tcp_offset {
-                arm.set_tcp_offset(&Transform::from_rpy(
-                    nalgebra::Vector3::new(x, y, z),
-                    Rpy::new(roll, pitch, yaw),
-                ))
-                .await?;
+            if let Some(offset) = &tcp_offset {
+                arm.set_tcp_offset(offset).await?;
             }
             arm.set_mode(ArmMode::Position).await?;
             arm.set_state(ArmStateCommand::Run).await
@@ -151,18 +249,13 @@ impl Robot {
                 None,
             )
         };
-        let glove = match (glove, file.glove) {
-            (false, _) => None,
-            (true, None) => {
-                bail!("{what} has no [glove] section (listen = the MVN stream's address)")
-            }
-            (true, Some(g)) => {
-                let units = crate::rigconfig::glove_units(g.units.as_deref(), &what.to_string())?;
-                let receiver = runtime
-                    .block_on(GloveReceiver::bind(g.listen, units))
-                    .with_context(|| format!("{what}: [glove] listen = {}", g.listen))?;
-                Some(receiver)
-            }
+        let glove = match glove_settings {
+            None => None,
+            Some((listen, units, source)) => Some(
+                runtime
+                    .block_on(GloveReceiver::bind(listen, units, source))
+                    .with_context(|| format!("{what}: [glove] listen = {listen}"))?,
+            ),
         };
         Ok(Self {
             runtime,
@@ -171,6 +264,33 @@ impl Robot {
             glove,
             side,
             _emulated_hand: emulated,
+        })
+    }
+
+    /// Connects to the arm of a rig file read-only (`rig replay --dry-run`): the version
+    /// handshake, the real-time reports and the joint read; no motion enable, mode, state or
+    /// TCP offset is sent, the hand and the glove are not opened.
+    pub fn read_arm(path: &Path) -> anyhow::Result<ArmReading> {
+        let what = path.display();
+        let mut file = read_robot_file(path)?;
+        let arm_section = file
+            .arm
+            .take()
+            .with_context(|| format!("{what} has no [arm] section (host = the xArm's address)"))?;
+        let (config, _) = arm_settings(&arm_section, &what.to_string())?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("cannot start the async runtime")?;
+        runtime.block_on(async {
+            let driver = XArmDriver::connect(config)
+                .await
+                .with_context(|| format!("{what}: [arm] at {}", arm_section.host))?;
+            let joints = driver.joints().await?;
+            Ok(ArmReading {
+                device: driver.device().to_owned(),
+                joints,
+            })
         })
     }
 

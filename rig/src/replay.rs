@@ -8,6 +8,13 @@
 //! IK solutions, hand targets at the trajectory's rate, and tracking monitored every cycle: a
 //! deviation beyond the threshold stops the arm. The e-stop (Ctrl-C in `rig replay`) stops the
 //! arm and switches the hand off, during the approach or the streaming.
+//!
+//! Motion only on fresh, expected state: every cycle first asks the safety layer for the arm's
+//! state ([`SafeArm::check_state`]); reports older than `max_state_age` (100 ms), non-finite
+//! reports (dropped by the driver, so the state ages), a stop, pause or reset by someone else end
+//! the replay with the arm stopped, the hand holding its targets, and an error naming the lost
+//! stream, not a joint deviation measured on stale state. A stop during the approach aborts it;
+//! nothing re-arms an arm someone else stopped.
 
 use std::path::Path;
 use std::sync::mpsc::Sender;
@@ -94,6 +101,34 @@ pub struct ReplayConfig {
     pub abort_deviation: f64,
 }
 
+impl ReplayConfig {
+    /// Checks every number before anything is opened, naming the flag or the setting.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.speed.is_finite() && self.speed > 0.0 && self.speed <= 10.0,
+            "--speed must be in (0, 10] (1 plays at the recorded rate), got {}",
+            self.speed
+        );
+        anyhow::ensure!(
+            (50.0..=1000.0).contains(&self.stream_hz),
+            "the replay stream rate must be in [50, 1000] Hz, got {}",
+            self.stream_hz
+        );
+        anyhow::ensure!(
+            self.approach_speed > 0.0 && self.approach_speed <= self.safety.max_joint_speed,
+            "the approach speed must be in (0, {}] rad/s, got {}",
+            self.safety.max_joint_speed,
+            self.approach_speed
+        );
+        anyhow::ensure!(
+            self.abort_deviation > 0.0 && self.abort_deviation <= 1.0,
+            "the tracking abort threshold must be in (0, 1] rad, got {}",
+            self.abort_deviation
+        );
+        Ok(())
+    }
+}
+
 impl Default for ReplayConfig {
     fn default() -> Self {
         Self {
@@ -128,11 +163,7 @@ pub fn preflight(
     config: &ReplayConfig,
 ) -> anyhow::Result<Plan> {
     anyhow::ensure!(!trajectory.is_empty(), "the trajectory has no frames");
-    anyhow::ensure!(
-        config.speed.is_finite() && config.speed > 0.0,
-        "--speed must be positive, got {}",
-        config.speed
-    );
+    config.validate()?;
     let arm = XArm6::builtin()?;
     let hand = AllegroHand::builtin(HandSide::Right)?;
     let margin = config.safety.joint_margin;
@@ -186,7 +217,7 @@ pub fn preflight(
         for (joint, v) in arm.tree().actuated_joints().zip(solved.0) {
             if let Some(l) = joint.limits() {
                 anyhow::ensure!(
-                    v >= l.lower + margin && v <= l.upper - margin,
+                    (l.lower + margin..=l.upper - margin).contains(&v),
                     "frame {k}: joint {} = {v:.4} rad is within {margin} rad of its limit [{}, {}]",
                     joint.name(),
                     l.lower,
@@ -199,7 +230,7 @@ pub fn preflight(
                 let speed = (a - b).abs() / dt;
                 plan.peak_joint_speed = plan.peak_joint_speed.max(speed);
                 anyhow::ensure!(
-                    speed <= config.safety.max_joint_speed,
+                    speed <= config.safety.max_joint_speed && speed.is_finite(),
                     "frame {k}: joint {} would move at {speed:.3} rad/s (limit {} rad/s at speed {})",
                     XArm6::JOINT_NAMES[i],
                     config.safety.max_joint_speed,
@@ -286,19 +317,28 @@ pub fn execute<A: Arm + 'static>(
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
     };
-    let approached = runtime.block_on(async {
-        arm.set_mode(ArmMode::Position).await?;
-        arm.set_state(ArmStateCommand::Run).await?;
-        arm.move_joints(&first, config.approach_speed, 2.0).await?;
-        tokio::select! {
-            idle = arm.wait_until_idle(Duration::from_secs(60)) => idle?,
-            () = estop_pressed => return anyhow::Ok(false),
-        }
-        arm.set_mode(ArmMode::Servo).await?;
-        arm.set_state(ArmStateCommand::Run).await?;
-        arm.arm_streaming().await?;
-        anyhow::Ok(true)
-    })?;
+    // A stop, pause or error meanwhile (by anyone but us) ends the approach: nothing after it
+    // sets a mode or a state again.
+    let approached = runtime
+        .block_on(async {
+            arm.wait_for_state().await?;
+            arm.set_mode(ArmMode::Position).await?;
+            arm.set_state(ArmStateCommand::Run).await?;
+            arm.move_joints(&first, config.approach_speed, 2.0).await?;
+            tokio::select! {
+                idle = arm.wait_until_idle(Duration::from_secs(60)) => idle?,
+                () = estop_pressed => return Ok(false),
+            }
+            arm.set_mode(ArmMode::Servo).await?;
+            arm.set_state(ArmStateCommand::Run).await?;
+            arm.arm_streaming().await?;
+            Ok::<bool, drivers::arm::ArmError>(true)
+        })
+        .map_err(|e| {
+            let text = format!("replay aborted during the approach to the first pose: {e}");
+            event(text.clone());
+            anyhow::anyhow!(text)
+        })?;
     if !approached {
         return Err(stopped("during the approach to the first pose"));
     }
@@ -322,6 +362,18 @@ pub fn execute<A: Arm + 'static>(
     let mut previous_command: Option<XArm6Joints> = None;
     let period = 1.0 / config.stream_hz;
     let mut cycle = 0u64;
+    // The arm stopped (if it is not already), the hand left holding its targets, the reason.
+    let lost = |k: usize, e: &dyn std::fmt::Display| -> anyhow::Error {
+        if let Err(stop) = runtime.block_on(arm.stop()) {
+            tracing::error!("the arm did not confirm the stop: {stop}");
+        }
+        let text = format!(
+            "replay stopped at frame {k} of {}: {e}; the arm stopped, the hand holding",
+            plan.arm.len()
+        );
+        event(text.clone());
+        anyhow::anyhow!(text)
+    };
     loop {
         pacer.wait();
         // Trajectory time advances one period per cycle: after a stall the replay runs late
@@ -336,14 +388,19 @@ pub fn execute<A: Arm + 'static>(
         }
         let next = (k + 1).min(plan.arm.len() - 1);
         let command = interpolate(&plan.arm[k], &plan.arm[next], x - k as f64);
+        // Fresh, finite, expected state or no command at all.
+        let state = match arm.check_state() {
+            Ok(state) => state,
+            Err(e) => return Err(lost(k, &e)),
+        };
         // Tracking: the state measured now against the previous cycle's command.
-        if let (Some(state), Some(previous)) = (arm.latest_state(), previous_command) {
+        if let Some(previous) = previous_command {
             for (i, (m, c)) in state.joints.0.iter().zip(previous.0).enumerate() {
                 let e = (m - c).abs();
                 worst = worst.max(e);
                 squared += e * e;
                 count += 1;
-                if e > config.abort_deviation {
+                if !(..=config.abort_deviation).contains(&e) {
                     runtime.block_on(arm.stop())?;
                     let text = format!(
                         "replay stopped at frame {k}: joint {} is {e:.3} rad from its command (limit {} rad)",
@@ -355,7 +412,9 @@ pub fn execute<A: Arm + 'static>(
                 }
             }
         }
-        runtime.block_on(arm.servo_joints(&command))?;
+        if let Err(e) = runtime.block_on(arm.servo_joints(&command)) {
+            return Err(lost(k, &e));
+        }
         if let Some(r) = record {
             let _ = r.send(RobotRecord::Action {
                 at: Instant::now(),

@@ -7,6 +7,12 @@
 //! The wrist mapping ([`crate::wrist`]) sits behind the clutch: engaging ties the current TCP to
 //! the current human wrist, so nothing jumps when teleop starts, resumes after a glove dropout or
 //! the deadman is pressed again.
+//!
+//! The arm's own state stream is watched too: every cycle asks the safety layer for a fresh,
+//! finite, expected state ([`SafeArm::check_state`]). Real-time reports older than the safety
+//! layer's `max_state_age` (100 ms), a stop, pause or reset by someone else end teleop with the
+//! arm stopped, the hand holding its targets and an error naming the lost stream; an arm someone
+//! else stopped is never re-armed (the approach aborts too).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -355,11 +361,14 @@ fn arm_loop<A: Arm + 'static>(
     };
 
     // Servo mode, armed from the current pose.
-    runtime.block_on(async {
-        arm.set_mode(ArmMode::Servo).await?;
-        arm.set_state(ArmStateCommand::Run).await?;
-        arm.arm_streaming().await
-    })?;
+    runtime
+        .block_on(async {
+            arm.wait_for_state().await?;
+            arm.set_mode(ArmMode::Servo).await?;
+            arm.set_state(ArmStateCommand::Run).await?;
+            arm.arm_streaming().await
+        })
+        .map_err(|e| anyhow::anyhow!("teleop could not start streaming: {e}"))?;
 
     let started = Instant::now();
     let mut previous: Option<GloveSample> = None;
@@ -379,6 +388,16 @@ fn arm_loop<A: Arm + 'static>(
             report.stopped_by_estop = true;
             event("e-stop: arm stopped, hand off".into());
             break;
+        }
+        // The arm's state stream: fresh, finite, in a state the rig asked for, or teleop ends.
+        if let Err(e) = arm.check_state() {
+            if let Err(stop) = runtime.block_on(arm.stop()) {
+                tracing::error!("the arm did not confirm the stop: {stop}");
+            }
+            let text = format!("teleop stopped: {e}; the arm stopped, the hand holding");
+            tracing::error!("{text}");
+            event(text.clone());
+            anyhow::bail!(text);
         }
         if let Some(r) = record {
             states.send(arm, hand, r);
@@ -464,8 +483,12 @@ fn arm_loop<A: Arm + 'static>(
         }
         if paused || held {
             // The stream is back, the deadman pressed again: re-arm from the current pose and
-            // re-engage the clutch there.
-            runtime.block_on(arm.arm_streaming())?;
+            // re-engage the clutch there (refused if someone else stopped the arm meanwhile).
+            if let Err(e) = runtime.block_on(arm.arm_streaming()) {
+                let text = format!("teleop stopped: cannot resume: {e}");
+                event(text.clone());
+                anyhow::bail!(text);
+            }
             mapping.disengage();
             if held {
                 event(format!(
@@ -514,6 +537,16 @@ fn arm_loop<A: Arm + 'static>(
         let sent = pacer.section("servo", |_| runtime.block_on(arm.servo_cartesian(&target)));
         let servo_sent = Instant::now();
         match sent {
+            // The command port is gone or stalled: nothing reaches the arm, say so and end.
+            Err(
+                e @ (drivers::arm::ArmError::ConnectionLost { .. }
+                | drivers::arm::ArmError::Timeout { .. }
+                | drivers::arm::ArmError::Io { .. }),
+            ) => {
+                let text = format!("teleop stopped: {e}; the hand holding");
+                event(text.clone());
+                anyhow::bail!(text);
+            }
             Err(e) => {
                 report.arm_error(e.to_string());
             }
@@ -604,12 +637,16 @@ pub fn approach<A: Arm + 'static>(
                 p.x, p.y, p.z
             )
         })?;
-    runtime.block_on(async {
-        arm.set_mode(ArmMode::Position).await?;
-        arm.set_state(ArmStateCommand::Run).await?;
-        arm.move_joints(&joints, speed, 2.0).await?;
-        arm.wait_until_idle(Duration::from_secs(60)).await
-    })?;
+    // A stop, pause or error by anyone else meanwhile aborts the approach; nothing re-arms.
+    runtime
+        .block_on(async {
+            arm.wait_for_state().await?;
+            arm.set_mode(ArmMode::Position).await?;
+            arm.set_state(ArmStateCommand::Run).await?;
+            arm.move_joints(&joints, speed, 2.0).await?;
+            arm.wait_until_idle(Duration::from_secs(60)).await
+        })
+        .map_err(|e| anyhow::anyhow!("the teleop approach was aborted: {e}"))?;
     Ok(Some(joints))
 }
 

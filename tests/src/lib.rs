@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+pub mod proxy;
+
 /// The workspace root (this crate lives in `tests/`).
 pub fn workspace_root() -> PathBuf {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -146,15 +148,17 @@ impl EmulatedRobot {
         }
     }
 
-    /// The rig file's `[arm]`, `[hand]` and `[glove]` sections for these emulators.
+    /// The rig file's `[arm]`, `[hand]` and `[glove]` sections for these emulators (the glove
+    /// from the streamer's own address only).
     pub fn sections(&self, can: &str) -> String {
         let a = self.arm.addresses();
         format!(
-            "[arm]\nhost = \"{}\"\ncommand_port = {}\nreal_time_port = {}\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n\n[hand]\ncan = \"{can}\"\nside = \"right\"\n\n[glove]\nlisten = \"{}\"\nunits = \"metres\"\n",
+            "[arm]\nhost = \"{}\"\ncommand_port = {}\nreal_time_port = {}\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n\n[hand]\ncan = \"{can}\"\nside = \"right\"\n\n[glove]\nlisten = \"{}\"\nsource = \"{}\"\nunits = \"metres\"\n",
             a.command.ip(),
             a.command.port(),
             a.real_time.port(),
-            self.glove
+            self.glove,
+            self._streamer.local_address()
         )
     }
 }

@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use drivers::deadman::{Deadman, PendantEmulator};
+use drivers::deadman::{Deadman, PendantEmulator, PendantKey, SourceFilter};
 use drivers::hand::Hand;
 use drivers::xarm::emulator::state;
 use rig::sim::SimRig;
@@ -122,10 +122,16 @@ fn wait_for_pause(rig: &SimRig, paused: bool) -> Duration {
 fn the_deadman_pauses_the_arm_and_holds_the_hand_and_resumes_without_a_jump() {
     let _serial = one_at_a_time();
     let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
-    let deadman = Deadman::pendant(([127, 0, 0, 1], 0).into(), Duration::from_millis(100))
-        .unwrap_or_else(|e| panic!("{e}"));
+    let key = PendantKey::ephemeral().unwrap_or_else(|e| panic!("{e}"));
+    let deadman = Deadman::pendant(
+        ([127, 0, 0, 1], 0).into(),
+        SourceFilter::Only([127, 0, 0, 1].into()),
+        key.clone(),
+        Duration::from_millis(100),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
     let address = deadman.local_address().unwrap_or_else(|| panic!("listens"));
-    let pendant = PendantEmulator::start(address, Duration::from_millis(10), true)
+    let pendant = PendantEmulator::start(address, Duration::from_millis(10), true, key)
         .unwrap_or_else(|e| panic!("{e}"));
     let controls = Controls {
         estop: Default::default(),

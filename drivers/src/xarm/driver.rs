@@ -3,6 +3,12 @@
 //! ≥ 1.8.6, and a background reader of the real-time report (port 30003) that keeps the newest
 //! joint state with its arrival time. A lost connection is reported as
 //! [`ArmError::ConnectionLost`] until [`XArmDriver::reconnect`] is called.
+//!
+//! A report with a non-finite joint, pose or torque is dropped and counted, never kept as the
+//! state: the state then ages, and the safety layer stops streaming on a stale state (see
+//! [`crate::safety`]). Why the reports went quiet (closed, garbled, rejected) is kept for the
+//! message ([`Arm::report_problem`]). [`Arm::wait_until_idle`] treats a stop, pause or reset by
+//! anyone (states 3 to 6; the SDK reads state ≥ 4 as an emergency stop) as an error.
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::Arc;
@@ -82,6 +88,16 @@ struct Inner {
     link: Mutex<Option<Link>>,
     lost: AtomicBool,
     latest: watch::Sender<Option<ArmStateSample>>,
+    reports: std::sync::Mutex<ReportHealth>,
+}
+
+/// What went wrong on the real-time report stream.
+#[derive(Debug, Default, Clone)]
+struct ReportHealth {
+    /// Reports dropped for a non-finite field, on this connection.
+    rejected: u64,
+    /// Why the stream is not delivering (cleared by the next good report).
+    problem: Option<String>,
 }
 
 /// The xArm6 driver. Dropping it stops its background tasks and closes its sockets.
@@ -296,6 +312,7 @@ impl XArmDriver {
             link: Mutex::new(None),
             lost: AtomicBool::new(false),
             latest: tx,
+            reports: std::sync::Mutex::new(ReportHealth::default()),
         });
         let placeholder = VersionInfo {
             axis: 0,
@@ -368,6 +385,7 @@ impl XArmDriver {
         }
         *sync_lock(&self.version) = version;
 
+        *sync_lock(&inner.reports) = ReportHealth::default();
         let reader = real_time_reader(inner.clone()).await?;
         let mut tasks = sync_lock(&self.tasks);
         tasks.abort_all();
@@ -392,6 +410,11 @@ impl XArmDriver {
 
     pub fn version(&self) -> VersionInfo {
         sync_lock(&self.version).clone()
+    }
+
+    /// Real-time reports dropped on this connection because a field was not a finite number.
+    pub fn rejected_reports(&self) -> u64 {
+        sync_lock(&self.inner.reports).rejected
     }
 
     /// Sends a raw request and returns the reply, status included (for tools and benchmarks).
@@ -428,14 +451,18 @@ async fn real_time_reader(
         let mut reports = ReportStream::new(ReportKind::RealTime);
         let mut chunk = [0u8; 4096];
         let mut sequence = 0u64;
+        let ended = |detail: String| {
+            sync_lock(&inner.reports).problem = Some(detail.clone());
+            inner.lost(detail);
+        };
         loop {
             let n = match stream.read(&mut chunk).await {
                 Ok(0) => {
-                    inner.lost("the real-time report stream closed".into());
+                    ended(format!("the real-time report stream from {address} closed"));
                     return;
                 }
                 Err(e) => {
-                    inner.lost(format!("reading the real-time reports: {e}"));
+                    ended(format!("reading the real-time reports from {address}: {e}"));
                     return;
                 }
                 Ok(n) => n,
@@ -445,8 +472,22 @@ async fn real_time_reader(
             loop {
                 match reports.next_report() {
                     Ok(Some(report)) => {
-                        sequence += 1;
                         let c = report.common;
+                        if let Some(field) = c.first_non_finite() {
+                            let mut health = sync_lock(&inner.reports);
+                            health.rejected += 1;
+                            let text = format!(
+                                "{} real-time reports rejected, the last with {field}",
+                                health.rejected
+                            );
+                            if health.rejected == 1 {
+                                tracing::warn!("{}: {text}", inner.device);
+                            }
+                            health.problem = Some(text);
+                            continue;
+                        }
+                        sequence += 1;
+                        sync_lock(&inner.reports).problem = None;
                         let mut joints = [0.0; 6];
                         joints.copy_from_slice(&c.joints[..6]);
                         let mut torques = [0.0; 6];
@@ -463,7 +504,7 @@ async fn real_time_reader(
                     }
                     Ok(None) => break,
                     Err(e) => {
-                        inner.lost(format!("real-time report: {e}"));
+                        ended(format!("a garbled real-time report from {address}: {e}"));
                         return;
                     }
                 }
@@ -618,8 +659,15 @@ impl Arm for XArmDriver {
                     warning,
                 });
             }
-            if state != 1 {
-                return Ok(());
+            match state {
+                1 => {}
+                0 | 2 => return Ok(()),
+                _ => {
+                    return Err(ArmError::Stopped {
+                        device: self.inner.device.clone(),
+                        state,
+                    });
+                }
             }
             if Instant::now() >= deadline {
                 return Err(ArmError::Timeout {
@@ -717,6 +765,10 @@ impl Arm for XArmDriver {
 
     fn latest_state(&self) -> Option<ArmStateSample> {
         *self.latest.borrow()
+    }
+
+    fn report_problem(&self) -> Option<String> {
+        sync_lock(&self.inner.reports).problem.clone()
     }
 }
 

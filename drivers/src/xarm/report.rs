@@ -68,6 +68,23 @@ pub struct ReportCommon {
     pub torques: [f64; 7],
 }
 
+impl ReportCommon {
+    /// The first field that is not a finite number (NaN or ±∞), named, e.g. `joint 3 = NaN`:
+    /// such a report says nothing about where the arm is and must not drive anything.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let named = |what: &str, values: &[f64]| {
+            values
+                .iter()
+                .position(|v| !v.is_finite())
+                .map(|i| format!("{what} {} = {}", i + 1, values[i]))
+        };
+        named("joint", &self.joints)
+            .or_else(|| named("TCP position axis", &self.pose.position))
+            .or_else(|| named("TCP rotation angle", &self.pose.rpy))
+            .or_else(|| named("joint torque", &self.torques))
+    }
+}
+
 /// Bytes 87–144 of the normal and rich packets.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ReportNormal {
@@ -409,6 +426,26 @@ mod tests {
     use proptest::prelude::*;
 
     use super::*;
+
+    #[test]
+    fn non_finite_fields_are_named() {
+        let mut c = sample().common;
+        assert_eq!(c.first_non_finite(), None);
+        c.joints[2] = f64::NAN;
+        assert_eq!(c.first_non_finite().as_deref(), Some("joint 3 = NaN"));
+        c.joints[2] = 0.0;
+        c.pose.rpy[1] = f64::INFINITY;
+        assert_eq!(
+            c.first_non_finite().as_deref(),
+            Some("TCP rotation angle 2 = inf")
+        );
+        c.pose.rpy[1] = 0.0;
+        c.torques[5] = f64::NEG_INFINITY;
+        assert_eq!(
+            c.first_non_finite().as_deref(),
+            Some("joint torque 6 = -inf")
+        );
+    }
 
     fn sample() -> Report {
         Report {

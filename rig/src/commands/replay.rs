@@ -1,4 +1,8 @@
 //! `rig replay TRAJECTORY [--sim] [--dry-run] [--speed S]`.
+//!
+//! Everything is checked before a device is opened: the trajectory file, the numbers, the rig
+//! file. `--dry-run --config` connects read-only (the joints are read for the plan's seed; no
+//! enable, mode, state or TCP offset is sent).
 
 use std::io::Write;
 
@@ -23,6 +27,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         speed: args.speed,
         ..ReplayConfig::default()
     };
+    config.validate()?;
     anyhow::ensure!(
         !(args.sim && args.config.is_some()),
         "give --sim or --config RIG.toml, not both"
@@ -31,12 +36,41 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.sim || args.dry_run || args.config.is_some(),
         "rig replay needs --sim (the simulated rig), --config RIG.toml (a real rig's [arm] and [hand]: docs/teleop.md) or --dry-run"
     );
+    let print_plan = |plan: &replay::Plan, out: &mut dyn Write| -> anyhow::Result<()> {
+        writeln!(
+            out,
+            "pre-flight passed: {} frames at {} Hz ({:.2} s at speed {}), peak joint speed {:.3} rad/s",
+            plan.arm.len(),
+            plan.rate_hz,
+            trajectory.duration() / config.speed,
+            config.speed,
+            plan.peak_joint_speed
+        )?;
+        Ok(())
+    };
+    if args.dry_run && !args.sim {
+        // With a rig file the plan starts from the arm's current joints, read without a
+        // command that changes the controller.
+        let seed = match &args.config {
+            Some(path) => {
+                let reading = crate::devices::Robot::read_arm(path)?;
+                writeln!(
+                    out,
+                    "read the joints of the {} (read-only: no enable, mode, state or TCP offset sent)",
+                    reading.device
+                )?;
+                reading.joints
+            }
+            None => retarget::robots::XArm6Joints([0.0, -0.3, -1.2, 0.0, 1.5, 0.0]),
+        };
+        let plan = replay::preflight(&trajectory, &seed, &config)?;
+        return print_plan(&plan, out);
+    }
     let sim = if args.sim {
         Some(SimRig::start()?)
     } else {
         None
     };
-    // With a rig file even a dry run connects: the plan starts from the arm's current joints.
     let robot = match &args.config {
         Some(path) => Some(crate::devices::Robot::open(path, false)?),
         None => None,
@@ -52,15 +86,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         None => retarget::robots::XArm6Joints([0.0, -0.3, -1.2, 0.0, 1.5, 0.0]),
     };
     let plan = replay::preflight(&trajectory, &seed, &config)?;
-    writeln!(
-        out,
-        "pre-flight passed: {} frames at {} Hz ({:.2} s at speed {}), peak joint speed {:.3} rad/s",
-        plan.arm.len(),
-        plan.rate_hz,
-        trajectory.duration() / config.speed,
-        config.speed,
-        plan.peak_joint_speed
-    )?;
+    print_plan(&plan, out)?;
     if args.dry_run {
         return Ok(());
     }

@@ -6,7 +6,7 @@ use std::time::Duration;
 use drivers::hand::Hand;
 
 use anyhow::Context;
-use drivers::deadman::{Deadman, PendantEmulator};
+use drivers::deadman::{Deadman, PendantConfig, PendantEmulator, PendantKey, SourceFilter};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use retarget::retargeting::{DexPilotConfig, DirectConfig, IkConfig, RetargeterConfig};
 
@@ -82,7 +82,7 @@ pub fn run_with(
         &rig.arm,
         &rig.hand,
         &rig.glove,
-        Duration::from_secs_f64(seconds),
+        run_duration(seconds)?,
         controls,
         record,
     )?;
@@ -150,6 +150,7 @@ pub fn run_on_robot(
         side: robot.side,
         ..resolved.config.clone()
     };
+    let duration = run_duration(seconds)?;
     teleop::approach(robot.runtime.handle(), &config, &robot.arm, glove, 0.3)?;
     let report = teleop::run(
         robot.runtime.handle(),
@@ -157,7 +158,7 @@ pub fn run_on_robot(
         &robot.arm,
         &robot.hand,
         glove,
-        Duration::from_secs_f64(seconds),
+        duration,
         &resolved.controls,
         record,
     )?;
@@ -292,6 +293,113 @@ pub fn retargeter(name: &str) -> anyhow::Result<RetargeterConfig> {
 }
 
 impl TeleopOptions {
+    /// These options with the rig file's `[deadman]` (listen, source, key_file; the key file
+    /// relative to the rig file) filling what the command line left out.
+    pub fn with_rig_file(&self, path: &std::path::Path) -> anyhow::Result<TeleopOptions> {
+        /// `[deadman]`: the pendant of a real rig.
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct DeadmanSection {
+            listen: std::net::SocketAddr,
+            source: String,
+            key_file: std::path::PathBuf,
+        }
+        #[derive(Debug, serde::Deserialize)]
+        struct File {
+            #[serde(default)]
+            deadman: Option<DeadmanSection>,
+            #[serde(flatten)]
+            _rest: toml::Table,
+        }
+        let what = path.display();
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the rig file {what}"))?;
+        let file: File =
+            toml::from_str(&text).with_context(|| format!("the rig file {what} is not valid"))?;
+        let mut options = self.clone();
+        if let Some(d) = file.deadman {
+            let key_file = if d.key_file.is_absolute() {
+                d.key_file
+            } else {
+                path.parent()
+                    .unwrap_or(std::path::Path::new("."))
+                    .join(d.key_file)
+            };
+            options.deadman = options
+                .deadman
+                .or_else(|| Some(format!("pendant:{}", d.listen)));
+            options.deadman_key = options.deadman_key.or(Some(key_file));
+            options.deadman_source = options.deadman_source.or(Some(d.source));
+        }
+        Ok(options)
+    }
+
+    /// The deadman switch asked for. A pendant needs its key and its address, checked (key
+    /// file read) before its listener opens; the simulated rig's pendant gets a fresh key.
+    fn resolve_deadman(&self, sim: bool) -> anyhow::Result<(Deadman, Option<PendantEmulator>)> {
+        let timeout = Duration::from_millis(self.deadman_timeout_ms);
+        let loopback: std::net::IpAddr = [127, 0, 0, 1].into();
+        match self.deadman.as_deref() {
+            None if sim => {
+                let key = PendantKey::ephemeral()?;
+                let deadman = Deadman::pendant(
+                    (loopback, 0).into(),
+                    SourceFilter::Only(loopback),
+                    key.clone(),
+                    timeout,
+                )?;
+                let address = deadman
+                    .local_address()
+                    .context("the deadman pendant has no address")?;
+                let pendant =
+                    PendantEmulator::start(address, Duration::from_millis(10), true, key)?;
+                // Only the rig's own emulated pendant presses the switch.
+                deadman.set_source(SourceFilter::OnlyAddr(pendant.local_address()));
+                Ok((deadman, Some(pendant)))
+            }
+            None => anyhow::bail!(
+                "choose the deadman switch: --deadman pendant:ADDRESS with --deadman-key FILE and --deadman-source IP (or the rig file's [deadman] listen, key_file and source; docs/teleop.md) or --deadman none (no switch: the robot moves whenever the glove streams)"
+            ),
+            Some("none") => Ok((Deadman::absent(), None)),
+            Some(spec) => {
+                let address = spec.strip_prefix("pendant:").with_context(|| {
+                    format!(
+                        "--deadman {spec:?}: expected none or pendant:ADDRESS (e.g. pendant:192.168.1.10:9870, this machine's address on the rig's network)"
+                    )
+                })?;
+                let address: std::net::SocketAddr = address.parse().with_context(|| {
+                    format!("--deadman {spec:?}: {address:?} is not an address:port")
+                })?;
+                let key_file = self.deadman_key.as_deref().with_context(|| {
+                    format!(
+                        "--deadman {spec}: a pendant needs its key: --deadman-key FILE (or [deadman] key_file in the rig file; docs/teleop.md)"
+                    )
+                })?;
+                let source = self.deadman_source.as_deref().with_context(|| {
+                    format!(
+                        "--deadman {spec}: a pendant needs its address: --deadman-source IP (or [deadman] source in the rig file)"
+                    )
+                })?;
+                let source: SourceFilter = source
+                    .parse()
+                    .with_context(|| format!("--deadman-source {source:?}"))?;
+                let key = PendantKey::load(key_file)?;
+                // Beside the key: the highest sequence accepted, so that no datagram captured
+                // in an earlier run is accepted in this one.
+                let mut sequence_file = key_file.as_os_str().to_owned();
+                sequence_file.push(".sequence");
+                let deadman = Deadman::listen(PendantConfig {
+                    listen: address,
+                    source,
+                    key,
+                    timeout,
+                    sequence_file: Some(sequence_file.into()),
+                })?;
+                Ok((deadman, None))
+            }
+        }
+    }
+
     /// The settings: `sim_frames` (T_world_base, T_world_pelvis) are the simulated rig's own
     /// registrations; `default_mapping` applies when `--mapping` is not given.
     pub fn resolve(
@@ -300,30 +408,7 @@ impl TeleopOptions {
         sim_frames: Option<(Isometry3<f64>, Isometry3<f64>)>,
         default_mapping: MappingArg,
     ) -> anyhow::Result<Resolved> {
-        let timeout = Duration::from_millis(self.deadman_timeout_ms);
-        let (deadman, pendant) = match self.deadman.as_deref() {
-            None if sim => {
-                let deadman = Deadman::pendant(([127, 0, 0, 1], 0).into(), timeout)?;
-                let address = deadman
-                    .local_address()
-                    .context("the deadman pendant has no address")?;
-                let pendant = PendantEmulator::start(address, Duration::from_millis(10), true)?;
-                (deadman, Some(pendant))
-            }
-            None => anyhow::bail!(
-                "choose the deadman switch: --deadman pendant:ADDRESS (the pendant's datagrams, docs/teleop.md) or --deadman none (no switch: the robot moves whenever the glove streams)"
-            ),
-            Some("none") => (Deadman::absent(), None),
-            Some(spec) => {
-                let address = spec.strip_prefix("pendant:").with_context(|| {
-                    format!("--deadman {spec:?}: expected none or pendant:ADDRESS (e.g. pendant:0.0.0.0:9870)")
-                })?;
-                let address: std::net::SocketAddr = address.parse().with_context(|| {
-                    format!("--deadman {spec:?}: {address:?} is not an address:port")
-                })?;
-                (Deadman::pendant(address, timeout)?, None)
-            }
-        };
+        let (deadman, pendant) = self.resolve_deadman(sim)?;
         anyhow::ensure!(
             self.scale.is_finite() && self.scale > 0.0,
             "--scale {} must be positive",
@@ -381,10 +466,26 @@ impl TeleopOptions {
     }
 }
 
+/// The longest teleop run, s (a day: longer is a typo).
+const MAX_RUN_S: f64 = 86_400.0;
+
+/// `--seconds` as a duration, checked before anything is opened: finite, positive, at most a day.
+pub fn run_duration(seconds: f64) -> anyhow::Result<Duration> {
+    anyhow::ensure!(
+        seconds.is_finite() && seconds > 0.0 && seconds <= MAX_RUN_S,
+        "--seconds {seconds}: must be more than 0 and at most {MAX_RUN_S} (a day)"
+    );
+    Duration::try_from_secs_f64(seconds).with_context(|| format!("--seconds {seconds}"))
+}
+
 pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    run_duration(args.seconds)?;
     if let Some(path) = &args.config {
         anyhow::ensure!(!args.sim, "give --sim or --config RIG.toml, not both");
-        let resolved = args.teleop.resolve(false, None, MappingArg::Relative)?;
+        let resolved =
+            args.teleop
+                .with_rig_file(path)?
+                .resolve(false, None, MappingArg::Relative)?;
         let robot = crate::devices::Robot::open(path, true)?;
         estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
         writeln!(
