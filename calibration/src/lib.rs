@@ -30,6 +30,9 @@ pub enum CalibrationError {
     Board { what: String, detail: String },
     #[error("registration: {detail}")]
     Registration { detail: String },
+    /// Pose pairs that cannot determine a registration, refused before solving.
+    #[error("registration refused: {0}")]
+    Degenerate(registration::Degenerate),
     #[error("{what}: {detail}")]
     Calibration { what: String, detail: String },
     #[error("{what}: {detail}")]

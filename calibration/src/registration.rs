@@ -9,12 +9,171 @@
 //! system R_A R_X − R_Y R_B = 0, projected onto SO(3); the translations from the linear system
 //! R_A t_X − t_Y = R_Y t_B − t_A. Then Levenberg–Marquardt over both poses on the rotation and
 //! translation residuals of every pair.
+//!
+//! Both steps assume well-conditioned pairs, so [`check_conditioning`] refuses the others first:
+//! non-finite values, poses whose quaternion is not unit (a zero quaternion normalises to NaN,
+//! on which the SVD never converges), positions beyond [`MAX_DISTANCE_M`], fewer than 3 pairs,
+//! and motions that leave the problem open. X and Y are only determined when the relative
+//! motions A_j⁻¹ A_i (and B_j⁻¹ B_i) rotate about at least two non-parallel axes: identical
+//! pairs, or rotations all about one axis, give a pose with a zero residual that is wrong. The
+//! translations need no check of their own: once the rotations span, the translation system
+//! has full rank.
 
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
 
 use crate::CalibrationError;
+
+/// How far a unit quaternion's norm may be from 1.
+pub const UNIT_TOLERANCE: f64 = 1e-3;
+
+/// Positions farther than this from the origin are refused, m (a rig spans a few metres).
+pub const MAX_DISTANCE_M: f64 = 1000.0;
+
+/// A relative rotation smaller than this says nothing about its axis, rad (5°: 0.1° of
+/// tracking noise then tilts the axis by about 1°).
+pub const MIN_ROTATION_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+
+/// Two relative rotation axes closer than this count as parallel, rad (10°).
+pub const MIN_AXIS_SPREAD_RAD: f64 = 10.0 * std::f64::consts::PI / 180.0;
+
+/// Which pose of a pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// A: the tracked marker.
+    Marker,
+    /// B: the device's own pose of the part.
+    Device,
+}
+
+impl std::fmt::Display for Side {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Side::Marker => "marker pose (A)",
+            Side::Device => "device pose (B)",
+        })
+    }
+}
+
+/// Why pose pairs cannot determine a registration. `pair` counts from 0; the messages count
+/// from 1, as the lines of a pairs file do.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Degenerate {
+    #[error("{pairs} pose pairs; at least 3 with distinct rotations are needed")]
+    TooFew { pairs: usize },
+    #[error("pair {}: the {side} is not finite ({values:?})", pair + 1)]
+    NotFinite {
+        pair: usize,
+        side: Side,
+        values: [f64; 7],
+    },
+    #[error(
+        "pair {}: the {side}'s quaternion has norm {norm}: it must be a unit quaternion (within {UNIT_TOLERANCE})",
+        pair + 1
+    )]
+    NotUnit { pair: usize, side: Side, norm: f64 },
+    #[error(
+        "pair {}: the {side} is {distance_m:.1} m from the origin (at most {MAX_DISTANCE_M} m)",
+        pair + 1
+    )]
+    TooFar {
+        pair: usize,
+        side: Side,
+        distance_m: f64,
+    },
+    #[error(
+        "the {side}s do not rotate relative to each other (the largest relative rotation is {largest_deg:.2}°; at least two pairs must differ from the others by more than {:.0}° about non-parallel axes)",
+        MIN_ROTATION_RAD.to_degrees()
+    )]
+    NoRotation { side: Side, largest_deg: f64 },
+    #[error(
+        "the {side}s rotate about one axis only (their relative rotation axes are within {spread_deg:.2}° of each other; AX = YB needs rotations about two axes at least {:.0}° apart)",
+        MIN_AXIS_SPREAD_RAD.to_degrees()
+    )]
+    ParallelAxes { side: Side, spread_deg: f64 },
+    #[error("the weight of metres per radian is {0}: it must be finite and positive")]
+    Weight(f64),
+}
+
+impl From<Degenerate> for CalibrationError {
+    /// Not a `#[from]` source: the message already holds the reason, once.
+    fn from(d: Degenerate) -> Self {
+        CalibrationError::Degenerate(d)
+    }
+}
+
+/// Refuses pose pairs that cannot determine X and Y (see the module docs); cheap, O(pairs).
+pub fn check_conditioning(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> Result<(), Degenerate> {
+    if pairs.len() < 3 {
+        return Err(Degenerate::TooFew { pairs: pairs.len() });
+    }
+    for (pair, (a, b)) in pairs.iter().enumerate() {
+        for (side, pose) in [(Side::Marker, a), (Side::Device, b)] {
+            let t = pose.translation.vector;
+            let q = pose.rotation.quaternion();
+            let values = [t.x, t.y, t.z, q.i, q.j, q.k, q.w];
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(Degenerate::NotFinite { pair, side, values });
+            }
+            let norm = q.norm();
+            if !(1.0 - UNIT_TOLERANCE..=1.0 + UNIT_TOLERANCE).contains(&norm) {
+                return Err(Degenerate::NotUnit { pair, side, norm });
+            }
+            let distance_m = t.norm();
+            if !(0.0..=MAX_DISTANCE_M).contains(&distance_m) {
+                return Err(Degenerate::TooFar {
+                    pair,
+                    side,
+                    distance_m,
+                });
+            }
+        }
+    }
+    spans(pairs.iter().map(|(a, _)| a), Side::Marker)?;
+    spans(pairs.iter().map(|(_, b)| b), Side::Device)
+}
+
+/// Whether one side's motions relative to its first pose rotate about two non-parallel axes.
+/// If every motion relative to the first shares an axis, every motion between two others does
+/// too, so the first pose is reference enough.
+fn spans<'a>(
+    mut poses: impl Iterator<Item = &'a Isometry3<f64>>,
+    side: Side,
+) -> Result<(), Degenerate> {
+    let Some(first) = poses.next() else {
+        return Err(Degenerate::TooFew { pairs: 0 });
+    };
+    let axes: Vec<(Vector3<f64>, f64)> = poses
+        .map(|p| (first.rotation.inverse() * p.rotation).scaled_axis())
+        .map(|v| (v.normalize(), v.norm()))
+        .collect();
+    let largest = axes.iter().map(|(_, angle)| *angle).fold(0.0, f64::max);
+    if !(largest.is_finite() && largest > MIN_ROTATION_RAD) {
+        return Err(Degenerate::NoRotation {
+            side,
+            largest_deg: largest.to_degrees(),
+        });
+    }
+    // The axis of the largest relative rotation, and the widest angle any other clear axis
+    // makes with it (the sign of an axis does not matter).
+    let reference = axes
+        .iter()
+        .find(|(_, angle)| *angle == largest)
+        .map_or_else(Vector3::z, |(axis, _)| *axis);
+    let spread = axes
+        .iter()
+        .filter(|(_, angle)| *angle > MIN_ROTATION_RAD)
+        .map(|(axis, _)| reference.cross(axis).norm().clamp(0.0, 1.0).asin())
+        .fold(0.0, f64::max);
+    if !(spread.is_finite() && spread >= MIN_AXIS_SPREAD_RAD) {
+        return Err(Degenerate::ParallelAxes {
+            side,
+            spread_deg: spread.to_degrees(),
+        });
+    }
+    Ok(())
+}
 
 /// The solution and its evidence.
 #[derive(Debug, Clone, PartialEq)]
@@ -30,9 +189,15 @@ pub struct Registration {
     pub iterations: usize,
 }
 
+/// Iterations an SVD may take before it counts as not converging (finite input converges in a
+/// few dozen).
+const SVD_ITERATIONS: usize = 10_000;
+
 /// The nearest rotation to a 3 × 3 matrix (SVD), with a positive determinant.
 pub(crate) fn nearest_rotation(m: &Matrix3<f64>) -> Rotation3<f64> {
-    let svd = m.svd(true, true);
+    let Some(svd) = m.try_svd(true, true, f64::EPSILON, SVD_ITERATIONS) else {
+        return Rotation3::identity();
+    };
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
         return Rotation3::identity();
     };
@@ -73,17 +238,11 @@ fn rms(
 }
 
 /// The closed-form solution.
+/// Refuses ill-conditioned pairs first ([`check_conditioning`]).
 pub fn closed_form(
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
 ) -> Result<(Isometry3<f64>, Isometry3<f64>), CalibrationError> {
-    if pairs.len() < 3 {
-        return Err(CalibrationError::Registration {
-            detail: format!(
-                "{} pose pairs; at least 3 with distinct rotations are needed",
-                pairs.len()
-            ),
-        });
-    }
+    check_conditioning(pairs)?;
     let n = pairs.len();
     let mut k = DMatrix::<f64>::zeros(9 * n, 18);
     let identity = Matrix3::<f64>::identity();
@@ -95,7 +254,12 @@ pub fn closed_form(
         k.view_mut((9 * i, 0), (9, 9)).copy_from(&left);
         k.view_mut((9 * i, 9), (9, 9)).copy_from(&(-right));
     }
-    let svd = k.svd(false, true);
+    // Bounded iterations: a decomposition that does not converge is an error, never a hang.
+    let svd = k
+        .try_svd(false, true, f64::EPSILON, SVD_ITERATIONS)
+        .ok_or_else(|| CalibrationError::Registration {
+            detail: "the rotation system's SVD did not converge".into(),
+        })?;
     let v_t = svd.v_t.ok_or_else(|| CalibrationError::Registration {
         detail: "the rotation system could not be decomposed".into(),
     })?;
@@ -134,12 +298,15 @@ pub fn closed_form(
         let r = ry * b.translation.vector - a.translation.vector;
         rhs.rows_mut(3 * i, 3).copy_from(&r);
     }
-    let solution =
-        m.svd(true, true)
-            .solve(&rhs, 1e-12)
-            .map_err(|e| CalibrationError::Registration {
-                detail: e.to_string(),
-            })?;
+    let solution = m
+        .try_svd(true, true, f64::EPSILON, SVD_ITERATIONS)
+        .ok_or_else(|| CalibrationError::Registration {
+            detail: "the translation system's SVD did not converge".into(),
+        })?
+        .solve(&rhs, 1e-12)
+        .map_err(|e| CalibrationError::Registration {
+            detail: e.to_string(),
+        })?;
     let tx = Vector3::new(solution[0], solution[1], solution[2]);
     let ty = Vector3::new(solution[3], solution[4], solution[5]);
     Ok((
@@ -167,6 +334,9 @@ pub fn solve(
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     metres_per_radian: f64,
 ) -> Result<Registration, CalibrationError> {
+    if !(metres_per_radian.is_finite() && metres_per_radian > 0.0) {
+        return Err(Degenerate::Weight(metres_per_radian).into());
+    }
     let (mut x, mut y) = closed_form(pairs)?;
     let w = 1.0 / metres_per_radian.max(1e-9);
     let residuals = |x: &Isometry3<f64>, y: &Isometry3<f64>| -> DVector<f64> {
@@ -355,5 +525,129 @@ mod tests {
     fn too_few_or_degenerate_pairs_are_refused() {
         let one = vec![(Isometry3::identity(), Isometry3::identity()); 2];
         assert!(closed_form(&one).is_err());
+    }
+
+    /// Ten pairs of a known X and Y, the device's poses from `device(k)`.
+    fn known_pairs(
+        device: impl Fn(f64) -> Isometry3<f64>,
+    ) -> Vec<(Isometry3<f64>, Isometry3<f64>)> {
+        let mut rng = Rng(0xDE6E_4E4A);
+        let x = rng.pose(2.0, 0.1);
+        let y = rng.pose(2.0, 1.5);
+        (0..10)
+            .map(|k| {
+                let b = device(f64::from(k));
+                (y * b * x.inverse(), b)
+            })
+            .collect()
+    }
+
+    /// The solver's answer for degenerate input: refused, quickly (a zero quaternion used to
+    /// hang the SVD; identical pairs gave a wrong pose with a zero residual).
+    fn refused(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> Degenerate {
+        let started = std::time::Instant::now();
+        let result = solve(pairs, 0.1);
+        assert!(started.elapsed() < std::time::Duration::from_secs(1));
+        match result {
+            Err(CalibrationError::Degenerate(d)) => d,
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+    }
+
+    fn spread_out(k: f64) -> Isometry3<f64> {
+        Isometry3::new(
+            Vector3::new(0.3 + 0.02 * k, 0.1 * (0.7 * k).sin(), 0.3),
+            Vector3::new(0.3 * k.sin(), 0.4 * k.cos(), 0.5 * k),
+        )
+    }
+
+    #[test]
+    fn bad_values_are_refused_naming_the_pair() {
+        let good = known_pairs(spread_out);
+        assert!(check_conditioning(&good).is_ok());
+
+        // A zero quaternion: normalised it is NaN; unnormalised its norm is 0.
+        let mut zero = good.clone();
+        zero[3].1.rotation =
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0));
+        assert!(matches!(
+            refused(&zero),
+            Degenerate::NotFinite {
+                pair: 3,
+                side: Side::Device,
+                ..
+            }
+        ));
+        let mut unnormalised = good.clone();
+        unnormalised[4].0.rotation =
+            UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0));
+        let e = refused(&unnormalised);
+        assert!(
+            matches!(
+                e,
+                Degenerate::NotUnit {
+                    pair: 4,
+                    side: Side::Marker,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("pair 5") && e.to_string().contains("norm 0"));
+        let mut long = good.clone();
+        long[5].1.rotation =
+            UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.01, 0.0, 0.0, 0.0));
+        assert!(matches!(
+            refused(&long),
+            Degenerate::NotUnit { pair: 5, .. }
+        ));
+        let mut nan = good.clone();
+        nan[6].0.translation.vector.y = f64::NAN;
+        assert!(matches!(
+            refused(&nan),
+            Degenerate::NotFinite { pair: 6, .. }
+        ));
+        let mut far = good.clone();
+        far[7].1.translation.vector.x = 1e300;
+        assert!(matches!(refused(&far), Degenerate::TooFar { pair: 7, .. }));
+        assert!(matches!(
+            solve(&good, f64::NAN),
+            Err(CalibrationError::Degenerate(Degenerate::Weight(_)))
+        ));
+    }
+
+    #[test]
+    fn pairs_that_leave_the_problem_open_are_refused() {
+        // Ten identical pairs.
+        let identical = known_pairs(|_| spread_out(1.0));
+        assert!(matches!(refused(&identical), Degenerate::NoRotation { .. }));
+        // Rotations of a few tenths of a degree: their axes are noise.
+        let tiny = known_pairs(|k| {
+            Isometry3::new(
+                Vector3::new(0.3, 0.1 * k, 0.2),
+                Vector3::new(0.001 * k.sin(), 0.001 * k.cos(), 0.0),
+            )
+        });
+        assert!(matches!(refused(&tiny), Degenerate::NoRotation { .. }));
+        // Every rotation about z (the device moving in a plane, turning its wrist).
+        let one_axis = known_pairs(|k| {
+            Isometry3::new(
+                Vector3::new(0.3 + 0.05 * k, 0.1 * k.sin(), 0.2),
+                Vector3::new(0.0, 0.0, 0.3 * k),
+            )
+        });
+        let e = refused(&one_axis);
+        assert!(matches!(e, Degenerate::ParallelAxes { .. }), "{e}");
+        // Two axes 20° apart are enough.
+        let two_axes = known_pairs(|k| {
+            let tilt = if k < 5.0 { 0.0 } else { 20f64.to_radians() };
+            let axis = Vector3::new(tilt.sin(), 0.0, tilt.cos());
+            Isometry3::new(
+                Vector3::new(0.3, 0.1 * k.sin(), 0.2),
+                axis * (0.2 + 0.1 * k),
+            )
+        });
+        assert!(check_conditioning(&two_axes).is_ok());
+        assert!(solve(&two_axes, 0.1).is_ok_and(|r| r.translation_rms < 1e-6));
     }
 }

@@ -30,7 +30,7 @@ use drivers::glove::emulator::{
     GloveEmulator, GloveEmulatorConfig, HandModelSource, MotionSource, sample_datagrams,
 };
 use drivers::glove::hands::{HandExtractor, PositionUnits};
-use drivers::glove::{GloveReceiver, GloveSample};
+use drivers::glove::{GloveReceiver, GloveSample, SourceFilter};
 use drivers::trigger::driver::{PulseEvent, TriggerBox};
 use drivers::trigger::emulator::TriggerEmulator;
 use nalgebra::Isometry3;
@@ -280,24 +280,30 @@ impl Glove {
     /// `emulate` to it when given.
     fn live(
         emulate: Option<(HandModelSource, f64)>,
-        listen: Option<(std::net::SocketAddr, PositionUnits)>,
+        listen: Option<(std::net::SocketAddr, PositionUnits, SourceFilter)>,
         origin: Instant,
     ) -> anyhow::Result<Self> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .enable_all()
             .build()?;
-        let (address, units) =
-            listen.unwrap_or((([127, 0, 0, 1], 0).into(), PositionUnits::Metres));
+        // The emulator's stream only (its port is known once it runs), or the rig file's host.
+        let (address, units, filter) = listen.unwrap_or((
+            ([127, 0, 0, 1], 0).into(),
+            PositionUnits::Metres,
+            SourceFilter::Only([127, 0, 0, 1].into()),
+        ));
         let (receiver, emulator) = runtime.block_on(async {
-            let receiver = GloveReceiver::bind(address, units).await?;
+            let receiver = GloveReceiver::bind(address, units, filter).await?;
             let emulator = match emulate {
                 Some((source, rate_hz)) => {
                     let config = GloveEmulatorConfig {
                         rate_hz,
                         ..GloveEmulatorConfig::to(receiver.local_address())
                     };
-                    Some(GloveEmulator::start(config, Box::new(source)).await?)
+                    let emulator = GloveEmulator::start(config, Box::new(source)).await?;
+                    receiver.set_source(SourceFilter::OnlyAddr(emulator.local_address()));
+                    Some(emulator)
                 }
                 None => None,
             };
@@ -432,10 +438,11 @@ pub enum GloveInput {
         source: HandModelSource,
         rate_hz: f64,
     },
-    /// A real MVN stream on this address.
+    /// A real MVN stream on this address, from this host only.
     Receive {
         address: std::net::SocketAddr,
         units: PositionUnits,
+        source: SourceFilter,
     },
     /// A receiver that something else owns (the teleop loop's), subscribed to.
     Subscribed(tokio::sync::broadcast::Receiver<GloveSample>),
@@ -791,35 +798,24 @@ pub fn run(
                 let close = |queues: &[Arc<DropOldest<u64>>]| queues.iter().for_each(|q| q.close());
                 match clock {
                     Clock::Trigger { port, fps, .. } => {
-                        let (mut trigger, _) = TriggerBox::open(&port)?;
-                        let events = trigger
-                            .take_pulses()
-                            .context("the trigger's pulse stream")?;
-                        trigger.start(fps)?;
-                        while let Ok(event) = events.recv_timeout(Duration::from_secs(2)) {
-                            match event {
-                                PulseEvent::Pulse(p) if p.id < pulses_total => {
-                                    pulse_times
-                                        .lock()
-                                        .unwrap_or_else(|e| e.into_inner())
-                                        .insert(p.id, p.received);
-                                    // The assembler may have finished already (a failure).
-                                    let _ = sent.send((p.id, p.received));
-                                    queues.iter().for_each(|q| {
-                                        q.push(p.id);
-                                    })
-                                }
-                                PulseEvent::Pulse(_) => break,
-                                PulseEvent::Disconnected(e) => {
-                                    close(&queues);
-                                    return Err(e.into());
-                                }
-                            }
-                            if stop.load(Ordering::Relaxed) {
-                                break;
-                            }
+                        let pulsed =
+                            pulse_from_box(&port, fps, pulses_total, &stop, &|id, received| {
+                                pulse_times
+                                    .lock()
+                                    .unwrap_or_else(|e| e.into_inner())
+                                    .insert(id, received);
+                                // The assembler may have finished already (a failure).
+                                let _ = sent.send((id, received));
+                                queues.iter().for_each(|q| {
+                                    q.push(id);
+                                })
+                            });
+                        // However the box failed, the cameras' queues close: a camera waiting
+                        // for a pulse that never comes would hold the capture forever.
+                        if pulsed.is_err() {
+                            close(&queues);
                         }
-                        trigger.stop()?;
+                        pulsed?;
                     }
                     Clock::Stepped { pulses } => {
                         for k in 0..pulses {
@@ -853,9 +849,11 @@ pub fn run(
         GloveInput::Emulated { source, rate_hz } => {
             Some(Glove::live(Some((source, rate_hz)), None, origin)?)
         }
-        GloveInput::Receive { address, units } => {
-            Some(Glove::live(None, Some((address, units)), origin)?)
-        }
+        GloveInput::Receive {
+            address,
+            units,
+            source,
+        } => Some(Glove::live(None, Some((address, units, source)), origin)?),
         GloveInput::Subscribed(samples) => Some(Glove::Subscribed { samples, origin }),
     };
     let mut hand_track = HandTrack::new(512, 0.05);
@@ -1279,6 +1277,52 @@ pub fn run(
     }
 }
 
+/// The longest a running trigger box may go without a pulse before it counts as failed.
+const PULSE_SILENCE: Duration = Duration::from_secs(2);
+
+/// Opens the trigger box on `port`, starts it at `fps` and hands each pulse to `pulse` until
+/// `total` pulses or `stop`. A box that cannot be opened or started, that answers garbage, that
+/// goes silent for [`PULSE_SILENCE`] or that disconnects is an error naming the port.
+fn pulse_from_box(
+    port: &str,
+    fps: f64,
+    total: u64,
+    stop: &AtomicBool,
+    pulse: &dyn Fn(u64, Instant),
+) -> anyhow::Result<()> {
+    let (mut trigger, _) = TriggerBox::open(port)?;
+    let events = trigger
+        .take_pulses()
+        .with_context(|| format!("trigger box on {port}: no pulse stream"))?;
+    trigger.start(fps)?;
+    let mut received = 0u64;
+    loop {
+        let event = match events.recv_timeout(PULSE_SILENCE) {
+            Ok(event) => event,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => anyhow::bail!(
+                "trigger box on {port}: no pulse for {} s ({received} received before; it stopped pulsing); the capture stops",
+                PULSE_SILENCE.as_secs()
+            ),
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                anyhow::bail!("trigger box on {port}: the pulse stream ended; the capture stops")
+            }
+        };
+        match event {
+            PulseEvent::Pulse(p) if p.id < total => {
+                received += 1;
+                pulse(p.id, p.received);
+            }
+            PulseEvent::Pulse(_) => break,
+            PulseEvent::Disconnected(e) => return Err(e.into()),
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    trigger.stop()?;
+    Ok(())
+}
+
 /// Writes the robot records that have arrived into the episode (teleop, replay).
 pub(crate) fn write_robot(
     w: &mut EpisodeWriter,
@@ -1553,7 +1597,28 @@ pub fn from_args(
 pub fn command(args: &crate::cli::CaptureArgs, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
     let (pipeline, _trigger_emulator, title) =
         from_args(&args.rig, &args.view, args.seconds, "rig capture")?;
-    let report = run(pipeline, None, &mut |_| Control::Continue)?;
+    // SIGINT / SIGTERM end the capture as its planned end does: the summary is printed.
+    let signals = crate::record::SignalStop::watch()?;
+    writeln!(
+        out,
+        "capturing: {title}, up to {} s (Ctrl-C ends it with the summary)",
+        args.seconds
+    )?;
+    out.flush()?;
+    let report = run(pipeline, None, &mut |_| {
+        if signals.signalled() {
+            Control::Stop
+        } else {
+            Control::Continue
+        }
+    })?;
     print(&title, &report, out)?;
+    if signals.signalled() {
+        writeln!(
+            out,
+            "  stopped by a signal after {} frame-sets",
+            report.sets
+        )?;
+    }
     Ok(())
 }

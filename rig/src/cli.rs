@@ -4,6 +4,8 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use crate::cli_values;
+
 /// The controller of the capture-and-teleoperation rig (xArm6 + Allegro hand, 16 cameras, mocap
 /// gloves), on real hardware or on the simulated rig.
 #[derive(Debug, Parser)]
@@ -81,11 +83,11 @@ pub struct TrainOptions {
     /// checkpoint is there resumes from it; `--fresh` starts over.
     #[arg(long)]
     pub models: PathBuf,
-    #[arg(long)]
+    #[arg(long, value_parser = cli_values::epochs, allow_hyphen_values = true)]
     pub epochs: Option<usize>,
-    #[arg(long)]
+    #[arg(long, value_parser = cli_values::batch, allow_hyphen_values = true)]
     pub batch: Option<usize>,
-    #[arg(long)]
+    #[arg(long, value_parser = cli_values::learning_rate, allow_hyphen_values = true)]
     pub learning_rate: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -101,11 +103,26 @@ pub struct TrainRegressorArgs {
     pub episodes: Vec<PathBuf>,
     #[command(flatten)]
     pub train: TrainOptions,
-    #[arg(long, default_value_t = 256)]
+    #[arg(
+        long,
+        default_value_t = 256,
+        value_parser = cli_values::network_width,
+        allow_hyphen_values = true,
+    )]
     pub width: usize,
-    #[arg(long, default_value_t = 6)]
+    #[arg(
+        long,
+        default_value_t = 6,
+        value_parser = cli_values::network_depth,
+        allow_hyphen_values = true,
+    )]
     pub layers: usize,
-    #[arg(long, default_value_t = 8)]
+    #[arg(
+        long,
+        default_value_t = 8,
+        value_parser = cli_values::network_depth,
+        allow_hyphen_values = true,
+    )]
     pub heads: usize,
 }
 
@@ -120,31 +137,66 @@ pub struct TrainManifoldArgs {
     #[command(flatten)]
     pub train: TrainOptions,
     /// Channels of every convolution (LAMA: 256).
-    #[arg(long, default_value_t = 256)]
+    #[arg(
+        long,
+        default_value_t = 256,
+        value_parser = cli_values::network_width,
+        allow_hyphen_values = true,
+    )]
     pub width: usize,
     /// Frames of the temporal kernel (LAMA: 25).
-    #[arg(long, default_value_t = 25)]
+    #[arg(
+        long,
+        default_value_t = 25,
+        value_parser = cli_values::kernel,
+        allow_hyphen_values = true,
+    )]
     pub kernel: usize,
     /// Pooling levels (LAMA: 3).
-    #[arg(long, default_value_t = 3)]
+    #[arg(
+        long,
+        default_value_t = 3,
+        value_parser = cli_values::levels,
+        allow_hyphen_values = true,
+    )]
     pub levels: usize,
     /// Frames per window (LAMA: 120, 4 s at 30 fps).
-    #[arg(long, default_value_t = 120)]
+    #[arg(
+        long,
+        default_value_t = 120,
+        value_parser = cli_values::frames,
+        allow_hyphen_values = true,
+    )]
     pub window: usize,
     /// Frames between training windows (LAMA: 10).
-    #[arg(long, default_value_t = 10)]
+    #[arg(
+        long,
+        default_value_t = 10,
+        value_parser = cli_values::frames,
+        allow_hyphen_values = true,
+    )]
     pub offset: usize,
 }
 
 /// How E and F optimise the latent.
 #[derive(Debug, Args)]
 pub struct LatentOptions {
-    #[arg(long, default_value_t = retarget::learned::LatentConfig::default().iterations)]
+    #[arg(
+        long,
+        default_value_t = retarget::learned::LatentConfig::default().iterations,
+        value_parser = cli_values::iterations,
+        allow_hyphen_values = true,
+    )]
     pub iterations: usize,
-    #[arg(long, default_value_t = retarget::learned::LatentConfig::default().learning_rate)]
+    #[arg(
+        long,
+        default_value_t = retarget::learned::LatentConfig::default().learning_rate,
+        value_parser = cli_values::learning_rate,
+        allow_hyphen_values = true,
+    )]
     pub latent_rate: f64,
     /// Frames between window starts (default: half a window).
-    #[arg(long)]
+    #[arg(long, value_parser = cli_values::frames, allow_hyphen_values = true)]
     pub stride: Option<usize>,
     /// F: R's wrist as Ψ decodes it (the paper), instead of the human wrist through the
     /// registrations as the baselines map it (Ψ then gives the hand).
@@ -152,7 +204,12 @@ pub struct LatentOptions {
     pub decoded_wrist: bool,
     /// With --decoded-wrist: how Ψ's correction of the wrist (decoded less the human wrist) is
     /// low-passed, σ of a Gaussian in s; 0 takes Ψ's wrist as it decodes it.
-    #[arg(long, default_value_t = crate::learned::WRIST_SMOOTHING_S)]
+    #[arg(
+        long,
+        default_value_t = crate::learned::WRIST_SMOOTHING_S,
+        value_parser = cli_values::smoothing_s,
+        allow_hyphen_values = true,
+    )]
     pub wrist_smoothing: f64,
 }
 
@@ -223,6 +280,10 @@ pub struct RetargetArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub latent: LatentOptions,
+    /// Use an episode whose log is cut or damaged (or unfinished) as far as it is intact, with a
+    /// warning giving the frame-sets lost; without it such an episode is an error.
+    #[arg(long)]
+    pub accept_damaged: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -245,27 +306,62 @@ pub struct SimulateDemosArgs {
     pub task: String,
     #[arg(long, value_enum, default_value = "mocap")]
     pub kind: DemoKind,
-    #[arg(long, default_value_t = 10)]
+    #[arg(
+        long,
+        default_value_t = 10,
+        value_parser = cli_values::count,
+        allow_hyphen_values = true,
+    )]
     pub count: u64,
     /// The first seed; demo i uses seed first + i and is named TASK-KIND-SEED.
-    #[arg(long, default_value_t = 0)]
+    #[arg(
+        long,
+        default_value_t = 0,
+        value_parser = cli_values::first_seed,
+        allow_hyphen_values = true,
+    )]
     pub first_seed: u64,
     /// The directory of episodes.
     #[arg(long)]
     pub out: PathBuf,
     /// Synthetic cameras filming the demo (their images recorded, the object tracked from them).
     /// Teleop demos take 0: O is then the physics engine's pose, and nothing is rendered.
-    #[arg(long, default_value_t = 8)]
+    #[arg(
+        long,
+        default_value_t = 8,
+        value_parser = cli_values::cameras_or_none,
+        allow_hyphen_values = true,
+    )]
     pub cameras: usize,
-    #[arg(long, default_value_t = 640)]
+    #[arg(
+        long,
+        default_value_t = 640,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
     pub width: u32,
-    #[arg(long, default_value_t = 480)]
+    #[arg(
+        long,
+        default_value_t = 480,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
     pub height: u32,
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(
+        long,
+        default_value_t = 30.0,
+        value_parser = cli_values::fps,
+        allow_hyphen_values = true,
+    )]
     pub fps: f64,
     /// Length of each demonstration, s (at 8 s the reach asks the xArm's wrist for more than
     /// its 1.5 rad/s now and then).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(
+        long,
+        default_value_t = 10.0,
+        value_parser = cli_values::seconds,
+        allow_hyphen_values = true,
+    )]
     pub seconds: f64,
     /// Skip the rehearsal: by default each demo is also done by the Allegro alone in the
     /// physics world (the object's scripted grasp on the demo's palm path), which says whether
@@ -287,13 +383,18 @@ pub struct EvalArgs {
     #[arg(long, required = true, num_args = 1..)]
     pub episodes: Vec<PathBuf>,
     /// Gaussian noise on the human hand's input (wrist position, finger points), σ in m.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        value_parser = cli_values::noise_m,
+        allow_hyphen_values = true,
+    )]
     pub noise: f64,
     /// The models directory of the learned method (MODELS/TASK/manifold-ohr).
     #[arg(long)]
     pub models: Option<PathBuf>,
     /// Evaluate at most this many episodes per task.
-    #[arg(long)]
+    #[arg(long, value_parser = cli_values::limit, allow_hyphen_values = true)]
     pub limit: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -303,6 +404,10 @@ pub struct EvalArgs {
     /// How the learned method optimises Ψ's latent.
     #[command(flatten)]
     pub latent: LatentOptions,
+    /// Use an episode whose log is cut or damaged (or unfinished) as far as it is intact, with a
+    /// warning giving the frame-sets lost; without it such an episode is an error.
+    #[arg(long)]
+    pub accept_damaged: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -327,13 +432,33 @@ pub struct RecordTeleopArgs {
     /// and its [arm], [hand] and [glove] (docs/teleop.md).
     #[arg(long, conflicts_with = "sim")]
     pub config: Option<PathBuf>,
-    #[arg(long, default_value_t = 4)]
+    #[arg(
+        long,
+        default_value_t = 4,
+        value_parser = cli_values::cameras,
+        allow_hyphen_values = true,
+    )]
     pub cameras: usize,
-    #[arg(long, default_value_t = 640)]
+    #[arg(
+        long,
+        default_value_t = 640,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
     pub width: u32,
-    #[arg(long, default_value_t = 480)]
+    #[arg(
+        long,
+        default_value_t = 480,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
     pub height: u32,
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(
+        long,
+        default_value_t = 15.0,
+        value_parser = cli_values::fps,
+        allow_hyphen_values = true,
+    )]
     pub fps: f64,
     /// The object the scripted operator has the robot pick up: bottle, bowl or book.
     #[arg(long, default_value = "bottle")]
@@ -343,7 +468,12 @@ pub struct RecordTeleopArgs {
     #[command(flatten)]
     pub episode: EpisodeArgs,
     /// Seconds of the task (the recording adds the engage time before it).
-    #[arg(long, default_value_t = 8.0)]
+    #[arg(
+        long,
+        default_value_t = 8.0,
+        value_parser = cli_values::seconds,
+        allow_hyphen_values = true,
+    )]
     pub seconds: f64,
 }
 
@@ -394,12 +524,26 @@ pub struct EpisodeArgs {
 /// How the teleoperator's wrist and hand reach the robot, and the deadman switch.
 #[derive(Debug, Clone, Args)]
 pub struct TeleopOptions {
-    /// The deadman switch: `none`, or `pendant:ADDRESS` (UDP pendant datagrams, see
-    /// docs/teleop.md). On the simulated rig the default is an emulated pendant held down.
+    /// The deadman switch: `none`, or `pendant:ADDRESS` (the address to listen on for the
+    /// pendant's authenticated UDP datagrams, docs/teleop.md; with --config, the rig file's
+    /// `[deadman]` gives it). On the simulated rig the default is an emulated pendant held down.
     #[arg(long)]
     pub deadman: Option<String>,
+    /// The pendant's key file (hex, at least 32 bytes, readable by its owner only): required
+    /// for a pendant (or the rig file's `[deadman] key_file`).
+    #[arg(long, value_name = "FILE")]
+    pub deadman_key: Option<PathBuf>,
+    /// The pendant's address, IP or IP:port: datagrams from elsewhere are dropped. Required for
+    /// a pendant (or the rig file's `[deadman] source`).
+    #[arg(long, value_name = "IP[:PORT]")]
+    pub deadman_source: Option<String>,
     /// A pendant silent for longer than this counts as released, ms.
-    #[arg(long, default_value_t = 100)]
+    #[arg(
+        long,
+        default_value_t = 100,
+        value_parser = cli_values::deadman_timeout_ms,
+        allow_hyphen_values = true,
+    )]
     pub deadman_timeout_ms: u64,
     /// `relative` (the TCP follows the wrist's motion from where both were when the clutch
     /// engaged) or `absolute` (the TCP goes where the wrist is, through the registrations).
@@ -413,14 +557,20 @@ pub struct TeleopOptions {
     #[arg(long)]
     pub glove_registration: Option<PathBuf>,
     /// Human wrist motion → TCP motion.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(
+        long,
+        default_value_t = 1.0,
+        value_parser = cli_values::wrist_scale,
+        allow_hyphen_values = true,
+    )]
     pub scale: f64,
     /// Shifts the TCP targets in the arm's base frame, metres (absolute mapping).
     #[arg(
         long,
         value_delimiter = ',',
         allow_hyphen_values = true,
-        value_name = "X,Y,Z"
+        value_name = "X,Y,Z",
+        value_parser = cli_values::offset_m
     )]
     pub offset: Vec<f64>,
     /// The hand retargeter: direct, fingertip, fingertip-midjoint or dexpilot.
@@ -433,6 +583,8 @@ impl Default for TeleopOptions {
     fn default() -> Self {
         Self {
             deadman: None,
+            deadman_key: None,
+            deadman_source: None,
             deadman_timeout_ms: 100,
             mapping: None,
             robot_registration: None,
@@ -459,7 +611,12 @@ pub struct RecordMocapArgs {
     #[command(flatten)]
     pub episode: EpisodeArgs,
     /// Seconds to record (the operator can stop earlier from the console).
-    #[arg(long, default_value_t = 8.0)]
+    #[arg(
+        long,
+        default_value_t = 8.0,
+        value_parser = cli_values::seconds,
+        allow_hyphen_values = true,
+    )]
     pub seconds: f64,
     /// The operator console (ratatui): rates, drops, the episode; keys to stop, discard and mark.
     #[arg(long)]
@@ -493,6 +650,10 @@ pub struct ExportArgs {
     /// Include episodes marked as failures.
     #[arg(long)]
     pub include_failures: bool,
+    /// Use an episode whose log is cut or damaged (or unfinished) as far as it is intact, with a
+    /// warning giving the frame-sets lost; without it such an episode is an error.
+    #[arg(long)]
+    pub accept_damaged: bool,
 }
 
 /// The live view.
@@ -504,7 +665,12 @@ pub struct ViewArgs {
     pub view: Option<String>,
     /// Camera images in the view every this many frame-sets (detections, poses and the hand every
     /// one).
-    #[arg(long, default_value_t = 5)]
+    #[arg(
+        long,
+        default_value_t = 5,
+        value_parser = cli_values::every,
+        allow_hyphen_values = true,
+    )]
     pub view_images_every: u64,
 }
 
@@ -520,13 +686,33 @@ pub struct SimRigArgs {
     /// and glove emulators).
     #[arg(long)]
     pub sim: bool,
-    #[arg(long, default_value_t = 16)]
+    #[arg(
+        long,
+        default_value_t = 16,
+        value_parser = cli_values::cameras,
+        allow_hyphen_values = true,
+    )]
     pub cameras: usize,
-    #[arg(long, default_value_t = 640)]
+    #[arg(
+        long,
+        default_value_t = 640,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
     pub width: u32,
-    #[arg(long, default_value_t = 480)]
+    #[arg(
+        long,
+        default_value_t = 480,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
     pub height: u32,
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(
+        long,
+        default_value_t = 30.0,
+        value_parser = cli_values::fps,
+        allow_hyphen_values = true,
+    )]
     pub fps: f64,
     /// Pace to the real clock through the trigger box and glove emulators; cameras that fall
     /// behind drop frames (counted). Without it every pulse is processed, as fast as the machine
@@ -551,7 +737,12 @@ pub struct CaptureArgs {
     #[command(flatten)]
     pub view: ViewArgs,
     /// Simulated seconds to capture.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(
+        long,
+        default_value_t = 60.0,
+        value_parser = cli_values::seconds,
+        allow_hyphen_values = true,
+    )]
     pub seconds: f64,
 }
 
@@ -566,10 +757,20 @@ pub struct DetectArgs {
     #[arg(long)]
     pub json: bool,
     /// AprilTag quad decimation (1 = full resolution, the default).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(
+        long,
+        default_value_t = 1.0,
+        value_parser = cli_values::decimation,
+        allow_hyphen_values = true,
+    )]
     pub decimation: f32,
     /// AprilTag worker threads.
-    #[arg(long, default_value_t = 1)]
+    #[arg(
+        long,
+        default_value_t = 1,
+        value_parser = cli_values::threads,
+        allow_hyphen_values = true,
+    )]
     pub threads: u8,
     /// ArUco corner refinement: edges (default), subpix, contour, apriltag or none.
     #[arg(long, default_value = "edges")]
@@ -651,13 +852,22 @@ pub struct CamerasArgs {
     /// The pose of that board in the world, `x,y,z,rx,ry,rz` (metres; Rodrigues vector, rad).
     /// Default: the world origin at the board's origin corner, x along its columns, z up out of
     /// its printed side (`0,0,0,3.141592653589793,0,0`).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        value_parser = cli_values::board_pose
+    )]
     pub board_pose: Option<String>,
     /// Keep each camera's own intrinsics instead of refining them in the bundle adjustment.
     #[arg(long)]
     pub fix_intrinsics: bool,
     /// Views per camera for its initial intrinsics.
-    #[arg(long, default_value_t = 25)]
+    #[arg(
+        long,
+        default_value_t = 25,
+        value_parser = cli_values::views,
+        allow_hyphen_values = true,
+    )]
     pub intrinsics_views: usize,
 }
 
@@ -685,10 +895,20 @@ pub struct BoardRenderArgs {
     /// The board file (TOML).
     pub board: PathBuf,
     /// Printer resolution, dots per inch.
-    #[arg(long, default_value_t = 300)]
+    #[arg(
+        long,
+        default_value_t = 300,
+        value_parser = cli_values::dpi,
+        allow_hyphen_values = true,
+    )]
     pub dpi: u32,
     /// White margin around the board, millimetres.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(
+        long,
+        default_value_t = 10.0,
+        value_parser = cli_values::margin_mm,
+        allow_hyphen_values = true,
+    )]
     pub margin_mm: f64,
     /// The PNG to write.
     #[arg(long)]
@@ -709,7 +929,12 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub dry_run: bool,
     /// Replay speed: 1 at the recorded rate, 0.5 at half speed.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(
+        long,
+        default_value_t = 1.0,
+        value_parser = cli_values::replay_speed,
+        allow_hyphen_values = true,
+    )]
     pub speed: f64,
     /// Record the replay as an episode in this directory: the actions sent, the measured arm
     /// and hand, the events, and the outcome (executed, or the reason it stopped).
@@ -729,7 +954,12 @@ pub struct TeleopArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// How long to run, seconds.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(
+        long,
+        default_value_t = 30.0,
+        value_parser = cli_values::seconds,
+        allow_hyphen_values = true,
+    )]
     pub seconds: f64,
     #[command(flatten)]
     pub teleop: TeleopOptions,
@@ -748,7 +978,12 @@ pub enum EmulateCommand {
 #[derive(Debug, Args)]
 pub struct TriggerEmulateArgs {
     /// Trigger outputs the box reports.
-    #[arg(long, default_value_t = 16)]
+    #[arg(
+        long,
+        default_value_t = 16,
+        value_parser = cli_values::outputs,
+        allow_hyphen_values = true,
+    )]
     pub outputs: u32,
 }
 

@@ -2,6 +2,7 @@
 
 pub mod capture;
 pub mod cli;
+pub mod cli_values;
 pub mod commands;
 pub mod console;
 pub mod devices;

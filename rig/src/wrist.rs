@@ -648,15 +648,47 @@ pub fn read_pairs(path: &Path) -> anyhow::Result<Vec<RegistrationPair>> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
-            serde_json::from_str(l).with_context(|| {
+            let pair: RegistrationPair = serde_json::from_str(l).with_context(|| {
                 format!(
                     "{} line {}: not a pair {{\"marker\": POSE, \"device\": POSE}}",
                     path.display(),
                     i + 1
                 )
-            })
+            })?;
+            for (side, pose) in [("marker", &pair.marker), ("device", &pair.device)] {
+                check_pose(pose).with_context(|| {
+                    format!("{} line {}: the {side} pose", path.display(), i + 1)
+                })?;
+            }
+            Ok(pair)
         })
         .collect()
+}
+
+/// A pose as read: finite, within reach, and a unit quaternion (a zero one has no rotation to
+/// normalise to).
+fn check_pose(pose: &PoseRecord) -> anyhow::Result<()> {
+    let values = pose.position.iter().chain(&pose.quaternion);
+    anyhow::ensure!(
+        values.clone().all(|v| v.is_finite()),
+        "not finite: position {:?}, quaternion {:?}",
+        pose.position,
+        pose.quaternion
+    );
+    let far = calibration::registration::MAX_DISTANCE_M;
+    anyhow::ensure!(
+        pose.position.iter().all(|v| v.abs() <= far),
+        "the position {:?} is farther than {far} m",
+        pose.position
+    );
+    let norm = pose.quaternion.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let tolerance = calibration::registration::UNIT_TOLERANCE;
+    anyhow::ensure!(
+        (norm - 1.0).abs() <= tolerance,
+        "the quaternion {:?} has norm {norm}: it must be a unit quaternion [x, y, z, w] (within {tolerance})",
+        pose.quaternion
+    );
+    Ok(())
 }
 
 /// Pairs from a recorded teleop episode: each frame-set where `object` (a marker-tagged part on

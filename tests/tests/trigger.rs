@@ -1,7 +1,10 @@
 //! The trigger box driver against the emulator on a pseudo-terminal: the protocol, pulses,
-//! a garbled line, a lost line and an unplugged box.
+//! a garbled line, a lost line and an unplugged box; and a capture whose trigger fails (a missing
+//! port, a device that answers garbage, a box unplugged or gone silent mid-capture), which must
+//! end with an error naming the port within 2 s, not hang.
 
-use std::time::Duration;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
 
 use drivers::trigger::driver::{PulseEvent, TriggerBox, TriggerError};
 use drivers::trigger::emulator::{FIRMWARE, TriggerEmulator};
@@ -14,7 +17,7 @@ fn connect() -> (TriggerEmulator, TriggerBox) {
     (emulator, trigger)
 }
 
-fn next_pulse(events: &std::sync::mpsc::Receiver<PulseEvent>) -> drivers::trigger::driver::Pulse {
+fn next_pulse(events: &Receiver<PulseEvent>) -> drivers::trigger::driver::Pulse {
     match events.recv_timeout(Duration::from_secs(5)) {
         Ok(PulseEvent::Pulse(p)) => p,
         other => panic!("expected a pulse, got {other:?}"),
@@ -144,5 +147,139 @@ fn a_missing_port_is_named() {
     assert!(
         error.contains("/dev/rig-no-such-trigger") && error.contains("cannot open"),
         "{error}"
+    );
+}
+
+#[test]
+fn a_port_that_answers_garbage_is_refused_within_the_greeting() {
+    let emulator = TriggerEmulator::start(16).unwrap_or_else(|e| panic!("emulator: {e}"));
+    emulator.speak_garbage();
+    let path = emulator.path().to_string_lossy().into_owned();
+    let started = Instant::now();
+    let error = TriggerBox::open(&path)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    let took = started.elapsed();
+    assert!(
+        error.contains(&path) && error.contains("garbled") && error.contains("HELLO"),
+        "{error}"
+    );
+    assert!(took < Duration::from_secs(2), "refused after {took:?}");
+}
+
+/// A small simulated capture on the trigger box at `port` (no glove), run on its own thread: the
+/// capture's result arrives on the channel, and `first_set` hears of its first frame-set.
+fn capture_on(port: &str) -> (Receiver<Result<u64, String>>, Receiver<()>) {
+    let config = rig::capture::SimCaptureConfig {
+        cameras: 2,
+        width: 64,
+        height: 48,
+        fps: 30.0,
+        seconds: 30.0,
+        ..rig::capture::SimCaptureConfig::default()
+    };
+    let (mut pipeline, _) = rig::capture::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
+    pipeline.clock = rig::capture::Clock::Trigger {
+        port: port.to_owned(),
+        fps: config.fps,
+        pulses: Some(900),
+    };
+    pipeline.glove = rig::capture::GloveInput::None;
+    let (result_tx, result) = std::sync::mpsc::channel();
+    let (set_tx, first_set) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let outcome = rig::capture::run(pipeline, None, &mut |_| {
+            let _ = set_tx.send(());
+            rig::capture::Control::Continue
+        });
+        let _ = result_tx.send(outcome.map(|r| r.sets).map_err(|e| format!("{e:#}")));
+    });
+    (result, first_set)
+}
+
+/// The capture's error, which must come within `limit` (a hang fails here, not forever).
+fn capture_error(result: &Receiver<Result<u64, String>>, limit: Duration) -> String {
+    match result.recv_timeout(limit) {
+        Ok(Err(e)) => e,
+        Ok(Ok(sets)) => panic!("the capture should fail, it ended with {sets} frame-sets"),
+        Err(RecvTimeoutError::Timeout) => panic!("no result within {limit:?}: the capture hangs"),
+        Err(RecvTimeoutError::Disconnected) => panic!("the capture thread panicked"),
+    }
+}
+
+#[test]
+fn a_capture_on_a_missing_trigger_port_fails_naming_it_within_2_s() {
+    let started = Instant::now();
+    let (result, _) = capture_on("/nonexistent/tty");
+    let error = capture_error(&result, Duration::from_secs(2));
+    assert!(
+        error.contains("/nonexistent/tty") && error.contains("cannot open"),
+        "{error}"
+    );
+    println!(
+        "missing trigger port: capture failed after {:?}: {error}",
+        started.elapsed()
+    );
+}
+
+#[test]
+fn a_capture_on_a_port_that_answers_garbage_fails_naming_it_within_2_s() {
+    let emulator = TriggerEmulator::start(16).unwrap_or_else(|e| panic!("emulator: {e}"));
+    emulator.speak_garbage();
+    let path = emulator.path().to_string_lossy().into_owned();
+    let started = Instant::now();
+    let (result, _) = capture_on(&path);
+    let error = capture_error(&result, Duration::from_secs(2));
+    assert!(
+        error.contains(&path) && error.contains("garbled"),
+        "{error}"
+    );
+    println!(
+        "garbage on the trigger port: capture failed after {:?}: {error}",
+        started.elapsed()
+    );
+}
+
+#[test]
+fn a_trigger_unplugged_mid_capture_ends_it_naming_the_port() {
+    let mut emulator = TriggerEmulator::start(16).unwrap_or_else(|e| panic!("emulator: {e}"));
+    let path = emulator.path().to_string_lossy().into_owned();
+    let (result, first_set) = capture_on(&path);
+    first_set
+        .recv_timeout(Duration::from_secs(20))
+        .unwrap_or_else(|e| panic!("no frame-set from the trigger box: {e}"));
+    let unplugged = Instant::now();
+    emulator.unplug();
+    let error = capture_error(&result, Duration::from_secs(2));
+    assert!(
+        error.contains(&path) && error.contains("disconnected"),
+        "{error}"
+    );
+    println!(
+        "trigger unplugged: capture failed {:?} later: {error}",
+        unplugged.elapsed()
+    );
+}
+
+#[test]
+fn a_trigger_gone_silent_mid_capture_ends_it_naming_the_port() {
+    let emulator = TriggerEmulator::start(16).unwrap_or_else(|e| panic!("emulator: {e}"));
+    let path = emulator.path().to_string_lossy().into_owned();
+    let (result, first_set) = capture_on(&path);
+    first_set
+        .recv_timeout(Duration::from_secs(20))
+        .unwrap_or_else(|e| panic!("no frame-set from the trigger box: {e}"));
+    // From now on no pulse line reaches the host intact.
+    let silenced = Instant::now();
+    emulator.speak_garbage();
+    let error = capture_error(&result, Duration::from_secs(4));
+    assert!(
+        error.contains(&path) && error.contains("no pulse for 2 s"),
+        "{error}"
+    );
+    println!(
+        "trigger silent: capture failed {:?} later: {error}",
+        silenced.elapsed()
     );
 }

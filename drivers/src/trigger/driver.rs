@@ -12,6 +12,16 @@ use std::time::{Duration, Instant};
 
 use super::protocol::{BoxLine, Command, RATE_RANGE, parse_box_line};
 
+/// How long a reply to a command may take.
+const REPLY_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// How long [`TriggerBox::open`] greets a box before giving up: long enough for a board that
+/// resets when its port opens to boot, short enough that a wrong port fails a capture within 2 s.
+pub const GREETING: Duration = Duration::from_millis(1500);
+
+/// How long each `HELLO` of the greeting waits for its reply.
+const GREETING_TRY: Duration = Duration::from_millis(250);
+
 /// Errors of the trigger box, naming its port.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum TriggerError {
@@ -93,8 +103,9 @@ impl std::fmt::Debug for TriggerBox {
 }
 
 impl TriggerBox {
-    /// Opens the box's serial port (115200 8N1) and greets it (for up to 3 s: boards that reset
-    /// on open need to boot first).
+    /// Opens the box's serial port (115200 8N1) and greets it, repeating `HELLO` for up to
+    /// [`GREETING`] (boards that reset on open need to boot first). A port with nothing on it, or
+    /// with a device that answers garbage, is an error naming the port within that time.
     pub fn open(port: &str) -> Result<(Self, BoxInfo), TriggerError> {
         let open_error = |e: serialport::Error| TriggerError::Open {
             port: port.to_owned(),
@@ -127,17 +138,40 @@ impl TriggerBox {
             stats,
             stop,
             reader: Some(reader),
-            reply_timeout: Duration::from_millis(500),
+            reply_timeout: REPLY_TIMEOUT,
         };
         // A USB board that resets when its port opens (DTR) needs a moment before it answers.
-        let mut tries = 0;
+        let deadline = Instant::now() + GREETING;
+        this.reply_timeout = GREETING_TRY;
         let info = loop {
             match this.hello() {
-                Err(TriggerError::Timeout { .. }) if tries < 5 => tries += 1,
+                Err(TriggerError::Timeout { .. }) if Instant::now() < deadline => {}
+                Err(TriggerError::Timeout { .. }) => return Err(this.silent()),
                 other => break other?,
             }
         };
+        this.reply_timeout = REPLY_TIMEOUT;
         Ok((this, info))
+    }
+
+    /// The error of a box that never answered `HELLO`: silent, or speaking something else.
+    fn silent(&self) -> TriggerError {
+        let garbled = self.stats.garbled.load(Ordering::Relaxed);
+        let timeout_ms = GREETING.as_millis() as u64;
+        if garbled == 0 {
+            TriggerError::Timeout {
+                port: self.port.clone(),
+                command: "HELLO".into(),
+                timeout_ms,
+            }
+        } else {
+            TriggerError::Protocol {
+                port: self.port.clone(),
+                detail: format!(
+                    "{garbled} garbled lines and no reply to HELLO within {timeout_ms} ms: not a trigger box, or not at 115200 baud"
+                ),
+            }
+        }
     }
 
     pub fn port(&self) -> &str {
@@ -307,7 +341,8 @@ fn read_lines(
                     {
                         stats.gaps.fetch_add(id - expected, Ordering::Relaxed);
                     }
-                    next_id = Some(id + 1);
+                    // A box can send any id: u64::MAX must not overflow (and kill this thread).
+                    next_id = id.checked_add(1);
                     let _ = pulses.send(PulseEvent::Pulse(Pulse {
                         id,
                         box_time_us,

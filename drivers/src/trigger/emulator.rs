@@ -36,6 +36,8 @@ struct Shared {
     stop: AtomicBool,
     garble_next: AtomicBool,
     lose_next: AtomicBool,
+    /// Every line goes out as noise (another device on the port, or the wrong baud rate).
+    garbage: AtomicBool,
     written: Mutex<()>,
 }
 
@@ -48,6 +50,9 @@ impl Shared {
         }
         if text.starts_with("P ") && self.lose_next.swap(false, Ordering::Relaxed) {
             return;
+        }
+        if self.garbage.load(Ordering::Relaxed) {
+            line = format!("\u{7f}{}#~\n", text.chars().rev().collect::<String>());
         }
         let _guard = self.written.lock().unwrap_or_else(PoisonError::into_inner);
         let _ = (&self.master).write_all(line.as_bytes());
@@ -80,6 +85,7 @@ impl TriggerEmulator {
             stop: AtomicBool::new(false),
             garble_next: AtomicBool::new(false),
             lose_next: AtomicBool::new(false),
+            garbage: AtomicBool::new(false),
             written: Mutex::new(()),
         });
         let commands = {
@@ -125,6 +131,13 @@ impl TriggerEmulator {
     pub fn lose_next_pulse(&self) {
         if let Some(s) = &self.shared {
             s.lose_next.store(true, Ordering::Relaxed);
+        }
+    }
+
+    /// From now on every line (replies and pulses) goes out garbled.
+    pub fn speak_garbage(&self) {
+        if let Some(s) = &self.shared {
+            s.garbage.store(true, Ordering::Relaxed);
         }
     }
 

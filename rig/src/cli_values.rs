@@ -1,0 +1,408 @@
+//! The command line's numbers, checked while clap parses them.
+//!
+//! Every number a flag takes goes through one of these `value_parser`s: it must be finite, of
+//! the right sign and inside a stated range, so no command starts (and nothing reaches a device)
+//! with a value that would panic, allocate without bound or run forever. Clap names the flag in
+//! the error and these parsers give the range:
+//!
+//! ```text
+//! error: invalid value '-1' for '--seconds <SECONDS>': -1 is out of range: seconds must be
+//! more than 0 and at most 86400 (one day)
+//! ```
+//!
+//! The ranges are sanity bounds, not tuning: the widest value a real run could want, with the
+//! unit in the message. Numbers that the commands read later from text (`--board-pose`) are
+//! checked here too; the rig file's values are checked by [`crate::rigconfig`].
+
+use std::fmt::Display;
+use std::str::FromStr;
+use std::time::Duration;
+
+/// A real range: `min` (included or not) to `max` (included), with its unit and a note.
+#[derive(Debug, Clone, Copy)]
+struct Real {
+    what: &'static str,
+    min: f64,
+    min_included: bool,
+    max: f64,
+    note: &'static str,
+}
+
+impl Real {
+    fn parse(&self, text: &str) -> Result<f64, String> {
+        let x: f64 = text
+            .trim()
+            .parse()
+            .map_err(|_| format!("{text:?} is not a number; {}", self.range()))?;
+        // NaN fails every comparison: it is refused with the infinities.
+        let above = if self.min_included {
+            x >= self.min
+        } else {
+            x > self.min
+        };
+        if x.is_finite() && above && x <= self.max {
+            Ok(x)
+        } else {
+            Err(format!("{x} is out of range: {}", self.range()))
+        }
+    }
+
+    fn range(&self) -> String {
+        let from = if self.min_included {
+            "at least"
+        } else {
+            "more than"
+        };
+        let note = if self.note.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", self.note)
+        };
+        format!(
+            "{} must be {from} {} and at most {}{note}",
+            self.what, self.min, self.max
+        )
+    }
+}
+
+/// A whole number from `min` to `max`.
+fn whole<T>(text: &str, what: &str, min: T, max: T, note: &str) -> Result<T, String>
+where
+    T: FromStr + PartialOrd + Display + Copy,
+{
+    let note = if note.is_empty() {
+        String::new()
+    } else {
+        format!(" ({note})")
+    };
+    let range = format!("{what} must be a whole number from {min} to {max}{note}");
+    match text.trim().parse::<T>() {
+        Ok(n) if n >= min && n <= max => Ok(n),
+        Ok(n) => Err(format!("{n} is out of range: {range}")),
+        Err(_) => Err(format!("{text:?} is not a whole number; {range}")),
+    }
+}
+
+/// The longest run a command takes, s.
+pub const MAX_SECONDS: f64 = 86_400.0;
+
+/// How long a command runs (`--seconds`): more than 0, at most a day.
+pub fn seconds(text: &str) -> Result<f64, String> {
+    Real {
+        what: "seconds",
+        min: 0.0,
+        min_included: false,
+        max: MAX_SECONDS,
+        note: "one day",
+    }
+    .parse(text)
+}
+
+/// A capture or recording rate (`--fps`), Hz: the trigger box's range, 1 to 240.
+pub fn fps(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the frame rate",
+        min: 1.0,
+        min_included: true,
+        max: 240.0,
+        note: "Hz, the trigger box's range",
+    }
+    .parse(text)
+}
+
+/// The replay speed (`--speed`): 0.01 (a hundred times slower) to 4; the pre-flight check
+/// then refuses a speed the arm's joints cannot follow.
+pub fn replay_speed(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the replay speed",
+        min: 0.01,
+        min_included: true,
+        max: 4.0,
+        note: "1 is the recorded rate",
+    }
+    .parse(text)
+}
+
+/// Human wrist motion → TCP motion (`--scale`): more than 0, at most 5.
+pub fn wrist_scale(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the scale",
+        min: 0.0,
+        min_included: false,
+        max: 5.0,
+        note: "1 moves the TCP as far as the wrist",
+    }
+    .parse(text)
+}
+
+/// One component of the TCP offset (`--offset X,Y,Z`), m: within ±1 m (the xArm6 reaches 0.7 m).
+pub fn offset_m(text: &str) -> Result<f64, String> {
+    Real {
+        what: "each offset component",
+        min: -1.0,
+        min_included: true,
+        max: 1.0,
+        note: "metres",
+    }
+    .parse(text)
+}
+
+/// Gaussian input noise (`--noise`), σ in m: 0 to 0.1.
+pub fn noise_m(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the noise",
+        min: 0.0,
+        min_included: true,
+        max: 0.1,
+        note: "σ in metres",
+    }
+    .parse(text)
+}
+
+/// A low-pass σ in s (`--wrist-smoothing`): 0 (none) to 10.
+pub fn smoothing_s(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the smoothing",
+        min: 0.0,
+        min_included: true,
+        max: 10.0,
+        note: "σ in seconds",
+    }
+    .parse(text)
+}
+
+/// An optimiser's step (`--learning-rate`, `--latent-rate`): more than 0, at most 1.
+pub fn learning_rate(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the learning rate",
+        min: 0.0,
+        min_included: false,
+        max: 1.0,
+        note: "",
+    }
+    .parse(text)
+}
+
+/// AprilTag quad decimation (`--decimation`): 1 (full resolution) to 8.
+pub fn decimation(text: &str) -> Result<f32, String> {
+    Real {
+        what: "the decimation",
+        min: 1.0,
+        min_included: true,
+        max: 8.0,
+        note: "1 is full resolution",
+    }
+    .parse(text)
+    // Within 1 to 8, f32's rounding is far below any decimation that matters.
+    .map(|x| x as f32)
+}
+
+/// A printed margin (`--margin-mm`): 0 to 100 mm.
+pub fn margin_mm(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the margin",
+        min: 0.0,
+        min_included: true,
+        max: 100.0,
+        note: "millimetres",
+    }
+    .parse(text)
+}
+
+/// Cameras of a simulated rig that needs at least one (`--cameras`): 1 to 64.
+pub fn cameras(text: &str) -> Result<usize, String> {
+    whole(text, "the number of cameras", 1, 64, "")
+}
+
+/// Cameras filming a simulated demo, where 0 films none (`rig simulate demos --cameras`).
+pub fn cameras_or_none(text: &str) -> Result<usize, String> {
+    whole(text, "the number of cameras", 0, 64, "0: none")
+}
+
+/// A synthetic camera's image width or height, pixels: 16 to 4096.
+pub fn image_size(text: &str) -> Result<u32, String> {
+    whole(text, "the image size", 16, 4096, "pixels")
+}
+
+/// A network's width (channels, model dimension): 1 to 4096.
+pub fn network_width(text: &str) -> Result<usize, String> {
+    whole(text, "the width", 1, 4096, "")
+}
+
+/// A network's depth (`--layers`), attention heads (`--heads`): 1 to 64.
+pub fn network_depth(text: &str) -> Result<usize, String> {
+    whole(text, "the value", 1, 64, "")
+}
+
+/// A convolution's temporal kernel, frames (`--kernel`): 1 to 255 (the network wants it odd).
+pub fn kernel(text: &str) -> Result<usize, String> {
+    whole(text, "the kernel", 1, 255, "frames, odd")
+}
+
+/// Pooling levels (`--levels`): 1 to 8.
+pub fn levels(text: &str) -> Result<usize, String> {
+    whole(text, "the levels", 1, 8, "")
+}
+
+/// A length in frames (`--window`, `--offset`, `--stride`): 1 to 10000.
+pub fn frames(text: &str) -> Result<usize, String> {
+    whole(text, "the length", 1, 10_000, "frames")
+}
+
+/// Training epochs (`--epochs`): 1 to 100000.
+pub fn epochs(text: &str) -> Result<usize, String> {
+    whole(text, "the epochs", 1, 100_000, "")
+}
+
+/// Examples per batch (`--batch`): 1 to 65536.
+pub fn batch(text: &str) -> Result<usize, String> {
+    whole(text, "the batch", 1, 65_536, "")
+}
+
+/// Optimiser iterations (`--iterations`): 0 (the initial latent as it is) to 100000.
+pub fn iterations(text: &str) -> Result<usize, String> {
+    whole(text, "the iterations", 0, 100_000, "")
+}
+
+/// Demos to record (`--count`): 1 to 10000.
+pub fn count(text: &str) -> Result<u64, String> {
+    whole(text, "the count", 1, 10_000, "")
+}
+
+/// The first seed of a series (`--first-seed`): 0 to 10¹² (first + count never overflows).
+pub fn first_seed(text: &str) -> Result<u64, String> {
+    whole(text, "the first seed", 0, 1_000_000_000_000, "")
+}
+
+/// Episodes per task (`--limit`): 1 to 1000000.
+pub fn limit(text: &str) -> Result<usize, String> {
+    whole(text, "the limit", 1, 1_000_000, "")
+}
+
+/// The deadman pendant's silence that counts as released (`--deadman-timeout-ms`): 10 to 1000 ms.
+pub fn deadman_timeout_ms(text: &str) -> Result<u64, String> {
+    whole(
+        text,
+        "the deadman timeout",
+        10,
+        1000,
+        "ms; a longer one keeps the robot moving after the pendant is gone",
+    )
+}
+
+/// Every this many frame-sets (`--view-images-every`): 1 to 100000.
+pub fn every(text: &str) -> Result<u64, String> {
+    whole(text, "the interval", 1, 100_000, "frame-sets")
+}
+
+/// Worker threads (`--threads`): 1 to 64.
+pub fn threads(text: &str) -> Result<u8, String> {
+    whole(text, "the threads", 1, 64, "")
+}
+
+/// Printer resolution (`--dpi`): 50 to 2400.
+pub fn dpi(text: &str) -> Result<u32, String> {
+    whole(text, "the resolution", 50, 2400, "dots per inch")
+}
+
+/// Views per camera for its first intrinsics (`--intrinsics-views`): 3 to 10000.
+pub fn views(text: &str) -> Result<usize, String> {
+    whole(text, "the views", 3, 10_000, "")
+}
+
+/// Trigger outputs an emulated box reports (`--outputs`): 1 to 64.
+pub fn outputs(text: &str) -> Result<u32, String> {
+    whole(text, "the outputs", 1, 64, "")
+}
+
+/// A board's pose in the world, `x,y,z,rx,ry,rz` (`--board-pose`): six finite numbers, the
+/// position within 100 m. The text is kept as given; the command reads it.
+pub fn board_pose(text: &str) -> Result<String, String> {
+    let values = text
+        .split(',')
+        .enumerate()
+        .map(|(i, v)| {
+            let x: f64 = v
+                .trim()
+                .parse()
+                .map_err(|_| format!("value {} ({v:?}) is not a number", i + 1))?;
+            let limit = if i < 3 { 100.0 } else { 1e3 };
+            if x.is_finite() && x.abs() <= limit {
+                Ok(x)
+            } else {
+                Err(format!(
+                    "value {} is {x}: each must be finite and within ±{limit}",
+                    i + 1
+                ))
+            }
+        })
+        .collect::<Result<Vec<f64>, String>>()?;
+    if values.len() != 6 {
+        return Err(format!(
+            "expected six comma-separated numbers x,y,z,rx,ry,rz, got {}",
+            values.len()
+        ));
+    }
+    Ok(text.to_owned())
+}
+
+/// `seconds` as a [`Duration`], for code that takes seconds from a caller rather than from the
+/// command line: a negative, non-finite or huge value is an error naming `what`, not a panic.
+pub fn duration(seconds: f64, what: &str) -> anyhow::Result<Duration> {
+    if !(0.0..=MAX_SECONDS).contains(&seconds) {
+        anyhow::bail!("{what} = {seconds}: must be between 0 and {MAX_SECONDS} s");
+    }
+    Duration::try_from_secs_f64(seconds).map_err(|e| anyhow::anyhow!("{what} = {seconds}: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_reals_are_refused_with_their_range() {
+        for bad in ["-1", "0", "nan", "NaN", "inf", "-inf", "1e300", "abc", ""] {
+            let e = seconds(bad).err().unwrap_or_default();
+            assert!(e.contains("seconds must be more than 0"), "{bad}: {e}");
+        }
+        assert_eq!(seconds(" 2.5 "), Ok(2.5));
+        assert_eq!(replay_speed("0.5"), Ok(0.5));
+        assert!(replay_speed("0").is_err() && replay_speed("5").is_err());
+        assert_eq!(noise_m("0"), Ok(0.0));
+        assert!(noise_m("-0.001").is_err());
+        assert!(offset_m("-1").is_ok() && offset_m("1.01").is_err());
+        assert!(decimation("nan").is_err() && decimation("2") == Ok(2.0));
+    }
+
+    #[test]
+    fn bad_whole_numbers_are_refused_with_their_range() {
+        assert_eq!(network_width("256"), Ok(256));
+        for bad in ["0", "200000", "-1", "1.5", "x"] {
+            let e = network_width(bad).err().unwrap_or_default();
+            assert!(e.contains("from 1 to 4096"), "{bad}: {e}");
+        }
+        assert_eq!(cameras_or_none("0"), Ok(0));
+        assert!(cameras("0").is_err());
+        assert!(count("0").is_err() && count("10").is_ok());
+        assert!(every("0").is_err());
+    }
+
+    #[test]
+    fn a_board_pose_must_be_six_finite_numbers() {
+        assert!(board_pose("0,0,0,3.141592653589793,0,0").is_ok());
+        assert!(board_pose("0,0,0,nan,0,0").is_err());
+        assert!(board_pose("0,0,1e9,0,0,0").is_err());
+        assert!(board_pose("0,0,0").is_err());
+    }
+
+    #[test]
+    fn durations_never_panic() {
+        for bad in [-1.0, f64::NAN, f64::INFINITY, 1e300] {
+            assert!(duration(bad, "seconds").is_err(), "{bad}");
+        }
+        assert_eq!(
+            duration(1.5, "seconds").ok(),
+            Some(Duration::from_millis(1500))
+        );
+    }
+}
