@@ -8,17 +8,22 @@
 //! | `log.mcap` | the MCAP log (JSON messages, zstd chunks): frame-sets with each camera's video frame index and detections, object poses, glove samples, the hand at each frame-set, and on the simulated rig the true object poses |
 //! | `camNN.avi` | one Motion-JPEG video per camera (OpenCV `VideoWriter`) |
 //!
-//! While recording, `episode.json` says `recording`. The MCAP chunk is closed and flushed to the
-//! operating system every [`FLUSH_EVERY`] and synced to the disk every second; each camera
-//! worker writes its video frame before its detection reaches the log, and OpenCV's own MJPEG
-//! writer hands every frame to the operating system as it goes. A recorder killed mid-episode
-//! therefore leaves a log whose last chunk may be cut and videos without an index:
-//! [`recover`] reads every intact message, rewrites a complete log, re-muxes each video from
-//! what decodes, and marks the episode `recovered`.
+//! While recording, `episode.json` says `recording`. The MCAP chunk is closed and handed to the
+//! operating system every [`FLUSH_EVERY`] with a provisional end after it (`LogFile`), so the
+//! file on disk is a complete MCAP file after every flush, and synced to the disk every second;
+//! each camera worker writes its video frame before its detection reaches the log, and OpenCV's
+//! own MJPEG writer hands every frame to the operating system as it goes. A recorder killed
+//! mid-episode therefore leaves a log that stock MCAP readers read up to its last flush, and
+//! videos without an index: [`recover`] reads every intact message, rewrites a complete log,
+//! re-muxes each video from what decodes (replacing nothing until the copy is verified to hold at
+//! least as much), and marks the episode `recovered`.
+//!
+//! [`Episode::load`] refuses a log that is not whole (cut, damaged, unfinished, fewer frame-sets
+//! than `episode.json` counts) unless the caller accepts it ([`Damaged::Accept`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -60,6 +65,10 @@ pub enum EpisodeError {
     Meta { path: PathBuf, detail: String },
     #[error("{path}: another recorder is writing this episode")]
     Busy { path: PathBuf },
+    #[error("{0} (`--accept-damaged` uses what is intact)")]
+    Damaged(LogDamage),
+    #[error("{path}: not recovered, the original kept as it is: {detail}")]
+    NotRecovered { path: PathBuf, detail: String },
 }
 
 /// An exclusive advisory lock on an episode's log while a recorder writes it, so that a second
@@ -409,9 +418,157 @@ pub fn free_bytes(path: &Path) -> Result<u64, EpisodeError> {
     Ok(stat.blocks_available() as u64 * stat.fragment_size() as u64)
 }
 
-type Log = mcap::Writer<BufWriter<File>>;
+type Log = mcap::Writer<LogFile>;
 
-/// A new log with zstd chunks and a JSON channel per topic.
+/// The end a log carries between its chunks: a DataEnd record (no CRC), a Footer that points to
+/// no summary, and the magic. A log cut by a crash after any chunk is thereby a whole MCAP file
+/// that stock readers (the Python `mcap` package, the `mcap` CLI) read linearly to its end.
+const PROVISIONAL_END: [u8; 50] = {
+    let mut end = [0u8; 50];
+    // DataEnd: opcode 0x0F, length 4, data_section_crc 0 (not computed).
+    end[0] = 0x0F;
+    end[1] = 4;
+    // Footer: opcode 0x02, length 20, summary_start 0, summary_offset_start 0, summary_crc 0.
+    end[13] = 0x02;
+    end[14] = 20;
+    let mut k = 0;
+    while k < 8 {
+        end[42 + k] = mcap::MAGIC[k];
+        k += 1;
+    }
+    end
+};
+
+/// Whether `bytes` end with a Footer record and the magic: the MCAP writer has finished the file.
+fn ends_with_footer(bytes: &[u8]) -> bool {
+    let n = bytes.len();
+    n >= 37
+        && bytes.ends_with(mcap::MAGIC)
+        && bytes[n - 37] == 0x02
+        && bytes[n - 36..n - 28] == 20u64.to_le_bytes()
+}
+
+/// Whether a log holds its summary (a finished log) rather than ending at a chunk with the
+/// provisional end, or cut.
+fn has_summary(bytes: &[u8]) -> bool {
+    let n = bytes.len();
+    ends_with_footer(bytes)
+        && bytes[n - 28..n - 20]
+            .try_into()
+            .map(u64::from_le_bytes)
+            .is_ok_and(|start| start != 0)
+}
+
+/// The log's file as the MCAP writer sees it. What the writer writes is held in memory and handed
+/// to the operating system only when the writer flushes, which it does at the end of a chunk:
+/// the chunk, its message indexes and [`PROVISIONAL_END`] go in one positioned write over the
+/// previous provisional end. A process killed at any moment therefore leaves either the file as
+/// it was after the previous flush or as it is after this one, each a complete MCAP file.
+/// When the writer finishes (its own footer at the end), the file gets that end instead.
+struct LogFile {
+    file: File,
+    /// Bytes `[0, committed)` are in the file (followed by the provisional end, if `provisional`).
+    committed: u64,
+    pending: Vec<u8>,
+    /// The writer's position in the file.
+    position: u64,
+    provisional: bool,
+}
+
+impl LogFile {
+    fn new(file: File) -> Self {
+        Self {
+            file,
+            committed: 0,
+            pending: Vec::new(),
+            position: 0,
+            provisional: false,
+        }
+    }
+
+    fn end(&self) -> u64 {
+        self.committed + self.pending.len() as u64
+    }
+}
+
+impl Write for LogFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let at = self
+            .position
+            .checked_sub(self.committed)
+            .and_then(|at| usize::try_from(at).ok())
+            .ok_or_else(|| {
+                std::io::Error::other("the log cannot rewrite what it has handed to the system")
+            })?;
+        let end = at + buf.len();
+        if end > self.pending.len() {
+            self.pending.resize(end, 0);
+        }
+        self.pending[at..end].copy_from_slice(buf);
+        self.position += buf.len() as u64;
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        use std::os::unix::fs::FileExt;
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let finished = ends_with_footer(&self.pending);
+        let data = self.pending.len() as u64;
+        let mut bytes = std::mem::take(&mut self.pending);
+        if !finished {
+            bytes.extend_from_slice(&PROVISIONAL_END);
+        }
+        if let Err(e) = self.file.write_all_at(&bytes, self.committed) {
+            // The disk is full (or failing): put the previous end back where it was (those
+            // bytes were the file's already), so the file stays what it was after the last flush.
+            if self.provisional {
+                let _ = self.file.write_all_at(&PROVISIONAL_END, self.committed);
+                let _ = self
+                    .file
+                    .set_len(self.committed + PROVISIONAL_END.len() as u64);
+            } else {
+                let _ = self.file.set_len(self.committed);
+            }
+            bytes.truncate(data as usize);
+            self.pending = bytes;
+            return Err(e);
+        }
+        self.committed += data;
+        if finished {
+            self.file.set_len(self.committed)?;
+        }
+        self.provisional = !finished;
+        Ok(())
+    }
+}
+
+impl std::io::Seek for LogFile {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        let target = match pos {
+            std::io::SeekFrom::Start(p) => Some(p),
+            std::io::SeekFrom::End(d) => self.end().checked_add_signed(d),
+            std::io::SeekFrom::Current(d) => self.position.checked_add_signed(d),
+        };
+        match target {
+            Some(t) if t >= self.committed => {
+                self.position = t;
+                Ok(t)
+            }
+            _ => Err(std::io::Error::other(
+                "the log cannot rewrite what it has handed to the system",
+            )),
+        }
+    }
+
+    fn stream_position(&mut self) -> std::io::Result<u64> {
+        Ok(self.position)
+    }
+}
+
+/// A new log with zstd chunks and a JSON channel per topic, on the disk at once as a complete
+/// (empty) MCAP file.
 fn open_log(
     file: File,
     path: &Path,
@@ -421,7 +578,7 @@ fn open_log(
         .compression(Some(mcap::Compression::Zstd))
         .profile("")
         .library(library)
-        .create(BufWriter::new(file))
+        .create(LogFile::new(file))
         .map_err(log_error(path))?;
     let mut channels = BTreeMap::new();
     for topic in Topic::ALL {
@@ -437,6 +594,7 @@ fn open_log(
             .map_err(log_error(path))?;
         channels.insert(topic, id);
     }
+    log.flush().map_err(log_error(path))?;
     Ok((log, channels))
 }
 
@@ -476,9 +634,18 @@ impl std::fmt::Debug for EpisodeWriter {
 }
 
 fn log_error(path: &Path) -> impl FnOnce(mcap::McapError) -> EpisodeError + '_ {
-    move |e| EpisodeError::Log {
-        path: path.to_owned(),
-        detail: e.to_string(),
+    move |e| {
+        // The I/O error under the MCAP one says what happened (the disk is full, …).
+        let mut detail = e.to_string();
+        let mut source = std::error::Error::source(&e);
+        while let Some(cause) = source {
+            detail = format!("{detail}: {cause}");
+            source = cause.source();
+        }
+        EpisodeError::Log {
+            path: path.to_owned(),
+            detail,
+        }
     }
 }
 
@@ -853,6 +1020,66 @@ pub struct Episode {
     pub arm_states: Vec<ArmStateRecord>,
     pub hand_states: Vec<HandStateRecord>,
     pub events: Vec<EventRecord>,
+    /// What is wrong with its log, when it was loaded with [`Damaged::Accept`] and is not whole.
+    pub damage: Option<LogDamage>,
+}
+
+/// What to do with an episode whose log is not whole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Damaged {
+    /// Refuse it: [`EpisodeError::Damaged`].
+    #[default]
+    Refuse,
+    /// Use what was read, with a warning that says what was lost.
+    Accept,
+}
+
+/// Why an episode's log is not whole, and how much of it was read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogDamage {
+    pub path: PathBuf,
+    pub reason: String,
+    /// Messages read (all topics).
+    pub messages: usize,
+    /// Frame-sets read.
+    pub frame_sets: u64,
+    /// Frame-sets `episode.json` says the log holds (a finished episode).
+    pub expected_frame_sets: Option<u64>,
+}
+
+impl LogDamage {
+    /// Frame-sets lost, where `episode.json` says how many there were.
+    pub fn lost(&self) -> Option<u64> {
+        self.expected_frame_sets
+            .map(|e| e.saturating_sub(self.frame_sets))
+    }
+
+    fn counts(&self) -> String {
+        match self.expected_frame_sets {
+            Some(e) => format!(
+                "{} of its {e} frame-sets read ({} lost), {} messages",
+                self.frame_sets,
+                e.saturating_sub(self.frame_sets),
+                self.messages
+            ),
+            None => format!(
+                "{} frame-sets read (how many were written is not known), {} messages",
+                self.frame_sets, self.messages
+            ),
+        }
+    }
+}
+
+impl std::fmt::Display for LogDamage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: {}; {}",
+            self.path.display(),
+            self.reason,
+            self.counts()
+        )
+    }
 }
 
 /// What a log held.
@@ -861,17 +1088,47 @@ struct LogContents {
     messages: Vec<(Topic, u64, Vec<u8>)>,
     /// The reason reading stopped before the end (a crash's cut).
     cut: Option<String>,
+    /// The log ends with its summary and footer (the writer finished it).
+    finished: bool,
+    /// Its size, bytes.
+    length: u64,
+}
+
+impl LogContents {
+    fn frame_sets(&self) -> u64 {
+        self.messages
+            .iter()
+            .filter(|(t, _, _)| *t == Topic::FrameSet)
+            .count() as u64
+    }
 }
 
 fn read_log(path: &Path) -> Result<LogContents, EpisodeError> {
     let bytes = std::fs::read(path).map_err(io_error(path))?;
-    let mut out = LogContents::default();
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(log_error(path))?;
-    for message in stream {
-        match message {
-            Ok(m) => {
+    let mut out = LogContents {
+        finished: has_summary(&bytes),
+        length: bytes.len() as u64,
+        ..LogContents::default()
+    };
+    // mcap's sans-io reader, with a bound on a record's length (a damaged length field must not
+    // make it reserve terabytes) and each chunk's CRC checked; to the end of what is intact.
+    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
+    let mut reader = MessageReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    let mut rest: &[u8] = &bytes;
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(MessageReadEvent::ReadRequest(n)) => {
+                let n = n.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            Ok(MessageReadEvent::Message(m)) => {
                 if let Some(topic) = Topic::from_name(&m.channel.topic) {
                     out.messages.push((topic, m.log_time, m.data.into_owned()));
                 }
@@ -885,12 +1142,67 @@ fn read_log(path: &Path) -> Result<LogContents, EpisodeError> {
     Ok(out)
 }
 
+/// The longest record the log reader takes (the recorder's chunks are about 1 MB).
+const MAX_RECORD_BYTES: usize = 64 << 20;
+
+/// What is wrong with a log read as `contents` for an episode described by `meta`, if anything.
+fn damage(path: &Path, meta: &EpisodeMeta, contents: &LogContents) -> Option<LogDamage> {
+    let frame_sets = contents.frame_sets();
+    let finished = meta.status != EpisodeStatus::Recording;
+    let reason = if let Some(cut) = &contents.cut {
+        Some(format!(
+            "the log is cut or damaged after its {} intact messages ({cut}; the file has {} bytes)",
+            contents.messages.len(),
+            contents.length
+        ))
+    } else if !finished {
+        Some(format!(
+            "the episode is still being recorded, or its recorder stopped without finishing it (status `recording`): `{}` recovers it on its next start",
+            meta.kind.command()
+        ))
+    } else if !contents.finished {
+        Some(format!(
+            "the log ends without its summary at byte {} (cut after a chunk)",
+            contents.length
+        ))
+    } else if frame_sets != meta.frame_sets {
+        Some(format!(
+            "episode.json counts {} frame-sets, the log holds {frame_sets}",
+            meta.frame_sets
+        ))
+    } else {
+        None
+    };
+    reason.map(|reason| LogDamage {
+        path: path.to_owned(),
+        reason,
+        messages: contents.messages.len(),
+        frame_sets,
+        expected_frame_sets: finished.then_some(meta.frame_sets),
+    })
+}
+
 impl Episode {
-    /// Reads an episode directory (complete or recovered).
+    /// Reads an episode directory (complete or recovered); one whose log is not whole (cut,
+    /// damaged, unfinished, or holding fewer frame-sets than its metadata counts) is refused
+    /// with [`EpisodeError::Damaged`].
     pub fn load(dir: &Path) -> Result<Self, EpisodeError> {
+        Self::load_with(dir, Damaged::Refuse)
+    }
+
+    /// As [`Episode::load`]; with [`Damaged::Accept`] an episode whose log is not whole is read as
+    /// far as it is intact, with a warning, and [`Episode::damage`] says what was lost.
+    pub fn load_with(dir: &Path, damaged: Damaged) -> Result<Self, EpisodeError> {
         let meta = EpisodeMeta::load(dir)?;
         let path = dir.join(LOG);
         let contents = read_log(&path)?;
+        let damage = damage(&path, &meta, &contents);
+        if let Some(d) = &damage {
+            match damaged {
+                Damaged::Refuse => return Err(EpisodeError::Damaged(d.clone())),
+                Damaged::Accept => tracing::warn!("{d}: using what was read (--accept-damaged)"),
+            }
+        }
         let mut episode = Self {
             dir: dir.to_owned(),
             meta,
@@ -903,6 +1215,7 @@ impl Episode {
             arm_states: Vec::new(),
             hand_states: Vec::new(),
             events: Vec::new(),
+            damage,
         };
         for (topic, _, data) in contents.messages {
             let bad = |e: serde_json::Error| EpisodeError::Log {
@@ -943,9 +1256,28 @@ impl Episode {
     }
 }
 
-/// Episodes under `root` (directories with an `episode.json`), by name.
+/// Episodes under `root` (directories with an `episode.json`), by name. One whose
+/// `episode.json` cannot be read is skipped with a warning naming it (and left as it is).
 pub fn scan(root: &Path) -> Result<Vec<(PathBuf, EpisodeMeta)>, EpisodeError> {
-    let mut out = Vec::new();
+    let found = scan_all(root)?;
+    for skipped in &found.skipped {
+        tracing::warn!("{skipped}: skipped");
+    }
+    Ok(found.episodes)
+}
+
+/// What [`scan_all`] found.
+#[derive(Debug, Default)]
+pub struct Scan {
+    /// The episodes, by name.
+    pub episodes: Vec<(PathBuf, EpisodeMeta)>,
+    /// Directories whose `episode.json` could not be read (left as they are).
+    pub skipped: Vec<EpisodeError>,
+}
+
+/// As [`scan`], returning the episodes it skipped rather than logging them.
+pub fn scan_all(root: &Path) -> Result<Scan, EpisodeError> {
+    let mut out = Scan::default();
     let entries = match std::fs::read_dir(root) {
         Ok(entries) => entries,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
@@ -954,11 +1286,13 @@ pub fn scan(root: &Path) -> Result<Vec<(PathBuf, EpisodeMeta)>, EpisodeError> {
     for entry in entries {
         let dir = entry.map_err(io_error(root))?.path();
         if dir.join(META).is_file() {
-            let meta = EpisodeMeta::load(&dir)?;
-            out.push((dir, meta));
+            match EpisodeMeta::load(&dir) {
+                Ok(meta) => out.episodes.push((dir, meta)),
+                Err(e) => out.skipped.push(e),
+            }
         }
     }
-    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out.episodes.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(out)
 }
 
@@ -970,13 +1304,92 @@ pub struct Recovery {
     pub duration_s: f64,
     /// Where the log was cut, if it was.
     pub cut: Option<String>,
-    /// Per camera: frames decoded from its video, and frames the log refers to that were lost.
+    /// Per camera: frames the log may refer to (those that decode), and frames the log refers to
+    /// that were lost.
     pub video_frames: Vec<(String, u64, u64)>,
+    /// Files kept as they were (a re-muxed copy could not be written and verified), and why.
+    pub kept: Vec<String>,
+}
+
+/// Frames of a video that decode (0 when it does not open).
+fn count_frames(path: &Path) -> u64 {
+    let mut n = 0u64;
+    let _ = for_each_frame(path, |_| {
+        n += 1;
+        Ok(())
+    });
+    n
+}
+
+/// Re-muxes a camera's video left without an index by a crash into `temporary`, then replaces
+/// the original with it only once the copy is verified (re-opened and counted) to hold every
+/// frame that decodes from the original. Returns the frames the log may refer to, and why the
+/// original was kept as it is if it was.
+fn remux_video(
+    video: &Path,
+    temporary: &Path,
+    meta: &EpisodeMeta,
+) -> Result<(u64, Option<String>), EpisodeError> {
+    let readable = if video.exists() {
+        count_frames(video)
+    } else {
+        0
+    };
+    if readable == 0 && video.exists() {
+        return Ok((
+            0,
+            Some(format!(
+                "{}: no frame decodes; kept as it is",
+                video.display()
+            )),
+        ));
+    }
+    let written = (|| {
+        let mut writer = VideoRecorder::create(temporary, meta.fps, meta.width, meta.height)?;
+        if readable > 0 {
+            // Frame by frame: a long episode's video does not fit in memory decoded.
+            for_each_frame(video, |frame| writer.write(frame).map(|_| ()))?;
+        }
+        writer.finish()?;
+        File::open(temporary)
+            .and_then(|f| f.sync_all())
+            .map_err(io_error(temporary))?;
+        let verified = if readable > 0 {
+            count_frames(temporary)
+        } else {
+            0
+        };
+        if verified < readable {
+            return Err(EpisodeError::Video {
+                path: temporary.to_owned(),
+                detail: format!(
+                    "the re-muxed copy holds {verified} of the {readable} frames that decode from the original (is the disk full?)"
+                ),
+            });
+        }
+        Ok(())
+    })();
+    match written.and_then(|()| std::fs::rename(temporary, video).map_err(io_error(video))) {
+        Ok(()) => Ok((readable, None)),
+        Err(e) => {
+            let _ = std::fs::remove_file(temporary);
+            Ok((
+                readable,
+                Some(format!(
+                    "{}: kept as it is ({readable} frames decode from it through FFmpeg; it has no index): {e}",
+                    video.display()
+                )),
+            ))
+        }
+    }
 }
 
 /// Rebuilds an episode left `recording` by a crash: a complete log from every intact message
 /// (a frame-set whose camera frames did not reach a video loses those cameras), each video
-/// re-muxed from what decodes, status `recovered`.
+/// re-muxed from what decodes, status `recovered`. Every rebuilt file is written beside the
+/// original and replaces it only once it is verified to hold at least what the original gave;
+/// a video that cannot be is kept as it is (said in the notes), and a log that cannot be leaves
+/// the episode as it was ([`EpisodeError::NotRecovered`]).
 pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
     let mut meta = EpisodeMeta::load(dir)?;
     let path = dir.join(LOG);
@@ -984,64 +1397,27 @@ pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
     let contents = read_log(&path)?;
     // Videos first: the log must only refer to frames that exist.
     let mut decoded = Vec::new();
+    let mut kept = Vec::new();
     for camera in &meta.cameras {
         let video = video_path(dir, camera);
         let temporary = dir.join(format!("{camera}.recovered.avi"));
-        let mut writer = VideoRecorder::create(&temporary, meta.fps, meta.width, meta.height)?;
-        if video.exists() {
-            // Frame by frame: a long episode's video does not fit in memory decoded.
-            let _ = for_each_frame(&video, |frame| writer.write(frame).map(|_| ()));
-        }
-        decoded.push(writer.frames());
-        writer.finish()?;
-        std::fs::rename(&temporary, &video).map_err(io_error(&video))?;
+        let (frames, kept_as_is) = remux_video(&video, &temporary, &meta)?;
+        decoded.push(frames);
+        kept.extend(kept_as_is);
     }
     let mut lost_refs = vec![0u64; meta.cameras.len()];
     let temporary = dir.join(format!("{LOG}.recovered"));
-    let file = File::create(&temporary).map_err(io_error(&temporary))?;
-    let (mut log, channels) = open_log(
-        file,
-        &temporary,
-        concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"),
-    )?;
-    let (mut frame_sets, mut last_t) = (0u64, 0.0f64);
-    for (sequence, (topic, time, data)) in contents.messages.iter().enumerate() {
-        let mut data = data.clone();
-        if *topic == Topic::FrameSet {
-            let mut set: FrameSetRecord =
-                serde_json::from_slice(&data).map_err(|e| EpisodeError::Log {
-                    path: path.clone(),
-                    detail: e.to_string(),
-                })?;
-            for (c, frame) in set.frames.iter_mut().enumerate() {
-                if frame
-                    .as_ref()
-                    .is_some_and(|f| f.video_frame >= decoded.get(c).copied().unwrap_or(0))
-                {
-                    *frame = None;
-                    lost_refs[c] += 1;
-                }
-            }
-            frame_sets += 1;
-            last_t = set.t;
-            data = serde_json::to_vec(&set).map_err(|e| EpisodeError::Log {
-                path: path.clone(),
+    let written = rewrite_log(&path, &temporary, &contents, &decoded, &mut lost_refs);
+    let (frame_sets, last_t) = match written {
+        Ok(counts) => counts,
+        Err(e) => {
+            let _ = std::fs::remove_file(&temporary);
+            return Err(EpisodeError::NotRecovered {
+                path,
                 detail: e.to_string(),
-            })?;
+            });
         }
-        log.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: channels[topic],
-                sequence: sequence as u32 + 1,
-                log_time: *time,
-                publish_time: *time,
-            },
-            &data,
-        )
-        .map_err(log_error(&temporary))?;
-    }
-    log.finish().map_err(log_error(&temporary))?;
-    drop(log);
+    };
     std::fs::rename(&temporary, &path).map_err(io_error(&path))?;
     meta.status = EpisodeStatus::Recovered;
     meta.frame_sets = frame_sets;
@@ -1054,6 +1430,7 @@ pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
             .map(|c| format!("; the log was cut ({c})"))
             .unwrap_or_default()
     ));
+    meta.notes.extend(kept.iter().cloned());
     meta.store(dir)?;
     Ok(Recovery {
         dir: dir.to_owned(),
@@ -1066,23 +1443,122 @@ pub fn recover(dir: &Path) -> Result<Recovery, EpisodeError> {
             .zip(decoded.iter().zip(&lost_refs))
             .map(|(c, (d, l))| (c.clone(), *d, *l))
             .collect(),
+        kept,
     })
 }
 
+/// Writes `contents` (the log at `path` as read) into a complete log at `temporary`, each
+/// frame-set's camera frames past what `decoded` says decodes dropped (counted in `lost_refs`),
+/// and verifies it reads back whole; returns its frame-sets and its last frame-set's time.
+fn rewrite_log(
+    path: &Path,
+    temporary: &Path,
+    contents: &LogContents,
+    decoded: &[u64],
+    lost_refs: &mut [u64],
+) -> Result<(u64, f64), EpisodeError> {
+    let file = File::create(temporary).map_err(io_error(temporary))?;
+    let sync_handle = file.try_clone().map_err(io_error(temporary))?;
+    let (mut log, channels) = open_log(
+        file,
+        temporary,
+        concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"),
+    )?;
+    let (mut frame_sets, mut last_t) = (0u64, 0.0f64);
+    for (sequence, (topic, time, data)) in contents.messages.iter().enumerate() {
+        let mut data = data.clone();
+        if *topic == Topic::FrameSet {
+            let mut set: FrameSetRecord =
+                serde_json::from_slice(&data).map_err(|e| EpisodeError::Log {
+                    path: path.to_owned(),
+                    detail: e.to_string(),
+                })?;
+            for (c, frame) in set.frames.iter_mut().enumerate() {
+                if frame
+                    .as_ref()
+                    .is_some_and(|f| f.video_frame >= decoded.get(c).copied().unwrap_or(0))
+                {
+                    *frame = None;
+                    if let Some(lost) = lost_refs.get_mut(c) {
+                        *lost += 1;
+                    }
+                }
+            }
+            frame_sets += 1;
+            last_t = set.t;
+            data = serde_json::to_vec(&set).map_err(|e| EpisodeError::Log {
+                path: path.to_owned(),
+                detail: e.to_string(),
+            })?;
+        }
+        log.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: channels[topic],
+                sequence: sequence as u32 + 1,
+                log_time: *time,
+                publish_time: *time,
+            },
+            &data,
+        )
+        .map_err(log_error(temporary))?;
+    }
+    log.finish().map_err(log_error(temporary))?;
+    log.into_inner().flush().map_err(io_error(temporary))?;
+    sync_handle.sync_all().map_err(io_error(temporary))?;
+    let copy = read_log(temporary)?;
+    if copy.cut.is_some() || !copy.finished || copy.messages.len() != contents.messages.len() {
+        return Err(EpisodeError::Log {
+            path: temporary.to_owned(),
+            detail: format!(
+                "the rewritten log reads back {} of {} messages{}{} (is the disk full?)",
+                copy.messages.len(),
+                contents.messages.len(),
+                copy.cut
+                    .as_ref()
+                    .map(|c| format!(", cut ({c})"))
+                    .unwrap_or_default(),
+                if copy.finished {
+                    ""
+                } else {
+                    ", without its summary"
+                }
+            ),
+        });
+    }
+    Ok((frame_sets, last_t))
+}
+
+/// What [`recover_all`] did.
+#[derive(Debug, Default)]
+pub struct Recoveries {
+    pub recovered: Vec<Recovery>,
+    /// Being written by another recorder: left alone.
+    pub busy: Vec<PathBuf>,
+    /// Could not be recovered (kept as they are): each error names the file.
+    pub failed: Vec<EpisodeError>,
+    /// Directories whose `episode.json` could not be read (left as they are).
+    pub skipped: Vec<EpisodeError>,
+}
+
 /// Recovers every episode under `root` left `recording`, except those another recorder is still
-/// writing (returned second).
-pub fn recover_all(root: &Path) -> Result<(Vec<Recovery>, Vec<PathBuf>), EpisodeError> {
-    let (mut out, mut busy) = (Vec::new(), Vec::new());
-    for (dir, meta) in scan(root)? {
+/// writing. An episode that cannot be recovered, or whose metadata cannot be read, is left as it
+/// is and reported: it does not stop the others, nor a new recording.
+pub fn recover_all(root: &Path) -> Result<Recoveries, EpisodeError> {
+    let found = scan_all(root)?;
+    let mut out = Recoveries {
+        skipped: found.skipped,
+        ..Recoveries::default()
+    };
+    for (dir, meta) in found.episodes {
         if meta.status == EpisodeStatus::Recording {
             match recover(&dir) {
-                Ok(r) => out.push(r),
-                Err(EpisodeError::Busy { .. }) => busy.push(dir),
-                Err(e) => return Err(e),
+                Ok(r) => out.recovered.push(r),
+                Err(EpisodeError::Busy { .. }) => out.busy.push(dir),
+                Err(e) => out.failed.push(e),
             }
         }
     }
-    Ok((out, busy))
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -1228,13 +1704,13 @@ mod tests {
             .write(Topic::FrameSet, 0.0, &set(0, 0))
             .unwrap_or_else(|e| panic!("write: {e}"));
         writer.sync().unwrap_or_else(|e| panic!("sync: {e}"));
-        let (recovered, busy) = recover_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
-        assert!(recovered.is_empty());
-        assert_eq!(busy, vec![root.path().join("live")]);
+        let found = recover_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
+        assert!(found.recovered.is_empty());
+        assert_eq!(found.busy, vec![root.path().join("live")]);
         // Its recorder gone (the lock goes with the process), it is recovered.
         drop(writer);
-        let (recovered, busy) = recover_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
-        assert_eq!((recovered.len(), busy.len()), (1, 0));
+        let found = recover_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
+        assert_eq!((found.recovered.len(), found.busy.len()), (1, 0));
     }
 
     #[test]
@@ -1315,5 +1791,202 @@ mod tests {
                 .len() as u64,
             recovery.video_frames[0].1
         );
+    }
+
+    fn written(root: &Path, name: &str, sets: u64) -> EpisodeWriter {
+        let mut writer =
+            EpisodeWriter::create(root, meta(name), 0).unwrap_or_else(|e| panic!("create: {e}"));
+        for k in 0..sets {
+            writer
+                .write(Topic::FrameSet, k as f64 / 30.0, &set(k, k))
+                .unwrap_or_else(|e| panic!("write: {e}"));
+        }
+        writer
+    }
+
+    /// A recorder killed after a flush leaves a whole MCAP file: the strict reader (end magic
+    /// and footer required) reads every flushed message, and nothing past them.
+    #[test]
+    fn a_killed_log_is_a_whole_mcap_file_up_to_its_last_flush() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let mut writer = written(root.path(), "killed", 7);
+        writer.sync().unwrap_or_else(|e| panic!("sync: {e}"));
+        for k in 7..10 {
+            writer
+                .write(Topic::FrameSet, k as f64 / 30.0, &set(k, k))
+                .unwrap_or_else(|e| panic!("write: {e}"));
+        }
+        writer.crash();
+        let bytes = std::fs::read(root.path().join("killed").join(LOG))
+            .unwrap_or_else(|e| panic!("read: {e}"));
+        assert!(bytes.ends_with(mcap::MAGIC));
+        assert!(!has_summary(&bytes));
+        let read: Vec<u64> = mcap::MessageStream::new(&bytes)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .map(|m| {
+                let m = m.unwrap_or_else(|e| panic!("a killed log: {e}"));
+                serde_json::from_slice::<FrameSetRecord>(&m.data)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .index
+            })
+            .collect();
+        assert_eq!(read, (0..7).collect::<Vec<_>>());
+        // A fresh log, before its first frame-set, is one too.
+        let fresh = EpisodeWriter::create(root.path(), meta("fresh"), 0)
+            .unwrap_or_else(|e| panic!("create: {e}"));
+        let bytes = std::fs::read(fresh.dir().join(LOG)).unwrap_or_else(|e| panic!("read: {e}"));
+        assert_eq!(
+            mcap::MessageStream::new(&bytes)
+                .unwrap_or_else(|e| panic!("{e}"))
+                .count(),
+            0
+        );
+        // Finished, the log has its summary and no provisional end left in it.
+        let mut writer = written(root.path(), "finished", 3);
+        writer.sync().unwrap_or_else(|e| panic!("sync: {e}"));
+        writer
+            .finish(EpisodeStatus::Complete, None, Vec::new())
+            .unwrap_or_else(|e| panic!("finish: {e}"));
+        let bytes = std::fs::read(root.path().join("finished").join(LOG))
+            .unwrap_or_else(|e| panic!("read: {e}"));
+        assert!(has_summary(&bytes));
+        let summary = mcap::Summary::read(&bytes)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .unwrap_or_else(|| panic!("no summary"));
+        assert_eq!(
+            summary.stats.as_ref().map(|s| s.message_count),
+            Some(3),
+            "{summary:?}"
+        );
+    }
+
+    #[test]
+    fn a_damaged_log_of_a_complete_episode_is_refused_unless_accepted() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let mut writer = written(root.path(), "damaged", 0);
+        let log = writer.dir().join(LOG);
+        let mut lengths = Vec::new();
+        for k in 0..90 {
+            writer
+                .write(Topic::FrameSet, k as f64 / 30.0, &set(k, k))
+                .unwrap_or_else(|e| panic!("write: {e}"));
+            if k % 10 == 9 {
+                writer.sync().unwrap_or_else(|e| panic!("sync: {e}"));
+                lengths.push(std::fs::metadata(&log).map(|m| m.len()).unwrap_or(0));
+            }
+        }
+        writer
+            .finish(EpisodeStatus::Complete, None, Vec::new())
+            .unwrap_or_else(|e| panic!("finish: {e}"));
+        let dir = root.path().join("damaged");
+        assert_eq!(
+            Episode::load(&dir)
+                .unwrap_or_else(|e| panic!("whole: {e}"))
+                .frame_sets
+                .len(),
+            90
+        );
+        // Cut in the middle of the fifth chunk: 40 frame-sets before it are intact.
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&log)
+            .unwrap_or_else(|e| panic!("open: {e}"));
+        file.set_len((lengths[3] + lengths[4]) / 2)
+            .unwrap_or_else(|e| panic!("cut: {e}"));
+        let Err(error) = Episode::load(&dir) else {
+            panic!("a cut log was read as whole")
+        };
+        let text = error.to_string();
+        assert!(matches!(error, EpisodeError::Damaged(_)), "{text}");
+        assert!(text.contains(&*log.to_string_lossy()), "{text}");
+        assert!(
+            text.contains("40 of its 90 frame-sets read (50 lost)"),
+            "{text}"
+        );
+        assert!(text.contains("--accept-damaged"), "{text}");
+        let episode =
+            Episode::load_with(&dir, Damaged::Accept).unwrap_or_else(|e| panic!("accepted: {e}"));
+        assert_eq!(episode.frame_sets.len(), 40);
+        assert_eq!(episode.damage.as_ref().and_then(LogDamage::lost), Some(50));
+        // Cut exactly after a chunk: a log without its summary, fewer frame-sets than counted.
+        file.set_len(lengths[2])
+            .unwrap_or_else(|e| panic!("cut: {e}"));
+        let Err(error) = Episode::load(&dir) else {
+            panic!("a log cut at a chunk was read as whole")
+        };
+        assert!(
+            error.to_string().contains("30 of its 90 frame-sets read"),
+            "{error}"
+        );
+        // An unfinished episode (its recorder killed) is refused too, naming the recovery.
+        let unfinished = written(root.path(), "unfinished", 5);
+        let dir = unfinished.dir().to_owned();
+        unfinished.crash();
+        let Err(error) = Episode::load(&dir) else {
+            panic!("an unfinished episode was read as whole")
+        };
+        assert!(error.to_string().contains("rig record mocap"), "{error}");
+    }
+
+    #[test]
+    fn a_damaged_episode_json_is_skipped_and_left_as_it_is() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        written(root.path(), "good", 2)
+            .finish(EpisodeStatus::Complete, None, Vec::new())
+            .unwrap_or_else(|e| panic!("finish: {e}"));
+        let bad = root.path().join("bad");
+        std::fs::create_dir(&bad).unwrap_or_else(|e| panic!("{e}"));
+        std::fs::write(bad.join(META), "{\"name\": \"bad\", trunc")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let found = scan_all(root.path()).unwrap_or_else(|e| panic!("scan: {e}"));
+        assert_eq!(found.episodes.len(), 1);
+        assert_eq!(found.skipped.len(), 1);
+        assert!(
+            found.skipped[0]
+                .to_string()
+                .contains(&*bad.join(META).to_string_lossy()),
+            "{}",
+            found.skipped[0]
+        );
+        let recoveries = recover_all(root.path()).unwrap_or_else(|e| panic!("recover: {e}"));
+        assert_eq!(recoveries.skipped.len(), 1);
+        assert_eq!(
+            std::fs::read_to_string(bad.join(META)).unwrap_or_default(),
+            "{\"name\": \"bad\", trunc"
+        );
+    }
+
+    /// A video that nothing decodes from, and a log that cannot be rewritten, are kept as they
+    /// are: recovery never replaces data with less of it.
+    #[test]
+    fn recovery_keeps_a_video_it_cannot_better() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let mut writer = written(root.path(), "undecodable", 3);
+        writer.sync().unwrap_or_else(|e| panic!("sync: {e}"));
+        let dir = writer.dir().to_owned();
+        writer.crash();
+        let video = video_path(&dir, "cam00");
+        std::fs::write(&video, b"RIFF and then garbage").unwrap_or_else(|e| panic!("{e}"));
+        let recovery = recover(&dir).unwrap_or_else(|e| panic!("recover: {e}"));
+        assert_eq!(
+            std::fs::read(&video).unwrap_or_default(),
+            b"RIFF and then garbage"
+        );
+        assert_eq!(recovery.kept.len(), 1, "{recovery:?}");
+        assert!(recovery.kept[0].contains("kept as it is"), "{recovery:?}");
+        // The log no longer refers to frames that do not decode.
+        assert_eq!(recovery.video_frames[0], ("cam00".to_owned(), 0, 3));
+        let episode = Episode::load(&dir).unwrap_or_else(|e| panic!("load: {e}"));
+        assert!(episode.frame_sets.iter().all(|s| s.frames[0].is_none()));
+        assert!(
+            episode
+                .meta
+                .notes
+                .iter()
+                .any(|n| n.contains("kept as it is")),
+            "{:?}",
+            episode.meta.notes
+        );
+        assert!(!dir.join("cam00.recovered.avi").exists());
     }
 }

@@ -34,7 +34,7 @@ use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::{Criteria, TaskOutcome};
 use sim::{World, WorldConfig};
 
-use crate::episode::EpisodeKind;
+use crate::episode::{Damaged, EpisodeKind};
 use crate::export::EpisodeFrames;
 use crate::replay::{self, ReplayConfig};
 use crate::scene::{Demonstration, Scene};
@@ -799,6 +799,16 @@ pub fn demos(dirs: &[PathBuf], task: ObjectKind) -> anyhow::Result<Vec<EpisodeFr
     demos_of_kind(dirs, task, EpisodeKind::Mocap, false)
 }
 
+/// As [`demos`]; with [`Damaged::Accept`] (`--accept-damaged`) an episode whose log is cut or
+/// damaged is used as far as it is intact, with a warning.
+pub fn demos_with(
+    dirs: &[PathBuf],
+    task: ObjectKind,
+    damaged: Damaged,
+) -> anyhow::Result<Vec<EpisodeFrames>> {
+    load_demos(dirs, task, EpisodeKind::Mocap, false, damaged)
+}
+
 /// The episodes of `kind` in `dirs` for `task`, in name order; those marked as failures too with
 /// `include_failures`.
 pub fn demos_of_kind(
@@ -807,7 +817,17 @@ pub fn demos_of_kind(
     kind: EpisodeKind,
     include_failures: bool,
 ) -> anyhow::Result<Vec<EpisodeFrames>> {
-    let episodes = crate::export::collect_episodes(dirs, include_failures)?;
+    load_demos(dirs, task, kind, include_failures, Damaged::Refuse)
+}
+
+fn load_demos(
+    dirs: &[PathBuf],
+    task: ObjectKind,
+    kind: EpisodeKind,
+    include_failures: bool,
+    damaged: Damaged,
+) -> anyhow::Result<Vec<EpisodeFrames>> {
+    let episodes = crate::export::collect_episodes_with(dirs, include_failures, damaged)?;
     let mut frames = Vec::new();
     for episode in &episodes {
         if episode.meta.kind != kind

@@ -34,7 +34,7 @@ use serde_json::json;
 use sim::objects::{ObjectKind, ObjectSpec};
 
 use crate::cli::ExportArgs;
-use crate::episode::{self, Episode, EpisodeKind, EpisodeStatus, Outcome};
+use crate::episode::{self, Damaged, Episode, EpisodeKind, EpisodeStatus, Outcome};
 use crate::scene::task_description;
 
 /// An episode as rows at its capture rate.
@@ -239,7 +239,8 @@ impl EpisodeFrames {
     pub fn from_episode(episode: &Episode) -> anyhow::Result<Self> {
         let meta = &episode.meta;
         let name = meta.name.clone();
-        if meta.status == EpisodeStatus::Recording {
+        // Unfinished and not recovered: only when the caller accepted it as damaged.
+        if meta.status == EpisodeStatus::Recording && episode.damage.is_none() {
             bail!(
                 "episode {} is unfinished (the recorder stopped without closing it): `{} --out {}` recovers it first",
                 episode.dir.display(),
@@ -350,8 +351,19 @@ impl EpisodeFrames {
 }
 
 /// The episode directories named on the command line (an argument that is not itself an episode
-/// is searched one level down).
+/// is searched one level down); an episode whose log is not whole is an error naming it.
 pub fn collect_episodes(paths: &[PathBuf], include_failures: bool) -> anyhow::Result<Vec<Episode>> {
+    collect_episodes_with(paths, include_failures, Damaged::Refuse)
+}
+
+/// As [`collect_episodes`]; with [`Damaged::Accept`] an episode whose log is cut or damaged is
+/// used as far as it is intact, with a warning giving the frame-sets lost. A directory of
+/// episodes skips (with a warning) a sibling whose `episode.json` cannot be read.
+pub fn collect_episodes_with(
+    paths: &[PathBuf],
+    include_failures: bool,
+    damaged: Damaged,
+) -> anyhow::Result<Vec<Episode>> {
     let mut dirs = Vec::new();
     for path in paths {
         if path.join(episode::META).is_file() {
@@ -371,7 +383,7 @@ pub fn collect_episodes(paths: &[PathBuf], include_failures: bool) -> anyhow::Re
     }
     let mut out = Vec::new();
     for dir in dirs {
-        let episode = Episode::load(&dir)?;
+        let episode = Episode::load_with(&dir, damaged)?;
         if episode.meta.outcome == Some(Outcome::Failure) && !include_failures {
             continue;
         }
@@ -381,6 +393,15 @@ pub fn collect_episodes(paths: &[PathBuf], include_failures: bool) -> anyhow::Re
         bail!("no episodes to export (failures are left out without --include-failures)");
     }
     Ok(out)
+}
+
+/// `--accept-damaged` as the loader's choice.
+pub fn damaged(accept: bool) -> Damaged {
+    if accept {
+        Damaged::Accept
+    } else {
+        Damaged::Refuse
+    }
 }
 
 fn fixed_list(values: &[Vec<f32>], width: usize) -> anyhow::Result<ArrayRef> {
@@ -1046,7 +1067,11 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
 
 /// `rig export lerobot`.
 pub fn lerobot_command(args: &ExportArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episodes = collect_episodes(&args.episodes, args.include_failures)?;
+    let episodes = collect_episodes_with(
+        &args.episodes,
+        args.include_failures,
+        damaged(args.accept_damaged),
+    )?;
     writeln!(
         out,
         "exporting {} episodes as a LeRobot v3 dataset into {}",
@@ -1064,7 +1089,11 @@ pub fn lerobot_command(args: &ExportArgs, out: &mut dyn Write) -> anyhow::Result
 
 /// `rig export trajectories`.
 pub fn trajectories_command(args: &ExportArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episodes = collect_episodes(&args.episodes, args.include_failures)?;
+    let episodes = collect_episodes_with(
+        &args.episodes,
+        args.include_failures,
+        damaged(args.accept_damaged),
+    )?;
     let index = trajectories(&episodes, &args.out)?;
     for e in index["episodes"].as_array().into_iter().flatten() {
         writeln!(

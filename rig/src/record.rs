@@ -3,6 +3,7 @@
 
 use std::io::Write;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -30,17 +31,27 @@ impl From<OutcomeArg> for Outcome {
     }
 }
 
-/// Recovers the episodes under `root` that a crash left unfinished, saying what it found.
+/// Recovers the episodes under `root` that a crash left unfinished, saying what it found. An
+/// episode that cannot be recovered, or a directory whose `episode.json` cannot be read, is left
+/// as it is with a warning: it does not stop a new recording.
 pub fn recover_unfinished(root: &Path, out: &mut dyn Write) -> anyhow::Result<usize> {
-    let (recovered, busy) = episode::recover_all(root)?;
-    for dir in &busy {
+    let found = episode::recover_all(root)?;
+    for skipped in &found.skipped {
+        writeln!(out, "warning: {skipped}: skipped, left as it is")?;
+        tracing::warn!("{skipped}: skipped, left as it is");
+    }
+    for failed in &found.failed {
+        writeln!(out, "warning: {failed}")?;
+        tracing::warn!("{failed}");
+    }
+    for dir in &found.busy {
         writeln!(
             out,
             "{}: another recorder is still writing it; left alone",
             dir.display()
         )?;
     }
-    for r in &recovered {
+    for r in &found.recovered {
         let videos: Vec<String> = r
             .video_frames
             .iter()
@@ -64,8 +75,65 @@ pub fn recover_unfinished(root: &Path, out: &mut dyn Write) -> anyhow::Result<us
                 .unwrap_or_default(),
             videos.join(", ")
         )?;
+        for kept in &r.kept {
+            writeln!(out, "warning: {kept}")?;
+        }
     }
-    Ok(recovered.len())
+    Ok(found.recovered.len())
+}
+
+/// A SIGINT / SIGTERM watcher for the recording commands: the first signal asks the capture to
+/// stop (the episode is finished and the summary printed, as the operator's stop does); a second
+/// quits at once (the next start recovers the episode).
+pub(crate) struct SignalStop {
+    stop: Arc<AtomicBool>,
+    _runtime: tokio::runtime::Runtime,
+}
+
+impl SignalStop {
+    /// Watches the signals from now on.
+    pub(crate) fn watch() -> anyhow::Result<Self> {
+        use tokio::signal::unix::{SignalKind, signal};
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("signals")
+            .enable_all()
+            .build()
+            .context("cannot start the signal watcher")?;
+        let (mut interrupt, mut terminate) = {
+            let _context = runtime.enter();
+            (
+                signal(SignalKind::interrupt()).context("cannot watch SIGINT")?,
+                signal(SignalKind::terminate()).context("cannot watch SIGTERM")?,
+            )
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        runtime.spawn(async move {
+            tokio::select! {
+                _ = interrupt.recv() => {}
+                _ = terminate.recv() => {}
+            }
+            tracing::warn!(
+                "signal: stopping (what was captured is finished and kept); again to quit at once"
+            );
+            flag.store(true, Ordering::Release);
+            tokio::select! {
+                _ = interrupt.recv() => {}
+                _ = terminate.recv() => {}
+            }
+            std::process::exit(130);
+        });
+        Ok(Self {
+            stop,
+            _runtime: runtime,
+        })
+    }
+
+    /// A signal has come.
+    pub(crate) fn signalled(&self) -> bool {
+        self.stop.load(Ordering::Acquire)
+    }
 }
 
 /// The default episode name.
@@ -97,11 +165,16 @@ fn teleop_on_robot(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     prepare(&args.episode, out)?;
-    let resolved = args.teleop.resolve(false, None, MappingArg::Relative)?;
+    let resolved = args
+        .teleop
+        .with_rig_file(path)?
+        .resolve(false, None, MappingArg::Relative)?;
+    // The whole rig file is checked before the robot is opened (and the arm enabled).
+    let mut pipeline = crate::rigconfig::load(path, Some(args.seconds))?;
+    crate::commands::teleop::run_duration(args.seconds)?;
     let robot = crate::devices::Robot::open(path, true)?;
     crate::commands::teleop::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
     let glove = robot.wait_for_glove(Duration::from_secs(5))?;
-    let mut pipeline = crate::rigconfig::load(path, Some(args.seconds))?;
     // The teleop loop owns the glove's socket; the capture follows the same samples.
     pipeline.glove = GloveInput::Subscribed(glove.subscribe());
     pipeline.kind = EpisodeKind::Teleop;
@@ -234,6 +307,7 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
     if args.console {
         return crate::console::record(pipeline, &title, &settings, out);
     }
+    let signals = SignalStop::watch()?;
     writeln!(
         out,
         "recording {} into {} ({title}, up to {} s)",
@@ -252,11 +326,23 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
             if p.sets.is_multiple_of(every) {
                 print_progress(p);
             }
-            Control::Continue
+            if signals.signalled() {
+                Control::Stop
+            } else {
+                Control::Continue
+            }
         };
         crate::capture::run(pipeline, Some(&settings), &mut watch)?
     };
     crate::capture::print(&title, &report, out)?;
+    if signals.signalled() {
+        writeln!(
+            out,
+            "  stopped by a signal: the episode {} is finished with {} frame-sets",
+            args.episode.out.join(&settings.name).display(),
+            report.episode.as_ref().map_or(0, |m| m.frame_sets)
+        )?;
+    }
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
             "the recording stopped early: {stopped}; the episode {} keeps what was written",

@@ -150,6 +150,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             seed: 0,
             out: results.clone(),
             latent: Default::default(),
+            accept_damaged: false,
         },
         &mut out,
     )

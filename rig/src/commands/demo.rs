@@ -443,17 +443,23 @@ fn hand_on_the_emulator(out: &mut dyn Write) -> anyhow::Result<()> {
 /// The glove emulator streams the hand model as Xsens MVN datagrams over UDP; the receiver turns
 /// them back into hand samples.
 fn glove_stream(out: &mut dyn Write) -> anyhow::Result<()> {
-    use drivers::glove::GloveReceiver;
     use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource};
     use drivers::glove::hands::PositionUnits;
+    use drivers::glove::{GloveReceiver, SourceFilter};
 
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
-        let receiver = GloveReceiver::bind(([127, 0, 0, 1], 0).into(), PositionUnits::Auto).await?;
+        let receiver = GloveReceiver::bind(
+            ([127, 0, 0, 1], 0).into(),
+            PositionUnits::Auto,
+            SourceFilter::Only([127, 0, 0, 1].into()),
+        )
+        .await?;
         let mut samples = receiver.subscribe();
         let mut config = GloveEmulatorConfig::to(receiver.local_address());
         config.samples = Some(240);
         let emulator = GloveEmulator::start(config, Box::new(HandModelSource::default())).await?;
+        receiver.set_source(SourceFilter::OnlyAddr(emulator.local_address()));
         let mut closest = f64::MAX;
         let mut widest = 0.0f64;
         while let Ok(Ok(sample)) =
@@ -788,6 +794,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 seed: 0,
                 out: root.join("eval"),
                 latent: Default::default(),
+                accept_damaged: false,
             },
             out,
         )

@@ -28,7 +28,11 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let mut rows: Vec<TableRow> = Vec::new();
     let mut per_episode = Vec::new();
     for &task in &tasks {
-        let mut demos = eval::demos(&args.episodes, task)?;
+        let mut demos = eval::demos_with(
+            &args.episodes,
+            task,
+            crate::export::damaged(args.accept_damaged),
+        )?;
         if let Some(limit) = args.limit {
             demos.truncate(limit);
         }

@@ -515,7 +515,7 @@ pub fn contact_table(task: ObjectKind, triplets: &[Triplet]) -> String {
 }
 
 pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episode = Episode::load(&args.episode)
+    let episode = Episode::load_with(&args.episode, crate::export::damaged(args.accept_damaged))
         .with_context(|| format!("cannot load the episode {}", args.episode.display()))?;
     let frames = EpisodeFrames::from_episode(&episode)?;
     let task = episode
