@@ -43,7 +43,7 @@ impl Real {
         if x.is_finite() && above && x <= self.max {
             Ok(x)
         } else {
-            Err(format!("{x} is out of range: {}", self.range()))
+            Err(format!("{} is out of range: {}", text.trim(), self.range()))
         }
     }
 

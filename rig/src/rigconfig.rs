@@ -161,12 +161,23 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
             source: glove_source(g, &what.to_string())?,
         },
     };
-    let (calibrated, _) = calibration::aniposelib::load(&resolve(&file.calibration))?;
+    if file.calibration.as_os_str().is_empty() {
+        bail!("{what}: calibration is empty: the calibration file from `rig calibrate cameras`");
+    }
+    if let Some(k) = file.objects.iter().position(|o| o.as_os_str().is_empty()) {
+        bail!("{what}: objects[{k}] is empty: an object model file");
+    }
+    let (calibrated, _) = calibration::aniposelib::load(&resolve(&file.calibration))
+        .with_context(|| format!("{what}: calibration = {:?}", file.calibration))?;
     let objects = file
         .objects
         .iter()
-        .map(|o| calibration::tracking::ObjectModel::load(&resolve(o)))
-        .collect::<Result<Vec<_>, _>>()?;
+        .enumerate()
+        .map(|(k, o)| {
+            calibration::tracking::ObjectModel::load(&resolve(o))
+                .with_context(|| format!("{what}: objects[{k}] = {o:?}"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     if let Some(other) = objects
         .iter()
         .find(|o| o.dictionary != objects[0].dictionary)
