@@ -6,7 +6,9 @@
 //! | `s` | stop and keep the episode |
 //! | `d` | stop and discard it (its directory is removed) |
 //! | `y` / `n` | mark it a success / a failure (written into `episode.json`) |
-//! | `q`, Esc | as `s` |
+//! | `q`, Esc, Ctrl-C | as `s` |
+//!
+//! SIGINT and SIGTERM from outside stop and keep the episode too, as `s` does.
 
 use std::io::Write;
 use std::sync::{Arc, Mutex};
@@ -14,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use ratatui::Terminal;
 use ratatui::backend::Backend;
-use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout};
 use ratatui::style::{Color, Style, Stylize};
 use ratatui::text::Line;
@@ -160,12 +162,16 @@ pub fn record(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     let state = Arc::new(Mutex::new(ConsoleState::new(&pipeline, settings)));
+    let signals = crate::record::SignalStop::watch()?;
     let capture = {
         let (settings, state) = (settings.clone(), state.clone());
         std::thread::spawn(move || {
             let mut watch = |p: &Progress| {
                 let mut s = state.lock().unwrap_or_else(|e| e.into_inner());
                 s.progress = Some(*p);
+                if s.stop.is_none() && signals.signalled() {
+                    s.apply(Action::Stop);
+                }
                 if s.stop.is_some() {
                     Control::Stop
                 } else {
@@ -218,7 +224,14 @@ fn run_ui<B: Backend>(
         if event::poll(Duration::from_millis(100))?
             && let Event::Key(key) = event::read()?
             && key.kind == KeyEventKind::Press
-            && let Some(action) = action_of(key.code)
+            // The terminal is raw: Ctrl-C arrives as a key, not as SIGINT.
+            && let Some(action) = if key.modifiers.contains(KeyModifiers::CONTROL)
+                && key.code == KeyCode::Char('c')
+            {
+                Some(Action::Stop)
+            } else {
+                action_of(key.code)
+            }
         {
             let mut s = state.lock().unwrap_or_else(|e| e.into_inner());
             s.apply(action);
