@@ -807,10 +807,6 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
         self.inner.latest_state()
     }
 
-    fn report_age(&self) -> Option<Duration> {
-        self.inner.report_age()
-    }
-
     fn report_problem(&self) -> Option<String> {
         self.inner.report_problem()
     }

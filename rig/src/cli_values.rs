@@ -347,10 +347,13 @@ pub fn board_pose(text: &str) -> Result<String, String> {
 }
 
 /// `seconds` as a [`Duration`], for code that takes seconds from a caller rather than from the
-/// command line: a negative, non-finite or huge value is an error naming `what`, not a panic.
+/// command line (the range of [`seconds`]): zero, a negative, non-finite or huge value is an
+/// error naming `what`, not a panic.
 pub fn duration(seconds: f64, what: &str) -> anyhow::Result<Duration> {
-    if !(0.0..=MAX_SECONDS).contains(&seconds) {
-        anyhow::bail!("{what} = {seconds}: must be between 0 and {MAX_SECONDS} s");
+    if !(seconds > 0.0 && seconds <= MAX_SECONDS) {
+        anyhow::bail!(
+            "{what} = {seconds}: must be more than 0 and at most {MAX_SECONDS} s (one day)"
+        );
     }
     Duration::try_from_secs_f64(seconds).map_err(|e| anyhow::anyhow!("{what} = {seconds}: {e}"))
 }

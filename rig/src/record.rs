@@ -93,37 +93,19 @@ pub(crate) struct SignalStop {
 impl SignalStop {
     /// Watches the signals from now on.
     pub(crate) fn watch() -> anyhow::Result<Self> {
-        use tokio::signal::unix::{SignalKind, signal};
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .thread_name("signals")
             .enable_all()
             .build()
             .context("cannot start the signal watcher")?;
-        let (mut interrupt, mut terminate) = {
-            let _context = runtime.enter();
-            (
-                signal(SignalKind::interrupt()).context("cannot watch SIGINT")?,
-                signal(SignalKind::terminate()).context("cannot watch SIGTERM")?,
-            )
-        };
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
-        runtime.spawn(async move {
-            tokio::select! {
-                _ = interrupt.recv() => {}
-                _ = terminate.recv() => {}
-            }
-            tracing::warn!(
-                "signal: stopping (what was captured is finished and kept); again to quit at once"
-            );
-            flag.store(true, Ordering::Release);
-            tokio::select! {
-                _ = interrupt.recv() => {}
-                _ = terminate.recv() => {}
-            }
-            std::process::exit(130);
-        });
+        crate::commands::teleop::on_signal(
+            runtime.handle(),
+            "stopping (what was captured is finished and kept)",
+            move || flag.store(true, Ordering::Release),
+        )?;
         Ok(Self {
             stop,
             _runtime: runtime,

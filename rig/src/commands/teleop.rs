@@ -256,20 +256,32 @@ impl std::fmt::Debug for Resolved {
 /// switches the hand off before the command returns. A second signal ends the process at once.
 /// The handlers are in place when this returns.
 pub fn estop_on_signal(runtime: &tokio::runtime::Handle, estop: &EStop) -> anyhow::Result<()> {
+    let estop = estop.clone();
+    on_signal(
+        runtime,
+        "e-stop (the arm stops, the hand is switched off)",
+        move || estop.trigger(),
+    )
+}
+
+/// Watches SIGINT and SIGTERM on `runtime`: the first logs `what` and calls `first`, a second
+/// quits at once (exit 130). Every command that ends on a signal goes through here.
+pub(crate) fn on_signal(
+    runtime: &tokio::runtime::Handle,
+    what: &'static str,
+    first: impl FnOnce() + Send + 'static,
+) -> anyhow::Result<()> {
     use tokio::signal::unix::{SignalKind, signal};
     let _context = runtime.enter();
     let mut interrupt = signal(SignalKind::interrupt()).context("cannot watch SIGINT")?;
     let mut terminate = signal(SignalKind::terminate()).context("cannot watch SIGTERM")?;
-    let estop = estop.clone();
     runtime.spawn(async move {
         tokio::select! {
             _ = interrupt.recv() => {}
             _ = terminate.recv() => {}
         }
-        tracing::warn!(
-            "signal: e-stop (the arm stops, the hand is switched off); again to quit at once"
-        );
-        estop.trigger();
+        tracing::warn!("signal: {what}; again to quit at once");
+        first();
         tokio::select! {
             _ = interrupt.recv() => {}
             _ = terminate.recv() => {}
@@ -466,16 +478,9 @@ impl TeleopOptions {
     }
 }
 
-/// The longest teleop run, s (a day: longer is a typo).
-const MAX_RUN_S: f64 = 86_400.0;
-
 /// `--seconds` as a duration, checked before anything is opened: finite, positive, at most a day.
 pub fn run_duration(seconds: f64) -> anyhow::Result<Duration> {
-    anyhow::ensure!(
-        seconds.is_finite() && seconds > 0.0 && seconds <= MAX_RUN_S,
-        "--seconds {seconds}: must be more than 0 and at most {MAX_RUN_S} (a day)"
-    );
-    Duration::try_from_secs_f64(seconds).with_context(|| format!("--seconds {seconds}"))
+    crate::cli_values::duration(seconds, "--seconds")
 }
 
 pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
