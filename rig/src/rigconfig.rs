@@ -300,13 +300,8 @@ fn check_values(file: &RigFile, what: &str, seconds: Option<f64>) -> anyhow::Res
             file.fps
         );
     }
-    if let Some(s) = seconds
-        && !(s > 0.0 && s <= crate::cli_values::MAX_SECONDS)
-    {
-        bail!(
-            "{what}: a capture of {s} s: the seconds must be more than 0 and at most {}",
-            crate::cli_values::MAX_SECONDS
-        );
+    if let Some(s) = seconds {
+        crate::cli_values::duration(s, &format!("{what}: the capture's seconds"))?;
     }
     // Frames of one set must not be grouped across frames: at most one frame period.
     let frame_ms = 1000.0 / file.fps;
