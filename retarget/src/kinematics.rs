@@ -166,181 +166,24 @@ impl KinematicTree {
     /// which must be exactly the actuated joints of the model; without it, the order of the
     /// actuated joints in the file.
     pub fn from_urdf(robot: &urdf_rs::Robot, joint_order: Option<&[&str]>) -> Result<Self> {
-        let name = robot.name.clone();
-        let not_a_tree = |detail: String| Error::NotATree {
-            robot: name.clone(),
-            detail,
-        };
-
-        let link_index: HashMap<&str, usize> = robot
-            .links
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (l.name.as_str(), i))
-            .collect();
-        if link_index.len() != robot.links.len() {
-            return Err(not_a_tree("two links have the same name".into()));
-        }
-        let find_link = |link: &str| {
-            link_index
-                .get(link)
-                .copied()
-                .ok_or_else(|| Error::UnknownLink {
-                    robot: name.clone(),
-                    link: link.to_owned(),
-                })
-        };
-
-        // Parent joint of every link, in URDF link indices.
-        let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
-        let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
-        for (j, joint) in robot.joints.iter().enumerate() {
-            let parent = find_link(&joint.parent.link)?;
-            let child = find_link(&joint.child.link)?;
-            if let Some(other) = parent_joint[child] {
-                return Err(not_a_tree(format!(
-                    "link {} is the child of both {} and {}",
-                    joint.child.link, robot.joints[other].name, joint.name
-                )));
-            }
-            parent_joint[child] = Some(j);
-            children[parent].push(child);
-        }
-        let roots: Vec<usize> = (0..robot.links.len())
-            .filter(|&l| parent_joint[l].is_none())
-            .collect();
-        let root = match roots.as_slice() {
-            [root] => *root,
-            [] => return Err(not_a_tree("no root link (the joints form a cycle)".into())),
-            many => {
-                let names: Vec<&str> = many.iter().map(|&l| robot.links[l].name.as_str()).collect();
-                return Err(not_a_tree(format!("several root links: {names:?}")));
-            }
-        };
-
-        // Breadth-first from the root: parents come before their children.
-        let mut order = Vec::with_capacity(robot.links.len());
-        let mut queue = VecDeque::from([root]);
-        while let Some(l) = queue.pop_front() {
-            order.push(l);
-            queue.extend(children[l].iter().copied());
-        }
-        if order.len() != robot.links.len() {
-            return Err(not_a_tree(
-                "some links are not connected to the root (a cycle)".into(),
-            ));
-        }
+        let urdf = UrdfLinks::new(robot)?;
+        let parentage = urdf.parentage()?;
+        let root = urdf.root(&parentage)?;
+        let order = urdf.breadth_first(root, &parentage)?;
         let mut new_index = vec![0; robot.links.len()];
         for (new, &old) in order.iter().enumerate() {
             new_index[old] = new;
         }
-
-        // Joints, with their degree of freedom in file order for now.
-        let mut joints = Vec::with_capacity(robot.joints.len());
-        let mut dof_count = 0;
-        for joint in &robot.joints {
-            let kind = match joint.joint_type {
-                urdf_rs::JointType::Revolute => JointKind::Revolute,
-                urdf_rs::JointType::Continuous => JointKind::Continuous,
-                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
-                urdf_rs::JointType::Fixed => JointKind::Fixed,
-                ref other => {
-                    return Err(Error::UnsupportedJoint {
-                        robot: name.clone(),
-                        joint: joint.name.clone(),
-                        kind: format!("{other:?}").to_lowercase(),
-                    });
-                }
-            };
-            let axis = Vector3::from(joint.axis.xyz.0);
-            let axis = match Unit::try_new(axis, 1e-12) {
-                Some(axis) => axis,
-                None if kind == JointKind::Fixed => Vector3::x_axis(),
-                None => {
-                    return Err(Error::ZeroAxis {
-                        robot: name.clone(),
-                        joint: joint.name.clone(),
-                    });
-                }
-            };
-            let [x, y, z] = joint.origin.xyz.0;
-            let [roll, pitch, yaw] = joint.origin.rpy.0;
-            let origin = Isometry3::from_parts(
-                Translation3::new(x, y, z),
-                UnitQuaternion::from_rotation_matrix(&Rpy::new(roll, pitch, yaw).to_rotation()),
-            );
-            let limits =
-                matches!(kind, JointKind::Revolute | JointKind::Prismatic).then(|| JointLimits {
-                    lower: joint.limit.lower,
-                    upper: joint.limit.upper,
-                    velocity: joint.limit.velocity,
-                    effort: joint.limit.effort,
-                });
-            let dof = (kind != JointKind::Fixed).then(|| {
-                dof_count += 1;
-                dof_count - 1
-            });
-            joints.push(Joint {
-                name: joint.name.clone(),
-                kind,
-                parent: LinkId(new_index[find_link(&joint.parent.link)?]),
-                child: LinkId(new_index[find_link(&joint.child.link)?]),
-                origin,
-                axis,
-                limits,
-                dof,
-            });
-        }
-
+        let mut joints = urdf.joints(&new_index)?;
         let mut dofs: Vec<usize> = (0..joints.len())
             .filter(|&j| joints[j].dof.is_some())
             .collect();
         if let Some(order) = joint_order {
-            let actuated: Vec<&str> = dofs.iter().map(|&j| joints[j].name.as_str()).collect();
-            let missing: Vec<String> = order
-                .iter()
-                .filter(|n| !actuated.contains(n))
-                .map(|n| n.to_string())
-                .collect();
-            let unexpected: Vec<String> = actuated
-                .iter()
-                .filter(|n| !order.contains(n))
-                .map(|n| n.to_string())
-                .collect();
-            if !missing.is_empty() || !unexpected.is_empty() || order.len() != actuated.len() {
-                return Err(Error::JointOrder {
-                    robot: name,
-                    missing,
-                    unexpected,
-                });
-            }
-            dofs = order
-                .iter()
-                .filter_map(|n| joints.iter().position(|j| j.name == *n))
-                .collect();
-            for (d, &j) in dofs.iter().enumerate() {
-                joints[j].dof = Some(d);
-            }
+            dofs = reorder_dofs(&robot.name, &mut joints, &dofs, order)?;
         }
-
-        let mut links: Vec<Link> = order
-            .iter()
-            .map(|&old| Link {
-                name: robot.links[old].name.clone(),
-                parent_joint: parent_joint[old],
-                path: Vec::new(),
-            })
-            .collect();
-        for l in 0..links.len() {
-            if let Some(j) = links[l].parent_joint {
-                let mut path = links[joints[j].parent.0].path.clone();
-                path.push(j);
-                links[l].path = path;
-            }
-        }
-
+        let links = links_in_order(robot, &order, &parentage.parent_joint, &joints);
         Ok(Self {
-            name,
+            name: robot.name.clone(),
             links,
             joints,
             dofs,
@@ -580,6 +423,248 @@ impl KinematicTree {
         }
         (pose, axes)
     }
+}
+
+/// A parsed URDF with its links indexed by name: the raw material of a [`KinematicTree`].
+struct UrdfLinks<'a> {
+    robot: &'a urdf_rs::Robot,
+    index: HashMap<&'a str, usize>,
+}
+
+/// Which joint each link hangs from and which links hang from it, in URDF link indices.
+struct Parentage {
+    parent_joint: Vec<Option<usize>>,
+    children: Vec<Vec<usize>>,
+}
+
+impl<'a> UrdfLinks<'a> {
+    /// Indexes the links by name, refusing two links with the same name.
+    fn new(robot: &'a urdf_rs::Robot) -> Result<Self> {
+        let index: HashMap<&str, usize> = robot
+            .links
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.name.as_str(), i))
+            .collect();
+        let urdf = Self { robot, index };
+        if urdf.index.len() != robot.links.len() {
+            return Err(urdf.not_a_tree("two links have the same name".into()));
+        }
+        Ok(urdf)
+    }
+
+    /// The error for links and joints that do not form one tree.
+    fn not_a_tree(&self, detail: String) -> Error {
+        Error::NotATree {
+            robot: self.robot.name.clone(),
+            detail,
+        }
+    }
+
+    /// The URDF index of a link a joint names.
+    fn find(&self, link: &str) -> Result<usize> {
+        self.index
+            .get(link)
+            .copied()
+            .ok_or_else(|| Error::UnknownLink {
+                robot: self.robot.name.clone(),
+                link: link.to_owned(),
+            })
+    }
+
+    /// The parent joint and the children of every link, refusing a link with two parents.
+    fn parentage(&self) -> Result<Parentage> {
+        let robot = self.robot;
+        let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+        let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
+        for (j, joint) in robot.joints.iter().enumerate() {
+            let parent = self.find(&joint.parent.link)?;
+            let child = self.find(&joint.child.link)?;
+            if let Some(other) = parent_joint[child] {
+                return Err(self.not_a_tree(format!(
+                    "link {} is the child of both {} and {}",
+                    joint.child.link, robot.joints[other].name, joint.name
+                )));
+            }
+            parent_joint[child] = Some(j);
+            children[parent].push(child);
+        }
+        Ok(Parentage {
+            parent_joint,
+            children,
+        })
+    }
+
+    /// The one link without a parent joint.
+    fn root(&self, parentage: &Parentage) -> Result<usize> {
+        let roots: Vec<usize> = (0..self.robot.links.len())
+            .filter(|&l| parentage.parent_joint[l].is_none())
+            .collect();
+        match roots.as_slice() {
+            [root] => Ok(*root),
+            [] => Err(self.not_a_tree("no root link (the joints form a cycle)".into())),
+            many => {
+                let names: Vec<&str> = many
+                    .iter()
+                    .map(|&l| self.robot.links[l].name.as_str())
+                    .collect();
+                Err(self.not_a_tree(format!("several root links: {names:?}")))
+            }
+        }
+    }
+
+    /// URDF link indices breadth-first from the root (parents before their children), refusing
+    /// links the root does not reach.
+    fn breadth_first(&self, root: usize, parentage: &Parentage) -> Result<Vec<usize>> {
+        let mut order = Vec::with_capacity(self.robot.links.len());
+        let mut queue = VecDeque::from([root]);
+        while let Some(l) = queue.pop_front() {
+            order.push(l);
+            queue.extend(parentage.children[l].iter().copied());
+        }
+        if order.len() != self.robot.links.len() {
+            return Err(
+                self.not_a_tree("some links are not connected to the root (a cycle)".into())
+            );
+        }
+        Ok(order)
+    }
+
+    /// Every joint in URDF order, linking tree link indices (`new_index` maps URDF link indices
+    /// to them), with its degree of freedom in file order.
+    fn joints(&self, new_index: &[usize]) -> Result<Vec<Joint>> {
+        let mut joints = Vec::with_capacity(self.robot.joints.len());
+        let mut dof_count = 0;
+        for joint in &self.robot.joints {
+            let kind = self.joint_kind(joint)?;
+            let axis = self.joint_axis(joint, kind)?;
+            let dof = (kind != JointKind::Fixed).then(|| {
+                dof_count += 1;
+                dof_count - 1
+            });
+            joints.push(Joint {
+                name: joint.name.clone(),
+                kind,
+                parent: LinkId(new_index[self.find(&joint.parent.link)?]),
+                child: LinkId(new_index[self.find(&joint.child.link)?]),
+                origin: joint_origin(joint),
+                axis,
+                limits: joint_limits(joint, kind),
+                dof,
+            });
+        }
+        Ok(joints)
+    }
+
+    /// A joint's type, refusing the types the kinematics do not handle.
+    fn joint_kind(&self, joint: &urdf_rs::Joint) -> Result<JointKind> {
+        match joint.joint_type {
+            urdf_rs::JointType::Revolute => Ok(JointKind::Revolute),
+            urdf_rs::JointType::Continuous => Ok(JointKind::Continuous),
+            urdf_rs::JointType::Prismatic => Ok(JointKind::Prismatic),
+            urdf_rs::JointType::Fixed => Ok(JointKind::Fixed),
+            ref other => Err(Error::UnsupportedJoint {
+                robot: self.robot.name.clone(),
+                joint: joint.name.clone(),
+                kind: format!("{other:?}").to_lowercase(),
+            }),
+        }
+    }
+
+    /// A joint's unit axis; a fixed joint's zero axis becomes x, a moving joint's is an error.
+    fn joint_axis(&self, joint: &urdf_rs::Joint, kind: JointKind) -> Result<Unit<Vector3<f64>>> {
+        let axis = Vector3::from(joint.axis.xyz.0);
+        match Unit::try_new(axis, 1e-12) {
+            Some(axis) => Ok(axis),
+            None if kind == JointKind::Fixed => Ok(Vector3::x_axis()),
+            None => Err(Error::ZeroAxis {
+                robot: self.robot.name.clone(),
+                joint: joint.name.clone(),
+            }),
+        }
+    }
+}
+
+/// A joint's `<origin>`: its frame's pose in the parent link's frame.
+fn joint_origin(joint: &urdf_rs::Joint) -> Isometry3<f64> {
+    let [x, y, z] = joint.origin.xyz.0;
+    let [roll, pitch, yaw] = joint.origin.rpy.0;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_rotation_matrix(&Rpy::new(roll, pitch, yaw).to_rotation()),
+    )
+}
+
+/// A joint's `<limit>`, for the joint types that have position limits.
+fn joint_limits(joint: &urdf_rs::Joint, kind: JointKind) -> Option<JointLimits> {
+    matches!(kind, JointKind::Revolute | JointKind::Prismatic).then(|| JointLimits {
+        lower: joint.limit.lower,
+        upper: joint.limit.upper,
+        velocity: joint.limit.velocity,
+        effort: joint.limit.effort,
+    })
+}
+
+/// Puts the joint vector in `order`, which must name exactly the actuated joints (`dofs`, joint
+/// indices in file order): renumbers the joints' degrees of freedom and returns the new `dofs`.
+fn reorder_dofs(
+    robot: &str,
+    joints: &mut [Joint],
+    dofs: &[usize],
+    order: &[&str],
+) -> Result<Vec<usize>> {
+    let actuated: Vec<&str> = dofs.iter().map(|&j| joints[j].name.as_str()).collect();
+    let missing: Vec<String> = order
+        .iter()
+        .filter(|n| !actuated.contains(n))
+        .map(|n| n.to_string())
+        .collect();
+    let unexpected: Vec<String> = actuated
+        .iter()
+        .filter(|n| !order.contains(n))
+        .map(|n| n.to_string())
+        .collect();
+    if !missing.is_empty() || !unexpected.is_empty() || order.len() != actuated.len() {
+        return Err(Error::JointOrder {
+            robot: robot.to_owned(),
+            missing,
+            unexpected,
+        });
+    }
+    let dofs: Vec<usize> = order
+        .iter()
+        .filter_map(|n| joints.iter().position(|j| j.name == *n))
+        .collect();
+    for (d, &j) in dofs.iter().enumerate() {
+        joints[j].dof = Some(d);
+    }
+    Ok(dofs)
+}
+
+/// The tree's links in `order` (URDF link indices, parents first), each with its joint path from
+/// the root.
+fn links_in_order(
+    robot: &urdf_rs::Robot,
+    order: &[usize],
+    parent_joint: &[Option<usize>],
+    joints: &[Joint],
+) -> Vec<Link> {
+    let mut links: Vec<Link> = order
+        .iter()
+        .map(|&old| Link {
+            name: robot.links[old].name.clone(),
+            parent_joint: parent_joint[old],
+            path: Vec::new(),
+        })
+        .collect();
+    for l in 0..links.len() {
+        if let Some(j) = links[l].parent_joint {
+            let mut path = links[joints[j].parent.0].path.clone();
+            path.push(j);
+            links[l].path = path;
+        }
+    }
+    links
 }
 
 #[cfg(test)]

@@ -9,8 +9,7 @@ use burn::prelude::*;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use super::data::{Normaliser, Stream, split, window, window_starts};
-use super::latent::{self, LatentConfig, LatentReport};
+use super::data::{Normaliser, split, window, window_starts};
 use super::manifold::{Manifold, ManifoldConfig, stream_loss};
 use super::regressor::{HUMAN_FINGER_CHANNELS, ROBOT_FEATURES, Regressor, RegressorConfig};
 use super::train::{Checkpoint, EpochLoss, Progress, Samples, Split, TrainConfig, fit, scalar};
@@ -409,17 +408,6 @@ impl ManifoldModel {
             self.net.forward(x.clone()),
             x,
         )))
-    }
-
-    /// The latent optimisation of E and F: see [`latent::optimise`].
-    pub fn optimise(
-        &self,
-        initial: &ChannelMatrix,
-        matched: &[Stream],
-        config: &LatentConfig,
-        progress: &mut dyn FnMut(usize, f64),
-    ) -> Result<(ChannelMatrix, LatentReport), LearnedError> {
-        latent::optimise(self, initial, matched, config, progress)
     }
 }
 
