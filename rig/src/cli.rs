@@ -206,7 +206,7 @@ pub struct LatentOptions {
     /// low-passed, σ of a Gaussian in s; 0 takes Ψ's wrist as it decodes it.
     #[arg(
         long,
-        default_value_t = crate::learned::WRIST_SMOOTHING_S,
+        default_value_t = experiments::learned::WRIST_SMOOTHING_S,
         value_parser = cli_values::smoothing_s,
         allow_hyphen_values = true,
     )]
@@ -222,7 +222,7 @@ impl Default for LatentOptions {
             latent_rate: config.learning_rate,
             stride: config.stride,
             decoded_wrist: false,
-            wrist_smoothing: crate::learned::WRIST_SMOOTHING_S,
+            wrist_smoothing: experiments::learned::WRIST_SMOOTHING_S,
         }
     }
 }

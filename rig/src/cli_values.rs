@@ -12,7 +12,7 @@
 //!
 //! The ranges are sanity bounds, not tuning: the widest value a real run could want, with the
 //! unit in the message. Numbers that the commands read later from text (`--board-pose`) are
-//! checked here too; the rig file's values are checked by [`crate::rigconfig`].
+//! checked here too; the rig file's values are checked by [`crate::rigfile`].
 
 use std::fmt::Display;
 use std::str::FromStr;

@@ -22,8 +22,8 @@ use ratatui::style::{Color, Style, Stylize};
 use ratatui::text::Line;
 use ratatui::widgets::{Block, Borders, Gauge, Paragraph};
 
-use crate::capture::{Control, Pipeline, Progress, RecordSettings};
-use crate::episode::{EpisodeMeta, Outcome};
+use capture::pipeline::{Control, Pipeline, Progress, RecordSettings};
+use episode::{EpisodeMeta, Outcome};
 
 /// What the console shows.
 #[derive(Debug, Clone)]
@@ -162,7 +162,7 @@ pub fn record(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     let state = Arc::new(Mutex::new(ConsoleState::new(&pipeline, settings)));
-    let signals = crate::record::SignalStop::watch()?;
+    let signals = crate::commands::record::SignalStop::watch()?;
     let capture = {
         let (settings, state) = (settings.clone(), state.clone());
         std::thread::spawn(move || {
@@ -178,7 +178,7 @@ pub fn record(
                     Control::Continue
                 }
             };
-            let report = crate::capture::run(pipeline, Some(&settings), &mut watch);
+            let report = capture::pipeline::run(pipeline, Some(&settings), &mut watch);
             state.lock().unwrap_or_else(|e| e.into_inner()).finished = true;
             report
         })
@@ -192,7 +192,7 @@ pub fn record(
         .map_err(|_| anyhow::anyhow!("the capture thread panicked"))??;
     let state = state.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let dir = settings.root.join(&settings.name);
-    crate::capture::print(title, &report, out)?;
+    capture::pipeline::print(title, &report, out)?;
     if state.stop == Some(Action::Discard) {
         std::fs::remove_dir_all(&dir)?;
         writeln!(out, "discarded {}", dir.display())?;
@@ -247,7 +247,7 @@ mod tests {
 
     #[test]
     fn the_console_shows_the_episode_the_devices_and_the_keys() {
-        let config = crate::capture::SimCaptureConfig::default();
+        let config = simrig::pipeline::SimCaptureConfig::default();
         let settings = RecordSettings {
             root: "episodes".into(),
             name: "mocap-7".into(),
@@ -255,7 +255,7 @@ mod tests {
             outcome: None,
         };
         let (pipeline, _) =
-            crate::capture::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
+            simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
         let mut state = ConsoleState::new(&pipeline, &settings);
         state.progress = Some(Progress {
             sets: 45,

@@ -1,23 +1,7 @@
 #![doc = include_str!("../README.md")]
 
-pub mod capture;
 pub mod cli;
 pub mod cli_values;
 pub mod commands;
 pub mod console;
-pub mod devices;
-pub mod episode;
-pub mod eval;
-pub mod export;
-pub mod learned;
-pub mod liveview;
-pub mod object_gaps;
-pub mod offline_cameras;
-pub mod record;
-pub mod replay;
-pub mod rigconfig;
-pub mod robot_demo;
-pub mod scene;
-pub mod sim;
-pub mod teleop;
-pub mod wrist;
+pub mod rigfile;

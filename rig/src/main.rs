@@ -27,7 +27,7 @@ fn main() -> ExitCode {
         Command::Emulate(EmulateCommand::Trigger(args)) => commands::emulate::trigger(&args),
         Command::Replay(args) => commands::replay::replay(&args, &mut std::io::stdout().lock()),
         Command::Teleop(args) => commands::teleop::teleop(&args, &mut std::io::stdout().lock()),
-        Command::Capture(args) => rig::capture::command(&args, &mut std::io::stdout().lock()),
+        Command::Capture(args) => commands::capture::capture(&args, &mut std::io::stdout().lock()),
         Command::Detect(args) => commands::vision::detect(&args, &mut std::io::stdout().lock()),
         Command::Calibrate(CalibrateCommand::Intrinsics(args)) => {
             commands::vision::calibrate_intrinsics(&args, &mut std::io::stdout().lock())
@@ -43,13 +43,13 @@ fn main() -> ExitCode {
             commands::vision::board_render(&args, &mut std::io::stdout().lock())
         }
         Command::Record(RecordCommand::Mocap(args)) => {
-            rig::record::mocap(&args, &mut std::io::stdout().lock())
+            commands::record::mocap(&args, &mut std::io::stdout().lock())
         }
         Command::Record(RecordCommand::Teleop(args)) => {
-            rig::record::teleop(&args, &mut std::io::stdout().lock())
+            commands::record::teleop(&args, &mut std::io::stdout().lock())
         }
         Command::Export(ExportCommand::Lerobot(args)) => {
-            rig::export::lerobot_command(&args, &mut std::io::stdout().lock())
+            commands::export::lerobot(&args, &mut std::io::stdout().lock())
         }
         Command::Simulate(SimulateCommand::Demos(args)) => {
             commands::simulate::demos(&args, &mut std::io::stdout().lock())
@@ -69,7 +69,7 @@ fn main() -> ExitCode {
         }
         Command::Retarget(args) => commands::learn::retarget(&args, &mut std::io::stdout().lock()),
         Command::Export(ExportCommand::Trajectories(args)) => {
-            rig::export::trajectories_command(&args, &mut std::io::stdout().lock())
+            commands::export::trajectories(&args, &mut std::io::stdout().lock())
         }
     };
     match result {

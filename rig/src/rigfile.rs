@@ -36,10 +36,10 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use drivers::capture::{Device, DeviceSettings, FolderSource, FrameSource, VideoCaptureSource};
-use drivers::glove::hands::PositionUnits;
 use serde::Deserialize;
 
-use crate::capture::{CameraInput, Clock, GloveInput, Pipeline};
+use capture::{CameraInput, Clock, GloveInput, Pipeline};
+use teleop::devices::{GloveSection, glove_source, glove_units};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -60,7 +60,7 @@ struct RigFile {
     #[serde(default)]
     glove: Option<GloveSection>,
     cameras: Vec<CameraSection>,
-    /// The robot's sections, read by `crate::devices` (teleop, replay).
+    /// The robot's sections, read by `teleop::devices` (teleop, replay).
     #[serde(default, rename = "arm")]
     _arm: Option<toml::Table>,
     #[serde(default, rename = "hand")]
@@ -76,34 +76,6 @@ struct TriggerSection {
     port: String,
 }
 
-/// `[glove]`: where the MVN stream arrives, and its position units.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub(crate) struct GloveSection {
-    pub(crate) listen: std::net::SocketAddr,
-    /// The MVN host: an IP or IP:port. Required: datagrams from anywhere else are dropped.
-    #[serde(default)]
-    pub(crate) source: Option<String>,
-    #[serde(default)]
-    pub(crate) units: Option<String>,
-}
-
-/// The `[glove] source` of a rig file (`what` names the file in the error): required, so that
-/// only the rig's MVN host drives it.
-pub(crate) fn glove_source(
-    glove: &GloveSection,
-    what: &str,
-) -> anyhow::Result<drivers::source::SourceFilter> {
-    let source = glove.source.as_deref().with_context(|| {
-        format!(
-            "{what}: [glove] source is required: the MVN host's address (e.g. source = \"192.168.1.20\"); datagrams from any other sender are dropped"
-        )
-    })?;
-    source
-        .parse()
-        .with_context(|| format!("{what}: [glove] source = {source:?}"))
-}
-
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct CameraSection {
@@ -117,16 +89,6 @@ struct CameraSection {
     exposure: Option<f64>,
     #[serde(default)]
     external_trigger: Option<bool>,
-}
-
-/// The `[glove] units` of a rig file (`what` names the file in the error).
-pub(crate) fn glove_units(units: Option<&str>, what: &str) -> anyhow::Result<PositionUnits> {
-    Ok(match units.unwrap_or("auto") {
-        "auto" => PositionUnits::Auto,
-        "metres" | "meters" | "m" => PositionUnits::Metres,
-        "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
-        other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
-    })
 }
 
 /// A capture described by a rig file. `seconds` bounds it (`None`: until the sources end or the
@@ -282,7 +244,7 @@ pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
         queue_depth: 2,
         view: None,
         t_world_pelvis: None,
-        kind: crate::episode::EpisodeKind::Mocap,
+        kind: episode::EpisodeKind::Mocap,
         tracker: calibration::tracking::TrackerOptions::default(),
         robot: None,
     })

@@ -223,11 +223,11 @@ fn a_replay_is_recorded_as_an_episode() {
         text.contains("recorded the replay as episode grasp"),
         "{text}"
     );
-    let episode = rig::episode::Episode::load(&dir.join("grasp")).unwrap_or_else(|e| panic!("{e}"));
+    let episode = episode::Episode::load(&dir.join("grasp")).unwrap_or_else(|e| panic!("{e}"));
     let meta = &episode.meta;
-    assert_eq!(meta.kind, rig::episode::EpisodeKind::Replay);
-    assert_eq!(meta.status, rig::episode::EpisodeStatus::Complete);
-    assert_eq!(meta.outcome, Some(rig::episode::Outcome::Success));
+    assert_eq!(meta.kind, episode::EpisodeKind::Replay);
+    assert_eq!(meta.status, episode::EpisodeStatus::Complete);
+    assert_eq!(meta.outcome, Some(episode::Outcome::Success));
     // 91 frames at 30 Hz streamed at 250 Hz.
     assert!(meta.duration_s > 2.9, "{meta:?}");
     assert!(

@@ -3,7 +3,7 @@
 //! removed, 32-bit fields set to extremes) and at the value level (one key of a valid file set
 //! to NaN, an infinity, a negative, a huge or a mistyped value).
 //!
-//! Targets: R trajectory files ([`TrajectoryFile::load`]), the rig file ([`rigconfig::load`]),
+//! Targets: R trajectory files ([`TrajectoryFile::load`]), the rig file ([`rigfile::load`]),
 //! the robot's sections of a rig file ([`Robot::open`], which must refuse a file before it
 //! reaches a device), `episode.json` ([`EpisodeMeta::load`], [`episode::scan`]) and the
 //! episode log ([`Episode::load`]) on arbitrary bytes, on a valid `log.mcap` cut at every
@@ -21,16 +21,16 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use proptest::prelude::*;
-use proptest::sample::Index;
-use rig::devices::Robot;
-use rig::episode::{
+use episode::{
     self, CameraFrameRecord, Damaged, Episode, EpisodeKind, EpisodeMeta, EpisodeStatus,
     EpisodeWriter, EventRecord, FrameSetRecord, GloveRecord, MarkerRecord, ObjectPoseRecord,
     ObjectsRecord, Outcome, PoseRecord, Topic,
 };
-use rig::replay::TrajectoryFile;
-use rig::rigconfig;
+use proptest::prelude::*;
+use proptest::sample::Index;
+use rig::rigfile;
+use teleop::devices::Robot;
+use teleop::replay::TrajectoryFile;
 
 /// Cases per property: `FUZZ_CASES` when set, else `default` (sized for a short CI run).
 /// (proptest's own `PROPTEST_CASES`, when set, overrides every property's count alike.)
@@ -351,7 +351,7 @@ impl RigFixture {
     fn load(&self, text: &[u8], seconds: Option<f64>) -> Result<Option<String>, TestCaseError> {
         let path = self.dir.path().join("rig.toml");
         write(&path, text);
-        match rigconfig::load(&path, seconds) {
+        match rigfile::load(&path, seconds) {
             Ok(_) => Ok(None),
             Err(e) => {
                 // The rig file, or the file it names that failed (the calibration, an object).
@@ -597,6 +597,7 @@ fn meta(name: &str) -> EpisodeMeta {
         frame_sets: 3,
         duration_s: 0.1,
         simulated: true,
+        t_world_pelvis: None,
         notes: vec!["a note".to_owned()],
     }
 }

@@ -1,7 +1,7 @@
 //! The live view: `--view` targets, a rig built without rerun saying so, and (with the `rerun`
 //! feature) a capture streamed into an `.rrd` file.
 
-use rig::liveview::ViewTarget;
+use capture::liveview::ViewTarget;
 
 #[test]
 fn view_targets_are_spawn_a_viewer_url_or_an_rrd_file() {
@@ -51,19 +51,21 @@ fn a_capture_streams_into_an_rrd_file() {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let size = |seconds: f64, name: &str| {
         let path = dir.path().join(name);
-        let config = rig::capture::SimCaptureConfig {
+        let config = simrig::pipeline::SimCaptureConfig {
             cameras: 3,
             seconds,
-            ..rig::capture::SimCaptureConfig::default()
+            ..simrig::pipeline::SimCaptureConfig::default()
         };
         let (mut pipeline, _) =
-            rig::capture::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
+            simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
         pipeline.view = Some(
-            rig::liveview::LiveView::open(&ViewTarget::Save(path.clone()), 2)
+            capture::liveview::LiveView::open(&ViewTarget::Save(path.clone()), 2)
                 .unwrap_or_else(|e| panic!("{e:#}")),
         );
-        let report = rig::capture::run(pipeline, None, &mut |_| rig::capture::Control::Continue)
-            .unwrap_or_else(|e| panic!("{e:#}"));
+        let report = capture::pipeline::run(pipeline, None, &mut |_| {
+            capture::pipeline::Control::Continue
+        })
+        .unwrap_or_else(|e| panic!("{e:#}"));
         assert_eq!(report.sets, (seconds * 30.0).round() as u64);
         let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         // An rrd file starts with rerun's magic.

@@ -4,7 +4,7 @@
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Output, Stdio};
 
-use rig::episode::{Episode, EpisodeStatus, video_path};
+use episode::{Episode, EpisodeStatus, video_path};
 
 fn rig(args: &[&str]) -> Output {
     match Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output() {
@@ -57,7 +57,7 @@ fn a_recorder_killed_mid_episode_loses_at_most_the_last_second() {
     let _ = child.wait();
     assert!(announced >= 75, "the recorder ended before the kill");
     let dir = root.path().join("killed");
-    let before = rig::episode::EpisodeMeta::load(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let before = episode::EpisodeMeta::load(&dir).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(before.status, EpisodeStatus::Recording);
 
     // The next start recovers it before recording anew.
@@ -104,7 +104,7 @@ fn a_recorder_killed_mid_episode_loses_at_most_the_last_second() {
     assert!(episode.hands.len() as u64 >= kept.saturating_sub(1));
     // Every video frame the kept log refers to decodes from the re-muxed video.
     for (c, camera) in episode.meta.cameras.iter().enumerate() {
-        let frames = rig::episode::read_video(&video_path(&dir, camera))
+        let frames = episode::read_video(&video_path(&dir, camera))
             .unwrap_or_else(|e| panic!("{e}"))
             .len() as u64;
         let referenced = episode

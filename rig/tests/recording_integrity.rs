@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use episode::{Damaged, Episode, EpisodeMeta, EpisodeStatus, video_path};
 use nix::sys::signal::Signal;
-use rig::episode::{Damaged, Episode, EpisodeMeta, EpisodeStatus, video_path};
 
 fn rig(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rig"))
@@ -114,7 +114,7 @@ fn record_mocap<'a>(out: &'a str, name: &'a str, seconds: &'a str) -> Vec<&'a st
 
 fn frames_that_decode(path: &Path) -> u64 {
     let mut n = 0;
-    let _ = rig::episode::for_each_frame(path, |_| {
+    let _ = episode::for_each_frame(path, |_| {
         n += 1;
         Ok(())
     });
@@ -232,7 +232,7 @@ fn ctrl_c_stops_a_recorded_replay_and_keeps_its_episode() {
     );
     // The signal is watched before the replay streams; its records reach the log's file within
     // a flush (200 ms) of arriving.
-    let log = dir.join("interrupted").join(rig::episode::LOG);
+    let log = dir.join("interrupted").join(episode::LOG);
     let deadline = Instant::now() + Duration::from_secs(60);
     let initial = loop {
         if let Ok(m) = std::fs::metadata(&log) {
@@ -351,7 +351,7 @@ fn a_killed_recorders_log_reads_in_the_stock_mcap_reader() {
             .status,
         EpisodeStatus::Recording
     );
-    let log = dir.join(rig::episode::LOG);
+    let log = dir.join(episode::LOG);
     let stock = stock_reader_frame_sets(&log);
     let ours = Episode::load_with(&dir, Damaged::Accept)
         .unwrap_or_else(|e| panic!("{e}"))
@@ -380,7 +380,7 @@ fn a_killed_recorders_log_reads_in_the_stock_mcap_reader() {
         .frame_sets
         .len() as u64;
     assert_eq!(
-        stock_reader_frame_sets(&whole_dir.join(rig::episode::LOG)),
+        stock_reader_frame_sets(&whole_dir.join(episode::LOG)),
         frame_sets
     );
 }
@@ -398,7 +398,7 @@ fn a_damaged_log_is_refused_unless_accepted() {
     let dir = root.path().join("damaged");
     let whole = Episode::load(&dir).unwrap_or_else(|e| panic!("{e}"));
     let total = whole.frame_sets.len();
-    let log = dir.join(rig::episode::LOG);
+    let log = dir.join(episode::LOG);
     let length = std::fs::metadata(&log).map_or(0, |m| m.len());
     std::fs::OpenOptions::new()
         .write(true)
@@ -468,7 +468,7 @@ fn a_damaged_sibling_episode_does_not_block_recording() {
     let root = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let broken = root.path().join("broken");
     std::fs::create_dir(&broken).unwrap_or_else(|e| panic!("{e}"));
-    let meta = broken.join(rig::episode::META);
+    let meta = broken.join(episode::META);
     std::fs::write(&meta, "{\"name\": \"broken\", \"kind\"").unwrap_or_else(|e| panic!("{e}"));
     let out = root.path().to_string_lossy().into_owned();
     let output = rig(&record_mocap(&out, "next", "0.2"));
@@ -581,13 +581,13 @@ fn a_full_disk_keeps_what_was_recorded_and_recovery_replaces_nothing_with_less()
     // What was kept is a log the stock reader reads, as far as the last flush before the disk
     // filled.
     assert_eq!(
-        stock_reader_frame_sets(&dir.join(rig::episode::LOG)) as usize,
+        stock_reader_frame_sets(&dir.join(episode::LOG)) as usize,
         kept
     );
     let video = video_path(&dir, "cam00");
     let frames = frames_that_decode(&video);
     let video_bytes = std::fs::read(&video).unwrap_or_default();
-    let log_bytes = std::fs::read(dir.join(rig::episode::LOG)).unwrap_or_default();
+    let log_bytes = std::fs::read(dir.join(episode::LOG)).unwrap_or_default();
     println!(
         "kept on the full disk: {kept} frame-sets, cam00 {frames} frames ({:?})",
         meta.status
@@ -615,7 +615,7 @@ fn a_full_disk_keeps_what_was_recorded_and_recovery_replaces_nothing_with_less()
     }
     assert_eq!(std::fs::read(&video).unwrap_or_default(), video_bytes);
     assert_eq!(
-        std::fs::read(dir.join(rig::episode::LOG)).unwrap_or_default(),
+        std::fs::read(dir.join(episode::LOG)).unwrap_or_default(),
         log_bytes
     );
     assert!(!dir.join("cam00.recovered.avi").exists());

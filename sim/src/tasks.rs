@@ -7,6 +7,19 @@ use nalgebra::{Isometry3, Vector3};
 
 use crate::objects::{ObjectKind, ObjectSpec};
 
+/// The demo's final object position and the measured one must be this close for a success, m
+/// (the evaluation's and the robot demonstrator's verdict, beside the paper's two subtasks).
+pub const PLACE_TOLERANCE: f64 = 0.05;
+
+/// The paper's tasks (§IV), as episodes name them.
+pub fn task_description(kind: ObjectKind) -> &'static str {
+    match kind {
+        ObjectKind::Bottle => "bottle: pick it up and put it down elsewhere without tipping it",
+        ObjectKind::Bowl => "bowl: pick it up keeping it upright and put it down elsewhere",
+        ObjectKind::Book => "book: pick it up, stand it upright and put it down",
+    }
+}
+
 /// Thresholds of the criteria.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Criteria {

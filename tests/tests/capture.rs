@@ -172,15 +172,16 @@ fn trigger_pulses_assemble_full_frame_sets() {
 /// bowl and the book tracked, the glove's hand at every set.
 #[test]
 fn the_simulated_capture_tracks_every_frame_set() {
-    let config = rig::capture::SimCaptureConfig {
+    let config = simrig::pipeline::SimCaptureConfig {
         cameras: 8,
         seconds: 2.0,
-        ..rig::capture::SimCaptureConfig::default()
+        ..simrig::pipeline::SimCaptureConfig::default()
     };
-    let report = rig::capture::run_sim(&config, None, &mut |_| rig::capture::Control::Continue)
-        .unwrap_or_else(|e| panic!("{e:#}"));
+    let report =
+        simrig::pipeline::run_sim(&config, None, &mut |_| capture::pipeline::Control::Continue)
+            .unwrap_or_else(|e| panic!("{e:#}"));
     let mut out = Vec::new();
-    rig::capture::print(&config.title(), &report, &mut out).unwrap_or_else(|e| panic!("{e}"));
+    capture::pipeline::print(&config.title(), &report, &mut out).unwrap_or_else(|e| panic!("{e}"));
     println!("{}", String::from_utf8_lossy(&out));
     assert_eq!(report.sets, 60);
     assert_eq!(report.partial_sets, 0);
@@ -214,17 +215,17 @@ fn the_simulated_capture_tracks_every_frame_set() {
 /// queue (which drops the oldest).
 #[test]
 fn a_stepped_capture_waits_for_a_slow_consumer() {
-    let config = rig::capture::SimCaptureConfig {
+    let config = simrig::pipeline::SimCaptureConfig {
         cameras: 2,
         width: 320,
         height: 240,
         seconds: 1.0,
-        ..rig::capture::SimCaptureConfig::default()
+        ..simrig::pipeline::SimCaptureConfig::default()
     };
     // A consumer far slower than the cameras: each frame-set takes 40 ms to "log".
-    let report = rig::capture::run_sim(&config, None, &mut |_| {
+    let report = simrig::pipeline::run_sim(&config, None, &mut |_| {
         std::thread::sleep(Duration::from_millis(40));
-        rig::capture::Control::Continue
+        capture::pipeline::Control::Continue
     })
     .unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(report.result_drops, 0, "{report:?}");
@@ -238,8 +239,8 @@ fn a_stepped_capture_waits_for_a_slow_consumer() {
 /// not all of them.
 #[test]
 fn the_demonstrators_hand_hides_markers_it_is_in_front_of() {
-    let demo = rig::scene::Demonstration::for_task(sim::objects::ObjectKind::Bottle, 200, 10.0);
-    let cameras = rig::capture::sim_cameras(6, 640, 480);
+    let demo = simrig::scene::Demonstration::for_task(sim::objects::ObjectKind::Bottle, 200, 10.0);
+    let cameras = simrig::pipeline::sim_cameras(6, 640, 480);
     let settings = RenderSettings::default();
     let mut renderer = calibration::render::Renderer::new();
     let mut detector = calibration::markers::detector(
@@ -288,24 +289,24 @@ fn the_demonstrators_hand_hides_markers_it_is_in_front_of() {
 /// the same episode, byte for byte (metadata, log and every camera's video).
 #[test]
 fn a_stepped_task_capture_is_byte_identical_when_recorded_twice() {
-    let config = rig::capture::SimCaptureConfig {
+    let config = simrig::pipeline::SimCaptureConfig {
         cameras: 3,
         seconds: 1.0,
         task: Some((sim::objects::ObjectKind::Bottle, 5)),
-        ..rig::capture::SimCaptureConfig::default()
+        ..simrig::pipeline::SimCaptureConfig::default()
     };
     let roots = [(); 2].map(|()| tempfile::tempdir().unwrap_or_else(|e| panic!("{e}")));
     let files: Vec<Vec<(String, Vec<u8>)>> = roots
         .iter()
         .map(|root| {
-            let settings = rig::capture::RecordSettings {
+            let settings = capture::pipeline::RecordSettings {
                 root: root.path().to_owned(),
                 name: "bottle-mocap-0005".into(),
                 min_free_bytes: 0,
                 outcome: None,
             };
-            let report = rig::capture::run_sim(&config, Some(&settings), &mut |_| {
-                rig::capture::Control::Continue
+            let report = simrig::pipeline::run_sim(&config, Some(&settings), &mut |_| {
+                capture::pipeline::Control::Continue
             })
             .unwrap_or_else(|e| panic!("{e:#}"));
             assert_eq!(report.episode.map(|m| m.frame_sets), Some(30));
@@ -355,14 +356,15 @@ fn a_stepped_task_capture_is_byte_identical_when_recorded_twice() {
 /// every camera is still accounted for: delivered, late or dropped; the glove streams over UDP.
 #[test]
 fn the_paced_capture_accounts_for_every_frame() {
-    let config = rig::capture::SimCaptureConfig {
+    let config = simrig::pipeline::SimCaptureConfig {
         cameras: 4,
         seconds: 1.5,
         realtime: true,
-        ..rig::capture::SimCaptureConfig::default()
+        ..simrig::pipeline::SimCaptureConfig::default()
     };
-    let report = rig::capture::run_sim(&config, None, &mut |_| rig::capture::Control::Continue)
-        .unwrap_or_else(|e| panic!("{e:#}"));
+    let report =
+        simrig::pipeline::run_sim(&config, None, &mut |_| capture::pipeline::Control::Continue)
+            .unwrap_or_else(|e| panic!("{e:#}"));
     let accounted: u64 = report
         .counts
         .iter()

@@ -5,11 +5,12 @@
 use std::path::Path;
 
 use arrow_array::{Array, BooleanArray, FixedSizeListArray, Float32Array};
+use capture::{Control, RecordSettings};
+use episode::{Episode, Outcome};
 use opencv::prelude::*;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use rig::capture::{Control, RecordSettings, SimCaptureConfig, run_sim};
-use rig::episode::{Episode, Outcome};
 use rig_tests::check_lerobot_dataset;
+use simrig::pipeline::{SimCaptureConfig, run_sim};
 
 fn record(root: &Path, name: &str, object: &str, outcome: Option<Outcome>) {
     let config = SimCaptureConfig {
@@ -38,12 +39,12 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
     record(&episodes, "dropped", "bowl", Some(Outcome::Failure));
 
     // LeRobot: the failure is left out.
-    let loaded = rig::export::collect_episodes(std::slice::from_ref(&episodes), false)
+    let loaded = dataset::export::collect_episodes(std::slice::from_ref(&episodes), false)
         .unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(loaded.len(), 2);
     let dataset = root.path().join("dataset");
     let mut log = Vec::new();
-    let info = rig::export::lerobot(
+    let info = dataset::export::lerobot(
         &loaded,
         &["cam00".into(), "cam03".into()],
         &dataset,
@@ -75,14 +76,14 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
         assert_eq!(frames, 90, "{}", path.display());
     }
     // A second export into the same directory is refused.
-    assert!(rig::export::lerobot(&loaded, &[], &dataset, &mut log).is_err());
+    assert!(dataset::export::lerobot(&loaded, &[], &dataset, &mut log).is_err());
 
     // Training arrays, failures included on request: O matches the simulated truth.
-    let all = rig::export::collect_episodes(std::slice::from_ref(&episodes), true)
+    let all = dataset::export::collect_episodes(std::slice::from_ref(&episodes), true)
         .unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(all.len(), 3);
     let arrays = root.path().join("arrays");
-    let index = rig::export::trajectories(&all, &arrays).unwrap_or_else(|e| panic!("{e:#}"));
+    let index = dataset::export::trajectories(&all, &arrays).unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(index["episodes"].as_array().map(Vec::len), Some(3));
     for episode in &all {
         check_arrays(
@@ -173,9 +174,9 @@ fn the_book_is_carried_with_the_hand_where_the_cameras_lose_it() {
     };
     run_sim(&config, Some(&settings), &mut |_| Control::Continue)
         .unwrap_or_else(|e| panic!("{e:#}"));
-    let episodes = rig::export::collect_episodes(&[root.path().to_owned()], true)
+    let episodes = dataset::export::collect_episodes(&[root.path().to_owned()], true)
         .unwrap_or_else(|e| panic!("{e:#}"));
-    let index = rig::export::trajectories(&episodes, &root.path().join("arrays"))
+    let index = dataset::export::trajectories(&episodes, &root.path().join("arrays"))
         .unwrap_or_else(|e| panic!("{e:#}"));
     let e = &index["episodes"][0];
     let (tracked, carried) = (

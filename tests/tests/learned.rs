@@ -3,6 +3,9 @@
 //! (H, R_IK) pairs and (O, H) windows, E's triplets written and read back, Ψ trained on them, and
 //! F retargeting a demo into a trajectory `rig replay` reads.
 
+use dataset::export::EpisodeFrames;
+use experiments::eval::{self, Method};
+use experiments::learned::{self as rl, HumanInit, Learned, Triplet};
 use retarget::learned::model::PairEpisode;
 use retarget::learned::{
     LatentConfig, Layout, ManifoldConfig, ManifoldModel, RegressorConfig, RegressorModel,
@@ -11,9 +14,6 @@ use retarget::learned::{
 use retarget::repr::RobotActionFrame;
 use retarget::robots::{AllegroHand, HandSide};
 use rig::cli::{DemoKind, SimulateDemosArgs};
-use rig::eval::{self, Method};
-use rig::export::EpisodeFrames;
-use rig::learned::{self as rl, HumanInit, Learned, Triplet};
 use sim::objects::ObjectKind;
 
 type Error = Box<dyn std::error::Error>;
@@ -66,7 +66,7 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
     let demos = eval::demos_of_kind(
         std::slice::from_ref(&episodes),
         ObjectKind::Bottle,
-        rig::episode::EpisodeKind::Teleop,
+        episode::EpisodeKind::Teleop,
         true,
     )?;
     assert_eq!(demos.len(), 3);
@@ -177,8 +177,8 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
     let r = eval::retarget_demo(first, ObjectKind::Bottle, &method, 0.0, 0)?;
     assert_eq!(r.len(), first.len());
     let file = dir.path().join("r.json");
-    rig::replay::TrajectoryFile::from_trajectory(&r)?.save(&file)?;
-    let back = rig::replay::TrajectoryFile::load(&file)?;
+    teleop::replay::TrajectoryFile::from_trajectory(&r)?.save(&file)?;
+    let back = teleop::replay::TrajectoryFile::load(&file)?;
     assert_eq!(back.len(), r.len());
     let in_limits = back
         .frames()

@@ -14,11 +14,11 @@ use drivers::hand::Hand;
 use drivers::xarm::codec::Register;
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use drivers::xarm::emulator::state;
-use rig::devices::Robot;
-use rig::replay::{self, ReplayConfig};
-use rig::teleop::{self, Controls, EStop, TeleopConfig};
 use rig_tests::EmulatedRobot;
 use rig_tests::proxy::{ArmProxy, CommandFault, Logged, ReportFault};
+use teleop::devices::Robot;
+use teleop::replay::{self, ReplayConfig};
+use teleop::session::{Controls, EStop, TeleopConfig};
 
 /// Real-time loops on a two-core machine: one test at a time.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {

@@ -4,10 +4,10 @@
 //! training arrays and as a LeRobot dataset with `action` and `observation.state`.
 
 use arrow_array::{Array, BooleanArray, FixedSizeListArray, Float32Array, RecordBatch};
+use episode::{Episode, EpisodeKind};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide, XArm6, XArm6Joints};
 use rig::cli::{OutcomeArg, RecordTeleopArgs};
-use rig::episode::{Episode, EpisodeKind};
 use rig_tests::check_lerobot_dataset;
 
 fn column(batch: &RecordBatch, name: &str) -> Vec<Vec<f32>> {
@@ -39,7 +39,7 @@ fn a_teleop_episode_holds_o_r_and_the_measured_robot_and_exports() {
     args.episode.min_free_mb = 0;
     args.episode.outcome = Some(OutcomeArg::Success);
     let mut text = Vec::new();
-    rig::record::teleop(&args, &mut text).unwrap_or_else(|e| panic!("{e:#}"));
+    rig::commands::record::teleop(&args, &mut text).unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&text);
     println!("{text}");
     assert!(
@@ -68,7 +68,7 @@ fn a_teleop_episode_holds_o_r_and_the_measured_robot_and_exports() {
 
     // Training arrays: O, H, R and the measured state at each frame-set.
     let out = root.path().join("arrays");
-    rig::export::trajectories(std::slice::from_ref(&episode), &out)
+    dataset::export::trajectories(std::slice::from_ref(&episode), &out)
         .unwrap_or_else(|e| panic!("{e:#}"));
     let file =
         std::fs::File::open(out.join("teleop-bottle.parquet")).unwrap_or_else(|e| panic!("{e}"));
@@ -145,12 +145,12 @@ fn a_teleop_episode_holds_o_r_and_the_measured_robot_and_exports() {
     // LeRobot: the robot's features, checked with pyarrow against the v3 layout.
     let dataset = root.path().join("dataset");
     let mut log = Vec::new();
-    let info = rig::export::lerobot(std::slice::from_ref(&episode), &[], &dataset, &mut log)
+    let info = dataset::export::lerobot(std::slice::from_ref(&episode), &[], &dataset, &mut log)
         .unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(info["robot_type"], "xarm6_allegro");
     check_lerobot_dataset(&dataset);
     // A dataset holds one kind of episode.
-    let mocap = rig::export::lerobot(
+    let mocap = dataset::export::lerobot(
         &[episode.clone(), {
             let mut m = episode.clone();
             m.meta.kind = EpisodeKind::Mocap;

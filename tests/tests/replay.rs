@@ -3,9 +3,9 @@
 
 use retarget::repr::Trajectory;
 use retarget::robots::{XArm6, XArm6Joints};
-use rig::replay::{self, ReplayConfig, TrajectoryFile};
-use rig::sim::SimRig;
 use rig_tests::asset;
+use simrig::rig::SimRig;
+use teleop::replay::{self, ReplayConfig, TrajectoryFile};
 
 /// The replay on the simulated rig runs real-time loops: one test at a time.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
@@ -93,8 +93,14 @@ fn shipped_plan() -> (SimRig, ReplayConfig, replay::Plan) {
 fn the_shipped_trajectory_replays_on_the_emulators() {
     let _serial = one_at_a_time();
     let (rig, config, plan) = shipped_plan();
-    let report = execute(&rig, &plan, &config, None, &rig::teleop::EStop::default())
-        .unwrap_or_else(|e| panic!("{e:#}"));
+    let report = execute(
+        &rig,
+        &plan,
+        &config,
+        None,
+        &teleop::session::EStop::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
     println!(
         "replay: {} frames, arm joint tracking RMS {:.5} rad (max {:.5}), hand RMS {:.4} rad",
         report.frames, report.arm_rms, report.arm_max, report.hand_rms
@@ -108,8 +114,8 @@ fn execute(
     rig: &SimRig,
     plan: &replay::Plan,
     config: &ReplayConfig,
-    record: Option<&std::sync::mpsc::Sender<rig::teleop::RobotRecord>>,
-    estop: &rig::teleop::EStop,
+    record: Option<&std::sync::mpsc::Sender<episode::RobotRecord>>,
+    estop: &teleop::session::EStop,
 ) -> anyhow::Result<replay::ReplayReport> {
     replay::execute(
         rig.runtime.handle(),
@@ -141,7 +147,7 @@ fn assert_stopped(rig: &SimRig) {
 fn the_estop_stops_a_replay_in_its_tracks() {
     let _serial = one_at_a_time();
     let (rig, config, plan) = shipped_plan();
-    let estop = rig::teleop::EStop::default();
+    let estop = teleop::session::EStop::default();
     let (sender, records) = std::sync::mpsc::channel();
     let result = std::thread::scope(|scope| {
         let trigger = estop.clone();
@@ -149,7 +155,7 @@ fn the_estop_stops_a_replay_in_its_tracks() {
         scope.spawn(move || {
             let mut actions = 0;
             for record in records {
-                if matches!(record, rig::teleop::RobotRecord::Action { .. }) {
+                if matches!(record, episode::RobotRecord::Action { .. }) {
                     actions += 1;
                     if actions == 100 {
                         trigger.trigger();
@@ -181,7 +187,7 @@ fn the_estop_stops_a_replay_during_its_approach() {
     let start = rig.arm_emulator.with_controller(|c| c.joints());
     // The first pose half a radian of J1 away: a 1.7 s approach at 0.3 rad/s.
     plan.arm[0].0[0] = start.0[0] + 0.5;
-    let estop = rig::teleop::EStop::default();
+    let estop = teleop::session::EStop::default();
     let result = std::thread::scope(|scope| {
         let trigger = estop.clone();
         let emulator = &rig.arm_emulator;

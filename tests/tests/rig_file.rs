@@ -8,9 +8,9 @@ use std::path::Path;
 
 use calibration::render::{RenderSettings, Renderer};
 use calibration::tracking::ObjectModel;
+use capture::pipeline::{Control, RecordSettings};
+use episode::Episode;
 use nalgebra::{Isometry3, Vector3};
-use rig::capture::{Control, RecordSettings};
-use rig::episode::Episode;
 use rig_tests::asset;
 
 const FRAMES: usize = 12;
@@ -81,11 +81,11 @@ fn a_realtime_replay_is_grouped_by_timestamp() {
     }
 }
 
-fn record_replay(extra: &str, mode: &str) -> rig::capture::CaptureReport {
+fn record_replay(extra: &str, mode: &str) -> capture::pipeline::CaptureReport {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let rig_file = write_rig(dir.path(), extra);
-    let pipeline = rig::rigconfig::load(&rig_file, None).unwrap_or_else(|e| panic!("{e:#}"));
-    let title = rig::capture::pipeline_title(&pipeline);
+    let pipeline = rig::rigfile::load(&rig_file, None).unwrap_or_else(|e| panic!("{e:#}"));
+    let title = capture::pipeline::pipeline_title(&pipeline);
     assert!(title.contains(mode), "{title}");
     let settings = RecordSettings {
         root: dir.path().join("episodes"),
@@ -93,7 +93,7 @@ fn record_replay(extra: &str, mode: &str) -> rig::capture::CaptureReport {
         min_free_bytes: 0,
         outcome: None,
     };
-    let report = rig::capture::run(pipeline, Some(&settings), &mut |_| Control::Continue)
+    let report = capture::pipeline::run(pipeline, Some(&settings), &mut |_| Control::Continue)
         .unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(report.sets, FRAMES as u64, "{report:?}");
     let episode =
@@ -149,7 +149,7 @@ fn a_rig_file_naming_a_camera_the_calibration_lacks_is_refused() {
         text.replace("name = \"cam04\"", "name = \"cam17\""),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let error = rig::rigconfig::load(&rig_file, None)
+    let error = rig::rigfile::load(&rig_file, None)
         .err()
         .unwrap_or_else(|| panic!("cam17 is not calibrated"));
     let message = format!("{error:#}");
@@ -178,13 +178,13 @@ fn a_rig_file_with_a_robot_records_a_teleop_episode() {
     args.config = Some(rig_file);
     args.teleop.deadman = Some("none".into());
     let mut out = Vec::new();
-    rig::record::teleop(&args, &mut out).unwrap_or_else(|e| panic!("{e:#}"));
+    rig::commands::record::teleop(&args, &mut out).unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&out);
     println!("{text}");
     assert!(text.contains("arm errors 0"), "{text}");
     let episode =
         Episode::load(&dir.path().join("episodes/teleop")).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(episode.meta.kind, rig::episode::EpisodeKind::Teleop);
+    assert_eq!(episode.meta.kind, episode::EpisodeKind::Teleop);
     assert!(!episode.meta.simulated);
     assert_eq!(episode.frame_sets.len(), FRAMES);
     // The folders replay 0.4 s at 30 Hz: the actions sent meanwhile, at 250 Hz.

@@ -8,10 +8,10 @@ use drivers::arm::Arm;
 use drivers::hand::Hand;
 use retarget::robots::{AllegroJoints, XArm6, XArm6Joints};
 use rig::cli::{DemoKind, EvalArgs, SimulateDemosArgs};
-use rig::scene::Scene;
-use rig::sim::{PhysicalWorld, SimRig};
 use sim::objects::ObjectSpec;
 use sim::{World, WorldConfig};
+use simrig::rig::{PhysicalWorld, SimRig};
+use simrig::scene::Scene;
 
 /// Both tests run emulators in real time: one at a time on a small machine.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 use drivers::deadman::{Deadman, PendantEmulator, PendantKey, SourceFilter};
 use drivers::hand::Hand;
 use drivers::xarm::emulator::state;
-use rig::sim::SimRig;
-use rig::teleop::{self, Controls, TeleopConfig};
+use simrig::rig::SimRig;
+use teleop::session::{Controls, TeleopConfig};
 
 /// Each test runs a whole simulated rig: one at a time on this machine's two cores.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {

@@ -171,27 +171,28 @@ fn a_port_that_answers_garbage_is_refused_within_the_greeting() {
 /// A small simulated capture on the trigger box at `port` (no glove), run on its own thread: the
 /// capture's result arrives on the channel, and `first_set` hears of its first frame-set.
 fn capture_on(port: &str) -> (Receiver<Result<u64, String>>, Receiver<()>) {
-    let config = rig::capture::SimCaptureConfig {
+    let config = simrig::pipeline::SimCaptureConfig {
         cameras: 2,
         width: 64,
         height: 48,
         fps: 30.0,
         seconds: 30.0,
-        ..rig::capture::SimCaptureConfig::default()
+        ..simrig::pipeline::SimCaptureConfig::default()
     };
-    let (mut pipeline, _) = rig::capture::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
-    pipeline.clock = rig::capture::Clock::Trigger {
+    let (mut pipeline, _) =
+        simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
+    pipeline.clock = capture::pipeline::Clock::Trigger {
         port: port.to_owned(),
         fps: config.fps,
         pulses: Some(900),
     };
-    pipeline.glove = rig::capture::GloveInput::None;
+    pipeline.glove = capture::pipeline::GloveInput::None;
     let (result_tx, result) = std::sync::mpsc::channel();
     let (set_tx, first_set) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
-        let outcome = rig::capture::run(pipeline, None, &mut |_| {
+        let outcome = capture::pipeline::run(pipeline, None, &mut |_| {
             let _ = set_tx.send(());
-            rig::capture::Control::Continue
+            capture::pipeline::Control::Continue
         });
         let _ = result_tx.send(outcome.map(|r| r.sets).map_err(|e| format!("{e:#}")));
     });

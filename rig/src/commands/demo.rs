@@ -496,7 +496,7 @@ fn glove_stream(out: &mut dyn Write) -> anyhow::Result<()> {
 /// Three seconds of teleoperation on the simulated rig: the glove emulator's scripted hand drives
 /// the arm and the hand.
 fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
-    let rig = crate::sim::SimRig::start()?;
+    let rig = simrig::rig::SimRig::start()?;
     writeln!(
         out,
         "Teleoperation on the simulated rig (glove → fingertip IK + wrist clutch → safety → xArm6 + Allegro), 3 s:"
@@ -506,18 +506,18 @@ fn teleoperation(out: &mut dyn Write) -> anyhow::Result<()> {
 
     // Then a replay of a 3 s robot trajectory R, checked first over its whole length.
     use drivers::arm::Arm;
-    let trajectory = crate::replay::demo_trajectory(3.0)?;
-    let config = crate::replay::ReplayConfig::default();
+    let trajectory = teleop::replay::demo_trajectory(3.0)?;
+    let config = teleop::replay::ReplayConfig::default();
     let seed = rig.runtime.block_on(rig.arm.joints())?;
-    let plan = crate::replay::preflight(&trajectory, &seed, &config)?;
-    let report = crate::replay::execute(
+    let plan = teleop::replay::preflight(&trajectory, &seed, &config)?;
+    let report = teleop::replay::execute(
         rig.runtime.handle(),
         &plan,
         &config,
         &rig.arm,
         &rig.hand,
         None,
-        &crate::teleop::EStop::default(),
+        &teleop::session::EStop::default(),
     )?;
     writeln!(
         out,
@@ -653,18 +653,18 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
         None => tempfile_dir("rig-demo-episodes")?,
     };
     let result = (|| -> anyhow::Result<()> {
-        let config = crate::capture::SimCaptureConfig {
+        let config = simrig::pipeline::SimCaptureConfig {
             cameras: 8,
             seconds: 4.0,
             object: "bottle".into(),
             ..Default::default()
         };
         let episodes = root.join("episodes");
-        let settings = crate::capture::RecordSettings {
+        let settings = capture::pipeline::RecordSettings {
             root: episodes.clone(),
-            name: crate::record::default_name("demo-bottle"),
+            name: crate::commands::record::default_name("demo-bottle"),
             min_free_bytes: 100_000_000,
-            outcome: Some(crate::episode::Outcome::Success),
+            outcome: Some(episode::Outcome::Success),
         };
         writeln!(
             out,
@@ -675,12 +675,12 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
                 "; written to a temporary directory, `--keep DIR` keeps it"
             }
         )?;
-        let report = crate::capture::run_sim(&config, Some(&settings), &mut |_| {
-            crate::capture::Control::Continue
+        let report = simrig::pipeline::run_sim(&config, Some(&settings), &mut |_| {
+            capture::pipeline::Control::Continue
         })?;
-        crate::capture::print(&config.title(), &report, out)?;
+        capture::pipeline::print(&config.title(), &report, out)?;
         let dir = episodes.join(&settings.name);
-        let episode = crate::episode::Episode::load(&dir)?;
+        let episode = episode::Episode::load(&dir)?;
         let size: u64 = std::fs::read_dir(&dir)?
             .filter_map(|e| e.ok()?.metadata().ok())
             .map(|m| m.len())
@@ -698,7 +698,7 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
         let loaded = std::slice::from_ref(&episode);
         let dataset = root.join("dataset");
         let mut log = Vec::new();
-        let info = crate::export::lerobot(
+        let info = dataset::export::lerobot(
             loaded,
             &["cam00".into(), "cam04".into()],
             &dataset,
@@ -712,7 +712,7 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
             info["fps"]
         )?;
         let arrays = root.join("trajectories");
-        crate::export::trajectories(loaded, &arrays)?;
+        dataset::export::trajectories(loaded, &arrays)?;
         writeln!(
             out,
             "  training arrays {}: O (9) and H (81) per frame\n",
@@ -726,21 +726,21 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
             out,
             "Recording a robot teleop demo on the simulated rig (the demonstrator's glove drives the xArm6\nand the Allegro through the teleop loop; the cameras track the bottle the robot's hand carries):"
         )?;
-        let name = crate::record::default_name("demo-teleop");
+        let name = crate::commands::record::default_name("demo-teleop");
         let mut teleop =
             crate::cli::RecordTeleopArgs::simulated(episodes.clone(), Some(name.clone()), 6.0);
         teleop.episode.min_free_mb = 100;
         teleop.episode.outcome = Some(crate::cli::OutcomeArg::Success);
         let mut quiet = Vec::new();
-        crate::record::teleop(&teleop, &mut quiet)?;
+        crate::commands::record::teleop(&teleop, &mut quiet)?;
         // The recorder's summary without its per-second progress lines.
         for line in String::from_utf8_lossy(&quiet).lines() {
             if line.starts_with("  ") {
                 writeln!(out, "{line}")?;
             }
         }
-        let episode = crate::episode::Episode::load(&episodes.join(&name))?;
-        crate::export::trajectories(std::slice::from_ref(&episode), &arrays)?;
+        let episode = episode::Episode::load(&episodes.join(&name))?;
+        dataset::export::trajectories(std::slice::from_ref(&episode), &arrays)?;
         writeln!(
             out,
             "  training arrays {}: O (9), H (81), R (25) and the measured state (22) per frame\n",

@@ -5,7 +5,7 @@ use std::io::Write;
 use anyhow::Context;
 
 use crate::cli::EvalArgs;
-use crate::eval::{self, EvalConfig, Method, TableRow};
+use experiments::eval::{self, EvalConfig, Method, TableRow};
 
 pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
@@ -18,12 +18,12 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let tasks = args
         .task
         .iter()
-        .map(|t| crate::capture::task_kind(t))
+        .map(|t| crate::commands::capture::task_kind(t))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let methods = args
         .method
         .iter()
-        .map(|m| Method::parse(m, args.models.as_deref(), &args.latent))
+        .map(|m| method(m, args.models.as_deref(), &args.latent))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let mut rows: Vec<TableRow> = Vec::new();
     let mut per_episode = Vec::new();
@@ -31,7 +31,7 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         let mut demos = eval::demos_with(
             &args.episodes,
             task,
-            crate::export::damaged(args.accept_damaged),
+            dataset::export::damaged(args.accept_damaged),
         )?;
         if let Some(limit) = args.limit {
             demos.truncate(limit);
@@ -127,4 +127,25 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.out.display()
     )?;
     Ok(())
+}
+
+/// The method called `name`: `oracle`, `learned` (its models under `models`, its latent optimised
+/// as `latent` says), or a retargeter's name.
+pub fn method(
+    name: &str,
+    models: Option<&std::path::Path>,
+    latent: &crate::cli::LatentOptions,
+) -> anyhow::Result<Method> {
+    match name {
+        "oracle" => Ok(Method::Oracle),
+        "learned" => {
+            let models = models
+                .context("--method learned needs --models DIR (the models `rig train` wrote)")?;
+            let mut learned = experiments::learned::Learned::new(models, latent.config());
+            learned.decoded_wrist = latent.decoded_wrist;
+            learned.wrist_smoothing_s = latent.wrist_smoothing;
+            Ok(Method::Learned(std::sync::Arc::new(learned)))
+        }
+        _ => Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?)),
+    }
 }

@@ -17,11 +17,11 @@ use sim::objects::ObjectKind;
 use crate::cli::{
     HumanInitArg, RetargetArgs, SynthesizeArgs, TrainManifoldArgs, TrainOptions, TrainRegressorArgs,
 };
-use crate::episode::{Episode, EpisodeKind};
-use crate::eval::{self, Method};
-use crate::export::EpisodeFrames;
-use crate::learned::{self as rl, HumanInit, Triplet};
-use crate::replay::TrajectoryFile;
+use dataset::export::EpisodeFrames;
+use episode::{Episode, EpisodeKind};
+use experiments::eval;
+use experiments::learned::{self as rl, HumanInit, Triplet};
+use teleop::replay::TrajectoryFile;
 
 fn bar_style() -> ProgressStyle {
     ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps, {elapsed} elapsed, ETA {eta}")
@@ -328,7 +328,7 @@ fn train_manifold(
 }
 
 pub fn train_manifold_oh(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let task = crate::capture::task_kind(&args.task)?;
+    let task = crate::commands::capture::task_kind(&args.task)?;
     anyhow::ensure!(
         !args.episodes.is_empty(),
         "ψ trains on the task's mocap demos: --episodes DIR"
@@ -349,7 +349,7 @@ pub fn train_manifold_oh(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyho
 }
 
 pub fn train_manifold_ohr(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let task = crate::capture::task_kind(&args.task)?;
+    let task = crate::commands::capture::task_kind(&args.task)?;
     let triplets_dir = rl::triplets_dir(&args.train.models, task);
     let triplets = Triplet::read_all(&triplets_dir).with_context(|| {
         format!(
@@ -386,7 +386,7 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
 }
 
 pub fn synthesize(args: &SynthesizeArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let task = crate::capture::task_kind(&args.task)?;
+    let task = crate::commands::capture::task_kind(&args.task)?;
     // Failed teleop demos too: their O is still what the robot's R made of the object, which is
     // what a triplet pairs.
     let demos = eval::demos_of_kind(&args.episodes, task, EpisodeKind::Teleop, true)?;
@@ -422,7 +422,7 @@ pub fn synthesize(args: &SynthesizeArgs, out: &mut dyn Write) -> anyhow::Result<
     let latent = args.latent.config();
     let failed = demos
         .iter()
-        .filter(|d| d.outcome == Some(crate::episode::Outcome::Failure))
+        .filter(|d| d.outcome == Some(episode::Outcome::Failure))
         .count();
     writeln!(
         out,
@@ -515,7 +515,7 @@ pub fn contact_table(task: ObjectKind, triplets: &[Triplet]) -> String {
 }
 
 pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episode = Episode::load_with(&args.episode, crate::export::damaged(args.accept_damaged))
+    let episode = Episode::load_with(&args.episode, dataset::export::damaged(args.accept_damaged))
         .with_context(|| format!("cannot load the episode {}", args.episode.display()))?;
     let frames = EpisodeFrames::from_episode(&episode)?;
     let task = episode
@@ -529,7 +529,7 @@ pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> 
                 args.episode.display()
             )
         })?;
-    let method = Method::parse(&args.method, args.models.as_deref(), &args.latent)?;
+    let method = crate::commands::eval::method(&args.method, args.models.as_deref(), &args.latent)?;
     let started = Instant::now();
     let r = eval::retarget_demo(&frames, task, &method, 0.0, 0)?;
     let seconds = started.elapsed().as_secs_f64();

@@ -16,11 +16,11 @@ use drivers::glove::emulator::HandModelSource;
 use drivers::trigger::emulator::TriggerEmulator;
 use retarget::geometry::Transform;
 
-use crate::capture::{CameraInput, Clock, Control, GloveInput, Pipeline, RecordSettings};
 use crate::cli::{EpisodeArgs, MappingArg, OutcomeArg, RecordMocapArgs, RecordTeleopArgs};
-use crate::episode::{self, EpisodeKind, Outcome};
-use crate::scene::{Demonstration, EpochScript, Scene, TeleopWorld};
-use crate::sim::SimRig;
+use capture::pipeline::{CameraInput, Clock, Control, GloveInput, Pipeline, RecordSettings};
+use episode::{self, EpisodeKind, Outcome};
+use simrig::rig::SimRig;
+use simrig::scene::{Demonstration, EpochScript, Scene, TeleopWorld};
 
 impl From<OutcomeArg> for Outcome {
     fn from(o: OutcomeArg) -> Self {
@@ -152,9 +152,9 @@ fn teleop_on_robot(
         .with_rig_file(path)?
         .resolve(false, None, MappingArg::Relative)?;
     // The whole rig file is checked before the robot is opened (and the arm enabled).
-    let mut pipeline = crate::rigconfig::load(path, Some(args.seconds))?;
+    let mut pipeline = crate::rigfile::load(path, Some(args.seconds))?;
     crate::commands::teleop::run_duration(args.seconds)?;
-    let robot = crate::devices::Robot::open(path, true)?;
+    let robot = teleop::devices::Robot::open(path, true)?;
     crate::commands::teleop::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
     let glove = robot.wait_for_glove(Duration::from_secs(5))?;
     // The teleop loop owns the glove's socket; the capture follows the same samples.
@@ -162,7 +162,7 @@ fn teleop_on_robot(
     pipeline.kind = EpisodeKind::Teleop;
     let (sender, receiver) = std::sync::mpsc::channel();
     pipeline.robot = Some(receiver);
-    let title = crate::capture::pipeline_title(&pipeline);
+    let title = capture::pipeline::pipeline_title(&pipeline);
     let settings = record_settings(&args.episode, "teleop");
     writeln!(
         out,
@@ -205,7 +205,7 @@ fn capture_with_teleop(
     settings: &RecordSettings,
     title: &str,
     progress: bool,
-    estop: &crate::teleop::EStop,
+    estop: &teleop::session::EStop,
     teleop: impl FnOnce() -> anyhow::Result<crate::commands::teleop::TeleopSummary> + Send,
     started: impl FnOnce(),
     out: &mut dyn Write,
@@ -214,7 +214,7 @@ fn capture_with_teleop(
     let (capture, teleop) = std::thread::scope(|scope| {
         let teleop = scope.spawn(teleop);
         started();
-        let mut watch = |p: &crate::capture::Progress| {
+        let mut watch = |p: &capture::pipeline::Progress| {
             if progress || p.sets.is_multiple_of((fps.round() as u64).max(1)) {
                 print_progress(p);
             }
@@ -225,7 +225,7 @@ fn capture_with_teleop(
                 Control::Continue
             }
         };
-        let capture = crate::capture::run(pipeline, Some(settings), &mut watch);
+        let capture = capture::pipeline::run(pipeline, Some(settings), &mut watch);
         if capture.is_err() {
             estop.trigger();
         }
@@ -236,7 +236,7 @@ fn capture_with_teleop(
     });
     let mut report = capture?;
     let summary = teleop??;
-    crate::capture::print(title, &report, out)?;
+    capture::pipeline::print(title, &report, out)?;
     crate::commands::teleop::print(&summary, out)?;
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
@@ -258,7 +258,7 @@ pub(crate) fn record_settings(episode: &EpisodeArgs, prefix: &str) -> RecordSett
 }
 
 /// One line of a recording's progress on stdout.
-fn print_progress(p: &crate::capture::Progress) {
+fn print_progress(p: &capture::pipeline::Progress) {
     let mut stdout = std::io::stdout().lock();
     let _ = writeln!(
         stdout,
@@ -282,8 +282,12 @@ fn print_progress(p: &crate::capture::Progress) {
 
 /// `rig record mocap`.
 pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let (pipeline, _trigger_emulator, title) =
-        crate::capture::from_args(&args.rig, &args.view, args.seconds, "rig record mocap")?;
+    let (pipeline, _trigger_emulator, title) = crate::commands::capture::from_args(
+        &args.rig,
+        &args.view,
+        args.seconds,
+        "rig record mocap",
+    )?;
     prepare(&args.episode, out)?;
     let settings = record_settings(&args.episode, "mocap");
     if args.console {
@@ -304,7 +308,7 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
         (pipeline.fps.round() as u64).max(1)
     };
     let mut report = {
-        let mut watch = |p: &crate::capture::Progress| {
+        let mut watch = |p: &capture::pipeline::Progress| {
             if p.sets.is_multiple_of(every) {
                 print_progress(p);
             }
@@ -314,9 +318,9 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
                 Control::Continue
             }
         };
-        crate::capture::run(pipeline, Some(&settings), &mut watch)?
+        capture::pipeline::run(pipeline, Some(&settings), &mut watch)?
     };
-    crate::capture::print(&title, &report, out)?;
+    capture::pipeline::print(&title, &report, out)?;
     if signals.signalled() {
         writeln!(
             out,
@@ -373,7 +377,7 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         rig.arm
             .set_tcp_offset(&Transform::from_isometry(Scene::allegro_mount())),
     )?;
-    let approached = crate::teleop::approach(
+    let approached = teleop::session::approach(
         rig.runtime.handle(),
         &resolved.config,
         &rig.arm,
@@ -467,8 +471,8 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         args.height,
         resolved.config.retargeter.name(),
         match resolved.config.mapping.mode {
-            crate::wrist::MappingMode::Relative { .. } => "relative",
-            crate::wrist::MappingMode::Absolute { .. } => "absolute",
+            teleop::wrist::MappingMode::Relative { .. } => "relative",
+            teleop::wrist::MappingMode::Absolute { .. } => "absolute",
         },
         resolved.controls.deadman.describe(),
         args.seconds

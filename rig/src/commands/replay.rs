@@ -16,10 +16,10 @@ use drivers::safety::SafeArm;
 use drivers::xarm::driver::XArmDriver;
 
 use crate::cli::ReplayArgs;
-use crate::episode::{EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter, Outcome};
-use crate::replay::{self, ReplayConfig, TrajectoryFile};
-use crate::sim::SimRig;
-use crate::teleop::RobotRecord;
+use episode::RobotRecord;
+use episode::{EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter, Outcome};
+use simrig::rig::SimRig;
+use teleop::replay::{self, ReplayConfig, TrajectoryFile};
 
 pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let trajectory = TrajectoryFile::load(&args.trajectory)?;
@@ -53,7 +53,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         // command that changes the controller.
         let seed = match &args.config {
             Some(path) => {
-                let reading = crate::devices::Robot::read_arm(path)?;
+                let reading = teleop::devices::Robot::read_arm(path)?;
                 writeln!(
                     out,
                     "read the joints of the {} (read-only: no enable, mode, state or TCP offset sent)",
@@ -72,7 +72,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         None
     };
     let robot = match &args.config {
-        Some(path) => Some(crate::devices::Robot::open(path, false)?),
+        Some(path) => Some(teleop::devices::Robot::open(path, false)?),
         None => None,
     };
     let devices: Option<(&tokio::runtime::Runtime, &SafeArm<XArmDriver>, &dyn Hand)> =
@@ -98,7 +98,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             root,
             args.name
                 .clone()
-                .unwrap_or_else(|| crate::record::default_name("replay")),
+                .unwrap_or_else(|| crate::commands::record::default_name("replay")),
             &args.trajectory,
             plan.rate_hz,
             arm.device().to_owned(),
@@ -107,7 +107,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         None => None,
     };
     // Ctrl-C (or SIGTERM) stops the arm and switches the hand off, then the command returns.
-    let estop = crate::teleop::EStop::default();
+    let estop = teleop::session::EStop::default();
     crate::commands::teleop::estop_on_signal(runtime.handle(), &estop)?;
     let result = replay::execute(
         runtime.handle(),
@@ -174,6 +174,7 @@ impl Recorder {
             frame_sets: 0,
             duration_s: 0.0,
             simulated,
+            t_world_pelvis: None,
             notes: vec![format!("on the {arm}")],
         };
         let mut writer = EpisodeWriter::create(root, meta, 100_000_000)?;
@@ -187,8 +188,8 @@ impl Recorder {
                 loop {
                     match receiver.recv_timeout(std::time::Duration::from_millis(50)) {
                         Ok(record) => {
-                            crate::capture::write_record(&mut writer, record, origin)?;
-                            crate::capture::write_robot(&mut writer, &receiver, origin)?;
+                            writer.write_record(record, origin)?;
+                            writer.write_robot(&receiver, origin)?;
                         }
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {

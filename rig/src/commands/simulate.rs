@@ -3,8 +3,9 @@
 use std::io::Write;
 use std::time::Instant;
 
-use crate::capture::{Control, SimCaptureConfig};
 use crate::cli::{DemoKind, EpisodeArgs, OutcomeArg, SimulateDemosArgs};
+use capture::Control;
+use simrig::pipeline::SimCaptureConfig;
 
 /// Seconds a rehearsal runs on after the demo (the object comes to rest).
 const REHEARSAL_SETTLE: f64 = 1.0;
@@ -15,7 +16,7 @@ fn median(values: &[f64]) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-/// Robot demos: the scripted robot demonstrator ([`crate::robot_demo`]) on each seed's demo.
+/// Robot demos: the scripted robot demonstrator ([`simrig::robot_demo`]) on each seed's demo.
 fn teleop_demos(
     args: &SimulateDemosArgs,
     kind: sim::objects::ObjectKind,
@@ -51,15 +52,15 @@ fn teleop_demos(
             continue;
         }
         let one = Instant::now();
-        let demo = crate::scene::Demonstration::for_task(kind, seed, args.seconds);
-        let r = crate::robot_demo::record(
+        let demo = simrig::scene::Demonstration::for_task(kind, seed, args.seconds);
+        let r = simrig::robot_demo::record(
             &demo,
             &name,
             &args.out,
             args.fps,
             REHEARSAL_SETTLE,
             500_000_000,
-            crate::capture::sim_cameras(args.cameras, args.width, args.height),
+            simrig::pipeline::sim_cameras(args.cameras, args.width, args.height),
         )?;
         let wall = one.elapsed().as_secs_f64();
         recorded += 1;
@@ -84,7 +85,7 @@ fn teleop_demos(
             i + 1,
             args.count,
             r.frames,
-            crate::robot_demo::verdict(r.success, &r.outcome, r.place_error),
+            simrig::robot_demo::verdict(r.success, &r.outcome, r.place_error),
             r.simulated_s / wall
         )?;
         out.flush()?;
@@ -108,7 +109,7 @@ fn teleop_demos(
 }
 
 pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let kind = crate::capture::task_kind(&args.task)?;
+    let kind = crate::commands::capture::task_kind(&args.task)?;
     anyhow::ensure!(args.count > 0, "--count must be at least 1");
     let mut episode = EpisodeArgs {
         out: args.out.clone(),
@@ -117,7 +118,7 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
         outcome: Some(OutcomeArg::Success),
         progress: false,
     };
-    crate::record::prepare(&episode, out)?;
+    crate::commands::record::prepare(&episode, out)?;
     if args.kind == DemoKind::Teleop {
         return teleop_demos(args, kind, out);
     }
@@ -155,10 +156,10 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
             task: Some((kind, seed)),
             ..SimCaptureConfig::default()
         };
-        let (pipeline, _trigger) = crate::capture::sim_pipeline(&config)?;
-        let settings = crate::record::record_settings(&episode, "mocap");
+        let (pipeline, _trigger) = simrig::pipeline::sim_pipeline(&config)?;
+        let settings = crate::commands::record::record_settings(&episode, "mocap");
         let one = Instant::now();
-        let report = crate::capture::run(pipeline, Some(&settings), &mut |_| Control::Continue)?;
+        let report = capture::pipeline::run(pipeline, Some(&settings), &mut |_| Control::Continue)?;
         if let Some(stopped) = &report.stopped {
             anyhow::bail!("{name}: the recording stopped early: {stopped}");
         }
@@ -176,12 +177,12 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
             one.elapsed().as_secs_f64()
         )?;
         if !args.no_rehearsal {
-            let demo = crate::scene::Demonstration::for_task(kind, seed, args.seconds);
-            let r = crate::eval::rehearse(&demo, REHEARSAL_SETTLE)?;
+            let demo = simrig::scene::Demonstration::for_task(kind, seed, args.seconds);
+            let r = experiments::eval::rehearse(&demo, REHEARSAL_SETTLE)?;
             writeln!(
                 out,
                 "        Allegro rehearsal: {}",
-                crate::robot_demo::verdict(r.success, &r.outcome, r.place_error)
+                simrig::robot_demo::verdict(r.success, &r.outcome, r.place_error)
             )?;
             rehearsals.push(r);
         }
@@ -196,8 +197,9 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
         median(&tracked_fraction) * 100.0
     )?;
     if !rehearsals.is_empty() {
-        let count =
-            |f: fn(&crate::eval::Rehearsal) -> bool| rehearsals.iter().filter(|r| f(r)).count();
+        let count = |f: fn(&experiments::eval::Rehearsal) -> bool| {
+            rehearsals.iter().filter(|r| f(r)).count()
+        };
         writeln!(
             out,
             "Allegro rehearsals: {} of {} succeeded (picked {}, placed {}; success also needs the object within {:.0} cm of the demo's place)",
@@ -205,7 +207,7 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
             rehearsals.len(),
             count(|r| r.outcome.picked),
             count(|r| r.outcome.placed),
-            crate::eval::PLACE_TOLERANCE * 100.0
+            sim::tasks::PLACE_TOLERANCE * 100.0
         )?;
     }
     Ok(())

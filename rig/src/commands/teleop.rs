@@ -8,12 +8,13 @@ use drivers::hand::Hand;
 use anyhow::Context;
 use drivers::deadman::{Deadman, PendantConfig, PendantEmulator, PendantKey, SourceFilter};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use retarget::retargeting::{DexPilotConfig, DirectConfig, IkConfig, RetargeterConfig};
+use retarget::retargeting::RetargeterConfig;
 
 use crate::cli::{MappingArg, TeleopArgs, TeleopOptions};
-use crate::sim::SimRig;
-use crate::teleop::{self, Controls, EStop, RobotRecord, TeleopConfig, TeleopReport};
-use crate::wrist::{MappingConfig, MappingMode, RegistrationFile};
+use episode::RobotRecord;
+use simrig::rig::SimRig;
+use teleop::session::{Controls, EStop, TeleopConfig, TeleopReport};
+use teleop::wrist::{MappingConfig, MappingMode, RegistrationFile};
 
 /// Latency percentiles in ms.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,7 +141,7 @@ fn summarize(
 /// Teleop on the devices of a rig file (after an approach in the absolute mapping); with
 /// `record`, the actions and measured states go there.
 pub fn run_on_robot(
-    robot: &crate::devices::Robot,
+    robot: &teleop::devices::Robot,
     resolved: &Resolved,
     seconds: f64,
     record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
@@ -293,14 +294,8 @@ pub(crate) fn on_signal(
 
 /// The retargeter called `name`, with its default settings.
 pub fn retargeter(name: &str) -> anyhow::Result<RetargeterConfig> {
-    Ok(match name {
-        "direct" => RetargeterConfig::Direct(DirectConfig::default()),
-        "fingertip" => RetargeterConfig::Fingertip(IkConfig::default()),
-        "fingertip-midjoint" => RetargeterConfig::FingertipMidjoint(IkConfig::default()),
-        "dexpilot" => RetargeterConfig::Dexpilot(DexPilotConfig::default()),
-        other => anyhow::bail!(
-            "no retargeter called {other:?}: direct, fingertip, fingertip-midjoint or dexpilot"
-        ),
+    RetargeterConfig::by_name(name).with_context(|| {
+        format!("no retargeter called {name:?}: direct, fingertip, fingertip-midjoint or dexpilot")
     })
 }
 
@@ -491,7 +486,7 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             args.teleop
                 .with_rig_file(path)?
                 .resolve(false, None, MappingArg::Relative)?;
-        let robot = crate::devices::Robot::open(path, true)?;
+        let robot = teleop::devices::Robot::open(path, true)?;
         estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
         writeln!(
             out,
@@ -537,20 +532,20 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
 /// `rig calibrate register`.
 pub fn register(args: &crate::cli::RegisterArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     use crate::cli::DeviceArg;
-    use crate::wrist::RegisteredDevice;
+    use teleop::wrist::RegisteredDevice;
     let device = match args.device {
         DeviceArg::Robot => RegisteredDevice::Robot,
         DeviceArg::Glove => RegisteredDevice::Glove,
     };
     let pairs = match (&args.pairs, &args.episode, &args.object) {
-        (Some(path), _, _) => crate::wrist::read_pairs(path)?,
+        (Some(path), _, _) => teleop::wrist::read_pairs(path)?,
         (None, Some(dir), Some(object)) => {
-            let episode = crate::episode::Episode::load(dir)?;
-            crate::wrist::episode_pairs(&episode, object, device)?
+            let episode = episode::Episode::load(dir)?;
+            teleop::wrist::episode_pairs(&episode, object, device)?
         }
         _ => anyhow::bail!("give --pairs FILE, or --episode DIR with --object NAME"),
     };
-    let registration = crate::wrist::register(&pairs, device)?;
+    let registration = teleop::wrist::register(&pairs, device)?;
     registration.save(&args.out)?;
     let p = registration.t_world_device.position;
     writeln!(

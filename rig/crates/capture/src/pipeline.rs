@@ -3,7 +3,7 @@
 //! the glove's hand at the set's time → the episode log.
 //!
 //! On the simulated rig the cameras are synthetic (the renderer looking at the bottle, bowl and
-//! book of [`crate::scene`], one of them moved by the scripted demonstrator), the glove streams
+//! book of [`simrig::scene`], one of them moved by the scripted demonstrator), the glove streams
 //! the same demonstrator's hands through the MVN codec, and every pose is checked against the
 //! truth. Two clocks: `realtime` drives the cameras from the trigger box emulator on a
 //! pseudo-terminal at the frame rate and the glove emulator over UDP, and a camera that cannot
@@ -19,11 +19,10 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use calibration::camera::Camera;
 use calibration::markers::{DetectorConfig, Marker};
-use calibration::render::RenderSettings;
 use calibration::tracking::{Track, TrackerOptions};
+use drivers::capture::FrameSource;
 use drivers::capture::queue::DropOldest;
 use drivers::capture::sync::{Assembler, CameraCounts, Frame, FrameSet, SyncConfig, SyncMode};
-use drivers::capture::{FrameSource, SyntheticSource};
 use drivers::glove::align::HandTrack;
 use drivers::glove::codec::{Datagram, Reassembler};
 use drivers::glove::emulator::{
@@ -32,83 +31,21 @@ use drivers::glove::emulator::{
 use drivers::glove::hands::{HandExtractor, PositionUnits};
 use drivers::glove::{GloveReceiver, GloveSample, SourceFilter};
 use drivers::trigger::driver::{PulseEvent, TriggerBox};
-use drivers::trigger::emulator::TriggerEmulator;
 use nalgebra::Isometry3;
 use retarget::repr::{FrameRecord, HumanHandFrame};
 
-use crate::episode::{
-    ActionRecord, ArmStateRecord, CameraFrameRecord, EpisodeError, EpisodeKind, EpisodeMeta,
-    EpisodeStatus, EpisodeWriter, EventRecord, FrameSetRecord, GloveRecord, HandRecord,
-    HandStateRecord, MarkerRecord, ObjectPoseRecord, ObjectsRecord, Outcome, PoseRecord, Topic,
-    TruthRecord, VideoRecorder,
+use episode::RobotRecord;
+use episode::{
+    CameraFrameRecord, EpisodeError, EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter,
+    FrameSetRecord, GloveRecord, HandRecord, MarkerRecord, ObjectPoseRecord, ObjectsRecord,
+    Outcome, PoseRecord, Topic, TruthRecord, VideoRecorder,
 };
-use crate::scene::{Demonstration, Scene};
-use crate::teleop::RobotRecord;
-use sim::objects::ObjectKind;
 
 /// The results queue holds this many frame-sets' worth of frames before it drops the oldest.
 const RESULT_SETS: usize = 4;
 /// Pulses a stepped capture lets the cameras have beyond the last frame-set handled (fewer than
 /// [`RESULT_SETS`], so that its results queue never drops).
 const STEPPED_IN_FLIGHT: u64 = 2;
-
-/// Settings of a simulated capture.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SimCaptureConfig {
-    pub cameras: usize,
-    pub width: u32,
-    pub height: u32,
-    pub fps: f64,
-    /// Simulated seconds (the demonstration's length).
-    pub seconds: f64,
-    /// Pace to the real clock through the trigger and glove emulators (frames may drop).
-    pub realtime: bool,
-    /// Frames a camera may have waiting before the oldest is dropped.
-    pub queue_depth: usize,
-    /// The object the demonstrator picks up.
-    pub object: String,
-    /// Instead: one of the paper's tasks on a table with that object alone, varied by the seed
-    /// ([`Demonstration::for_task`]).
-    pub task: Option<(ObjectKind, u64)>,
-    /// Glove samples per second.
-    pub glove_hz: f64,
-}
-
-impl SimCaptureConfig {
-    /// "16 cameras at 640 × 480, 30 Hz, 60.0 s simulated, as fast as the machine allows".
-    pub fn title(&self) -> String {
-        format!(
-            "{} cameras at {} × {}, {} Hz, {:.1} s simulated, {}",
-            self.cameras,
-            self.width,
-            self.height,
-            self.fps,
-            self.seconds,
-            if self.realtime {
-                "paced by the trigger emulator"
-            } else {
-                "as fast as the machine allows"
-            }
-        )
-    }
-}
-
-impl Default for SimCaptureConfig {
-    fn default() -> Self {
-        Self {
-            cameras: 16,
-            width: 640,
-            height: 480,
-            fps: 30.0,
-            seconds: 60.0,
-            realtime: false,
-            queue_depth: 2,
-            object: "bottle".into(),
-            task: None,
-            glove_hz: 120.0,
-        }
-    }
-}
 
 /// Where and how to record the capture as an episode.
 #[derive(Debug, Clone, PartialEq)]
@@ -484,123 +421,6 @@ impl std::fmt::Debug for Pipeline {
     }
 }
 
-/// Runs the simulated capture (and records it when `record` is given), telling `watch` after
-/// every frame-set.
-pub fn run_sim(
-    config: &SimCaptureConfig,
-    record: Option<&RecordSettings>,
-    watch: &mut dyn FnMut(&Progress) -> Control,
-) -> anyhow::Result<CaptureReport> {
-    let (pipeline, _trigger_emulator) = sim_pipeline(config)?;
-    run(pipeline, record, watch)
-}
-
-/// The simulated rig's cameras: `count` of them on a ring 1.8 m around the table, alternately
-/// 1.4 and 1.9 m high, looking at its centre (the same rig for every capture).
-pub fn sim_cameras(count: usize, width: u32, height: u32) -> Vec<Camera> {
-    let focal = 900.0 * f64::from(width) / 1280.0;
-    calibration::synthetic::ring_rig(count, 1.8, width, height, focal, 7)
-}
-
-/// The simulated rig's capture, and the trigger box emulator it needs in real time (keep it
-/// while the capture runs).
-pub fn sim_pipeline(
-    config: &SimCaptureConfig,
-) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>)> {
-    let (demo, object) = match config.task {
-        Some((kind, seed)) => (Demonstration::for_task(kind, seed, config.seconds), 0),
-        None => {
-            let scene = Scene::tabletop();
-            let object = scene.named(&config.object)?;
-            (Demonstration::new(scene, object, config.seconds), object)
-        }
-    };
-    let demo = Arc::new(demo);
-    // Tracking order: the task's object first.
-    let mut order: Vec<usize> = vec![object];
-    order.extend((0..demo.scene.objects.len()).filter(|&i| i != object));
-    let cameras = sim_cameras(config.cameras, config.width, config.height);
-    let pulses = (config.seconds * config.fps).round().max(1.0) as u64;
-    let inputs = cameras
-        .into_iter()
-        .enumerate()
-        .map(|(c, camera)| {
-            let demo = demo.clone();
-            let source = SyntheticSource::new(
-                camera.clone(),
-                RenderSettings::default(),
-                config.fps,
-                None,
-                c as u64,
-                move |t| demo.surfaces(t.as_secs_f64()),
-            );
-            CameraInput {
-                camera,
-                source: Box::new(source),
-            }
-        })
-        .collect();
-    let hands = HandModelSource {
-        script: Some(demo.clone()),
-        ..HandModelSource::default()
-    };
-    // The trigger box emulator lives as long as the capture.
-    let emulator = if config.realtime {
-        Some(TriggerEmulator::start(config.cameras as u32)?)
-    } else {
-        None
-    };
-    let truth_demo = demo.clone();
-    let truth_order = order.clone();
-    let pipeline = Pipeline {
-        cameras: inputs,
-        objects: order
-            .iter()
-            .map(|&i| demo.scene.objects[i].model.clone())
-            .collect(),
-        truth: Some(Arc::new(move |t| {
-            let poses = truth_demo.object_poses(t);
-            truth_order.iter().map(|&i| poses[i]).collect()
-        })),
-        clock: match &emulator {
-            Some(e) => Clock::Trigger {
-                port: e.path().to_string_lossy().into_owned(),
-                fps: config.fps,
-                pulses: Some(pulses),
-            },
-            None => Clock::Stepped { pulses },
-        },
-        glove: if config.realtime {
-            GloveInput::Emulated {
-                source: hands,
-                rate_hz: config.glove_hz,
-            }
-        } else {
-            GloveInput::Stepped {
-                source: hands,
-                rate_hz: config.glove_hz,
-            }
-        },
-        fps: config.fps,
-        task: demo.task(),
-        queue_depth: config.queue_depth,
-        view: None,
-        t_world_pelvis: Some(
-            demo.scene.t_world_mvn
-                * Isometry3::translation(0.0, 0.0, drivers::glove::emulator::PELVIS_HEIGHT),
-        ),
-        kind: EpisodeKind::Mocap,
-        // A task demo is the target for retargeting: a pose from one camera's single marker can
-        // flip, so ask for two views.
-        tracker: TrackerOptions {
-            min_cameras: if config.task.is_some() { 2 } else { 1 },
-            ..TrackerOptions::default()
-        },
-        robot: None,
-    };
-    Ok((pipeline, emulator))
-}
-
 /// Runs a capture (and records it when `record` is given), telling `watch` after every frame-set.
 pub fn run(
     pipeline: Pipeline,
@@ -662,6 +482,7 @@ pub fn run(
                 frame_sets: 0,
                 duration_s: 0.0,
                 simulated: truth.is_some(),
+                t_world_pelvis: t_world_pelvis.as_ref().map(PoseRecord::from_isometry),
                 notes: Vec::new(),
             },
             r.min_free_bytes,
@@ -672,7 +493,7 @@ pub fn run(
     for camera in &cameras {
         videos.push(match &writer {
             Some(w) => Some(VideoRecorder::create(
-                &crate::episode::video_path(w.dir(), &camera.name),
+                &episode::video_path(w.dir(), &camera.name),
                 fps,
                 camera.intrinsics.width,
                 camera.intrinsics.height,
@@ -1046,7 +867,7 @@ pub fn run(
         let logging = thread_cpu();
         if let Some(w) = writer.as_mut() {
             if let Some(robot) = &robot {
-                write_robot(w, robot, origin)?;
+                w.write_robot(robot, origin)?;
             }
             for (time, sample) in &samples {
                 w.write(
@@ -1235,9 +1056,9 @@ pub fn run(
     };
     let mut stopped = failure.or(device_error);
     if let (Some(w), Some(robot), None) = (writer.as_mut(), &robot, &stopped)
-        && let Err(e) = write_robot(w, robot, origin)
+        && let Err(e) = w.write_robot(robot, origin)
     {
-        stopped = Some(e);
+        stopped = Some(e.into());
     }
     if let Some(w) = writer {
         let (status, notes) = match &stopped {
@@ -1320,70 +1141,6 @@ fn pulse_from_box(
         }
     }
     trigger.stop()?;
-    Ok(())
-}
-
-/// Writes the robot records that have arrived into the episode (teleop, replay).
-pub(crate) fn write_robot(
-    w: &mut EpisodeWriter,
-    robot: &std::sync::mpsc::Receiver<RobotRecord>,
-    origin: Instant,
-) -> anyhow::Result<()> {
-    while let Ok(record) = robot.try_recv() {
-        write_record(w, record, origin)?;
-    }
-    Ok(())
-}
-
-/// Writes one robot record into the episode, `origin` being the episode's t = 0.
-pub(crate) fn write_record(
-    w: &mut EpisodeWriter,
-    record: RobotRecord,
-    origin: Instant,
-) -> anyhow::Result<()> {
-    let t = |at: Instant| at.saturating_duration_since(origin).as_secs_f64();
-    match record {
-        RobotRecord::Action {
-            at,
-            flange,
-            hand,
-            clamped,
-        } => w.write(
-            Topic::Action,
-            t(at),
-            &ActionRecord {
-                t: t(at),
-                wrist: PoseRecord::from_isometry(&flange),
-                hand: hand.0.to_vec(),
-                clamped,
-            },
-        )?,
-        RobotRecord::Arm { at, joints, tcp } => w.write(
-            Topic::ArmState,
-            t(at),
-            &ArmStateRecord {
-                t: t(at),
-                joints,
-                tcp: PoseRecord::from_isometry(&tcp),
-            },
-        )?,
-        RobotRecord::Hand {
-            at,
-            positions,
-            velocities,
-        } => w.write(
-            Topic::HandState,
-            t(at),
-            &HandStateRecord {
-                t: t(at),
-                positions: positions.0.to_vec(),
-                velocities: velocities.to_vec(),
-            },
-        )?,
-        RobotRecord::Event { at, text } => {
-            w.write(Topic::Event, t(at), &EventRecord { t: t(at), text })?
-        }
-    }
     Ok(())
 }
 
@@ -1505,46 +1262,6 @@ pub fn print(
     Ok(())
 }
 
-impl crate::cli::SimRigArgs {
-    /// The simulated capture these arguments ask for (`command` names the command in messages).
-    pub fn config(&self, seconds: f64, command: &str) -> anyhow::Result<SimCaptureConfig> {
-        if !self.sim {
-            anyhow::bail!(
-                "{command} needs --sim (the simulated rig) or --config RIG.toml (cameras, trigger box and glove of a real rig; see `docs/rig-file.md`)"
-            );
-        }
-        if self.cameras == 0
-            || !(0.1..=240.0).contains(&self.fps)
-            || !seconds.is_finite()
-            || seconds <= 0.0
-        {
-            anyhow::bail!(
-                "--cameras must be at least 1, --fps between 0.1 and 240, --seconds positive"
-            );
-        }
-        Ok(SimCaptureConfig {
-            cameras: self.cameras,
-            width: self.width,
-            height: self.height,
-            fps: self.fps,
-            seconds,
-            realtime: self.realtime,
-            object: self.object.clone(),
-            task: match &self.task {
-                Some(name) => Some((task_kind(name)?, self.seed)),
-                None => None,
-            },
-            ..SimCaptureConfig::default()
-        })
-    }
-}
-
-/// The task called `name` (bottle, bowl or book).
-pub fn task_kind(name: &str) -> anyhow::Result<ObjectKind> {
-    ObjectKind::from_name(name)
-        .with_context(|| format!("no task {name:?}: the tasks are bottle, bowl and book"))
-}
-
 /// "6 cameras, 30 Hz, trigger box on /dev/ttyACM0" for a rig file's capture.
 pub fn pipeline_title(pipeline: &Pipeline) -> String {
     format!(
@@ -1560,65 +1277,4 @@ pub fn pipeline_title(pipeline: &Pipeline) -> String {
             ),
         }
     )
-}
-
-/// The capture a command line asks for: the simulated rig (`--sim`) or a rig file (`--config`),
-/// with the live view when `--view` names one; its title; the trigger emulator to keep alive.
-pub fn from_args(
-    rig: &crate::cli::SimRigArgs,
-    view: &crate::cli::ViewArgs,
-    seconds: f64,
-    command: &str,
-) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>, String)> {
-    let (mut pipeline, emulator, title) = match rig.config.as_deref() {
-        Some(_) if rig.sim => anyhow::bail!("--config and --sim exclude each other"),
-        Some(file) => {
-            let pipeline = crate::rigconfig::load(file, Some(seconds))?;
-            let title = pipeline_title(&pipeline);
-            (pipeline, None, title)
-        }
-        None => {
-            let config = rig.config(seconds, command)?;
-            let (pipeline, emulator) = sim_pipeline(&config)?;
-            (pipeline, emulator, config.title())
-        }
-    };
-    if let Some(target) = &view.view {
-        let target = crate::liveview::ViewTarget::parse(target)?;
-        pipeline.view = Some(crate::liveview::LiveView::open(
-            &target,
-            view.view_images_every,
-        )?);
-    }
-    Ok((pipeline, emulator, title))
-}
-
-/// `rig capture`.
-pub fn command(args: &crate::cli::CaptureArgs, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
-    let (pipeline, _trigger_emulator, title) =
-        from_args(&args.rig, &args.view, args.seconds, "rig capture")?;
-    // SIGINT / SIGTERM end the capture as its planned end does: the summary is printed.
-    let signals = crate::record::SignalStop::watch()?;
-    writeln!(
-        out,
-        "capturing: {title}, up to {} s (Ctrl-C ends it with the summary)",
-        args.seconds
-    )?;
-    out.flush()?;
-    let report = run(pipeline, None, &mut |_| {
-        if signals.signalled() {
-            Control::Stop
-        } else {
-            Control::Continue
-        }
-    })?;
-    print(&title, &report, out)?;
-    if signals.signalled() {
-        writeln!(
-            out,
-            "  stopped by a signal after {} frame-sets",
-            report.sets
-        )?;
-    }
-    Ok(())
 }

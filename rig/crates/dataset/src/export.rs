@@ -8,7 +8,7 @@
 //! where the tracker lost the object (or no glove sample was young enough) repeats the nearest
 //! valid value and says so in `object_tracked` / `hand_valid`; in the simulated rig's human task
 //! demos the task's object is instead carried with the glove's hand where the hand held it
-//! (`object_carried` says so), and rests on the table where it did not ([`crate::object_gaps`]).
+//! (`object_carried` says so), and rests on the table where it did not ([`crate::gaps`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -32,10 +32,9 @@ use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame}
 use retarget::robots::AllegroJoints;
 use serde_json::json;
 use sim::objects::{ObjectKind, ObjectSpec};
+use sim::tasks::task_description;
 
-use crate::cli::ExportArgs;
-use crate::episode::{self, Damaged, Episode, EpisodeKind, EpisodeStatus, Outcome};
-use crate::scene::task_description;
+use episode::{self, Damaged, Episode, EpisodeKind, EpisodeStatus, Outcome};
 
 /// An episode as rows at its capture rate.
 #[derive(Debug, Clone)]
@@ -50,7 +49,7 @@ pub struct EpisodeFrames {
     /// O, 9 channels per frame.
     pub object: Vec<Vec<f32>>,
     pub object_tracked: Vec<bool>,
-    /// Untracked frames whose O was carried with the glove's hand ([`crate::object_gaps`]).
+    /// Untracked frames whose O was carried with the glove's hand ([`crate::gaps`]).
     pub object_carried: Vec<bool>,
     /// H, 81 channels per frame.
     pub hand: Vec<Vec<f32>>,
@@ -184,9 +183,9 @@ fn hold(values: Vec<Option<Vec<f32>>>, what: &str, episode: &str) -> anyhow::Res
 /// glove's hand carried it, and returns the frames it carried. Only the simulated rig's human
 /// task demos are filled: the object's geometry is the task's ([`ObjectSpec`]; the table-top
 /// scene's objects are other boxes) and the glove's pelvis frame is placed in the world by the
-/// simulated rig's registration. A real rig's episodes do not record theirs yet, so their gaps
-/// keep the last tracked pose; so do teleop episodes, where the robot's hand, not the glove,
-/// holds the object.
+/// registration the episode recorded ([`episode::EpisodeMeta::t_world_pelvis`]; the simulated rig
+/// records its own). A real rig's episodes do not record theirs yet, so their gaps keep the last
+/// tracked pose; so do teleop episodes, where the robot's hand, not the glove, holds the object.
 fn carry_task_object(
     meta: &episode::EpisodeMeta,
     tracked: &[bool],
@@ -200,7 +199,7 @@ fn carry_task_object(
         .filter(|&kind| {
             meta.simulated && meta.kind == EpisodeKind::Mocap && meta.task == task_description(kind)
         });
-    let Some(kind) = kind else {
+    let (Some(kind), Some(t_world_pelvis)) = (kind, meta.t_world_pelvis) else {
         return Ok(vec![false; object.len()]);
     };
     let mut poses = object
@@ -217,11 +216,11 @@ fn carry_task_object(
         .enumerate()
         .map(|(k, row)| HumanHandFrame::from_channels(row).with_context(|| format!("frame {k}: H")))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let fill = crate::object_gaps::carry_through_gaps(
+    let fill = crate::gaps::carry_through_gaps(
         &mut poses,
         tracked,
         &hands,
-        &crate::scene::Scene::tabletop().t_world_pelvis(),
+        &t_world_pelvis.isometry(),
         &ObjectSpec::of(kind),
     );
     for ((row, pose), tracked) in object.iter_mut().zip(&poses).zip(tracked) {
@@ -1063,48 +1062,4 @@ pub fn trajectories(episodes: &[Episode], out: &Path) -> anyhow::Result<serde_js
         serde_json::to_string_pretty(&index)?,
     )?;
     Ok(index)
-}
-
-/// `rig export lerobot`.
-pub fn lerobot_command(args: &ExportArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episodes = collect_episodes_with(
-        &args.episodes,
-        args.include_failures,
-        damaged(args.accept_damaged),
-    )?;
-    writeln!(
-        out,
-        "exporting {} episodes as a LeRobot v3 dataset into {}",
-        episodes.len(),
-        args.out.display()
-    )?;
-    let info = lerobot(&episodes, &args.cameras, &args.out, out)?;
-    writeln!(
-        out,
-        "wrote {} episodes, {} frames at {} Hz, {} tasks",
-        info["total_episodes"], info["total_frames"], info["fps"], info["total_tasks"]
-    )?;
-    Ok(())
-}
-
-/// `rig export trajectories`.
-pub fn trajectories_command(args: &ExportArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episodes = collect_episodes_with(
-        &args.episodes,
-        args.include_failures,
-        damaged(args.accept_damaged),
-    )?;
-    let index = trajectories(&episodes, &args.out)?;
-    for e in index["episodes"].as_array().into_iter().flatten() {
-        writeln!(
-            out,
-            "{}: {} frames, object tracked in {} (carried with the hand in {} more), hand in {}",
-            args.out.join(e["file"].as_str().unwrap_or("")).display(),
-            e["frames"],
-            e["object_tracked"],
-            e["object_carried"],
-            e["hand_valid"]
-        )?;
-    }
-    Ok(())
 }

@@ -21,6 +21,10 @@
 //! [`Episode::load`] refuses a log that is not whole (cut, damaged, unfinished, fewer frame-sets
 //! than `episode.json` counts) unless the caller accepts it ([`Damaged::Accept`]).
 
+mod robot;
+
+pub use robot::RobotRecord;
+
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::Write;
@@ -159,6 +163,10 @@ pub struct EpisodeMeta {
     pub duration_s: f64,
     /// Recorded on the simulated rig (the log has the true object poses).
     pub simulated: bool,
+    /// Where the glove's pelvis frame is in the world (the glove's registration), when the rig
+    /// knows it: the exporter carries an untracked object with the hand through it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t_world_pelvis: Option<PoseRecord>,
     /// Why it stopped early, how it was recovered.
     #[serde(default)]
     pub notes: Vec<String>,
@@ -1581,6 +1589,7 @@ mod tests {
             frame_sets: 0,
             duration_s: 0.0,
             simulated: true,
+            t_world_pelvis: None,
             notes: Vec::new(),
         }
     }

@@ -34,16 +34,15 @@ use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::{Criteria, TaskOutcome};
 use sim::{World, WorldConfig};
 
-use crate::episode::{Damaged, EpisodeKind};
-use crate::export::EpisodeFrames;
-use crate::replay::{self, ReplayConfig};
-use crate::scene::{Demonstration, Scene};
-use crate::sim::{PhysicalWorld, SimRig};
-use crate::teleop::RobotRecord;
-use crate::wrist::{MappingConfig, MappingMode, WristMapping};
+use dataset::export::EpisodeFrames;
+use episode::RobotRecord;
+use episode::{Damaged, EpisodeKind};
+use simrig::rig::{PhysicalWorld, SimRig};
+use simrig::scene::{Demonstration, Scene};
+use teleop::replay::{self, ReplayConfig};
+use teleop::wrist::{MappingConfig, MappingMode, WristMapping};
 
-/// The demo's final object position and the measured one must be this close for a success, m.
-pub const PLACE_TOLERANCE: f64 = 0.05;
+use sim::tasks::PLACE_TOLERANCE;
 
 /// What turns the human's fingers into the Allegro's.
 #[derive(Debug, Clone)]
@@ -59,28 +58,6 @@ pub enum Method {
 }
 
 impl Method {
-    /// `oracle`, `learned` (its models under `models`, its latent optimised as `latent` says),
-    /// or a retargeter's name.
-    pub fn parse(
-        name: &str,
-        models: Option<&Path>,
-        latent: &crate::cli::LatentOptions,
-    ) -> anyhow::Result<Self> {
-        match name {
-            "oracle" => Ok(Method::Oracle),
-            "learned" => {
-                let models = models.context(
-                    "--method learned needs --models DIR (the models `rig train` wrote)",
-                )?;
-                let mut learned = crate::learned::Learned::new(models, latent.config());
-                learned.decoded_wrist = latent.decoded_wrist;
-                learned.wrist_smoothing_s = latent.wrist_smoothing;
-                Ok(Method::Learned(Arc::new(learned)))
-            }
-            _ => Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?)),
-        }
-    }
-
     pub fn name(&self) -> &'static str {
         match self {
             Method::Retarget(r) => r.name(),
@@ -331,7 +308,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
             return Ok(result);
         }
     };
-    let start = crate::scene::settle(&targets[0], spec.size()[2] / 2.0);
+    let start = simrig::scene::settle(&targets[0], spec.size()[2] / 2.0);
     let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
     let scene = Scene::tabletop();
     // The arm starts where R does (the demonstrator's hand at rest, away from the object): an
@@ -418,7 +395,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         &rig.arm,
         &rig.hand,
         Some(&sender),
-        &crate::teleop::EStop::default(),
+        &teleop::session::EStop::default(),
     );
     std::thread::sleep(Duration::from_secs_f64(config.settle));
     result.world_rate = (world_time() - world_start) / wall_start.elapsed().as_secs_f64().max(1e-9);
@@ -773,7 +750,7 @@ pub struct Rehearsal {
 /// grasp ([`sim::grasp::Grasp`]) closed as far as the demo's hand, under the driver's PD law.
 /// It says whether the demo is one a robot hand can do at all; `settle` s run on at the end.
 pub fn rehearse(demo: &Demonstration, settle: f64) -> anyhow::Result<Rehearsal> {
-    let mut run = crate::robot_demo::Run::new(demo)?;
+    let mut run = simrig::robot_demo::Run::new(demo)?;
     let mut trajectory = Vec::new();
     let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
     for k in 1..=steps {
@@ -827,7 +804,7 @@ fn load_demos(
     include_failures: bool,
     damaged: Damaged,
 ) -> anyhow::Result<Vec<EpisodeFrames>> {
-    let episodes = crate::export::collect_episodes_with(dirs, include_failures, damaged)?;
+    let episodes = dataset::export::collect_episodes_with(dirs, include_failures, damaged)?;
     let mut frames = Vec::new();
     for episode in &episodes {
         if episode.meta.kind != kind

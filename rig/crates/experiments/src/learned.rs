@@ -32,9 +32,9 @@ use serde::{Deserialize, Serialize};
 use sim::objects::{ObjectKind, ObjectSpec};
 
 use crate::eval::{self, Method};
-use crate::export::EpisodeFrames;
-use crate::object_gaps::hand_point_distances;
-use crate::scene::Scene;
+use dataset::export::EpisodeFrames;
+use dataset::gaps::hand_point_distances;
+use simrig::scene::Scene;
 
 /// Ω's directory under a models directory.
 pub fn regressor_dir(models: &Path) -> PathBuf {

@@ -16,7 +16,7 @@ use calibration::render::{RenderSettings, Renderer, Surface};
 use calibration::tracking::{ObjectModel, Track, TrackerOptions};
 use nalgebra::Isometry3;
 
-use crate::episode::{
+use episode::{
     CameraFrameRecord, MarkerRecord, ObjectPoseRecord, PoseRecord, VideoRecorder, video_path,
 };
 

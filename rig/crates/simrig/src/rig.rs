@@ -5,11 +5,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use drivers::allegro::driver::{AllegroDriver, HandConfig};
-use drivers::allegro::emulator::{
-    AllegroEmulator, DynamicsConfig, EmulatorConfig as HandEmulatorConfig, JointDynamics,
-    SimpleJointDynamics,
-};
+use drivers::allegro::driver::AllegroDriver;
+use drivers::allegro::emulator::{AllegroEmulator, DynamicsConfig};
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
 use drivers::can::CanNetwork;
 use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource};
@@ -21,6 +18,7 @@ use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator};
 use nalgebra::Isometry3;
 use retarget::robots::{AllegroJoints, HandSide, XArm6, XArm6Joints};
 use sim::World;
+use teleop::emulated::EmulatedHand;
 
 /// Every emulator and driver of the simulated rig. Dropping it stops them all.
 pub struct SimRig {
@@ -131,46 +129,6 @@ impl SimRig {
             glove,
             glove_emulator,
             _can: can,
-        })
-    }
-}
-
-/// The Allegro emulator on an in-process CAN bus with the real driver on top.
-pub(crate) struct EmulatedHand {
-    pub can: CanNetwork,
-    pub emulator: AllegroEmulator,
-    pub driver: AllegroDriver,
-}
-
-impl EmulatedHand {
-    /// Starts the emulator at the home pose (its own joint model) and the driver's PD loop.
-    pub(crate) fn start(side: HandSide, bus: &str) -> anyhow::Result<Self> {
-        let dynamics =
-            SimpleJointDynamics::new(DynamicsConfig::allegro_v4(side)?, &AllegroJoints::home());
-        Self::start_with(side, bus, Box::new(dynamics))
-    }
-
-    /// As [`EmulatedHand::start`], the joints moved by `dynamics`.
-    pub(crate) fn start_with(
-        side: HandSide,
-        bus: &str,
-        dynamics: Box<dyn JointDynamics>,
-    ) -> anyhow::Result<Self> {
-        let can = CanNetwork::new(bus);
-        let emulator = AllegroEmulator::spawn(can.node(), HandEmulatorConfig::default(), dynamics);
-        // The emulated hand shares this machine's cores with everything else, and a virtual
-        // machine's vCPU can stall for tens of milliseconds (62 ms seen once, right after a
-        // build): allow 50 missing periods (150 ms) before the cut-off instead of the 3 that
-        // protect a real hand.
-        let config = HandConfig {
-            missing_periods: 50.0,
-            ..HandConfig::default_for(side)
-        };
-        let driver = AllegroDriver::start(can.node(), config)?;
-        Ok(Self {
-            can,
-            emulator,
-            driver,
         })
     }
 }

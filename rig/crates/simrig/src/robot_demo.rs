@@ -5,7 +5,7 @@
 //! operator's glove hand H as the glove driver reads it, and the hand's measured joints.
 //!
 //! With cameras, O is what the rig's tracker measures from the synthetic cameras looking at the
-//! physics world ([`crate::offline_cameras`]), the engine's pose kept beside it as the truth;
+//! physics world ([`crate::cameras`]), the engine's pose kept beside it as the truth;
 //! without, O is the engine's pose; the cameras see the Allegro's links where the engine has
 //! them, hiding the markers behind them. What it is not: the arm is not simulated (the palm
 //! follows the path exactly, the arm's joints in the log are the inverse kinematics of it) nor
@@ -24,17 +24,16 @@ use retarget::geometry::Transform;
 use retarget::repr::FrameRecord;
 use retarget::robots::{HandSide, IkOptions, XArm6, XArm6Joints};
 use sim::objects::ObjectSpec;
-use sim::tasks::{Criteria, TaskOutcome};
+use sim::tasks::{Criteria, PLACE_TOLERANCE, TaskOutcome};
 use sim::{World, WorldConfig};
 
-use crate::episode::{
+use crate::cameras::OfflineCameras;
+use crate::scene::{Demonstration, Scene};
+use episode::{
     ActionRecord, ArmStateRecord, EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter,
     FrameSetRecord, HandRecord, HandStateRecord, ObjectPoseRecord, ObjectsRecord, Outcome,
     PoseRecord, Topic, TruthRecord,
 };
-use crate::eval::PLACE_TOLERANCE;
-use crate::offline_cameras::OfflineCameras;
-use crate::scene::{Demonstration, Scene};
 
 /// What one robot demo did.
 #[derive(Debug, Clone)]
@@ -55,11 +54,19 @@ pub struct RobotDemo {
 
 /// A task demo done by the Allegro alone in a fresh physics world: the object where the demo's
 /// starts, the hand open at the demo's first palm pose.
-pub(crate) struct Run {
+pub struct Run {
     pub spec: ObjectSpec,
     pub world: World,
     pub grasp: sim::grasp::Grasp,
     pub hand: sim::grasp::ScriptedHand,
+}
+
+impl std::fmt::Debug for Run {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Run")
+            .field("spec", &self.spec)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Run {
@@ -170,6 +177,7 @@ pub fn record(
         frame_sets: 0,
         duration_s: 0.0,
         simulated: true,
+        t_world_pelvis: None,
         notes: vec![format!(
             "scripted robot demonstrator: the Allegro on the demo's palm path in the physics \
              world; {measured}; the arm's joints are the IK of the flange path"
@@ -357,7 +365,7 @@ mod tests {
         let demo = Demonstration::for_task(sim::objects::ObjectKind::Bottle, 200, 10.0);
         let mut run = Run::new(&demo).unwrap_or_else(|e| panic!("{e:#}"));
         let object = &demo.scene.objects[demo.object];
-        let cameras = crate::capture::sim_cameras(6, 640, 480);
+        let cameras = crate::pipeline::sim_cameras(6, 640, 480);
         let settings = calibration::render::RenderSettings::default();
         let mut renderer = calibration::render::Renderer::new();
         let mut detector = calibration::markers::detector(
@@ -417,8 +425,8 @@ mod tests {
         let temp = || tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
         let roots = [temp(), temp()];
         let names = [
-            crate::episode::META,
-            crate::episode::LOG,
+            episode::META,
+            episode::LOG,
             "cam00.avi",
             "cam01.avi",
             "cam02.avi",
@@ -427,7 +435,7 @@ mod tests {
         let files: Vec<_> = roots
             .iter()
             .map(|root| {
-                let cameras = crate::capture::sim_cameras(4, 640, 480);
+                let cameras = crate::pipeline::sim_cameras(4, 640, 480);
                 let r = record(
                     &demo,
                     "bottle-teleop-0007",

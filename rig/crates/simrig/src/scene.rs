@@ -21,6 +21,7 @@ use rand::{Rng, SeedableRng};
 use retarget::hand::{HandPoint, HandPoints, HandPose, HandShape, HumanHand};
 use retarget::robots::HandSide;
 use sim::objects::{ObjectKind, ObjectSpec};
+use sim::tasks::task_description;
 
 /// One object on the table.
 #[derive(Debug, Clone)]
@@ -192,15 +193,6 @@ pub struct Demonstration {
     hand_offset: Isometry3<f64>,
     /// The paper's task it performs, if it is one.
     task_kind: Option<ObjectKind>,
-}
-
-/// The paper's tasks (§IV), as episodes name them.
-pub fn task_description(kind: ObjectKind) -> &'static str {
-    match kind {
-        ObjectKind::Bottle => "bottle: pick it up and put it down elsewhere without tipping it",
-        ObjectKind::Bowl => "bowl: pick it up keeping it upright and put it down elsewhere",
-        ObjectKind::Book => "book: pick it up, stand it upright and put it down",
-    }
 }
 
 /// The glove's right hand segment in the palm's frame (the segment's axes are not the palm's:
@@ -984,7 +976,7 @@ impl TeleopWorld {
 }
 
 /// A released object on the table: upright, its bottom on the table top, its yaw kept.
-pub(crate) fn settle(pose: &Isometry3<f64>, half_height: f64) -> Isometry3<f64> {
+pub fn settle(pose: &Isometry3<f64>, half_height: f64) -> Isometry3<f64> {
     let x = pose.rotation * Vector3::x();
     let yaw = x.y.atan2(x.x);
     Isometry3::from_parts(
@@ -1079,11 +1071,11 @@ mod tests {
                     )
                     .unwrap_or_else(|e| panic!("{} seed {seed}: {e}", kind.name()));
                 let at = |speed: f64| {
-                    let config = crate::replay::ReplayConfig {
+                    let config = teleop::replay::ReplayConfig {
                         speed,
                         ..Default::default()
                     };
-                    crate::replay::preflight(&trajectory, &initial, &config)
+                    teleop::replay::preflight(&trajectory, &initial, &config)
                         .map_err(|e| format!("{} seed {seed} at {speed}×: {e:#}", kind.name()))
                 };
                 if let Err(e) = at(1.0) {

@@ -39,13 +39,12 @@ use drivers::allegro::emulator::AllegroEmulator;
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
 use drivers::can::{CanNetwork, SocketCanBus};
 use drivers::glove::GloveReceiver;
+use drivers::glove::hands::PositionUnits;
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use retarget::geometry::{Flange, Rpy, Tcp, Transform};
 use retarget::robots::{HandSide, XArm6, XArm6Joints};
 use serde::Deserialize;
-
-use crate::rigconfig::GloveSection;
 
 #[derive(Debug, Deserialize)]
 struct RobotFile {
@@ -78,6 +77,44 @@ struct HandSection {
     can: String,
     #[serde(default)]
     side: Option<String>,
+}
+
+/// `[glove]`: where the MVN stream arrives, and its position units.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GloveSection {
+    pub listen: std::net::SocketAddr,
+    /// The MVN host: an IP or IP:port. Required: datagrams from anywhere else are dropped.
+    #[serde(default)]
+    pub source: Option<String>,
+    #[serde(default)]
+    pub units: Option<String>,
+}
+
+/// The `[glove] source` of a rig file (`what` names the file in the error): required, so that
+/// only the rig's MVN host drives it.
+pub fn glove_source(
+    glove: &GloveSection,
+    what: &str,
+) -> anyhow::Result<drivers::source::SourceFilter> {
+    let source = glove.source.as_deref().with_context(|| {
+        format!(
+            "{what}: [glove] source is required: the MVN host's address (e.g. source = \"192.168.1.20\"); datagrams from any other sender are dropped"
+        )
+    })?;
+    source
+        .parse()
+        .with_context(|| format!("{what}: [glove] source = {source:?}"))
+}
+
+/// The `[glove] units` of a rig file (`what` names the file in the error).
+pub fn glove_units(units: Option<&str>, what: &str) -> anyhow::Result<PositionUnits> {
+    Ok(match units.unwrap_or("auto") {
+        "auto" => PositionUnits::Auto,
+        "metres" | "meters" | "m" => PositionUnits::Metres,
+        "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
+        other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
+    })
 }
 
 /// Largest TCP offset accepted from a rig file, m (each axis and the distance): an Allegro palm
@@ -217,8 +254,8 @@ impl Robot {
             }
             (true, Some(g)) => Some((
                 g.listen,
-                crate::rigconfig::glove_units(g.units.as_deref(), &what.to_string())?,
-                crate::rigconfig::glove_source(g, &what.to_string())?,
+                glove_units(g.units.as_deref(), &what.to_string())?,
+                glove_source(g, &what.to_string())?,
             )),
         };
         let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -239,7 +276,8 @@ impl Robot {
             arm.set_state(ArmStateCommand::Run).await
         })?;
         let (hand, emulated) = if hand_section.can == "emulated" {
-            let hand = crate::sim::EmulatedHand::start(side, "in-process CAN (emulated hand)")?;
+            let hand =
+                crate::emulated::EmulatedHand::start(side, "in-process CAN (emulated hand)")?;
             (hand.driver, Some((hand.can, hand.emulator)))
         } else {
             let bus = SocketCanBus::open(&hand_section.can)

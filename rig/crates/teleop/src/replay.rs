@@ -30,7 +30,9 @@ use retarget::repr::{ChannelMatrix, FrameRecord, RobotActionFrame, Trajectory};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
 use serde::{Deserialize, Serialize};
 
-use crate::teleop::{EStop, RobotRecord, StateLog, emergency_stop};
+use episode::RobotRecord;
+
+use crate::session::{EStop, StateLog, emergency_stop};
 
 /// The file form of an R trajectory: rows of 25 channels (see [`RobotActionFrame`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]

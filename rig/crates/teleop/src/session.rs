@@ -32,6 +32,8 @@ use retarget::geometry::{ArmBase, Flange, Pelvis, Transform, Wrist};
 use retarget::retargeting::{IkConfig, Retargeter, RetargeterConfig};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
 
+use episode::RobotRecord;
+
 use crate::wrist::{MappingConfig, WristMapping, WristTarget};
 
 /// Settings of the teleop loop.
@@ -74,34 +76,6 @@ impl Default for Controls {
             deadman: Deadman::absent(),
         }
     }
-}
-
-/// What the loop hands the episode recorder (`rig record teleop`), stamped with host time.
-#[derive(Debug, Clone, PartialEq)]
-pub enum RobotRecord {
-    /// The action actually sent: the servo target (as the flange pose, R's wrist) and the hand
-    /// targets in force.
-    Action {
-        at: Instant,
-        flange: Isometry3<f64>,
-        hand: AllegroJoints,
-        /// The workspace limits changed the target.
-        clamped: bool,
-    },
-    /// The arm's measured state (one per report packet).
-    Arm {
-        at: Instant,
-        joints: [f64; 6],
-        tcp: Isometry3<f64>,
-    },
-    /// The hand's measured joints (when a loop cycle sees a new PD cycle).
-    Hand {
-        at: Instant,
-        positions: AllegroJoints,
-        velocities: [f64; 16],
-    },
-    /// A watchdog, the deadman, the e-stop.
-    Event { at: Instant, text: String },
 }
 
 /// Interpolates between two wrist poses.

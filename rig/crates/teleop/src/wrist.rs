@@ -25,7 +25,7 @@ use retarget::hand::canonical_to_wrist;
 use retarget::robots::HandSide;
 use serde::{Deserialize, Serialize};
 
-use crate::episode::PoseRecord;
+use episode::PoseRecord;
 
 /// How the human wrist reaches the base frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -696,7 +696,7 @@ fn check_pose(pose: &PoseRecord) -> anyhow::Result<()> {
 /// forward kinematics of the joints reported nearest in time) or the glove's wrist (`Glove`) at
 /// that frame-set.
 pub fn episode_pairs(
-    episode: &crate::episode::Episode,
+    episode: &episode::Episode,
     object: &str,
     device: RegisteredDevice,
 ) -> anyhow::Result<Vec<RegistrationPair>> {
@@ -716,7 +716,7 @@ pub fn episode_pairs(
     let arm = retarget::robots::XArm6::builtin()?;
     let mut arm_states = episode.arm_states.clone();
     arm_states.sort_by(|a, b| a.t.total_cmp(&b.t));
-    let hands: std::collections::BTreeMap<u64, &crate::episode::HandRecord> =
+    let hands: std::collections::BTreeMap<u64, &episode::HandRecord> =
         episode.hands.iter().map(|h| (h.index, h)).collect();
     let mut pairs = Vec::new();
     for record in &episode.objects {

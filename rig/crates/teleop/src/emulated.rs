@@ -1,0 +1,56 @@
+//! An emulated Allegro hand: the firmware emulator on an in-process CAN bus with the real driver
+//! on top, for rig files whose `[hand]` says `emulated` and for the simulated rig.
+
+use drivers::allegro::driver::{AllegroDriver, HandConfig};
+use drivers::allegro::emulator::{
+    AllegroEmulator, DynamicsConfig, EmulatorConfig as HandEmulatorConfig, JointDynamics,
+    SimpleJointDynamics,
+};
+use drivers::can::CanNetwork;
+use retarget::robots::{AllegroJoints, HandSide};
+
+/// The Allegro emulator on an in-process CAN bus with the real driver on top.
+pub struct EmulatedHand {
+    pub can: CanNetwork,
+    pub emulator: AllegroEmulator,
+    pub driver: AllegroDriver,
+}
+
+impl std::fmt::Debug for EmulatedHand {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EmulatedHand").finish_non_exhaustive()
+    }
+}
+
+impl EmulatedHand {
+    /// Starts the emulator at the home pose (its own joint model) and the driver's PD loop.
+    pub fn start(side: HandSide, bus: &str) -> anyhow::Result<Self> {
+        let dynamics =
+            SimpleJointDynamics::new(DynamicsConfig::allegro_v4(side)?, &AllegroJoints::home());
+        Self::start_with(side, bus, Box::new(dynamics))
+    }
+
+    /// As [`EmulatedHand::start`], the joints moved by `dynamics`.
+    pub fn start_with(
+        side: HandSide,
+        bus: &str,
+        dynamics: Box<dyn JointDynamics>,
+    ) -> anyhow::Result<Self> {
+        let can = CanNetwork::new(bus);
+        let emulator = AllegroEmulator::spawn(can.node(), HandEmulatorConfig::default(), dynamics);
+        // The emulated hand shares this machine's cores with everything else, and a virtual
+        // machine's vCPU can stall for tens of milliseconds (62 ms seen once, right after a
+        // build): allow 50 missing periods (150 ms) before the cut-off instead of the 3 that
+        // protect a real hand.
+        let config = HandConfig {
+            missing_periods: 50.0,
+            ..HandConfig::default_for(side)
+        };
+        let driver = AllegroDriver::start(can.node(), config)?;
+        Ok(Self {
+            can,
+            emulator,
+            driver,
+        })
+    }
+}
