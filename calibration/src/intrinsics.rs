@@ -71,24 +71,76 @@ pub fn calibrate(
     views: &[(String, BoardPoints)],
     options: &IntrinsicsOptions,
 ) -> Result<IntrinsicsReport, CalibrationError> {
-    let error = |detail: String| CalibrationError::Calibration {
+    let mut used = initial_selection(board, views, options);
+    let mut flags = 0;
+    if !options.k3 {
+        flags |= calib3d::CALIB_FIX_K3;
+    }
+    for _round in 0..4 {
+        let chosen: Vec<usize> = (0..views.len()).filter(|&i| used[i]).collect();
+        if chosen.len() < 3 {
+            return Err(camera_error(
+                camera,
+                format!(
+                    "{} usable board views (with at least {} points); intrinsics need 3 or more, 15+ for a good result",
+                    chosen.len(),
+                    options.min_points
+                ),
+            ));
+        }
+        let (object, image) = cv_points(board, views, &chosen);
+        let solution = CvCalibration::run(camera, (width, height), &object, &image, flags)?;
+        let intrinsics = solution.intrinsics(camera, width, height)?;
+        let fit = ViewFit::of(board, views, &chosen, &used, &intrinsics, &solution)?;
+        let outliers = fit.outliers(&chosen, options);
+        if outliers.is_empty() {
+            return Ok(IntrinsicsReport {
+                intrinsics,
+                rms: (fit.sq / fit.count as f64).sqrt(),
+                views: fit.reports,
+            });
+        }
+        for i in outliers {
+            used[i] = false;
+        }
+    }
+    Err(camera_error(
+        camera,
+        "outlier views kept appearing after four rounds of rejection; check the detections".into(),
+    ))
+}
+
+/// A calibration error that names `camera`.
+fn camera_error(camera: &str, detail: String) -> CalibrationError {
+    CalibrationError::Calibration {
         what: format!("camera {camera}"),
         detail,
-    };
-    let planar_enough = |points: &BoardPoints| {
-        // ChArUco corners on one line carry no homography.
-        let xs: Vec<_> = points.iter().map(|(id, _)| board[*id as usize]).collect();
-        let spread_x = xs.iter().map(|p| p.x).fold(f64::MIN, f64::max)
-            - xs.iter().map(|p| p.x).fold(f64::MAX, f64::min);
-        let spread_y = xs.iter().map(|p| p.y).fold(f64::MIN, f64::max)
-            - xs.iter().map(|p| p.y).fold(f64::MAX, f64::min);
-        spread_x > 1e-9 && spread_y > 1e-9
-    };
+    }
+}
+
+/// Whether a view's points span both board axes (ChArUco corners on one line carry no
+/// homography).
+fn planar_enough(board: &[nalgebra::Point3<f64>], points: &BoardPoints) -> bool {
+    let xs: Vec<_> = points.iter().map(|(id, _)| board[*id as usize]).collect();
+    let spread_x = xs.iter().map(|p| p.x).fold(f64::MIN, f64::max)
+        - xs.iter().map(|p| p.x).fold(f64::MAX, f64::min);
+    let spread_y = xs.iter().map(|p| p.y).fold(f64::MIN, f64::max)
+        - xs.iter().map(|p| p.y).fold(f64::MAX, f64::min);
+    spread_x > 1e-9 && spread_y > 1e-9
+}
+
+/// The views the first round uses: those with enough points, spanning the board, with known
+/// ids, thinned evenly to at most `max_views` (3 at least).
+fn initial_selection(
+    board: &[nalgebra::Point3<f64>],
+    views: &[(String, BoardPoints)],
+    options: &IntrinsicsOptions,
+) -> Vec<bool> {
     let mut used: Vec<bool> = views
         .iter()
         .map(|(_, p)| {
             p.len() >= options.min_points
-                && planar_enough(p)
+                && planar_enough(board, p)
                 && p.iter().all(|(id, _)| (*id as usize) < board.len())
         })
         .collect();
@@ -101,46 +153,64 @@ pub fn calibrate(
             used[i] = keep.contains(&i);
         }
     }
-    let mut flags = 0;
-    if !options.k3 {
-        flags |= calib3d::CALIB_FIX_K3;
+    used
+}
+
+/// The board points and pixels of the `chosen` views, as OpenCV takes them.
+fn cv_points(
+    board: &[nalgebra::Point3<f64>],
+    views: &[(String, BoardPoints)],
+    chosen: &[usize],
+) -> (Vector<Vector<Point3f>>, Vector<Vector<Point2f>>) {
+    let mut object: Vector<Vector<Point3f>> = Vector::new();
+    let mut image: Vector<Vector<Point2f>> = Vector::new();
+    for &i in chosen {
+        let points = &views[i].1;
+        object.push(
+            points
+                .iter()
+                .map(|(id, _)| {
+                    let p = board[*id as usize];
+                    Point3f::new(p.x as f32, p.y as f32, p.z as f32)
+                })
+                .collect(),
+        );
+        image.push(
+            points
+                .iter()
+                .map(|(_, u)| Point2f::new(u.x as f32, u.y as f32))
+                .collect(),
+        );
     }
-    for _round in 0..4 {
-        let chosen: Vec<usize> = (0..views.len()).filter(|&i| used[i]).collect();
-        if chosen.len() < 3 {
-            return Err(error(format!(
-                "{} usable board views (with at least {} points); intrinsics need 3 or more, 15+ for a good result",
-                chosen.len(),
-                options.min_points
-            )));
-        }
-        let mut object: Vector<Vector<Point3f>> = Vector::new();
-        let mut image: Vector<Vector<Point2f>> = Vector::new();
-        for &i in &chosen {
-            let points = &views[i].1;
-            object.push(
-                points
-                    .iter()
-                    .map(|(id, _)| {
-                        let p = board[*id as usize];
-                        Point3f::new(p.x as f32, p.y as f32, p.z as f32)
-                    })
-                    .collect(),
-            );
-            image.push(
-                points
-                    .iter()
-                    .map(|(_, u)| Point2f::new(u.x as f32, u.y as f32))
-                    .collect(),
-            );
-        }
+    (object, image)
+}
+
+/// What OpenCV's `calibrateCamera` found: camera matrix, distortion, and the board pose of
+/// each chosen view.
+struct CvCalibration {
+    matrix: Mat,
+    dist: Mat,
+    rvecs: Vector<Mat>,
+    tvecs: Vector<Mat>,
+}
+
+impl CvCalibration {
+    /// Runs `calibrateCamera` on `object` and `image` for an image of `size`; the error names
+    /// the camera.
+    fn run(
+        camera: &str,
+        (width, height): (u32, u32),
+        object: &Vector<Vector<Point3f>>,
+        image: &Vector<Vector<Point2f>>,
+        flags: i32,
+    ) -> Result<Self, CalibrationError> {
         let mut matrix = Mat::default();
         let mut dist = Mat::default();
         let mut rvecs: Vector<Mat> = Vector::new();
         let mut tvecs: Vector<Mat> = Vector::new();
         calib3d::calibrate_camera(
-            &object,
-            &image,
+            object,
+            image,
             Size::new(width as i32, height as i32),
             &mut matrix,
             &mut dist,
@@ -149,7 +219,23 @@ pub fn calibrate(
             flags,
             TermCriteria::new(3, 60, 1e-10).map_err(cv_error("criteria"))?,
         )
-        .map_err(|e| error(format!("OpenCV calibrateCamera failed: {e}")))?;
+        .map_err(|e| camera_error(camera, format!("OpenCV calibrateCamera failed: {e}")))?;
+        Ok(Self {
+            matrix,
+            dist,
+            rvecs,
+            tvecs,
+        })
+    }
+
+    /// The intrinsics found; the error names the camera when the solve diverged.
+    fn intrinsics(
+        &self,
+        camera: &str,
+        width: u32,
+        height: u32,
+    ) -> Result<Intrinsics, CalibrationError> {
+        let (matrix, dist) = (&self.matrix, &self.dist);
         let at = |m: &Mat, r: i32, c: i32| {
             m.at_2d::<f64>(r, c)
                 .copied()
@@ -159,10 +245,10 @@ pub fn calibrate(
         let intrinsics = Intrinsics {
             width,
             height,
-            fx: at(&matrix, 0, 0)?,
-            fy: at(&matrix, 1, 1)?,
-            cx: at(&matrix, 0, 2)?,
-            cy: at(&matrix, 1, 2)?,
+            fx: at(matrix, 0, 0)?,
+            fy: at(matrix, 1, 1)?,
+            cx: at(matrix, 0, 2)?,
+            cy: at(matrix, 1, 2)?,
             distortion: Distortion {
                 k1: d(0)?,
                 k2: d(1)?,
@@ -175,10 +261,47 @@ pub fn calibrate(
             .iter()
             .all(|v| v.is_finite() && *v > 0.0)
         {
-            return Err(error(format!(
-                "calibration diverged (camera matrix {matrix:?}); check the board file's sizes"
-            )));
+            return Err(camera_error(
+                camera,
+                format!(
+                    "calibration diverged (camera matrix {matrix:?}); check the board file's sizes"
+                ),
+            ));
         }
+        Ok(intrinsics)
+    }
+
+    /// The board pose found in the `k`-th chosen view.
+    fn pose(&self, k: usize) -> Result<Isometry3<f64>, CalibrationError> {
+        pose_from_cv(
+            &self.rvecs.get(k).map_err(cv_error("rvec"))?,
+            &self.tvecs.get(k).map_err(cv_error("tvec"))?,
+        )
+    }
+}
+
+/// Every view's report under one round's intrinsics, and the figures of the views used.
+struct ViewFit {
+    reports: Vec<ViewReport>,
+    /// Sum of squared residuals over the views used (RMS² × points per view).
+    sq: f64,
+    /// Points in the views used.
+    count: usize,
+    /// The RMS of each view used.
+    rms_used: Vec<f64>,
+}
+
+impl ViewFit {
+    /// Reports every view: the chosen ones at the pose OpenCV found, the others at their own
+    /// planar pose (RMS infinite without one).
+    fn of(
+        board: &[nalgebra::Point3<f64>],
+        views: &[(String, BoardPoints)],
+        chosen: &[usize],
+        used: &[bool],
+        intrinsics: &Intrinsics,
+        solution: &CvCalibration,
+    ) -> Result<Self, CalibrationError> {
         let mut reports = Vec::with_capacity(views.len());
         let mut sq = 0.0;
         let mut count = 0;
@@ -187,20 +310,15 @@ pub fn calibrate(
             let pose = chosen
                 .iter()
                 .position(|&c| c == i)
-                .map(|k| -> Result<_, CalibrationError> {
-                    pose_from_cv(
-                        &rvecs.get(k).map_err(cv_error("rvec"))?,
-                        &tvecs.get(k).map_err(cv_error("tvec"))?,
-                    )
-                })
+                .map(|k| solution.pose(k))
                 .transpose()?;
             let (object, image) = correspondences(board, points);
             let pose = match pose {
                 Some(p) => Some(p),
-                None => crate::pnp::planar_pose(&intrinsics, &object, &image)?.map(|(p, _)| p),
+                None => crate::pnp::planar_pose(intrinsics, &object, &image)?.map(|(p, _)| p),
             };
             let rms = pose.as_ref().map_or(f64::INFINITY, |p| {
-                reprojection_rms(&intrinsics, p, &object, &image)
+                reprojection_rms(intrinsics, p, &object, &image)
             });
             if used[i] {
                 sq += rms * rms * points.len() as f64;
@@ -215,28 +333,27 @@ pub fn calibrate(
                 t_cam_board: pose,
             });
         }
+        Ok(Self {
+            reports,
+            sq,
+            count,
+            rms_used,
+        })
+    }
+
+    /// The chosen views whose RMS exceeds `outlier_factor` × the median of the views used and
+    /// `outlier_floor_px`.
+    fn outliers(&self, chosen: &[usize], options: &IntrinsicsOptions) -> Vec<usize> {
+        let mut rms_used = self.rms_used.clone();
         rms_used.sort_by(f64::total_cmp);
         let median = rms_used[rms_used.len() / 2];
         let threshold = (options.outlier_factor * median).max(options.outlier_floor_px);
-        let outliers: Vec<usize> = chosen
+        chosen
             .iter()
             .copied()
-            .filter(|&i| reports[i].rms > threshold)
-            .collect();
-        if outliers.is_empty() {
-            return Ok(IntrinsicsReport {
-                intrinsics,
-                rms: (sq / count as f64).sqrt(),
-                views: reports,
-            });
-        }
-        for i in outliers {
-            used[i] = false;
-        }
+            .filter(|&i| self.reports[i].rms > threshold)
+            .collect()
     }
-    Err(error(
-        "outlier views kept appearing after four rounds of rejection; check the detections".into(),
-    ))
 }
 
 /// The board points and pixels of a view's points whose ids the board has.

@@ -149,6 +149,54 @@ pub fn calibrate(
     let n_frames = views.iter().map(|v| v.frame + 1).max().unwrap_or(0);
     // 1. Board pose per view.
     progress.set_message("board poses in each view");
+    let t_cam_board = board_pose_per_view(board, initial, views)?;
+    // 2. Camera graph, spanning tree, and the start of every unknown.
+    let graph = CameraGraph::of(views, &t_cam_board, n_cams);
+    require_a_view_in_every_camera(initial, views, &t_cam_board)?;
+    let tree = SpanningTree::grow(&graph, initial)?;
+    let starts = BoardStarts::average(&graph, views, &t_cam_board, &tree.poses, n_frames);
+    let world = starts.index_of(options.world_frame).ok_or_else(|| {
+        calibration_error(format!(
+            "the world frame is the board of frame {}, but no camera saw that board well enough",
+            options.world_frame
+        ))
+    })?;
+    let mut observations = observations_of(board, views, &t_cam_board, &starts.frame_index);
+    let mut state = State {
+        poses: tree.poses,
+        intrinsics: initial.iter().map(|(_, k)| *k).collect(),
+        boards: starts.poses,
+    };
+    let active = active_parameters(n_cams, tree.root, options.intrinsics);
+    let initial_rms = rms(&state, &observations);
+    // 3. Robust pass, outlier rejection, final pass.
+    let iterations = adjust(&mut state, &mut observations, &active, options, progress)?;
+    let lengths = residual_lengths(&state, &observations);
+    // 4. The world frame.
+    let t_world_root = options.t_world_board * state.boards[world].inverse();
+    let cameras = cameras_in_world(initial, &state, t_world_root.inverse());
+    let board_poses = boards_in_world(&state, &starts.frames, t_world_root, n_frames);
+    let fit = InlierFit::of(initial, views, &t_cam_board, &observations, &lengths);
+    Ok(Calibration {
+        cameras,
+        board_poses,
+        rms: fit.rms,
+        initial_rms,
+        stats: fit.stats,
+        residuals: fit.residuals,
+        tree: tree.edges,
+        iterations,
+    })
+}
+
+/// The board's pose in its camera for each view (`None` with under 6 points or a poor fit);
+/// the error names a view whose camera `initial` lacks.
+fn board_pose_per_view(
+    board: &[Point3<f64>],
+    initial: &[(String, Intrinsics)],
+    views: &[View],
+) -> Result<Vec<Option<Isometry3<f64>>>, CalibrationError> {
+    let n_cams = initial.len();
     let mut t_cam_board: Vec<Option<Isometry3<f64>>> = Vec::with_capacity(views.len());
     for v in views {
         if v.camera >= n_cams {
@@ -172,39 +220,69 @@ pub fn calibrate(
         };
         t_cam_board.push(pose);
     }
-    // 2. Camera graph.
-    let mut by_frame: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for (i, v) in views.iter().enumerate() {
-        if t_cam_board[i].is_some() {
-            by_frame.entry(v.frame).or_default().push(i);
+    Ok(t_cam_board)
+}
+
+/// Which cameras saw the same board pose: the edges of the spanning tree.
+struct CameraGraph {
+    /// The views with a board pose, by frame.
+    by_frame: BTreeMap<usize, Vec<usize>>,
+    /// Corners two cameras saw of the same board pose, `weight[a][b]`.
+    weight: Vec<Vec<usize>>,
+    /// Candidates for T_ca_cb by (ca, cb).
+    relative: BTreeMap<(usize, usize), Vec<Isometry3<f64>>>,
+}
+
+impl CameraGraph {
+    /// The graph of `n_cams` cameras from the views that have a board pose.
+    fn of(views: &[View], t_cam_board: &[Option<Isometry3<f64>>], n_cams: usize) -> Self {
+        let mut by_frame: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for (i, v) in views.iter().enumerate() {
+            if t_cam_board[i].is_some() {
+                by_frame.entry(v.frame).or_default().push(i);
+            }
         }
-    }
-    let mut weight = vec![vec![0usize; n_cams]; n_cams];
-    let mut relative: BTreeMap<(usize, usize), Vec<Isometry3<f64>>> = BTreeMap::new();
-    for members in by_frame.values() {
-        for &a in members {
-            for &b in members {
-                let (ca, cb) = (views[a].camera, views[b].camera);
-                if ca == cb {
-                    continue;
-                }
-                let shared = views[a].points.len().min(views[b].points.len());
-                weight[ca][cb] += shared;
-                if let (Some(ta), Some(tb)) = (t_cam_board[a], t_cam_board[b]) {
-                    // T_ca_cb
-                    relative
-                        .entry((ca, cb))
-                        .or_default()
-                        .push(ta * tb.inverse());
+        let mut weight = vec![vec![0usize; n_cams]; n_cams];
+        let mut relative: BTreeMap<(usize, usize), Vec<Isometry3<f64>>> = BTreeMap::new();
+        for members in by_frame.values() {
+            for &a in members {
+                for &b in members {
+                    let (ca, cb) = (views[a].camera, views[b].camera);
+                    if ca == cb {
+                        continue;
+                    }
+                    let shared = views[a].points.len().min(views[b].points.len());
+                    weight[ca][cb] += shared;
+                    if let (Some(ta), Some(tb)) = (t_cam_board[a], t_cam_board[b]) {
+                        // T_ca_cb
+                        relative
+                            .entry((ca, cb))
+                            .or_default()
+                            .push(ta * tb.inverse());
+                    }
                 }
             }
         }
+        Self {
+            by_frame,
+            weight,
+            relative,
+        }
     }
+}
+
+/// Refuses a rig with a camera that has no view with a board pose, naming every such camera.
+fn require_a_view_in_every_camera(
+    initial: &[(String, Intrinsics)],
+    views: &[View],
+    t_cam_board: &[Option<Isometry3<f64>>],
+) -> Result<(), CalibrationError> {
+    let n_cams = initial.len();
     let seen: Vec<bool> = (0..n_cams)
         .map(|c| {
             views
                 .iter()
-                .zip(&t_cam_board)
+                .zip(t_cam_board)
                 .any(|(v, t)| v.camera == c && t.is_some())
         })
         .collect();
@@ -218,32 +296,64 @@ pub fn calibrate(
             blind.join(", ")
         )));
     }
-    let root = (0..n_cams)
-        .max_by_key(|&c| weight[c].iter().sum::<usize>())
-        .unwrap_or(0);
-    // Prim's maximum spanning tree.
-    let mut in_tree = vec![false; n_cams];
-    in_tree[root] = true;
-    let mut tree = Vec::new();
-    let mut poses = vec![Isometry3::identity(); n_cams];
-    loop {
-        let best = (0..n_cams)
-            .filter(|&p| in_tree[p])
-            .flat_map(|p| (0..n_cams).map(move |c| (p, c)))
-            .filter(|&(p, c)| !in_tree[c] && weight[p][c] > 0)
-            .max_by_key(|&(p, c)| weight[p][c]);
-        let Some((parent, child)) = best else { break };
-        let candidates = &relative[&(child, parent)];
-        let t_child_parent = robust_mean(candidates, 0.1, 0.1, 0.1).ok_or_else(|| {
-            calibration_error(format!(
-                "no relative pose between {} and {}",
-                initial[child].0, initial[parent].0
-            ))
-        })?;
-        poses[child] = t_child_parent * poses[parent];
-        in_tree[child] = true;
-        tree.push((parent, child, weight[parent][child]));
+    Ok(())
+}
+
+/// The maximum spanning tree of the camera graph and the camera poses chained along it.
+struct SpanningTree {
+    /// The best-connected camera, held fixed while solving.
+    root: usize,
+    /// T_cam_root per camera.
+    poses: Vec<Isometry3<f64>>,
+    /// (parent, child, shared corners).
+    edges: Vec<(usize, usize, usize)>,
+}
+
+impl SpanningTree {
+    /// Prim's maximum spanning tree from the best-connected camera, each child's pose the robust
+    /// mean of its relative poses to its parent; the error names the cameras it cannot reach.
+    fn grow(
+        graph: &CameraGraph,
+        initial: &[(String, Intrinsics)],
+    ) -> Result<Self, CalibrationError> {
+        let n_cams = initial.len();
+        let weight = &graph.weight;
+        let root = (0..n_cams)
+            .max_by_key(|&c| weight[c].iter().sum::<usize>())
+            .unwrap_or(0);
+        let mut in_tree = vec![false; n_cams];
+        in_tree[root] = true;
+        let mut edges = Vec::new();
+        let mut poses = vec![Isometry3::identity(); n_cams];
+        loop {
+            let best = (0..n_cams)
+                .filter(|&p| in_tree[p])
+                .flat_map(|p| (0..n_cams).map(move |c| (p, c)))
+                .filter(|&(p, c)| !in_tree[c] && weight[p][c] > 0)
+                .max_by_key(|&(p, c)| weight[p][c]);
+            let Some((parent, child)) = best else { break };
+            let candidates = &graph.relative[&(child, parent)];
+            let t_child_parent = robust_mean(candidates, 0.1, 0.1, 0.1).ok_or_else(|| {
+                calibration_error(format!(
+                    "no relative pose between {} and {}",
+                    initial[child].0, initial[parent].0
+                ))
+            })?;
+            poses[child] = t_child_parent * poses[parent];
+            in_tree[child] = true;
+            edges.push((parent, child, weight[parent][child]));
+        }
+        require_every_camera_reached(&in_tree, initial)?;
+        Ok(Self { root, poses, edges })
     }
+}
+
+/// Refuses a tree that left cameras out, naming them and the group it reached.
+fn require_every_camera_reached(
+    in_tree: &[bool],
+    initial: &[(String, Intrinsics)],
+) -> Result<(), CalibrationError> {
+    let n_cams = initial.len();
     let unreachable: Vec<&str> = (0..n_cams)
         .filter(|&c| !in_tree[c])
         .map(|c| initial[c].0.as_str())
@@ -259,27 +369,66 @@ pub fn calibrate(
             reached.join(", ")
         )));
     }
-    // Board poses in the root frame.
-    let mut frame_index = vec![usize::MAX; n_frames];
-    let mut boards = Vec::new();
-    let mut frames = Vec::new();
-    for (&frame, members) in &by_frame {
-        let candidates: Vec<Isometry3<f64>> = members
-            .iter()
-            .filter_map(|&i| t_cam_board[i].map(|t| poses[views[i].camera].inverse() * t))
-            .collect();
-        if let Some(mean) = robust_mean(&candidates, 0.1, 0.2, 0.2) {
-            frame_index[frame] = boards.len();
-            boards.push(mean);
-            frames.push(frame);
+    Ok(())
+}
+
+/// The board poses the solver starts from, in the root camera's frame.
+struct BoardStarts {
+    /// Index into `poses` by frame (`usize::MAX` for a frame without one).
+    frame_index: Vec<usize>,
+    /// T_root_board of the solved frames.
+    poses: Vec<Isometry3<f64>>,
+    /// The frame of each of `poses`.
+    frames: Vec<usize>,
+}
+
+impl BoardStarts {
+    /// Each frame's board pose as the robust mean of those its cameras saw, moved into the root
+    /// frame by the cameras' start poses `t_cam_root`.
+    fn average(
+        graph: &CameraGraph,
+        views: &[View],
+        t_cam_board: &[Option<Isometry3<f64>>],
+        t_cam_root: &[Isometry3<f64>],
+        n_frames: usize,
+    ) -> Self {
+        let mut frame_index = vec![usize::MAX; n_frames];
+        let mut poses = Vec::new();
+        let mut frames = Vec::new();
+        for (&frame, members) in &graph.by_frame {
+            let candidates: Vec<Isometry3<f64>> = members
+                .iter()
+                .filter_map(|&i| t_cam_board[i].map(|t| t_cam_root[views[i].camera].inverse() * t))
+                .collect();
+            if let Some(mean) = robust_mean(&candidates, 0.1, 0.2, 0.2) {
+                frame_index[frame] = poses.len();
+                poses.push(mean);
+                frames.push(frame);
+            }
+        }
+        Self {
+            frame_index,
+            poses,
+            frames,
         }
     }
-    if options.world_frame >= n_frames || frame_index[options.world_frame] == usize::MAX {
-        return Err(calibration_error(format!(
-            "the world frame is the board of frame {}, but no camera saw that board well enough",
-            options.world_frame
-        )));
+
+    /// Where `frame`'s board is in `poses`, if it has a start.
+    fn index_of(&self, frame: usize) -> Option<usize> {
+        self.frame_index
+            .get(frame)
+            .copied()
+            .filter(|&i| i != usize::MAX)
     }
+}
+
+/// Every board point seen in a view that has a board pose, of a frame that has a start.
+fn observations_of(
+    board: &[Point3<f64>],
+    views: &[View],
+    t_cam_board: &[Option<Isometry3<f64>>],
+    frame_index: &[usize],
+) -> Vec<Observation> {
     let mut observations = Vec::new();
     for (i, v) in views.iter().enumerate() {
         if t_cam_board[i].is_none() || frame_index[v.frame] == usize::MAX {
@@ -297,38 +446,67 @@ pub fn calibrate(
             }
         }
     }
-    let mut state = State {
-        poses,
-        intrinsics: initial.iter().map(|(_, k)| *k).collect(),
-        boards,
-    };
+    observations
+}
+
+/// Which of each camera's parameters the solver moves: the pose of all but the root, and the
+/// intrinsics that `refinement` names.
+fn active_parameters(
+    n_cams: usize,
+    root: usize,
+    refinement: IntrinsicsRefinement,
+) -> Vec<[bool; CAM]> {
     let mut active = vec![[true; CAM]; n_cams];
     for (c, mask) in active.iter_mut().enumerate() {
         for (j, a) in mask.iter_mut().enumerate() {
             *a = match j {
                 0..6 => c != root,
-                14 => options.intrinsics == IntrinsicsRefinement::Full,
-                _ => options.intrinsics != IntrinsicsRefinement::Fixed,
+                14 => refinement == IntrinsicsRefinement::Full,
+                _ => refinement != IntrinsicsRefinement::Fixed,
             };
         }
     }
-    let initial_rms = rms(&state, &observations);
-    // 3. Robust pass, outlier rejection, final pass.
+    active
+}
+
+/// The robust pass, the outlier rejection and the final pass; returns the steps taken.
+fn adjust(
+    state: &mut State,
+    observations: &mut [Observation],
+    active: &[[bool; CAM]],
+    options: &Options,
+    progress: &ProgressBar,
+) -> Result<usize, CalibrationError> {
     let mut iterations = 0;
     progress.set_length(2 * options.max_iterations as u64);
     iterations += solve(
-        &mut state,
-        &observations,
-        &active,
+        state,
+        observations,
+        active,
         Some(options.robust_px),
         options.max_iterations,
         progress,
         "robust pass",
     )?;
-    let mut lengths: Vec<f64> = observations
-        .iter()
-        .map(|o| residual(&state, o).map_or(f64::INFINITY, |r| r.norm()))
-        .collect();
+    mark_outliers(state, observations, options);
+    progress.set_position(options.max_iterations as u64);
+    iterations += solve(
+        state,
+        observations,
+        active,
+        None,
+        options.max_iterations,
+        progress,
+        "final pass",
+    )?;
+    progress.set_position(2 * options.max_iterations as u64);
+    Ok(iterations)
+}
+
+/// Marks as outliers the observations beyond `outlier_factor` × the 75th percentile of the
+/// residuals and beyond `outlier_floor_px`; the others as inliers.
+fn mark_outliers(state: &State, observations: &mut [Observation], options: &Options) {
+    let lengths = residual_lengths(state, observations);
     let mut sorted = lengths.clone();
     sorted.sort_by(f64::total_cmp);
     let p75 = sorted.get(sorted.len() * 3 / 4).copied().unwrap_or(0.0);
@@ -336,78 +514,101 @@ pub fn calibrate(
     for (o, l) in observations.iter_mut().zip(&lengths) {
         o.inlier = *l <= threshold;
     }
-    progress.set_position(options.max_iterations as u64);
-    iterations += solve(
-        &mut state,
-        &observations,
-        &active,
-        None,
-        options.max_iterations,
-        progress,
-        "final pass",
-    )?;
-    progress.set_position(2 * options.max_iterations as u64);
-    lengths = observations
+}
+
+/// Each observation's residual length, pixels (infinite behind the camera).
+fn residual_lengths(state: &State, observations: &[Observation]) -> Vec<f64> {
+    observations
         .iter()
-        .map(|o| residual(&state, o).map_or(f64::INFINITY, |r| r.norm()))
-        .collect();
-    // 4. The world frame.
-    let t_world_root =
-        options.t_world_board * state.boards[frame_index[options.world_frame]].inverse();
-    let t_root_world = t_world_root.inverse();
-    let cameras: Vec<Camera> = (0..n_cams)
+        .map(|o| residual(state, o).map_or(f64::INFINITY, |r| r.norm()))
+        .collect()
+}
+
+/// The solved cameras with their poses moved from the root frame into the world.
+fn cameras_in_world(
+    initial: &[(String, Intrinsics)],
+    state: &State,
+    t_root_world: Isometry3<f64>,
+) -> Vec<Camera> {
+    (0..initial.len())
         .map(|c| Camera {
             name: initial[c].0.clone(),
             intrinsics: state.intrinsics[c],
             t_cam_world: state.poses[c] * t_root_world,
         })
-        .collect();
+        .collect()
+}
+
+/// T_world_board per frame (`None` for frames without a solved board).
+fn boards_in_world(
+    state: &State,
+    frames: &[usize],
+    t_world_root: Isometry3<f64>,
+    n_frames: usize,
+) -> Vec<Option<Isometry3<f64>>> {
     let mut board_poses = vec![None; n_frames];
     for (k, &frame) in frames.iter().enumerate() {
         board_poses[frame] = Some(t_world_root * state.boards[k]);
     }
-    let mut stats: Vec<CameraStats> = initial
-        .iter()
-        .enumerate()
-        .map(|(c, (name, _))| CameraStats {
-            name: name.clone(),
-            views: views
-                .iter()
-                .zip(&t_cam_board)
-                .filter(|(v, t)| v.camera == c && t.is_some())
-                .count(),
-            observations: 0,
-            outliers: 0,
-            rms: 0.0,
-        })
-        .collect();
-    let mut residuals = Vec::new();
-    let (mut sq, mut n) = (0.0, 0usize);
-    for (o, l) in observations.iter().zip(&lengths) {
-        let s = &mut stats[o.camera];
-        if o.inlier {
-            s.observations += 1;
-            s.rms += l * l;
-            sq += l * l;
-            n += 1;
-            residuals.push(*l);
-        } else {
-            s.outliers += 1;
+    board_poses
+}
+
+/// The figures of the inlier residuals, per camera and over all.
+struct InlierFit {
+    stats: Vec<CameraStats>,
+    /// Every inlier residual's length, pixels.
+    residuals: Vec<f64>,
+    /// Over all inliers, pixels (per point).
+    rms: f64,
+}
+
+impl InlierFit {
+    /// Counts views, inliers and outliers per camera and the RMS of the residual `lengths`.
+    fn of(
+        initial: &[(String, Intrinsics)],
+        views: &[View],
+        t_cam_board: &[Option<Isometry3<f64>>],
+        observations: &[Observation],
+        lengths: &[f64],
+    ) -> Self {
+        let mut stats: Vec<CameraStats> = initial
+            .iter()
+            .enumerate()
+            .map(|(c, (name, _))| CameraStats {
+                name: name.clone(),
+                views: views
+                    .iter()
+                    .zip(t_cam_board)
+                    .filter(|(v, t)| v.camera == c && t.is_some())
+                    .count(),
+                observations: 0,
+                outliers: 0,
+                rms: 0.0,
+            })
+            .collect();
+        let mut residuals = Vec::new();
+        let (mut sq, mut n) = (0.0, 0usize);
+        for (o, l) in observations.iter().zip(lengths) {
+            let s = &mut stats[o.camera];
+            if o.inlier {
+                s.observations += 1;
+                s.rms += l * l;
+                sq += l * l;
+                n += 1;
+                residuals.push(*l);
+            } else {
+                s.outliers += 1;
+            }
+        }
+        for s in &mut stats {
+            s.rms = (s.rms / s.observations.max(1) as f64).sqrt();
+        }
+        Self {
+            stats,
+            residuals,
+            rms: (sq / n.max(1) as f64).sqrt(),
         }
     }
-    for s in &mut stats {
-        s.rms = (s.rms / s.observations.max(1) as f64).sqrt();
-    }
-    Ok(Calibration {
-        cameras,
-        board_poses,
-        rms: (sq / n.max(1) as f64).sqrt(),
-        initial_rms,
-        stats,
-        residuals,
-        tree,
-        iterations,
-    })
 }
 
 /// Residual (projected − observed) of one observation; `None` behind the camera.
@@ -453,55 +654,102 @@ fn solve(
     progress: &ProgressBar,
     stage: &str,
 ) -> Result<usize, CalibrationError> {
-    let n_cams = state.poses.len();
-    let n_boards = state.boards.len();
-    // Layout of the reduced camera system.
-    let mut offset = vec![0usize; n_cams + 1];
-    for c in 0..n_cams {
-        offset[c + 1] = offset[c] + active[c].iter().filter(|a| **a).count();
-    }
-    let dim = offset[n_cams];
-    let index: Vec<Vec<usize>> = active
-        .iter()
-        .map(|m| (0..CAM).filter(|&j| m[j]).collect())
-        .collect();
-    let mut lambda = 1e-3;
-    let mut current = cost(state, observations, huber);
+    let layout = Layout::of(active);
+    let mut damping = Damping {
+        lambda: 1e-3,
+        cost: cost(state, observations, huber),
+    };
     let start_position = progress.position();
     let mut steps = 0;
     for iteration in 0..max_iterations {
-        // Normal equations.
+        let normal = NormalEquations::of(state, observations, huber);
+        if normal.largest_gradient(&layout) < 1e-10 {
+            break;
+        }
+        let outcome = damping.step(state, observations, huber, &normal, &layout);
+        if outcome != Outcome::Rejected {
+            steps += 1;
+        }
+        if outcome == Outcome::Converged {
+            return Ok(steps);
+        }
+        progress.set_position(start_position + iteration as u64 + 1);
+        progress.set_message(format!(
+            "{stage}: iteration {}, RMS {:.4} px",
+            iteration + 1,
+            rms(state, observations)
+        ));
+        if outcome == Outcome::Rejected {
+            break;
+        }
+    }
+    Ok(steps)
+}
+
+/// Where each camera's active parameters sit in the reduced camera system.
+struct Layout {
+    /// First row of each camera's block; the last entry is the system's size.
+    offset: Vec<usize>,
+    dim: usize,
+    /// The active parameters of each camera, in order.
+    index: Vec<Vec<usize>>,
+}
+
+impl Layout {
+    /// The layout of the parameters `active` marks.
+    fn of(active: &[[bool; CAM]]) -> Self {
+        let n_cams = active.len();
+        let mut offset = vec![0usize; n_cams + 1];
+        for c in 0..n_cams {
+            offset[c + 1] = offset[c] + active[c].iter().filter(|a| **a).count();
+        }
+        let dim = offset[n_cams];
+        let index: Vec<Vec<usize>> = active
+            .iter()
+            .map(|m| (0..CAM).filter(|&j| m[j]).collect())
+            .collect();
+        Self { offset, dim, index }
+    }
+
+    /// Camera `c`'s step over all its parameters (zero where inactive) from the reduced solution.
+    fn camera_step(&self, c: usize, delta_c: &DVector<f64>) -> SVector<f64, CAM> {
+        let mut full = SVector::<f64, CAM>::zeros();
+        for (a, &j) in self.index[c].iter().enumerate() {
+            full[j] = delta_c[self.offset[c] + a];
+        }
+        full
+    }
+}
+
+/// The Gauss–Newton normal equations in blocks: cameras, boards, and camera–board couplings.
+struct NormalEquations {
+    h_cc: Vec<SMatrix<f64, CAM, CAM>>,
+    g_c: Vec<SVector<f64, CAM>>,
+    h_bb: Vec<Matrix6<f64>>,
+    g_b: Vec<Vector6<f64>>,
+    h_cb: BTreeMap<(usize, usize), SMatrix<f64, CAM, 6>>,
+    /// The cameras coupled to each board pose, in camera order.
+    by_board: Vec<Vec<usize>>,
+}
+
+impl NormalEquations {
+    /// Sums the (Huber-weighted) contributions of the inliers at `state`.
+    fn of(state: &State, observations: &[Observation], huber: Option<f64>) -> Self {
+        let n_cams = state.poses.len();
+        let n_boards = state.boards.len();
         let mut h_cc = vec![SMatrix::<f64, CAM, CAM>::zeros(); n_cams];
         let mut g_c = vec![SVector::<f64, CAM>::zeros(); n_cams];
         let mut h_bb = vec![Matrix6::<f64>::zeros(); n_boards];
         let mut g_b = vec![Vector6::<f64>::zeros(); n_boards];
         let mut h_cb: BTreeMap<(usize, usize), SMatrix<f64, CAM, 6>> = BTreeMap::new();
         for o in observations.iter().filter(|o| o.inlier) {
-            let p_root = state.boards[o.frame] * o.point;
-            let r_cam = state.poses[o.camera].rotation.to_rotation_matrix();
-            let p_cam = state.poses[o.camera] * p_root;
-            let k = &state.intrinsics[o.camera];
-            let Ok((px, j_point)) = k.project_with_jacobian(&p_cam) else {
+            let Some(Linearised { r, j_c, j_b }) = linearise(state, o) else {
                 continue;
             };
-            let Ok(j_intrinsics) = k.intrinsics_jacobian(&p_cam) else {
-                continue;
-            };
-            let r = px - o.pixel;
             let w = match huber {
                 Some(d) if r.norm() > d => d / r.norm(),
                 _ => 1.0,
             };
-            let mut j_c = SMatrix::<f64, 2, CAM>::zeros();
-            j_c.fixed_view_mut::<2, 3>(0, 0)
-                .copy_from(&(-j_point * skew(&p_cam.coords)));
-            j_c.fixed_view_mut::<2, 3>(0, 3).copy_from(&j_point);
-            j_c.fixed_view_mut::<2, 9>(0, 6).copy_from(&j_intrinsics);
-            let j_rot = j_point * r_cam.matrix();
-            let mut j_b = SMatrix::<f64, 2, 6>::zeros();
-            j_b.fixed_view_mut::<2, 3>(0, 0)
-                .copy_from(&(-j_rot * skew(&p_root.coords)));
-            j_b.fixed_view_mut::<2, 3>(0, 3).copy_from(&j_rot);
             h_cc[o.camera] += w * j_c.transpose() * j_c;
             g_c[o.camera] += w * j_c.transpose() * r;
             h_bb[o.frame] += w * j_b.transpose() * j_b;
@@ -510,121 +758,221 @@ fn solve(
                 .entry((o.camera, o.frame))
                 .or_insert_with(SMatrix::zeros) += w * j_c.transpose() * j_b;
         }
-        let gradient = g_c
-            .iter()
-            .enumerate()
-            .map(|(c, g)| index[c].iter().map(|&j| g[j].abs()).fold(0.0, f64::max))
-            .fold(g_b.iter().map(|g| g.amax()).fold(0.0, f64::max), f64::max);
-        if gradient < 1e-10 {
-            break;
-        }
         let mut by_board: Vec<Vec<usize>> = vec![Vec::new(); n_boards];
         for &(c, f) in h_cb.keys() {
             by_board[f].push(c);
         }
-        // Try steps until one lowers the cost.
-        let mut accepted = false;
+        Self {
+            h_cc,
+            g_c,
+            h_bb,
+            g_b,
+            h_cb,
+            by_board,
+        }
+    }
+
+    /// The largest gradient entry over the active camera parameters and the board poses.
+    fn largest_gradient(&self, layout: &Layout) -> f64 {
+        self.g_c
+            .iter()
+            .enumerate()
+            .map(|(c, g)| {
+                layout.index[c]
+                    .iter()
+                    .map(|&j| g[j].abs())
+                    .fold(0.0, f64::max)
+            })
+            .fold(
+                self.g_b.iter().map(|g| g.amax()).fold(0.0, f64::max),
+                f64::max,
+            )
+    }
+}
+
+/// One observation's residual and its Jacobians in its camera's parameters and its board pose.
+struct Linearised {
+    r: nalgebra::Vector2<f64>,
+    j_c: SMatrix<f64, 2, CAM>,
+    j_b: SMatrix<f64, 2, 6>,
+}
+
+/// The residual and Jacobians of observation `o` at `state` (`None` where the projection fails).
+fn linearise(state: &State, o: &Observation) -> Option<Linearised> {
+    let p_root = state.boards[o.frame] * o.point;
+    let r_cam = state.poses[o.camera].rotation.to_rotation_matrix();
+    let p_cam = state.poses[o.camera] * p_root;
+    let k = &state.intrinsics[o.camera];
+    let Ok((px, j_point)) = k.project_with_jacobian(&p_cam) else {
+        return None;
+    };
+    let Ok(j_intrinsics) = k.intrinsics_jacobian(&p_cam) else {
+        return None;
+    };
+    let r = px - o.pixel;
+    let mut j_c = SMatrix::<f64, 2, CAM>::zeros();
+    j_c.fixed_view_mut::<2, 3>(0, 0)
+        .copy_from(&(-j_point * skew(&p_cam.coords)));
+    j_c.fixed_view_mut::<2, 3>(0, 3).copy_from(&j_point);
+    j_c.fixed_view_mut::<2, 9>(0, 6).copy_from(&j_intrinsics);
+    let j_rot = j_point * r_cam.matrix();
+    let mut j_b = SMatrix::<f64, 2, 6>::zeros();
+    j_b.fixed_view_mut::<2, 3>(0, 0)
+        .copy_from(&(-j_rot * skew(&p_root.coords)));
+    j_b.fixed_view_mut::<2, 3>(0, 3).copy_from(&j_rot);
+    Some(Linearised { r, j_c, j_b })
+}
+
+/// What one Levenberg–Marquardt iteration achieved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outcome {
+    /// No damped step lowered the cost.
+    Rejected,
+    /// A step lowered the cost.
+    Accepted,
+    /// A step lowered the cost by a negligible fraction: done.
+    Converged,
+}
+
+/// The damping and the cost of the current state.
+struct Damping {
+    lambda: f64,
+    cost: f64,
+}
+
+impl Damping {
+    /// Tries up to ten damped steps, damping harder after each that fails, and takes the first
+    /// that lowers the cost.
+    fn step(
+        &mut self,
+        state: &mut State,
+        observations: &[Observation],
+        huber: Option<f64>,
+        normal: &NormalEquations,
+        layout: &Layout,
+    ) -> Outcome {
         for _ in 0..10 {
-            let mut s = DMatrix::<f64>::zeros(dim, dim);
-            let mut rhs = DVector::<f64>::zeros(dim);
-            for c in 0..n_cams {
-                for (a, &ja) in index[c].iter().enumerate() {
-                    rhs[offset[c] + a] = g_c[c][ja];
-                    for (b, &jb) in index[c].iter().enumerate() {
-                        s[(offset[c] + a, offset[c] + b)] = h_cc[c][(ja, jb)];
-                    }
-                    s[(offset[c] + a, offset[c] + a)] += lambda * h_cc[c][(ja, ja)].max(1e-9);
-                }
+            let ReducedSystem { s, rhs, hbb_inv } = ReducedSystem::of(normal, layout, self.lambda);
+            let Some(delta_c) = solve_dense(s, &rhs) else {
+                self.lambda *= 10.0;
+                continue;
+            };
+            let candidate = stepped(state, normal, layout, &hbb_inv, &delta_c);
+            let new_cost = cost(&candidate, observations, huber);
+            if new_cost.is_finite() && new_cost < self.cost {
+                let decrease = (self.cost - new_cost) / self.cost.max(1e-300);
+                *state = candidate;
+                self.cost = new_cost;
+                self.lambda = (self.lambda / 3.0).max(1e-12);
+                return if decrease < 1e-10 {
+                    Outcome::Converged
+                } else {
+                    Outcome::Accepted
+                };
             }
-            let mut hbb_inv = Vec::with_capacity(n_boards);
-            for f in 0..n_boards {
-                let mut h = h_bb[f];
-                for d in 0..6 {
-                    h[(d, d)] += lambda * h[(d, d)].max(1e-9);
+            self.lambda *= 4.0;
+        }
+        Outcome::Rejected
+    }
+}
+
+/// The damped camera system with the board poses eliminated (Schur complement).
+struct ReducedSystem {
+    s: DMatrix<f64>,
+    rhs: DVector<f64>,
+    /// The inverse of each damped board block.
+    hbb_inv: Vec<Matrix6<f64>>,
+}
+
+impl ReducedSystem {
+    /// Damps the diagonal by `lambda` and eliminates every board block.
+    fn of(normal: &NormalEquations, layout: &Layout, lambda: f64) -> Self {
+        let (offset, index) = (&layout.offset, &layout.index);
+        let (h_cc, g_c, h_cb) = (&normal.h_cc, &normal.g_c, &normal.h_cb);
+        let mut s = DMatrix::<f64>::zeros(layout.dim, layout.dim);
+        let mut rhs = DVector::<f64>::zeros(layout.dim);
+        for c in 0..h_cc.len() {
+            for (a, &ja) in index[c].iter().enumerate() {
+                rhs[offset[c] + a] = g_c[c][ja];
+                for (b, &jb) in index[c].iter().enumerate() {
+                    s[(offset[c] + a, offset[c] + b)] = h_cc[c][(ja, jb)];
                 }
-                let inv = h.try_inverse().unwrap_or_else(Matrix6::zeros);
-                for &c1 in &by_board[f] {
-                    let a = h_cb[&(c1, f)] * inv;
-                    let ag = a * g_b[f];
+                s[(offset[c] + a, offset[c] + a)] += lambda * h_cc[c][(ja, ja)].max(1e-9);
+            }
+        }
+        let n_boards = normal.h_bb.len();
+        let mut hbb_inv = Vec::with_capacity(n_boards);
+        for f in 0..n_boards {
+            let mut h = normal.h_bb[f];
+            for d in 0..6 {
+                h[(d, d)] += lambda * h[(d, d)].max(1e-9);
+            }
+            let inv = h.try_inverse().unwrap_or_else(Matrix6::zeros);
+            for &c1 in &normal.by_board[f] {
+                let a = h_cb[&(c1, f)] * inv;
+                let ag = a * normal.g_b[f];
+                for (i, &ji) in index[c1].iter().enumerate() {
+                    rhs[offset[c1] + i] -= ag[ji];
+                }
+                for &c2 in &normal.by_board[f] {
+                    let block = a * h_cb[&(c2, f)].transpose();
                     for (i, &ji) in index[c1].iter().enumerate() {
-                        rhs[offset[c1] + i] -= ag[ji];
-                    }
-                    for &c2 in &by_board[f] {
-                        let block = a * h_cb[&(c2, f)].transpose();
-                        for (i, &ji) in index[c1].iter().enumerate() {
-                            for (j, &jj) in index[c2].iter().enumerate() {
-                                s[(offset[c1] + i, offset[c2] + j)] -= block[(ji, jj)];
-                            }
+                        for (j, &jj) in index[c2].iter().enumerate() {
+                            s[(offset[c1] + i, offset[c2] + j)] -= block[(ji, jj)];
                         }
                     }
                 }
-                hbb_inv.push(inv);
             }
-            let delta_c = match s.clone().cholesky() {
-                Some(ch) => ch.solve(&(-&rhs)),
-                None => match s.lu().solve(&(-&rhs)) {
-                    Some(x) => x,
-                    None => {
-                        lambda *= 10.0;
-                        continue;
-                    }
-                },
-            };
-            let mut candidate = state.clone();
-            for c in 0..n_cams {
-                let mut full = SVector::<f64, CAM>::zeros();
-                for (a, &j) in index[c].iter().enumerate() {
-                    full[j] = delta_c[offset[c] + a];
-                }
-                candidate.poses[c] =
-                    left_update(&state.poses[c], &full.fixed_rows::<6>(0).into_owned());
-                let k = &mut candidate.intrinsics[c];
-                k.fx += full[6];
-                k.fy += full[7];
-                k.cx += full[8];
-                k.cy += full[9];
-                k.distortion.k1 += full[10];
-                k.distortion.k2 += full[11];
-                k.distortion.p1 += full[12];
-                k.distortion.p2 += full[13];
-                k.distortion.k3 += full[14];
-            }
-            for f in 0..n_boards {
-                let mut g = g_b[f];
-                for &c in &by_board[f] {
-                    let mut full = SVector::<f64, CAM>::zeros();
-                    for (a, &j) in index[c].iter().enumerate() {
-                        full[j] = delta_c[offset[c] + a];
-                    }
-                    g += h_cb[&(c, f)].transpose() * full;
-                }
-                let delta_b = -(hbb_inv[f] * g);
-                candidate.boards[f] = left_update(&state.boards[f], &delta_b);
-            }
-            let new_cost = cost(&candidate, observations, huber);
-            if new_cost.is_finite() && new_cost < current {
-                let decrease = (current - new_cost) / current.max(1e-300);
-                *state = candidate;
-                current = new_cost;
-                lambda = (lambda / 3.0).max(1e-12);
-                accepted = true;
-                steps += 1;
-                if decrease < 1e-10 {
-                    return Ok(steps);
-                }
-                break;
-            }
-            lambda *= 4.0;
+            hbb_inv.push(inv);
         }
-        progress.set_position(start_position + iteration as u64 + 1);
-        progress.set_message(format!(
-            "{stage}: iteration {}, RMS {:.4} px",
-            iteration + 1,
-            rms(state, observations)
-        ));
-        if !accepted {
-            break;
-        }
+        Self { s, rhs, hbb_inv }
     }
-    Ok(steps)
+}
+
+/// The camera step `s · x = −rhs`: Cholesky, or LU where that fails (`None` if both do).
+fn solve_dense(s: DMatrix<f64>, rhs: &DVector<f64>) -> Option<DVector<f64>> {
+    match s.clone().cholesky() {
+        Some(ch) => Some(ch.solve(&(-rhs))),
+        None => s.lu().solve(&(-rhs)),
+    }
+}
+
+/// `state` moved by the camera step `delta_c` and the board steps it implies.
+fn stepped(
+    state: &State,
+    normal: &NormalEquations,
+    layout: &Layout,
+    hbb_inv: &[Matrix6<f64>],
+    delta_c: &DVector<f64>,
+) -> State {
+    let mut candidate = state.clone();
+    for c in 0..state.poses.len() {
+        let full = layout.camera_step(c, delta_c);
+        candidate.poses[c] = left_update(&state.poses[c], &full.fixed_rows::<6>(0).into_owned());
+        add_intrinsics_step(&mut candidate.intrinsics[c], &full);
+    }
+    for f in 0..state.boards.len() {
+        let mut g = normal.g_b[f];
+        for &c in &normal.by_board[f] {
+            let full = layout.camera_step(c, delta_c);
+            g += normal.h_cb[&(c, f)].transpose() * full;
+        }
+        let delta_b = -(hbb_inv[f] * g);
+        candidate.boards[f] = left_update(&state.boards[f], &delta_b);
+    }
+    candidate
+}
+
+/// Adds the intrinsics part of a camera's step (entries 6.., in
+/// [`crate::camera::INTRINSIC_PARAMETERS`] order) to `k`.
+fn add_intrinsics_step(k: &mut Intrinsics, full: &SVector<f64, CAM>) {
+    k.fx += full[6];
+    k.fy += full[7];
+    k.cx += full[8];
+    k.cy += full[9];
+    k.distortion.k1 += full[10];
+    k.distortion.k2 += full[11];
+    k.distortion.p1 += full[12];
+    k.distortion.p2 += full[13];
+    k.distortion.k3 += full[14];
 }

@@ -291,7 +291,8 @@ impl Renderer {
         let ss = settings.supersample.max(1) | 1;
         let k = camera.intrinsics;
         let canvas = self.canvas(&k, ss)?;
-        let (cw, ch) = (canvas.width * ss as i32, canvas.height * ss as i32);
+        let projection = CanvasProjection::of(&k, canvas, ss);
+        let (cw, ch) = (projection.width, projection.height);
         let mut ideal = Mat::new_rows_cols_with_default(
             ch,
             cw,
@@ -299,35 +300,6 @@ impl Renderer {
             Scalar::all(f64::from(settings.background)),
         )
         .map_err(cv_error("render canvas"))?;
-        // Final ideal pixel → supersampled pixel.
-        let s = f64::from(ss);
-        let scale = Matrix3::new(
-            s,
-            0.0,
-            (s - 1.0) / 2.0,
-            0.0,
-            s,
-            (s - 1.0) / 2.0,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let kmat = Matrix3::new(k.fx, 0.0, canvas.cx, 0.0, k.fy, canvas.cy, 0.0, 0.0, 1.0);
-        let centre = camera.centre();
-        let mut order: Vec<(f64, &Surface)> = Vec::new();
-        for surface in surfaces {
-            let corners = surface.corners_world();
-            let normal = surface.t_world_surface.rotation * surface.ex.cross(&surface.ey);
-            if (centre - corners[0]).dot(&normal) >= 0.0 {
-                continue; // seen from behind
-            }
-            if corners.iter().any(|c| (camera.t_cam_world * c).z < 0.02) {
-                continue; // crosses or lies behind the camera plane
-            }
-            let mid = corners.iter().fold(Vector3::zeros(), |a, c| a + c.coords) / 4.0;
-            order.push(((Point3::from(mid) - centre).norm(), surface));
-        }
-        order.sort_by(|a, b| b.0.total_cmp(&a.0));
         // Inverse depth of what is drawn at each canvas pixel (0: nothing): a surface is drawn
         // far to near, and only where nothing nearer is already there, so that a hand against
         // a face, or a long forearm behind an object, hides what it is in front of.
@@ -335,109 +307,12 @@ impl Renderer {
             .map_err(cv_error("depth canvas"))?;
         // The part of the canvas any surface was drawn on; the rest is background.
         let mut drawn: Option<Rect> = None;
-        for (_, surface) in order {
-            let t = camera.t_cam_world * surface.t_world_surface;
-            let r = t.rotation.to_rotation_matrix();
-            let half = 0.5 * surface.texel * (surface.ex + surface.ey);
-            let m = Matrix3::from_columns(&[
-                r * (surface.ex * surface.texel),
-                r * (surface.ey * surface.texel),
-                r * (surface.origin + half) + t.translation.vector,
-            ]);
-            let h = scale * kmat * m;
-            let (w, hgt) = (surface.texture.cols() as f64, surface.texture.rows() as f64);
-            let mut lo = Point2::new(f64::MAX, f64::MAX);
-            let mut hi = Point2::new(f64::MIN, f64::MIN);
-            for (u, v) in [
-                (-0.5, -0.5),
-                (w - 0.5, -0.5),
-                (w - 0.5, hgt - 0.5),
-                (-0.5, hgt - 0.5),
-            ] {
-                let p = h * Vector3::new(u, v, 1.0);
-                let (x, y) = (p.x / p.z, p.y / p.z);
-                lo = Point2::new(lo.x.min(x), lo.y.min(y));
-                hi = Point2::new(hi.x.max(x), hi.y.max(y));
-            }
-            let x0 = (lo.x.floor() as i32 - 1).max(0);
-            let y0 = (lo.y.floor() as i32 - 1).max(0);
-            let x1 = (hi.x.ceil() as i32 + 2).min(cw);
-            let y1 = (hi.y.ceil() as i32 + 2).min(ch);
-            if x1 <= x0 || y1 <= y0 {
-                continue;
-            }
-            let shift = Matrix3::new(
-                1.0,
-                0.0,
-                -f64::from(x0),
-                0.0,
-                1.0,
-                -f64::from(y0),
-                0.0,
-                0.0,
-                1.0,
-            );
-            let hr = shift * h;
-            // The surface's inverse depth over the region is affine in the canvas pixel: the
-            // last row of the inverse of the texture → region homography (singular only for a
-            // surface seen edge-on, which shows nothing).
-            let Some(depth) = hr.try_inverse().map(|inv| inv.row(2).into_owned()) else {
+        for surface in far_to_near(camera, surfaces) {
+            let Some(placed) = projection.place(camera, surface)? else {
                 continue;
             };
-            let hmat = Mat::from_slice_2d(&[
-                [hr[(0, 0)], hr[(0, 1)], hr[(0, 2)]],
-                [hr[(1, 0)], hr[(1, 1)], hr[(1, 2)]],
-                [hr[(2, 0)], hr[(2, 1)], hr[(2, 2)]],
-            ])
-            .map_err(cv_error("homography"))?;
-            let rect = Rect::new(x0, y0, x1 - x0, y1 - y0);
-            drawn = Some(drawn.map_or(rect, |d| union(d, rect)));
-            let size = Size::new(rect.width, rect.height);
-            let warp = |src: &Mat, border: i32| -> Result<Mat, CalibrationError> {
-                let mut out = Mat::default();
-                imgproc::warp_perspective(
-                    &src,
-                    &mut out,
-                    &hmat,
-                    size,
-                    imgproc::INTER_LINEAR,
-                    border,
-                    Scalar::all(0.0),
-                )
-                .map_err(cv_error("warping a surface"))?;
-                Ok(out)
-            };
-            let colour = warp(&surface.texture, cvcore::BORDER_REPLICATE)?;
-            let coverage = match &surface.mask {
-                Some(mask) => warp(mask, cvcore::BORDER_CONSTANT)?,
-                None => warp(&surface.texture, cvcore::BORDER_CONSTANT)?,
-            };
-            let mut alpha = Mat::default();
-            coverage
-                .convert_to(&mut alpha, cvcore::CV_32F, 1.0 / 255.0, 0.0)
-                .map_err(cv_error("coverage"))?;
-            depth_test(
-                &mut alpha,
-                &mut nearest,
-                rect,
-                [depth[0] as f32, depth[1] as f32, depth[2] as f32],
-            )?;
-            let mut beta = Mat::default();
-            cvcore::subtract(
-                &Scalar::all(1.0),
-                &alpha,
-                &mut beta,
-                &cvcore::no_array(),
-                -1,
-            )
-            .map_err(cv_error("coverage"))?;
-            let behind = Mat::roi(&ideal, rect)
-                .map_err(cv_error("render region"))?
-                .try_clone()
-                .map_err(cv_error("render region"))?;
-            let mut roi = Mat::roi_mut(&mut ideal, rect).map_err(cv_error("render region"))?;
-            imgproc::blend_linear(&behind, &colour, &beta, &alpha, &mut roi)
-                .map_err(cv_error("compositing"))?;
+            drawn = Some(drawn.map_or(placed.rect, |d| union(d, placed.rect)));
+            draw_surface(&mut ideal, &mut nearest, surface, &placed)?;
         }
         Ok((ideal, drawn))
     }
@@ -532,6 +407,214 @@ impl Renderer {
         }
         Ok(image)
     }
+}
+
+/// The surfaces a camera sees from the front and wholly in front of it, farthest first (by
+/// the distance of their middles).
+fn far_to_near<'a>(camera: &Camera, surfaces: &'a [Surface]) -> Vec<&'a Surface> {
+    let centre = camera.centre();
+    let mut order: Vec<(f64, &Surface)> = Vec::new();
+    for surface in surfaces {
+        let corners = surface.corners_world();
+        let normal = surface.t_world_surface.rotation * surface.ex.cross(&surface.ey);
+        if (centre - corners[0]).dot(&normal) >= 0.0 {
+            continue; // seen from behind
+        }
+        if corners.iter().any(|c| (camera.t_cam_world * c).z < 0.02) {
+            continue; // crosses or lies behind the camera plane
+        }
+        let mid = corners.iter().fold(Vector3::zeros(), |a, c| a + c.coords) / 4.0;
+        order.push(((Point3::from(mid) - centre).norm(), surface));
+    }
+    order.sort_by(|a, b| b.0.total_cmp(&a.0));
+    order.into_iter().map(|(_, surface)| surface).collect()
+}
+
+/// The map from a camera's frame to its supersampled canvas.
+struct CanvasProjection {
+    /// Final ideal pixel → supersampled pixel.
+    scale: Matrix3<f64>,
+    /// The ideal pinhole camera matrix of the canvas.
+    kmat: Matrix3<f64>,
+    /// Size of the supersampled canvas, pixels.
+    width: i32,
+    height: i32,
+}
+
+/// Where a surface lands on the canvas.
+struct Placement {
+    /// Texture → region homography, for OpenCV.
+    hmat: Mat,
+    /// The canvas region the surface may cover.
+    rect: Rect,
+    /// The surface's inverse depth over the region: `g · (x, y, 1)` at region pixel (x, y).
+    depth: [f32; 3],
+}
+
+impl CanvasProjection {
+    /// The projection of camera `k` onto its `canvas` supersampled `ss` times per axis.
+    fn of(k: &Intrinsics, canvas: &Canvas, ss: u32) -> Self {
+        let s = f64::from(ss);
+        let scale = Matrix3::new(
+            s,
+            0.0,
+            (s - 1.0) / 2.0,
+            0.0,
+            s,
+            (s - 1.0) / 2.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let kmat = Matrix3::new(k.fx, 0.0, canvas.cx, 0.0, k.fy, canvas.cy, 0.0, 0.0, 1.0);
+        Self {
+            scale,
+            kmat,
+            width: canvas.width * ss as i32,
+            height: canvas.height * ss as i32,
+        }
+    }
+
+    /// Where `surface` lands on the canvas (`None` if off it, or seen edge-on).
+    fn place(
+        &self,
+        camera: &Camera,
+        surface: &Surface,
+    ) -> Result<Option<Placement>, CalibrationError> {
+        let t = camera.t_cam_world * surface.t_world_surface;
+        let r = t.rotation.to_rotation_matrix();
+        let half = 0.5 * surface.texel * (surface.ex + surface.ey);
+        let m = Matrix3::from_columns(&[
+            r * (surface.ex * surface.texel),
+            r * (surface.ey * surface.texel),
+            r * (surface.origin + half) + t.translation.vector,
+        ]);
+        let h = self.scale * self.kmat * m;
+        let Some((x0, y0, x1, y1)) = self.bounds(&h, surface) else {
+            return Ok(None);
+        };
+        let shift = Matrix3::new(
+            1.0,
+            0.0,
+            -f64::from(x0),
+            0.0,
+            1.0,
+            -f64::from(y0),
+            0.0,
+            0.0,
+            1.0,
+        );
+        let hr = shift * h;
+        // The surface's inverse depth over the region is affine in the canvas pixel: the
+        // last row of the inverse of the texture → region homography (singular only for a
+        // surface seen edge-on, which shows nothing).
+        let Some(depth) = hr.try_inverse().map(|inv| inv.row(2).into_owned()) else {
+            return Ok(None);
+        };
+        let hmat = Mat::from_slice_2d(&[
+            [hr[(0, 0)], hr[(0, 1)], hr[(0, 2)]],
+            [hr[(1, 0)], hr[(1, 1)], hr[(1, 2)]],
+            [hr[(2, 0)], hr[(2, 1)], hr[(2, 2)]],
+        ])
+        .map_err(cv_error("homography"))?;
+        Ok(Some(Placement {
+            hmat,
+            rect: Rect::new(x0, y0, x1 - x0, y1 - y0),
+            depth: [depth[0] as f32, depth[1] as f32, depth[2] as f32],
+        }))
+    }
+
+    /// The canvas pixels (x0, y0) to (x1, y1), exclusive, that the texture's outline under `h`
+    /// may reach, a pixel to spare (`None` if none).
+    fn bounds(&self, h: &Matrix3<f64>, surface: &Surface) -> Option<(i32, i32, i32, i32)> {
+        let (w, hgt) = (surface.texture.cols() as f64, surface.texture.rows() as f64);
+        let mut lo = Point2::new(f64::MAX, f64::MAX);
+        let mut hi = Point2::new(f64::MIN, f64::MIN);
+        for (u, v) in [
+            (-0.5, -0.5),
+            (w - 0.5, -0.5),
+            (w - 0.5, hgt - 0.5),
+            (-0.5, hgt - 0.5),
+        ] {
+            let p = h * Vector3::new(u, v, 1.0);
+            let (x, y) = (p.x / p.z, p.y / p.z);
+            lo = Point2::new(lo.x.min(x), lo.y.min(y));
+            hi = Point2::new(hi.x.max(x), hi.y.max(y));
+        }
+        let x0 = (lo.x.floor() as i32 - 1).max(0);
+        let y0 = (lo.y.floor() as i32 - 1).max(0);
+        let x1 = (hi.x.ceil() as i32 + 2).min(self.width);
+        let y1 = (hi.y.ceil() as i32 + 2).min(self.height);
+        if x1 <= x0 || y1 <= y0 {
+            return None;
+        }
+        Some((x0, y0, x1, y1))
+    }
+}
+
+/// Warps `src` by the homography `hmat` into an image of `size`.
+fn warp(src: &Mat, hmat: &Mat, size: Size, border: i32) -> Result<Mat, CalibrationError> {
+    let mut out = Mat::default();
+    imgproc::warp_perspective(
+        &src,
+        &mut out,
+        hmat,
+        size,
+        imgproc::INTER_LINEAR,
+        border,
+        Scalar::all(0.0),
+    )
+    .map_err(cv_error("warping a surface"))?;
+    Ok(out)
+}
+
+/// Blends `surface` into `ideal` where it is placed, by its coverage, wherever the depth test
+/// against `nearest` lets it show.
+fn draw_surface(
+    ideal: &mut Mat,
+    nearest: &mut Mat,
+    surface: &Surface,
+    placed: &Placement,
+) -> Result<(), CalibrationError> {
+    let rect = placed.rect;
+    let size = Size::new(rect.width, rect.height);
+    let colour = warp(
+        &surface.texture,
+        &placed.hmat,
+        size,
+        cvcore::BORDER_REPLICATE,
+    )?;
+    let coverage = match &surface.mask {
+        Some(mask) => warp(mask, &placed.hmat, size, cvcore::BORDER_CONSTANT)?,
+        None => warp(
+            &surface.texture,
+            &placed.hmat,
+            size,
+            cvcore::BORDER_CONSTANT,
+        )?,
+    };
+    let mut alpha = Mat::default();
+    coverage
+        .convert_to(&mut alpha, cvcore::CV_32F, 1.0 / 255.0, 0.0)
+        .map_err(cv_error("coverage"))?;
+    depth_test(&mut alpha, nearest, rect, placed.depth)?;
+    let mut beta = Mat::default();
+    cvcore::subtract(
+        &Scalar::all(1.0),
+        &alpha,
+        &mut beta,
+        &cvcore::no_array(),
+        -1,
+    )
+    .map_err(cv_error("coverage"))?;
+    let behind = Mat::roi(ideal, rect)
+        .map_err(cv_error("render region"))?
+        .try_clone()
+        .map_err(cv_error("render region"))?;
+    let mut roi = Mat::roi_mut(ideal, rect).map_err(cv_error("render region"))?;
+    imgproc::blend_linear(&behind, &colour, &beta, &alpha, &mut roi)
+        .map_err(cv_error("compositing"))?;
+    Ok(())
 }
 
 fn union(a: Rect, b: Rect) -> Rect {
