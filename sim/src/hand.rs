@@ -10,9 +10,9 @@ use std::collections::HashMap;
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderSet, GenericJointBuilder, Group, ImpulseJointHandle, ImpulseJointSet,
-    InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis, MassProperties, MotorModel,
-    RigidBodyBuilder, RigidBodyHandle, RigidBodySet, SharedShape,
+    ColliderBuilder, ColliderSet, GenericJoint, GenericJointBuilder, Group, ImpulseJointHandle,
+    ImpulseJointSet, InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis,
+    MassProperties, MotorModel, RigidBodyBuilder, RigidBodyHandle, RigidBodySet, SharedShape,
 };
 use retarget::robots::{
     ALLEGRO_LEFT_URDF, ALLEGRO_RIGHT_URDF, AllegroHand, AllegroJoints, HandSide,
@@ -92,206 +92,33 @@ impl PhysicalHand {
         colliders: &mut ColliderSet,
         joints: &mut ImpulseJointSet,
     ) -> Result<Self> {
-        let text = match side {
-            HandSide::Right => ALLEGRO_RIGHT_URDF,
-            HandSide::Left => ALLEGRO_LEFT_URDF,
-        };
-        let robot = urdf_rs::read_from_string(text).map_err(|source| Error::Urdf {
-            side: side.name(),
-            source,
-        })?;
-        let links: HashMap<&str, &urdf_rs::Link> =
-            robot.links.iter().map(|l| (l.name.as_str(), l)).collect();
-        let missing = |what: String| Error::MissingPart {
-            side: side.name(),
-            what,
-        };
-        let groups = InteractionGroups::new(HAND, OBJECTS | TABLE, InteractionTestMode::And);
-
-        // Every link's body and its pose in that body.
-        let mut placed: HashMap<String, (RigidBodyHandle, Isometry3<f64>, Isometry3<f64>)> =
-            HashMap::new();
-        let palm_link = AllegroHand::PALM_LINK;
+        let robot = read_urdf(side)?;
         let palm = bodies
             .insert(RigidBodyBuilder::kinematic_position_based().pose(convert::pose(t_world_palm)));
-        placed.insert(
-            palm_link.to_string(),
-            (palm, Isometry3::identity(), *t_world_palm),
-        );
-        let attach = |link: &urdf_rs::Link,
-                      body: RigidBodyHandle,
-                      in_body: &Isometry3<f64>,
-                      tip: bool,
-                      bodies: &mut RigidBodySet,
-                      colliders: &mut ColliderSet| {
-            let mass = link.inertial.mass.value;
-            if tip {
-                colliders.insert_with_parent(
-                    ColliderBuilder::ball(physics.tip_radius as f32)
-                        .position(convert::pose(in_body))
-                        .mass(mass as f32)
-                        .friction(physics.pad_friction as f32)
-                        .collision_groups(groups),
-                    body,
-                    bodies,
-                );
-                return;
-            }
-            let boxes: Vec<_> = link
-                .collision
-                .iter()
-                .filter_map(|c| match &c.geometry {
-                    urdf_rs::Geometry::Box { size } => Some((urdf_pose(&c.origin), size.0)),
-                    _ => None,
-                })
-                .collect();
-            let share = mass / boxes.len().max(1) as f64;
-            for (origin, size) in boxes {
-                let [x, y, z] = size.map(|s| (s / 2.0) as f32);
-                colliders.insert_with_parent(
-                    ColliderBuilder::new(SharedShape::cuboid(x, y, z))
-                        .position(convert::pose(&(in_body * origin)))
-                        .mass(share as f32)
-                        .friction(physics.pad_friction as f32)
-                        .collision_groups(groups),
-                    body,
-                    bodies,
-                );
-            }
-        };
-        let palm_urdf = links
-            .get(palm_link)
-            .ok_or_else(|| missing(format!("link {palm_link}")))?;
-        attach(
-            palm_urdf,
+        let mut builder = HandBuilder {
+            side,
+            physics,
+            q,
+            links: robot.links.iter().map(|l| (l.name.as_str(), l)).collect(),
+            groups: InteractionGroups::new(HAND, OBJECTS | TABLE, InteractionTestMode::And),
             palm,
-            &Isometry3::identity(),
-            false,
+            placed: HashMap::from([(
+                AllegroHand::PALM_LINK.to_string(),
+                (palm, Isometry3::identity(), *t_world_palm),
+            )]),
+            finger_joints: HashMap::new(),
+            finger_links: Vec::new(),
             bodies,
             colliders,
-        );
-
-        let mut finger_joints: HashMap<String, FingerJoint> = HashMap::new();
-        let mut finger_links = Vec::new();
-        // Joints in the URDF come parent before child along each finger; sweep until all placed.
-        let mut pending: Vec<&urdf_rs::Joint> = robot.joints.iter().collect();
-        while !pending.is_empty() {
-            let before = pending.len();
-            let mut rest = Vec::new();
-            for joint in pending {
-                let Some(&(parent_body, parent_in_body, parent_world)) =
-                    placed.get(&joint.parent.link)
-                else {
-                    rest.push(joint);
-                    continue;
-                };
-                let child = links
-                    .get(joint.child.link.as_str())
-                    .ok_or_else(|| missing(format!("link {}", joint.child.link)))?;
-                let origin = urdf_pose(&joint.origin);
-                match joint.joint_type {
-                    urdf_rs::JointType::Fixed => {
-                        let in_body = parent_in_body * origin;
-                        let tip = AllegroHand::TIP_LINKS.contains(&child.name.as_str());
-                        if parent_body != palm || tip {
-                            attach(child, parent_body, &in_body, tip, bodies, colliders);
-                        }
-                        placed.insert(
-                            child.name.clone(),
-                            (parent_body, in_body, parent_world * origin),
-                        );
-                    }
-                    urdf_rs::JointType::Revolute => {
-                        let index = AllegroHand::JOINT_NAMES
-                            .iter()
-                            .position(|n| *n == joint.name)
-                            .ok_or_else(|| missing(format!("joint {} in CAN order", joint.name)))?;
-                        let axis = Unit::new_normalize(Vector3::from(joint.axis.xyz.0));
-                        let angle = UnitQuaternion::from_axis_angle(&axis, q.0[index]);
-                        let world = parent_world * origin * angle;
-                        let body = bodies.insert(
-                            RigidBodyBuilder::dynamic()
-                                .pose(convert::pose(&world))
-                                .additional_mass_properties(MassProperties::new(
-                                    rapier3d::math::Vector::ZERO,
-                                    0.0,
-                                    rapier3d::math::Vector::splat(physics.rotor_inertia as f32),
-                                ))
-                                .can_sleep(false),
-                        );
-                        attach(
-                            child,
-                            body,
-                            &Isometry3::identity(),
-                            false,
-                            bodies,
-                            colliders,
-                        );
-                        // The joint frame's x is the rotation axis.
-                        let align = UnitQuaternion::rotation_between(&Vector3::x(), &axis)
-                            .unwrap_or_else(|| {
-                                UnitQuaternion::from_axis_angle(
-                                    &Vector3::z_axis(),
-                                    std::f64::consts::PI,
-                                )
-                            });
-                        let frame1 = parent_in_body
-                            * origin
-                            * Isometry3::from_parts(Translation3::identity(), align);
-                        let frame2 = Isometry3::from_parts(Translation3::identity(), align);
-                        let generic = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-                            .local_frame1(convert::pose(&frame1))
-                            .local_frame2(convert::pose(&frame2))
-                            .limits(
-                                JointAxis::AngX,
-                                [joint.limit.lower as f32, joint.limit.upper as f32],
-                            )
-                            .motor_model(JointAxis::AngX, MotorModel::ForceBased)
-                            .motor_velocity(JointAxis::AngX, 0.0, physics.damping as f32)
-                            .contacts_enabled(false)
-                            .build();
-                        let handle = joints.insert(parent_body, body, generic, true);
-                        finger_joints.insert(
-                            joint.name.clone(),
-                            FingerJoint {
-                                parent: parent_body,
-                                child: body,
-                                origin: (parent_in_body * origin).rotation,
-                                axis,
-                                handle,
-                            },
-                        );
-                        finger_links.push(body);
-                        placed.insert(child.name.clone(), (body, Isometry3::identity(), world));
-                    }
-                    _ => {
-                        return Err(missing(format!(
-                            "support for joint {} of type {:?}",
-                            joint.name, joint.joint_type
-                        )));
-                    }
-                }
-            }
-            if rest.len() == before {
-                return Err(missing(format!(
-                    "path from {palm_link} to joint {}",
-                    rest[0].name
-                )));
-            }
-            pending = rest;
-        }
-        let joints = AllegroHand::JOINT_NAMES
-            .iter()
-            .map(|name| {
-                finger_joints
-                    .remove(*name)
-                    .ok_or_else(|| missing(format!("joint {name}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
+            joints,
+        };
+        builder.attach_palm()?;
+        builder.place_joints(&robot.joints)?;
+        let joints = builder.joints_in_can_order()?;
         Ok(Self {
             side,
             palm,
-            links: finger_links,
+            links: builder.finger_links,
             joints,
         })
     }
@@ -361,4 +188,276 @@ impl PhysicalHand {
         }
         (positions, velocities)
     }
+}
+
+/// The hand's URDF, parsed.
+fn read_urdf(side: HandSide) -> Result<urdf_rs::Robot> {
+    let text = match side {
+        HandSide::Right => ALLEGRO_RIGHT_URDF,
+        HandSide::Left => ALLEGRO_LEFT_URDF,
+    };
+    urdf_rs::read_from_string(text).map_err(|source| Error::Urdf {
+        side: side.name(),
+        source,
+    })
+}
+
+/// A placed link: the body it belongs to, its pose in that body and its pose in the world.
+type Placement = (RigidBodyHandle, Isometry3<f64>, Isometry3<f64>);
+
+/// One hand being built: the URDF's links, where each placed link sits, the finger joints made
+/// so far, and the world's sets that receive the bodies, colliders and joints.
+struct HandBuilder<'a> {
+    side: HandSide,
+    physics: &'a HandPhysics,
+    q: &'a AllegroJoints,
+    links: HashMap<&'a str, &'a urdf_rs::Link>,
+    groups: InteractionGroups,
+    palm: RigidBodyHandle,
+    /// Every link's body and its pose in that body.
+    placed: HashMap<String, Placement>,
+    finger_joints: HashMap<String, FingerJoint>,
+    finger_links: Vec<RigidBodyHandle>,
+    bodies: &'a mut RigidBodySet,
+    colliders: &'a mut ColliderSet,
+    joints: &'a mut ImpulseJointSet,
+}
+
+impl<'a> HandBuilder<'a> {
+    /// The error for a part of the hand that the URDF lacks (or that we cannot build).
+    fn missing(&self, what: String) -> Error {
+        Error::MissingPart {
+            side: self.side.name(),
+            what,
+        }
+    }
+
+    /// The URDF link named `name`.
+    fn link(&self, name: &str) -> Result<&'a urdf_rs::Link> {
+        self.links
+            .get(name)
+            .copied()
+            .ok_or_else(|| self.missing(format!("link {name}")))
+    }
+
+    /// The palm link's collision boxes on the palm body.
+    fn attach_palm(&mut self) -> Result<()> {
+        let palm_urdf = self.link(AllegroHand::PALM_LINK)?;
+        self.attach(palm_urdf, self.palm, &Isometry3::identity(), false);
+        Ok(())
+    }
+
+    /// A link's colliders on `body` at `in_body`: a rounded pad for a fingertip, else its boxes.
+    fn attach(
+        &mut self,
+        link: &urdf_rs::Link,
+        body: RigidBodyHandle,
+        in_body: &Isometry3<f64>,
+        tip: bool,
+    ) {
+        if tip {
+            self.attach_tip(link, body, in_body);
+        } else {
+            self.attach_boxes(link, body, in_body);
+        }
+    }
+
+    /// A fingertip's ball collider with the link's mass.
+    fn attach_tip(
+        &mut self,
+        link: &urdf_rs::Link,
+        body: RigidBodyHandle,
+        in_body: &Isometry3<f64>,
+    ) {
+        let mass = link.inertial.mass.value;
+        self.colliders.insert_with_parent(
+            ColliderBuilder::ball(self.physics.tip_radius as f32)
+                .position(convert::pose(in_body))
+                .mass(mass as f32)
+                .friction(self.physics.pad_friction as f32)
+                .collision_groups(self.groups),
+            body,
+            self.bodies,
+        );
+    }
+
+    /// A link's URDF collision boxes, sharing the link's mass equally.
+    fn attach_boxes(
+        &mut self,
+        link: &urdf_rs::Link,
+        body: RigidBodyHandle,
+        in_body: &Isometry3<f64>,
+    ) {
+        let mass = link.inertial.mass.value;
+        let boxes: Vec<_> = link
+            .collision
+            .iter()
+            .filter_map(|c| match &c.geometry {
+                urdf_rs::Geometry::Box { size } => Some((urdf_pose(&c.origin), size.0)),
+                _ => None,
+            })
+            .collect();
+        let share = mass / boxes.len().max(1) as f64;
+        for (origin, size) in boxes {
+            let [x, y, z] = size.map(|s| (s / 2.0) as f32);
+            self.colliders.insert_with_parent(
+                ColliderBuilder::new(SharedShape::cuboid(x, y, z))
+                    .position(convert::pose(&(in_body * origin)))
+                    .mass(share as f32)
+                    .friction(self.physics.pad_friction as f32)
+                    .collision_groups(self.groups),
+                body,
+                self.bodies,
+            );
+        }
+    }
+
+    /// Places every joint's child link. Joints in the URDF come parent before child along each
+    /// finger; sweep until all are placed, and fail when a sweep places none.
+    fn place_joints(&mut self, joints: &[urdf_rs::Joint]) -> Result<()> {
+        let mut pending: Vec<&urdf_rs::Joint> = joints.iter().collect();
+        while !pending.is_empty() {
+            let before = pending.len();
+            let mut rest = Vec::new();
+            for joint in pending {
+                let Some(&parent) = self.placed.get(&joint.parent.link) else {
+                    rest.push(joint);
+                    continue;
+                };
+                self.place_joint(joint, parent)?;
+            }
+            if rest.len() == before {
+                return Err(self.missing(format!(
+                    "path from {} to joint {}",
+                    AllegroHand::PALM_LINK,
+                    rest[0].name
+                )));
+            }
+            pending = rest;
+        }
+        Ok(())
+    }
+
+    /// Places the child link of `joint`, whose parent link is placed at `parent`.
+    fn place_joint(&mut self, joint: &urdf_rs::Joint, parent: Placement) -> Result<()> {
+        let child = self.link(&joint.child.link)?;
+        let origin = urdf_pose(&joint.origin);
+        match joint.joint_type {
+            urdf_rs::JointType::Fixed => {
+                self.place_fixed(child, parent, &origin);
+                Ok(())
+            }
+            urdf_rs::JointType::Revolute => self.place_revolute(joint, child, parent, &origin),
+            _ => Err(self.missing(format!(
+                "support for joint {} of type {:?}",
+                joint.name, joint.joint_type
+            ))),
+        }
+    }
+
+    /// A fixed joint's child rides on its parent's body (a palm-fixed link only adds a tip).
+    fn place_fixed(&mut self, child: &urdf_rs::Link, parent: Placement, origin: &Isometry3<f64>) {
+        let (parent_body, parent_in_body, parent_world) = parent;
+        let in_body = parent_in_body * origin;
+        let tip = AllegroHand::TIP_LINKS.contains(&child.name.as_str());
+        if parent_body != self.palm || tip {
+            self.attach(child, parent_body, &in_body, tip);
+        }
+        self.placed.insert(
+            child.name.clone(),
+            (parent_body, in_body, parent_world * origin),
+        );
+    }
+
+    /// A finger joint: the child's own dynamic body at the joint's angle in `q`, joined to the
+    /// parent's body by a damped revolute joint within the URDF's limits.
+    fn place_revolute(
+        &mut self,
+        joint: &urdf_rs::Joint,
+        child: &urdf_rs::Link,
+        parent: Placement,
+        origin: &Isometry3<f64>,
+    ) -> Result<()> {
+        let (parent_body, parent_in_body, parent_world) = parent;
+        let index = AllegroHand::JOINT_NAMES
+            .iter()
+            .position(|n| *n == joint.name)
+            .ok_or_else(|| self.missing(format!("joint {} in CAN order", joint.name)))?;
+        let axis = Unit::new_normalize(Vector3::from(joint.axis.xyz.0));
+        let angle = UnitQuaternion::from_axis_angle(&axis, self.q.0[index]);
+        let world = parent_world * origin * angle;
+        let body = self.insert_finger_body(&world);
+        self.attach(child, body, &Isometry3::identity(), false);
+        let frame1_in_parent = parent_in_body * origin;
+        let generic = revolute_joint(joint, &frame1_in_parent, &axis, self.physics.damping);
+        let handle = self.joints.insert(parent_body, body, generic, true);
+        self.finger_joints.insert(
+            joint.name.clone(),
+            FingerJoint {
+                parent: parent_body,
+                child: body,
+                origin: frame1_in_parent.rotation,
+                axis,
+                handle,
+            },
+        );
+        self.finger_links.push(body);
+        self.placed
+            .insert(child.name.clone(), (body, Isometry3::identity(), world));
+        Ok(())
+    }
+
+    /// A finger link's dynamic body at `world`, with the rotor's reflected inertia added.
+    fn insert_finger_body(&mut self, world: &Isometry3<f64>) -> RigidBodyHandle {
+        self.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .pose(convert::pose(world))
+                .additional_mass_properties(MassProperties::new(
+                    rapier3d::math::Vector::ZERO,
+                    0.0,
+                    rapier3d::math::Vector::splat(self.physics.rotor_inertia as f32),
+                ))
+                .can_sleep(false),
+        )
+    }
+
+    /// The finger joints in CAN order, each one required.
+    fn joints_in_can_order(&mut self) -> Result<Vec<FingerJoint>> {
+        let mut finger_joints = std::mem::take(&mut self.finger_joints);
+        AllegroHand::JOINT_NAMES
+            .iter()
+            .map(|name| {
+                finger_joints
+                    .remove(*name)
+                    .ok_or_else(|| self.missing(format!("joint {name}")))
+            })
+            .collect::<Result<Vec<_>>>()
+    }
+}
+
+/// The revolute joint model: its frame (x along `axis`) at `frame1_in_parent` on the parent
+/// body and at the child body's origin, the URDF's limits, and the gearbox's viscous damping.
+fn revolute_joint(
+    joint: &urdf_rs::Joint,
+    frame1_in_parent: &Isometry3<f64>,
+    axis: &Unit<Vector3<f64>>,
+    damping: f64,
+) -> GenericJoint {
+    // The joint frame's x is the rotation axis.
+    let align = UnitQuaternion::rotation_between(&Vector3::x(), axis).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+    });
+    let frame1 = frame1_in_parent * Isometry3::from_parts(Translation3::identity(), align);
+    let frame2 = Isometry3::from_parts(Translation3::identity(), align);
+    GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+        .local_frame1(convert::pose(&frame1))
+        .local_frame2(convert::pose(&frame2))
+        .limits(
+            JointAxis::AngX,
+            [joint.limit.lower as f32, joint.limit.upper as f32],
+        )
+        .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+        .motor_velocity(JointAxis::AngX, 0.0, damping as f32)
+        .contacts_enabled(false)
+        .build()
 }

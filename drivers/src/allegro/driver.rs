@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide};
 
 use crate::allegro::codec::{AllegroMessage, HandInfo, HandProfile, msg};
-use crate::can::CanBus;
+use crate::can::{CanBus, CanFrame};
 use crate::hand::{Hand, HandError, HandFault, HandState, HandStatus};
 use crate::pacer::EventRate;
 
@@ -428,6 +428,7 @@ fn request(
     }
 }
 
+/// The PD thread: ticks until a fault or shutdown, then switches the hand off and records why.
 fn control_loop(
     bus: &mut dyn CanBus,
     config: &HandConfig,
@@ -436,175 +437,270 @@ fn control_loop(
     stop: &AtomicBool,
     device: &str,
 ) {
-    let id = config.device_id;
-    let period = Duration::from_millis(u64::from(config.period_ms));
-    let allowed_silence = period.mul_f64(config.missing_periods);
-    let mut pd = PdController::new(config.clone(), profile);
-    let mut counts = [0i16; 16];
-    let mut mask = 0u8;
-    let mut last_set = Instant::now();
-    let mut last_info = Instant::now();
-    let mut cycle = 0u64;
-    let mut targets_initialised = false;
-
-    let fault = loop {
-        if stop.load(Ordering::SeqCst) {
-            break HandFault::ShutDown;
-        }
-        // Short waits, so that a silent stream is noticed within a fraction of a period.
-        let frame = match bus.recv(period / 4) {
-            Ok(frame) => frame,
-            Err(e) => break HandFault::Bus(e.to_string()),
-        };
-        let now = Instant::now();
-        if let Some(frame) = frame {
-            match AllegroMessage::decode(&frame) {
-                Err(_) => lock(shared).bad_frames += 1,
-                Ok((device_id, _)) if device_id != id => lock(shared).ignored_frames += 1,
-                Ok((_, AllegroMessage::FingerPose { finger, counts: c })) => {
-                    let f = finger as usize;
-                    counts[4 * f..4 * f + 4].copy_from_slice(&c);
-                    mask |= 1 << f;
-                }
-                Ok((_, AllegroMessage::HandInfo(info))) => {
-                    if info.status.high_temperature() || info.status.internal_communication_fault()
-                    {
-                        let mut detail = Vec::new();
-                        if info.status.high_temperature() {
-                            detail.push("high temperature");
-                        }
-                        if info.status.internal_communication_fault() {
-                            detail.push("internal communication fault");
-                        }
-                        break HandFault::HardwareFault {
-                            status: info.status.0,
-                            detail: detail.join(", "),
-                        };
-                    }
-                }
-                Ok((_, AllegroMessage::Temperature { finger, celsius })) => {
-                    if let Some((joint, c)) = celsius
-                        .iter()
-                        .enumerate()
-                        .find(|(_, c)| **c > config.max_temperature)
-                    {
-                        break HandFault::OverTemperature {
-                            finger,
-                            joint: joint as u8,
-                            celsius: *c,
-                            limit: config.max_temperature,
-                        };
-                    }
-                }
-                Ok(_) => lock(shared).ignored_frames += 1,
-            }
-        }
-
-        if mask == 0x0F {
-            mask = 0;
-            let started = Instant::now();
-            let targets = {
-                let mut s = lock(shared);
-                if !targets_initialised {
-                    // Hold where the hand is until told otherwise.
-                    let held: [f64; 16] =
-                        std::array::from_fn(|j| profile.counts_to_radians(counts[j]));
-                    s.targets = AllegroJoints(held);
-                    targets_initialised = true;
-                }
-                s.new_targets = false;
-                s.targets
-            };
-            let out = pd.update(&counts, &targets.0);
-            if let Err(e) = send_torques(bus, id, &out.pwm) {
-                break HandFault::Bus(e.to_string());
-            }
-            let torques_sent = Instant::now();
-            cycle += 1;
-            last_set = now;
-            let mut s = lock(shared);
-            s.timing.tick(now);
-            s.timing.work(started.elapsed());
-            s.bus = bus.counters();
-            s.state = Some(HandState {
-                positions: AllegroJoints(out.positions),
-                velocities: out.velocities,
-                torques: out.torques,
-                targets,
-                received: now,
-                torques_sent,
-                cycle,
-            });
-        } else if targets_initialised {
-            // New targets between two position sets: apply them now with the latest filtered
-            // state instead of waiting up to a period for the next set.
-            let fresh = {
-                let mut s = lock(shared);
-                std::mem::take(&mut s.new_targets).then_some(s.targets)
-            };
-            if let Some(targets) = fresh
-                && let Some(out) = pd.retarget(&targets.0)
-            {
-                if let Err(e) = send_torques(bus, id, &out.pwm) {
-                    break HandFault::Bus(e.to_string());
-                }
-                let torques_sent = Instant::now();
-                let mut s = lock(shared);
-                if let Some(state) = s.state.as_mut() {
-                    state.targets = targets;
-                    state.torques = out.torques;
-                    state.torques_sent = torques_sent;
-                }
-            }
-        }
-
-        let silent = now.saturating_duration_since(last_set);
-        if silent > allowed_silence {
-            break HandFault::PositionStreamLost {
-                silent_ms: silent.as_secs_f64() * 1000.0,
-                periods: silent.as_secs_f64() / period.as_secs_f64(),
-                period_ms: config.period_ms,
-            };
-        }
-        if now.saturating_duration_since(last_info) >= config.info_poll {
-            last_info = now;
-            if let Err(e) = bus.send(
-                &AllegroMessage::Request {
-                    message: msg::HAND_INFO,
-                }
-                .encode(id),
-            ) {
-                break HandFault::Bus(e.to_string());
-            }
-        }
-    };
-
-    // Zero torque, streams off, servo off, whatever went wrong.
-    for f in 0..4u8 {
-        let _ = bus.send(
-            &AllegroMessage::SetTorque {
-                finger: f,
-                pwm: [0; 4],
-            }
-            .encode(id),
-        );
-    }
-    let _ = bus.send(
-        &AllegroMessage::SetPeriod {
-            position_ms: 0,
-            imu_ms: 0,
-            temperature_ms: 0,
-        }
-        .encode(id),
-    );
-    let _ = bus.send(&AllegroMessage::SystemOff.encode(id));
+    let mut pd_loop = ControlLoop::new(bus, config, profile, shared);
+    let fault = pd_loop.run_until_fault(stop);
+    pd_loop.switch_off();
     if fault != HandFault::ShutDown {
         tracing::error!("{device}: switched off: {fault}");
     }
     let mut s = lock(shared);
     s.running = false;
     s.fault = Some(fault);
-    s.bus = bus.counters();
+    s.bus = pd_loop.bus.counters();
+}
+
+/// The PD loop's state between two frames: the controller, the position set being gathered and
+/// the clocks of the watchdogs. Everything lives here so that a tick allocates nothing.
+struct ControlLoop<'a> {
+    bus: &'a mut dyn CanBus,
+    config: &'a HandConfig,
+    profile: HandProfile,
+    shared: &'a Mutex<Shared>,
+    id: u8,
+    period: Duration,
+    allowed_silence: Duration,
+    pd: PdController,
+    counts: [i16; 16],
+    /// One bit per finger whose position frame of this set has arrived.
+    mask: u8,
+    last_set: Instant,
+    last_info: Instant,
+    cycle: u64,
+    targets_initialised: bool,
+}
+
+impl<'a> ControlLoop<'a> {
+    /// A loop that has seen no frame yet; its watchdogs count from now.
+    fn new(
+        bus: &'a mut dyn CanBus,
+        config: &'a HandConfig,
+        profile: HandProfile,
+        shared: &'a Mutex<Shared>,
+    ) -> Self {
+        let period = Duration::from_millis(u64::from(config.period_ms));
+        Self {
+            id: config.device_id,
+            period,
+            allowed_silence: period.mul_f64(config.missing_periods),
+            pd: PdController::new(config.clone(), profile),
+            counts: [0i16; 16],
+            mask: 0u8,
+            last_set: Instant::now(),
+            last_info: Instant::now(),
+            cycle: 0u64,
+            targets_initialised: false,
+            bus,
+            config,
+            profile,
+            shared,
+        }
+    }
+
+    /// Runs ticks until shutdown is asked for or something goes wrong; returns why it stopped.
+    fn run_until_fault(&mut self, stop: &AtomicBool) -> HandFault {
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                break HandFault::ShutDown;
+            }
+            if let Err(fault) = self.tick() {
+                break fault;
+            }
+        }
+    }
+
+    /// One wait for a frame, then the PD cycle or early targets it allows, then the watchdogs.
+    fn tick(&mut self) -> Result<(), HandFault> {
+        // Short waits, so that a silent stream is noticed within a fraction of a period.
+        let frame = self.bus.recv(self.period / 4).map_err(bus_fault)?;
+        let now = Instant::now();
+        if let Some(frame) = frame {
+            self.take_frame(&frame)?;
+        }
+        if self.mask == 0x0F {
+            self.run_cycle(now)?;
+        } else if self.targets_initialised {
+            self.apply_new_targets()?;
+        }
+        self.check_position_stream(now)?;
+        self.poll_hand_info(now)
+    }
+
+    /// Files one received frame: position counts, fault checks, or a counted bad / ignored frame.
+    fn take_frame(&mut self, frame: &CanFrame) -> Result<(), HandFault> {
+        match AllegroMessage::decode(frame) {
+            Err(_) => lock(self.shared).bad_frames += 1,
+            Ok((device_id, _)) if device_id != self.id => lock(self.shared).ignored_frames += 1,
+            Ok((_, AllegroMessage::FingerPose { finger, counts: c })) => {
+                let f = finger as usize;
+                self.counts[4 * f..4 * f + 4].copy_from_slice(&c);
+                self.mask |= 1 << f;
+            }
+            Ok((_, AllegroMessage::HandInfo(info))) => {
+                if let Some(fault) = hardware_fault(&info) {
+                    return Err(fault);
+                }
+            }
+            Ok((_, AllegroMessage::Temperature { finger, celsius })) => {
+                if let Some(fault) = over_temperature(finger, &celsius, self.config.max_temperature)
+                {
+                    return Err(fault);
+                }
+            }
+            Ok(_) => lock(self.shared).ignored_frames += 1,
+        }
+        Ok(())
+    }
+
+    /// A complete position set: the PD cycle, its torques out, and the new state published.
+    fn run_cycle(&mut self, now: Instant) -> Result<(), HandFault> {
+        self.mask = 0;
+        let started = Instant::now();
+        let targets = self.take_targets();
+        let out = self.pd.update(&self.counts, &targets.0);
+        send_torques(self.bus, self.id, &out.pwm).map_err(bus_fault)?;
+        let torques_sent = Instant::now();
+        self.cycle += 1;
+        self.last_set = now;
+        let mut s = lock(self.shared);
+        s.timing.tick(now);
+        s.timing.work(started.elapsed());
+        s.bus = self.bus.counters();
+        s.state = Some(HandState {
+            positions: AllegroJoints(out.positions),
+            velocities: out.velocities,
+            torques: out.torques,
+            targets,
+            received: now,
+            torques_sent,
+            cycle: self.cycle,
+        });
+        Ok(())
+    }
+
+    /// The targets for this cycle (on the first, where the hand is), marked as consumed.
+    fn take_targets(&mut self) -> AllegroJoints {
+        let mut s = lock(self.shared);
+        if !self.targets_initialised {
+            // Hold where the hand is until told otherwise.
+            let held: [f64; 16] =
+                std::array::from_fn(|j| self.profile.counts_to_radians(self.counts[j]));
+            s.targets = AllegroJoints(held);
+            self.targets_initialised = true;
+        }
+        s.new_targets = false;
+        s.targets
+    }
+
+    /// New targets between two position sets: applied now with the latest filtered state
+    /// instead of waiting up to a period for the next set.
+    fn apply_new_targets(&mut self) -> Result<(), HandFault> {
+        let fresh = {
+            let mut s = lock(self.shared);
+            std::mem::take(&mut s.new_targets).then_some(s.targets)
+        };
+        if let Some(targets) = fresh
+            && let Some(out) = self.pd.retarget(&targets.0)
+        {
+            send_torques(self.bus, self.id, &out.pwm).map_err(bus_fault)?;
+            let torques_sent = Instant::now();
+            let mut s = lock(self.shared);
+            if let Some(state) = s.state.as_mut() {
+                state.targets = targets;
+                state.torques = out.torques;
+                state.torques_sent = torques_sent;
+            }
+        }
+        Ok(())
+    }
+
+    /// The position-stream watchdog: too long without a complete set is a fault.
+    fn check_position_stream(&self, now: Instant) -> Result<(), HandFault> {
+        let silent = now.saturating_duration_since(self.last_set);
+        if silent > self.allowed_silence {
+            return Err(HandFault::PositionStreamLost {
+                silent_ms: silent.as_secs_f64() * 1000.0,
+                periods: silent.as_secs_f64() / self.period.as_secs_f64(),
+                period_ms: self.config.period_ms,
+            });
+        }
+        Ok(())
+    }
+
+    /// Asks for HAND_INFO once per poll interval, to watch its fault bits.
+    fn poll_hand_info(&mut self, now: Instant) -> Result<(), HandFault> {
+        if now.saturating_duration_since(self.last_info) >= self.config.info_poll {
+            self.last_info = now;
+            self.bus
+                .send(
+                    &AllegroMessage::Request {
+                        message: msg::HAND_INFO,
+                    }
+                    .encode(self.id),
+                )
+                .map_err(bus_fault)?;
+        }
+        Ok(())
+    }
+
+    /// Zero torque, streams off, servo off, whatever went wrong (send errors are ignored).
+    fn switch_off(&mut self) {
+        let id = self.id;
+        for f in 0..4u8 {
+            let _ = self.bus.send(
+                &AllegroMessage::SetTorque {
+                    finger: f,
+                    pwm: [0; 4],
+                }
+                .encode(id),
+            );
+        }
+        let _ = self.bus.send(
+            &AllegroMessage::SetPeriod {
+                position_ms: 0,
+                imu_ms: 0,
+                temperature_ms: 0,
+            }
+            .encode(id),
+        );
+        let _ = self.bus.send(&AllegroMessage::SystemOff.encode(id));
+    }
+}
+
+/// A bus failure as the fault that stops the loop.
+fn bus_fault(error: crate::can::CanError) -> HandFault {
+    HandFault::Bus(error.to_string())
+}
+
+/// The fault that HAND_INFO's status bits report, if any.
+fn hardware_fault(info: &HandInfo) -> Option<HandFault> {
+    if !(info.status.high_temperature() || info.status.internal_communication_fault()) {
+        return None;
+    }
+    let mut detail = Vec::new();
+    if info.status.high_temperature() {
+        detail.push("high temperature");
+    }
+    if info.status.internal_communication_fault() {
+        detail.push("internal communication fault");
+    }
+    Some(HandFault::HardwareFault {
+        status: info.status.0,
+        detail: detail.join(", "),
+    })
+}
+
+/// The first joint of a temperature frame over `limit`, as a fault.
+fn over_temperature(finger: u8, celsius: &[u8; 4], limit: u8) -> Option<HandFault> {
+    celsius
+        .iter()
+        .enumerate()
+        .find(|(_, c)| **c > limit)
+        .map(|(joint, c)| HandFault::OverTemperature {
+            finger,
+            joint: joint as u8,
+            celsius: *c,
+            limit,
+        })
 }
 
 /// The four SET_TORQUE frames of one cycle.

@@ -386,56 +386,12 @@ impl Controller {
 
     /// Handles one request; returns the extra status bits and the reply payload.
     pub fn handle(&mut self, request: &Request) -> (u8, Vec<u8>) {
-        const INVALID: u8 = Status::INVALID;
         self.requests += 1;
         match request {
             Request::GetVersion => (0, self.config.version.encode()),
-            Request::GetRobotSn => {
-                let mut sn = format!(
-                    "{}\0{}\0",
-                    self.config.version.arm_sn, self.config.version.control_box_sn
-                )
-                .into_bytes();
-                sn.resize(40, 0);
-                (0, sn)
-            }
-            Request::MotionEnable { servo, enable } => {
-                if *servo != 8 && !(1..=6).contains(servo) {
-                    return (INVALID, Vec::new());
-                }
-                self.enabled = *enable;
-                if *enable {
-                    self.system_reset();
-                } else {
-                    self.clear_motion();
-                    self.state = state::STOPPED;
-                }
-                (0, Vec::new())
-            }
-            Request::SetState(s) => {
-                match *s {
-                    0 => {
-                        if self.enabled && !self.error.is_set() {
-                            self.state = if self.cmdnum() > 0 {
-                                state::MOVING
-                            } else {
-                                state::READY
-                            };
-                        }
-                    }
-                    3 => {
-                        if self.ready() {
-                            self.state = state::PAUSED;
-                        }
-                    }
-                    4 | 6 => {
-                        self.clear_motion();
-                        self.state = state::STOPPED;
-                    }
-                    _ => return (INVALID, Vec::new()),
-                }
-                (0, Vec::new())
-            }
+            Request::GetRobotSn => (0, self.robot_sn()),
+            Request::MotionEnable { servo, enable } => self.motion_enable(*servo, *enable),
+            Request::SetState(s) => self.set_state(*s),
             Request::GetState => (0, vec![self.state]),
             Request::GetCmdNum => (0, self.cmdnum().to_be_bytes().to_vec()),
             Request::GetErrorWarn => (0, vec![self.error.0, self.warning.0]),
@@ -448,135 +404,30 @@ impl Controller {
                 self.warning = ControllerWarning(0);
                 (0, Vec::new())
             }
-            Request::SetMode { mode, .. } => {
-                if !matches!(mode, 0 | 1) {
-                    return (INVALID, Vec::new());
-                }
-                self.mode = *mode;
-                self.system_reset();
-                (0, Vec::new())
-            }
+            Request::SetMode { mode, .. } => self.set_mode(*mode),
             Request::MoveJoint {
                 joints,
                 speed,
                 acceleration,
                 ..
-            } => {
-                if self.mode != 0 || !self.ready() {
-                    return (INVALID, Vec::new());
-                }
-                let Some(target) = self.joint_target(joints) else {
-                    return (0, Vec::new());
-                };
-                self.queue.push_back(Queued::Joint {
-                    target,
-                    speed: speed.clamp(1e-4, self.config.max_joint_speed),
-                    acceleration: acceleration.clamp(0.01, self.config.max_joint_acceleration),
-                });
-                self.state = state::MOVING;
-                (0, 1u16.to_be_bytes().to_vec())
-            }
+            } => self.queue_joint_move(joints, *speed, *acceleration),
             Request::MoveLine {
                 pose,
                 speed,
                 acceleration,
                 ..
-            } => {
-                if self.mode != 0 || !self.ready() {
-                    return (INVALID, Vec::new());
-                }
-                // +∞ keeps the coordinate of the last commanded (or current) pose.
-                let base = self
-                    .last_tcp_target
-                    .unwrap_or_else(|| pose_of(&self.tcp(&self.end_of_queue())));
-                let mut pose = *pose;
-                for (v, b) in pose.position.iter_mut().zip(base.position) {
-                    if !v.is_finite() {
-                        *v = b;
-                    }
-                }
-                for (v, b) in pose.rpy.iter_mut().zip(base.rpy) {
-                    if !v.is_finite() {
-                        *v = b;
-                    }
-                }
-                let target = isometry_of(&pose);
-                match self.ik_for_tcp(&target, &self.end_of_queue()) {
-                    Some(q) if self.within_limits(&q) => {}
-                    _ => {
-                        self.warning = ControllerWarning::W14;
-                        return (INVALID, Vec::new());
-                    }
-                }
-                self.last_tcp_target = Some(pose);
-                self.queue.push_back(Queued::Line {
-                    target,
-                    speed: speed.clamp(1e-4, 1.0),
-                    acceleration: acceleration.clamp(1e-3, 50.0),
-                });
-                self.state = state::MOVING;
-                (0, 1u16.to_be_bytes().to_vec())
-            }
-            Request::ServoJ { joints, .. } => {
-                if self.mode != 1 || !self.ready() {
-                    return (INVALID, Vec::new());
-                }
-                let Some(target) = self.joint_target(joints) else {
-                    return (0, Vec::new());
-                };
-                self.servo_target = Some(target);
-                (0, Vec::new())
-            }
+            } => self.queue_line_move(pose, *speed, *acceleration),
+            Request::ServoJ { joints, .. } => self.servo_joints(joints),
             Request::ServoCart {
                 pose, tool_frame, ..
-            } => {
-                if self.mode != 1 || !self.ready() {
-                    return (INVALID, Vec::new());
-                }
-                let seed = self.servo_target.unwrap_or(self.joints);
-                let mut target = isometry_of(pose);
-                if *tool_frame {
-                    target = self.tcp(&seed) * target;
-                }
-                match self.ik_for_tcp(&target, &seed) {
-                    Some(q) if self.within_limits(&q) => self.servo_target = Some(q),
-                    Some(_) => self.raise(ControllerError::C23),
-                    None => self.raise(ControllerError::C21),
-                }
-                (0, Vec::new())
-            }
-            Request::SetTcpOffset(offset) => {
-                self.tcp_offset = isometry_of(offset);
-                self.tcp_offset_wire = *offset;
-                self.last_tcp_target = None;
-                self.mode = 0;
-                self.system_reset();
-                (0, Vec::new())
-            }
-            Request::SetCollisionSensitivity(s) => {
-                if *s > 5 {
-                    return (INVALID, Vec::new());
-                }
-                self.collision_sensitivity = *s;
-                self.mode = 0;
-                self.system_reset();
-                (0, Vec::new())
-            }
+            } => self.servo_cartesian(pose, *tool_frame),
+            Request::SetTcpOffset(offset) => self.set_tcp_offset(offset),
+            Request::SetCollisionSensitivity(s) => self.set_collision_sensitivity(*s),
             Request::GetTcpPose => {
                 let pose = pose_of(&self.tcp(&self.joints)).to_wire();
                 (0, f32_bytes(&pose))
             }
-            Request::GetJointPos { num } => {
-                let mut values: Vec<f32> = self.padded(&self.joints);
-                let count = num.map_or(1, |n| (n & 0x0F).clamp(1, 3));
-                if count >= 2 {
-                    values.extend(self.padded(&self.velocities));
-                }
-                if count >= 3 {
-                    values.extend(self.padded(&self.torques()));
-                }
-                (0, f32_bytes(&values))
-            }
+            Request::GetJointPos { num } => (0, self.joint_state_payload(*num)),
             Request::GetJointTorques => (0, f32_bytes(&self.padded(&self.torques()))),
             Request::SetFeedbackType(_) | Request::FeedbackCheck => (0, Vec::new()),
             Request::Other { register, .. } => {
@@ -584,6 +435,202 @@ impl Controller {
                 (0, Vec::new())
             }
         }
+    }
+
+    /// The robot SN reply: arm and control box serials, NUL-terminated, in 40 bytes.
+    fn robot_sn(&self) -> Vec<u8> {
+        let mut sn = format!(
+            "{}\0{}\0",
+            self.config.version.arm_sn, self.config.version.control_box_sn
+        )
+        .into_bytes();
+        sn.resize(40, 0);
+        sn
+    }
+
+    /// Motion enable: enabling is a system reset, disabling stops the arm.
+    fn motion_enable(&mut self, servo: u8, enable: bool) -> (u8, Vec<u8>) {
+        if servo != 8 && !(1..=6).contains(&servo) {
+            return (Status::INVALID, Vec::new());
+        }
+        self.enabled = enable;
+        if enable {
+            self.system_reset();
+        } else {
+            self.clear_motion();
+            self.state = state::STOPPED;
+        }
+        (0, Vec::new())
+    }
+
+    /// Set state: 0 runs (moving or ready), 3 pauses, 4 and 6 stop; others are invalid.
+    fn set_state(&mut self, s: u8) -> (u8, Vec<u8>) {
+        match s {
+            0 => {
+                if self.enabled && !self.error.is_set() {
+                    self.state = if self.cmdnum() > 0 {
+                        state::MOVING
+                    } else {
+                        state::READY
+                    };
+                }
+            }
+            3 => {
+                if self.ready() {
+                    self.state = state::PAUSED;
+                }
+            }
+            4 | 6 => {
+                self.clear_motion();
+                self.state = state::STOPPED;
+            }
+            _ => return (Status::INVALID, Vec::new()),
+        }
+        (0, Vec::new())
+    }
+
+    /// Set mode: only 0 (queued) and 1 (servo) are emulated; a change is a system reset.
+    fn set_mode(&mut self, mode: u8) -> (u8, Vec<u8>) {
+        if !matches!(mode, 0 | 1) {
+            return (Status::INVALID, Vec::new());
+        }
+        self.mode = mode;
+        self.system_reset();
+        (0, Vec::new())
+    }
+
+    /// Queues a joint move (mode 0 only) under the controller's speed and acceleration limits.
+    fn queue_joint_move(
+        &mut self,
+        joints: &[f64; 7],
+        speed: f64,
+        acceleration: f64,
+    ) -> (u8, Vec<u8>) {
+        if self.mode != 0 || !self.ready() {
+            return (Status::INVALID, Vec::new());
+        }
+        let Some(target) = self.joint_target(joints) else {
+            return (0, Vec::new());
+        };
+        self.queue.push_back(Queued::Joint {
+            target,
+            speed: speed.clamp(1e-4, self.config.max_joint_speed),
+            acceleration: acceleration.clamp(0.01, self.config.max_joint_acceleration),
+        });
+        self.state = state::MOVING;
+        (0, 1u16.to_be_bytes().to_vec())
+    }
+
+    /// Queues a linear move (mode 0 only); an unreachable target raises W14 and is not queued.
+    fn queue_line_move(
+        &mut self,
+        pose: &CartesianPose,
+        speed: f64,
+        acceleration: f64,
+    ) -> (u8, Vec<u8>) {
+        if self.mode != 0 || !self.ready() {
+            return (Status::INVALID, Vec::new());
+        }
+        let pose = self.with_kept_coordinates(pose);
+        let target = isometry_of(&pose);
+        match self.ik_for_tcp(&target, &self.end_of_queue()) {
+            Some(q) if self.within_limits(&q) => {}
+            _ => {
+                self.warning = ControllerWarning::W14;
+                return (Status::INVALID, Vec::new());
+            }
+        }
+        self.last_tcp_target = Some(pose);
+        self.queue.push_back(Queued::Line {
+            target,
+            speed: speed.clamp(1e-4, 1.0),
+            acceleration: acceleration.clamp(1e-3, 50.0),
+        });
+        self.state = state::MOVING;
+        (0, 1u16.to_be_bytes().to_vec())
+    }
+
+    /// `pose` with each +∞ (non-finite) coordinate taken from the last commanded (or current) pose.
+    fn with_kept_coordinates(&self, pose: &CartesianPose) -> CartesianPose {
+        let base = self
+            .last_tcp_target
+            .unwrap_or_else(|| pose_of(&self.tcp(&self.end_of_queue())));
+        let mut pose = *pose;
+        for (v, b) in pose.position.iter_mut().zip(base.position) {
+            if !v.is_finite() {
+                *v = b;
+            }
+        }
+        for (v, b) in pose.rpy.iter_mut().zip(base.rpy) {
+            if !v.is_finite() {
+                *v = b;
+            }
+        }
+        pose
+    }
+
+    /// A mode-1 joint target: the latest one wins.
+    fn servo_joints(&mut self, joints: &[f64; 7]) -> (u8, Vec<u8>) {
+        if self.mode != 1 || !self.ready() {
+            return (Status::INVALID, Vec::new());
+        }
+        let Some(target) = self.joint_target(joints) else {
+            return (0, Vec::new());
+        };
+        self.servo_target = Some(target);
+        (0, Vec::new())
+    }
+
+    /// A mode-1 Cartesian target (base or tool frame), solved by IK; C23 or C21 when it fails.
+    fn servo_cartesian(&mut self, pose: &CartesianPose, tool_frame: bool) -> (u8, Vec<u8>) {
+        if self.mode != 1 || !self.ready() {
+            return (Status::INVALID, Vec::new());
+        }
+        let seed = self.servo_target.unwrap_or(self.joints);
+        let mut target = isometry_of(pose);
+        if tool_frame {
+            target = self.tcp(&seed) * target;
+        }
+        match self.ik_for_tcp(&target, &seed) {
+            Some(q) if self.within_limits(&q) => self.servo_target = Some(q),
+            Some(_) => self.raise(ControllerError::C23),
+            None => self.raise(ControllerError::C21),
+        }
+        (0, Vec::new())
+    }
+
+    /// A new TCP offset: mode 0 and a system reset, and move_line forgets its last target.
+    fn set_tcp_offset(&mut self, offset: &CartesianPose) -> (u8, Vec<u8>) {
+        self.tcp_offset = isometry_of(offset);
+        self.tcp_offset_wire = *offset;
+        self.last_tcp_target = None;
+        self.mode = 0;
+        self.system_reset();
+        (0, Vec::new())
+    }
+
+    /// A collision sensitivity of 0–5: mode 0 and a system reset; above 5 is invalid.
+    fn set_collision_sensitivity(&mut self, s: u8) -> (u8, Vec<u8>) {
+        if s > 5 {
+            return (Status::INVALID, Vec::new());
+        }
+        self.collision_sensitivity = s;
+        self.mode = 0;
+        self.system_reset();
+        (0, Vec::new())
+    }
+
+    /// The joint-state reply: positions, then velocities and torques as the count asks (1–3).
+    fn joint_state_payload(&self, num: Option<u8>) -> Vec<u8> {
+        let mut values: Vec<f32> = self.padded(&self.joints);
+        let count = num.map_or(1, |n| (n & 0x0F).clamp(1, 3));
+        if count >= 2 {
+            values.extend(self.padded(&self.velocities));
+        }
+        if count >= 3 {
+            values.extend(self.padded(&self.torques()));
+        }
+        f32_bytes(&values)
     }
 
     fn padded(&self, six: &[f64; 6]) -> Vec<f32> {
