@@ -7,6 +7,7 @@ use drivers::allegro::emulator::{
     SimpleJointDynamics,
 };
 use drivers::can::CanNetwork;
+use drivers::hand::HandError;
 use retarget::robots::{AllegroJoints, HandSide};
 
 /// The Allegro emulator on an in-process CAN bus with the real driver on top.
@@ -14,6 +15,17 @@ pub struct EmulatedHand {
     pub can: CanNetwork,
     pub emulator: AllegroEmulator,
     pub driver: AllegroDriver,
+}
+
+/// Why the emulated hand did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EmulatedHandError {
+    /// The built-in hand model (the emulator's joint limits).
+    #[error(transparent)]
+    Model(#[from] retarget::Error),
+    /// The driver's PD loop.
+    #[error(transparent)]
+    Driver(#[from] HandError),
 }
 
 impl std::fmt::Debug for EmulatedHand {
@@ -24,7 +36,7 @@ impl std::fmt::Debug for EmulatedHand {
 
 impl EmulatedHand {
     /// Starts the emulator at the home pose (its own joint model) and the driver's PD loop.
-    pub fn start(side: HandSide, bus: &str) -> anyhow::Result<Self> {
+    pub fn start(side: HandSide, bus: &str) -> Result<Self, EmulatedHandError> {
         let dynamics =
             SimpleJointDynamics::new(DynamicsConfig::allegro_v4(side)?, &AllegroJoints::home());
         Self::start_with(side, bus, Box::new(dynamics))
@@ -35,7 +47,7 @@ impl EmulatedHand {
         side: HandSide,
         bus: &str,
         dynamics: Box<dyn JointDynamics>,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self, EmulatedHandError> {
         let can = CanNetwork::new(bus);
         let emulator = AllegroEmulator::spawn(can.node(), HandEmulatorConfig::default(), dynamics);
         // The emulated hand shares this machine's cores with everything else, and a virtual

@@ -2,10 +2,13 @@
 
 pub mod devices;
 pub mod emulated;
+mod error;
 pub mod replay;
 pub mod session;
 pub mod wrist;
 
+pub use error::{Error, PoseError, Result};
 pub use session::{
-    Controls, EStop, SampleEvent, TeleopConfig, TeleopReport, approach, emergency_stop, run,
+    Controls, EStop, SampleEvent, TeleopConfig, TeleopDevices, TeleopReport, approach,
+    emergency_stop, run,
 };

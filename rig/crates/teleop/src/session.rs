@@ -13,28 +13,35 @@
 //! layer's `max_state_age` (100 ms), a stop, pause or reset by someone else end teleop with the
 //! arm stopped, the hand holding its targets and an error naming the lost stream; an arm someone
 //! else stopped is never re-armed (the approach aborts too).
+//!
+//! [`run`] drives the [`TeleopDevices`]: the hand worker retargets on its own thread, the arm
+//! loop is an `ArmSession` whose fields are the state one cycle hands the next (the clutch, the
+//! watchdogs' latches, the hand targets waiting for their PD cycle, the report) and whose
+//! methods are the steps of a cycle, in order. A cycle allocates nothing beyond what the report
+//! keeps and the recorder is sent.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Sender;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
-use drivers::arm::{Arm, ArmMode, ArmStateCommand};
+use drivers::arm::{Arm, ArmError, ArmMode, ArmStateCommand};
 use drivers::deadman::Deadman;
 use drivers::glove::{GloveReceiver, GloveSample};
 use drivers::hand::Hand;
 use drivers::pacer::{LoopPacer, LoopStats, SystemClock};
 use drivers::safety::SafeArm;
 use nalgebra::{Isometry3, Translation3};
-use retarget::geometry::{ArmBase, Flange, Pelvis, Transform, Wrist};
+use retarget::geometry::{ArmBase, Flange, Pelvis, Tcp, Transform, Wrist};
+use retarget::repr::HumanHandFrame;
 use retarget::retargeting::{IkConfig, Retargeter, RetargeterConfig};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
 
 use episode::RobotRecord;
 
 use crate::wrist::{MappingConfig, WristMapping, WristTarget};
+use crate::{Error, Result};
 
 /// Settings of the teleop loop.
 #[derive(Debug, Clone)]
@@ -158,31 +165,74 @@ struct HandLog {
     /// (sample counter, when the targets were set, the targets applied).
     set: Vec<(u32, Instant, AllegroJoints)>,
     failures: u64,
-    fatal: Option<String>,
+    /// What stopped the worker: teleop ends with it.
+    fatal: Option<Error>,
+}
+
+/// The hand worker's log, also after a panic on the other side.
+fn lock(log: &Mutex<HandLog>) -> MutexGuard<'_, HandLog> {
+    log.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The operator's hand on the configured side, if the sample has it.
+fn hand_of(sample: &GloveSample, side: HandSide) -> Option<HumanHandFrame> {
+    match side {
+        HandSide::Right => sample.right,
+        HandSide::Left => sample.left,
+    }
+}
+
+/// The devices teleop drives: the arm behind its safety layer, the hand, the glove stream, and
+/// the runtime their I/O runs on.
+pub struct TeleopDevices<'a, A: Arm + 'static> {
+    pub runtime: &'a tokio::runtime::Handle,
+    pub arm: &'a SafeArm<A>,
+    pub hand: &'a dyn Hand,
+    pub glove: &'a GloveReceiver,
+}
+
+impl<A: Arm + 'static> Clone for TeleopDevices<'_, A> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<A: Arm + 'static> Copy for TeleopDevices<'_, A> {}
+
+impl<A: Arm + 'static> std::fmt::Debug for TeleopDevices<'_, A> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TeleopDevices")
+            .field("arm", &self.arm.device())
+            .field("hand", &self.hand.device())
+            .finish_non_exhaustive()
+    }
 }
 
 /// Retargets every glove sample as it arrives and sets the hand's targets (the hand's own PD
 /// loop runs at 333 Hz in its driver): the hand does not wait for the arm's loop tick.
-fn hand_worker(
-    runtime: &tokio::runtime::Handle,
+fn hand_worker<A: Arm + 'static>(
+    devices: &TeleopDevices<'_, A>,
     config: &TeleopConfig,
-    hand: &dyn Hand,
-    glove: &GloveReceiver,
     deadman: &Deadman,
     stop: &AtomicBool,
     log: &Mutex<HandLog>,
 ) {
-    let lock = || log.lock().unwrap_or_else(|p| p.into_inner());
-    let mut retargeter: Box<dyn Retargeter> = match AllegroHand::builtin(config.side)
-        .map_err(anyhow::Error::from)
-        .and_then(|m| config.retargeter.build(m).map_err(anyhow::Error::from))
-    {
-        Ok(r) => r,
-        Err(e) => {
-            lock().fatal = Some(e.to_string());
-            return;
-        }
-    };
+    let TeleopDevices {
+        runtime,
+        hand,
+        glove,
+        ..
+    } = *devices;
+    let mut retargeter: Box<dyn Retargeter> =
+        match AllegroHand::builtin(config.side).and_then(|m| config.retargeter.build(m)) {
+            Ok(r) => r,
+            Err(cause) => {
+                lock(log).fatal = Some(Error::Retargeter {
+                    cause: Box::new(cause),
+                });
+                return;
+            }
+        };
     let mut samples = glove.subscribe();
     while !stop.load(Ordering::SeqCst) {
         let next = runtime.block_on(async {
@@ -193,10 +243,7 @@ fn hand_worker(
             Ok(Err(tokio::sync::broadcast::error::RecvError::Lagged(_))) | Err(_) => continue,
             Ok(Err(tokio::sync::broadcast::error::RecvError::Closed)) => break,
         };
-        let Some(human) = (match config.side {
-            HandSide::Right => sample.right,
-            HandSide::Left => sample.left,
-        }) else {
+        let Some(human) = hand_of(&sample, config.side) else {
             continue;
         };
         if !deadman.state().enabled() {
@@ -205,16 +252,16 @@ fn hand_worker(
         }
         match retargeter.retarget(&human.fingers) {
             Ok(out) => match hand.set_targets(&out.joints) {
-                Ok(applied) => lock()
+                Ok(applied) => lock(log)
                     .set
                     .push((sample.sample_counter, Instant::now(), applied)),
-                Err(e) => {
-                    lock().fatal = Some(e.to_string());
+                Err(cause) => {
+                    lock(log).fatal = Some(Error::HandTargets { cause });
                     return;
                 }
             },
             Err(e) => {
-                lock().failures += 1;
+                lock(log).failures += 1;
                 tracing::warn!("{e}; the hand keeps its previous targets");
             }
         }
@@ -224,24 +271,19 @@ fn hand_worker(
 /// Runs teleop for `duration` (or until the e-stop): the arm loop on this thread at the
 /// configured rate, the hand retargeted on its own thread as samples arrive. With `record`, the
 /// actions sent and the measured states go there as they happen.
-#[allow(clippy::too_many_arguments)]
 pub fn run<A: Arm + 'static>(
-    runtime: &tokio::runtime::Handle,
+    devices: TeleopDevices<'_, A>,
     config: &TeleopConfig,
-    arm: &SafeArm<A>,
-    hand: &dyn Hand,
-    glove: &GloveReceiver,
     duration: Duration,
     controls: &Controls,
     record: Option<&Sender<RobotRecord>>,
-) -> anyhow::Result<TeleopReport> {
+) -> Result<TeleopReport> {
     let stop = AtomicBool::new(false);
     let log = Mutex::new(HandLog::default());
     std::thread::scope(|scope| {
-        scope.spawn(|| hand_worker(runtime, config, hand, glove, &controls.deadman, &stop, &log));
-        let result = arm_loop(
-            runtime, config, arm, hand, glove, duration, controls, record, &log,
-        );
+        scope.spawn(|| hand_worker(&devices, config, &controls.deadman, &stop, &log));
+        let result = ArmSession::new(devices, config, controls, record, &log)
+            .and_then(|session| session.run(duration));
         stop.store(true, Ordering::SeqCst);
         result
     })
@@ -284,262 +326,182 @@ impl StateLog {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn arm_loop<A: Arm + 'static>(
-    runtime: &tokio::runtime::Handle,
-    config: &TeleopConfig,
-    arm: &SafeArm<A>,
-    hand: &dyn Hand,
-    glove: &GloveReceiver,
-    duration: Duration,
-    controls: &Controls,
-    record: Option<&Sender<RobotRecord>>,
-    log: &Mutex<HandLog>,
-) -> anyhow::Result<TeleopReport> {
-    let event = |text: String| {
-        if let Some(r) = record {
+/// The arm loop's state from one cycle to the next: the clutch, the watchdogs' latches, the hand
+/// targets waiting for their first PD cycle, and what the run measured so far. Nothing in a
+/// cycle allocates but the report's samples and the recorder's messages.
+struct ArmSession<'a, A: Arm + 'static> {
+    devices: TeleopDevices<'a, A>,
+    config: &'a TeleopConfig,
+    controls: &'a Controls,
+    record: Option<&'a Sender<RobotRecord>>,
+    log: &'a Mutex<HandLog>,
+    states: StateLog,
+    mapping: WristMapping,
+    flange_from_tcp: Isometry3<f64>,
+    /// The nominal cycle, s.
+    dt: f64,
+    pacer: LoopPacer<SystemClock>,
+    report: TeleopReport,
+    /// The glove's nominal sample period (120 Hz).
+    glove_period: Duration,
+    /// The glove sample before the latest (where the interpolation starts) and the latest.
+    previous: Option<GloveSample>,
+    latest: Option<GloveSample>,
+    /// The glove watchdog paused the arm.
+    paused: bool,
+    /// The deadman holds both devices.
+    held: bool,
+    cycle: u64,
+    /// Hand targets waiting for their first PD cycle (the log's first `seen_hand` are taken),
+    /// and when that cycle's torques went out.
+    seen_hand: usize,
+    pending: VecDeque<(u32, AllegroJoints)>,
+    torque_times: HashMap<u32, Instant>,
+}
+
+impl<'a, A: Arm + 'static> ArmSession<'a, A> {
+    /// The session before its first cycle: the clutch disengaged, the pacer at the loop rate.
+    fn new(
+        devices: TeleopDevices<'a, A>,
+        config: &'a TeleopConfig,
+        controls: &'a Controls,
+        record: Option<&'a Sender<RobotRecord>>,
+        log: &'a Mutex<HandLog>,
+    ) -> Result<Self> {
+        let mapping = WristMapping::new(MappingConfig {
+            side: config.side,
+            ..config.mapping.clone()
+        });
+        let flange_from_tcp = devices.arm.tcp_offset().isometry().inverse();
+        let pacer = LoopPacer::new(
+            config.rate_hz,
+            SystemClock {
+                spin: Duration::from_micros(100),
+            },
+        )?;
+        let report = TeleopReport {
+            loop_stats: pacer.stats(),
+            samples: 0,
+            glove_timeouts: 0,
+            arm_errors: 0,
+            first_arm_error: None,
+            last_arm_error: None,
+            retarget_failures: 0,
+            events: Vec::new(),
+            arm_tracking_errors: Vec::new(),
+            stopped_by_estop: false,
+            deadman_releases: 0,
+            clamped_targets: 0,
+            limited_targets: 0,
+        };
+        Ok(Self {
+            devices,
+            config,
+            controls,
+            record,
+            log,
+            states: StateLog::default(),
+            mapping,
+            flange_from_tcp,
+            dt: 1.0 / config.rate_hz,
+            pacer,
+            report,
+            glove_period: Duration::from_secs_f64(1.0 / 120.0),
+            previous: None,
+            latest: None,
+            paused: false,
+            held: false,
+            cycle: 0,
+            seen_hand: 0,
+            pending: VecDeque::new(),
+            torque_times: HashMap::new(),
+        })
+    }
+
+    /// Streams for `duration` from now, the e-stop or a fault ending it sooner.
+    fn run(mut self, duration: Duration) -> Result<TeleopReport> {
+        self.start_streaming()?;
+        let started = Instant::now();
+        while started.elapsed() < duration {
+            let now = self.pacer.wait();
+            self.cycle += 1;
+            if self.estop_pressed() {
+                break;
+            }
+            self.step(now)?;
+        }
+        Ok(self.finish())
+    }
+
+    /// Sends `text` to the recorder as an event, when recording.
+    fn event(&self, text: String) {
+        if let Some(r) = self.record {
             let _ = r.send(RobotRecord::Event {
                 at: Instant::now(),
                 text,
             });
         }
-    };
-    let mut states = StateLog::default();
-    let lock = || log.lock().unwrap_or_else(|p| p.into_inner());
-    let mut mapping = WristMapping::new(MappingConfig {
-        side: config.side,
-        ..config.mapping.clone()
-    });
-    let flange_from_tcp = arm.tcp_offset().isometry().inverse();
-    let dt = 1.0 / config.rate_hz;
-    let mut pacer = LoopPacer::new(
-        config.rate_hz,
-        SystemClock {
-            spin: Duration::from_micros(100),
-        },
-    )?;
-    let mut report = TeleopReport {
-        loop_stats: pacer.stats(),
-        samples: 0,
-        glove_timeouts: 0,
-        arm_errors: 0,
-        first_arm_error: None,
-        last_arm_error: None,
-        retarget_failures: 0,
-        events: Vec::new(),
-        arm_tracking_errors: Vec::new(),
-        stopped_by_estop: false,
-        deadman_releases: 0,
-        clamped_targets: 0,
-        limited_targets: 0,
-    };
+    }
 
-    // Servo mode, armed from the current pose.
-    runtime
-        .block_on(async {
-            arm.wait_for_state().await?;
-            arm.set_mode(ArmMode::Servo).await?;
-            arm.set_state(ArmStateCommand::Run).await?;
-            arm.arm_streaming().await
-        })
-        .map_err(|e| anyhow::anyhow!("teleop could not start streaming: {e}"))?;
+    /// Servo mode, armed from the current pose.
+    fn start_streaming(&self) -> Result<()> {
+        let arm = self.devices.arm;
+        self.devices
+            .runtime
+            .block_on(async {
+                arm.wait_for_state().await?;
+                arm.set_mode(ArmMode::Servo).await?;
+                arm.set_state(ArmStateCommand::Run).await?;
+                arm.arm_streaming().await
+            })
+            .map_err(|cause| Error::StartStreaming { cause })
+    }
 
-    let started = Instant::now();
-    let mut previous: Option<GloveSample> = None;
-    let mut latest: Option<GloveSample> = None;
-    let mut paused = false;
-    let mut held = false;
-    let mut cycle = 0u64;
-    // Hand targets waiting for their first PD cycle, and when that cycle's torques went out.
-    let mut seen_hand = 0usize;
-    let mut pending: VecDeque<(u32, AllegroJoints)> = VecDeque::new();
-    let mut torque_times: HashMap<u32, Instant> = HashMap::new();
-    let glove_period = Duration::from_secs_f64(1.0 / 120.0);
-    while started.elapsed() < duration {
-        let now = pacer.wait();
-        cycle += 1;
-        if controls.estop.triggered() {
-            report.stopped_by_estop = true;
-            event("e-stop: arm stopped, hand off".into());
-            break;
+    /// The e-stop: once pressed the run ends (and [`Self::finish`] stops both devices).
+    fn estop_pressed(&mut self) -> bool {
+        if !self.controls.estop.triggered() {
+            return false;
         }
-        // The arm's state stream: fresh, finite, in a state the rig asked for, or teleop ends.
-        if let Err(e) = arm.check_state() {
-            if let Err(stop) = runtime.block_on(arm.stop()) {
-                tracing::error!("the arm did not confirm the stop: {stop}");
-            }
-            let text = format!("teleop stopped: {e}; the arm stopped, the hand holding");
-            tracing::error!("{text}");
-            event(text.clone());
-            anyhow::bail!(text);
+        self.report.stopped_by_estop = true;
+        self.event("e-stop: arm stopped, hand off".into());
+        true
+    }
+
+    /// One cycle after the e-stop check: the watchdogs, the clutch, then one servo command.
+    fn step(&mut self, now: Instant) -> Result<()> {
+        self.check_arm_state()?;
+        if let Some(r) = self.record {
+            self.states.send(self.devices.arm, self.devices.hand, r);
         }
-        if let Some(r) = record {
-            states.send(arm, hand, r);
-        }
-        {
-            let log = lock();
-            if let Some(fatal) = &log.fatal {
-                anyhow::bail!("{fatal}");
-            }
-            pending.extend(log.set[seen_hand..].iter().map(|(c, _, q)| (*c, *q)));
-            seen_hand = log.set.len();
-        }
-        if let Some(state) = hand.state() {
-            while let Some((counter, targets)) = pending.front() {
-                if state.targets == *targets {
-                    torque_times.insert(*counter, state.torques_sent);
-                    pending.pop_front();
-                } else if pending.len() > 1 {
-                    // Superseded before a PD cycle used it.
-                    pending.pop_front();
-                } else {
-                    break;
-                }
-            }
-        }
-        let mut fresh = None;
-        if let Some(sample) = glove.latest()
-            && latest.is_none_or(|l| l.sample_counter != sample.sample_counter)
-        {
-            previous = latest;
-            latest = Some(sample);
-            fresh = Some(sample);
-        }
-        let Some(current) = latest else {
-            continue;
+        self.take_hand_targets()?;
+        self.match_torque_times();
+        let fresh = self.take_fresh_sample();
+        let Some(current) = self.latest else {
+            return Ok(());
         };
-        let Some(human) = (match config.side {
-            HandSide::Right => current.right,
-            HandSide::Left => current.left,
-        }) else {
-            continue;
+        let Some(human) = hand_of(&current, self.config.side) else {
+            return Ok(());
         };
-
-        // The glove watchdog.
-        if now.saturating_duration_since(current.received) > config.glove_timeout {
-            if !paused {
-                paused = true;
-                report.glove_timeouts += 1;
-                arm.disarm_streaming();
-                if let Err(e) = runtime.block_on(arm.set_state(ArmStateCommand::Pause)) {
-                    report.arm_error(e.to_string());
-                }
-                let text = format!(
-                    "glove stream silent for more than {:?}: arm paused, hand holding",
-                    config.glove_timeout
-                );
-                tracing::warn!("{text}");
-                event(text);
-            }
-            continue;
+        if self.glove_silent(now, &current) || self.deadman_released(now) {
+            return Ok(());
         }
-        // The deadman: released or silent, the clutch lets go and both devices hold.
-        let deadman = controls.deadman.state_at(now);
-        if !deadman.enabled() {
-            if !held {
-                held = true;
-                if mapping.engaged() {
-                    report.deadman_releases += 1;
-                }
-                mapping.disengage();
-                arm.disarm_streaming();
-                if let Err(e) = runtime.block_on(arm.set_state(ArmStateCommand::Pause)) {
-                    report.arm_error(e.to_string());
-                }
-                let text = format!(
-                    "deadman {} {deadman}: arm paused, hand holding",
-                    controls.deadman.describe()
-                );
-                tracing::warn!("{text}");
-                event(text);
-            }
-            continue;
-        }
-        if paused || held {
-            // The stream is back, the deadman pressed again: re-arm from the current pose and
-            // re-engage the clutch there (refused if someone else stopped the arm meanwhile).
-            if let Err(e) = runtime.block_on(arm.arm_streaming()) {
-                let text = format!("teleop stopped: cannot resume: {e}");
-                event(text.clone());
-                anyhow::bail!(text);
-            }
-            mapping.disengage();
-            if held {
-                event(format!(
-                    "deadman {}: pressed, engaging",
-                    controls.deadman.describe()
-                ));
-            }
-            paused = false;
-            held = false;
-        }
-        if !mapping.engaged() {
-            let tcp = runtime.block_on(arm.tcp_pose())?;
-            mapping.engage(&human.wrist, &tcp);
+        self.resume_if_stopped()?;
+        if !self.mapping.engaged() {
+            let tcp = self.devices.runtime.block_on(self.devices.arm.tcp_pose())?;
+            self.mapping.engage(&human.wrist, &tcp);
         }
         if fresh.is_some() {
-            report.samples += 1;
+            self.report.samples += 1;
         }
-
-        // Between glove samples the wrist moves from the previous sample toward the latest over
-        // one glove period.
-        let wrist = match previous.and_then(|p| match config.side {
-            HandSide::Right => p.right,
-            HandSide::Left => p.left,
-        }) {
-            Some(prev) => {
-                let s = (now
-                    .saturating_duration_since(current.received)
-                    .as_secs_f64()
-                    / glove_period.as_secs_f64())
-                .clamp(0.0, 1.0);
-                lerp_pose(&prev.wrist, &human.wrist, s)
-            }
-            None => human.wrist,
+        let wrist = self.interpolated_wrist(now, &current, &human);
+        self.mapping.advance(self.dt);
+        let Some(wanted) = self.mapping.target(&wrist) else {
+            return Ok(());
         };
-        mapping.advance(dt);
-        let Some(wanted) = mapping.target(&wrist) else {
-            continue;
-        };
-        let WristTarget {
-            tcp: target,
-            clamped,
-            limited,
-        } = mapping.limit(wanted, dt);
-        report.clamped_targets += u64::from(clamped);
-        report.limited_targets += u64::from(limited);
-        let sent = pacer.section("servo", |_| runtime.block_on(arm.servo_cartesian(&target)));
-        let servo_sent = Instant::now();
-        match sent {
-            // The command port is gone or stalled: nothing reaches the arm, say so and end.
-            Err(
-                e @ (drivers::arm::ArmError::ConnectionLost { .. }
-                | drivers::arm::ArmError::Timeout { .. }
-                | drivers::arm::ArmError::Io { .. }),
-            ) => {
-                let text = format!("teleop stopped: {e}; the hand holding");
-                event(text.clone());
-                anyhow::bail!(text);
-            }
-            Err(e) => {
-                report.arm_error(e.to_string());
-            }
-            Ok(()) => {
-                if let Some(r) = record {
-                    let hand_targets = lock().set.last().map(|(_, _, q)| *q);
-                    let _ = r.send(RobotRecord::Action {
-                        at: servo_sent,
-                        flange: target.isometry() * flange_from_tcp,
-                        hand: hand_targets
-                            .or_else(|| hand.state().map(|s| s.targets))
-                            .unwrap_or_default(),
-                        clamped,
-                    });
-                }
-            }
-        }
+        let target = self.limit(wanted);
+        let servo_sent = self.servo(&target)?;
         if let Some(sample) = fresh {
-            report.events.push(SampleEvent {
+            self.report.events.push(SampleEvent {
                 sample_counter: sample.sample_counter,
                 received: sample.received,
                 servo_sent,
@@ -547,30 +509,261 @@ fn arm_loop<A: Arm + 'static>(
                 torques_sent: None,
             });
         }
-        if cycle.is_multiple_of(10)
-            && let Some(state) = arm.latest_state()
+        self.sample_tracking_error(&target.tcp);
+        Ok(())
+    }
+
+    /// The arm's state stream: fresh, finite, in a state the rig asked for, or teleop ends with
+    /// the arm stopped.
+    fn check_arm_state(&self) -> Result<()> {
+        let TeleopDevices { runtime, arm, .. } = self.devices;
+        let Err(cause) = arm.check_state() else {
+            return Ok(());
+        };
+        if let Err(stop) = runtime.block_on(arm.stop()) {
+            tracing::error!("the arm did not confirm the stop: {stop}");
+        }
+        let error = Error::StateLost { cause };
+        let text = error.to_string();
+        tracing::error!("{text}");
+        self.event(text);
+        Err(error)
+    }
+
+    /// Queues the targets the hand worker set since the last cycle; a hand fault ends teleop.
+    fn take_hand_targets(&mut self) -> Result<()> {
+        let mut log = lock(self.log);
+        if let Some(fatal) = log.fatal.take() {
+            return Err(fatal);
+        }
+        self.pending
+            .extend(log.set[self.seen_hand..].iter().map(|(c, _, q)| (*c, *q)));
+        self.seen_hand = log.set.len();
+        Ok(())
+    }
+
+    /// Pairs the oldest queued targets with the PD cycle that applies them (when its torques
+    /// went out); targets superseded before any PD cycle used them are dropped.
+    fn match_torque_times(&mut self) {
+        let Some(state) = self.devices.hand.state() else {
+            return;
+        };
+        while let Some((counter, targets)) = self.pending.front() {
+            if state.targets == *targets {
+                self.torque_times.insert(*counter, state.torques_sent);
+                self.pending.pop_front();
+            } else if self.pending.len() > 1 {
+                // Superseded before a PD cycle used it.
+                self.pending.pop_front();
+            } else {
+                break;
+            }
+        }
+    }
+
+    /// The glove's newest sample if it is new since the last cycle (it becomes the latest, the
+    /// latest the previous).
+    fn take_fresh_sample(&mut self) -> Option<GloveSample> {
+        let mut fresh = None;
+        if let Some(sample) = self.devices.glove.latest()
+            && self
+                .latest
+                .is_none_or(|l| l.sample_counter != sample.sample_counter)
         {
-            report
+            self.previous = self.latest;
+            self.latest = Some(sample);
+            fresh = Some(sample);
+        }
+        fresh
+    }
+
+    /// Disarms the stream and pauses the arm; a refused pause is counted as an arm error.
+    fn pause_arm(&mut self) {
+        let TeleopDevices { runtime, arm, .. } = self.devices;
+        arm.disarm_streaming();
+        if let Err(e) = runtime.block_on(arm.set_state(ArmStateCommand::Pause)) {
+            self.report.arm_error(e.to_string());
+        }
+    }
+
+    /// The glove watchdog: true while the latest sample is older than the timeout (the first
+    /// such cycle pauses the arm, the hand holding).
+    fn glove_silent(&mut self, now: Instant, current: &GloveSample) -> bool {
+        if now.saturating_duration_since(current.received) <= self.config.glove_timeout {
+            return false;
+        }
+        if !self.paused {
+            self.paused = true;
+            self.report.glove_timeouts += 1;
+            self.pause_arm();
+            let text = format!(
+                "glove stream silent for more than {:?}: arm paused, hand holding",
+                self.config.glove_timeout
+            );
+            tracing::warn!("{text}");
+            self.event(text);
+        }
+        true
+    }
+
+    /// The deadman: true while it is released or silent (the first such cycle lets the clutch
+    /// go and pauses the arm, the hand holding).
+    fn deadman_released(&mut self, now: Instant) -> bool {
+        let deadman = self.controls.deadman.state_at(now);
+        if deadman.enabled() {
+            return false;
+        }
+        if !self.held {
+            self.held = true;
+            if self.mapping.engaged() {
+                self.report.deadman_releases += 1;
+            }
+            self.mapping.disengage();
+            self.pause_arm();
+            let text = format!(
+                "deadman {} {deadman}: arm paused, hand holding",
+                self.controls.deadman.describe()
+            );
+            tracing::warn!("{text}");
+            self.event(text);
+        }
+        true
+    }
+
+    /// The stream is back, the deadman pressed again: re-arms from the current pose and lets
+    /// the clutch re-engage there (refused if someone else stopped the arm meanwhile).
+    fn resume_if_stopped(&mut self) -> Result<()> {
+        if !(self.paused || self.held) {
+            return Ok(());
+        }
+        if let Err(cause) = self
+            .devices
+            .runtime
+            .block_on(self.devices.arm.arm_streaming())
+        {
+            let error = Error::Resume { cause };
+            self.event(error.to_string());
+            return Err(error);
+        }
+        self.mapping.disengage();
+        if self.held {
+            self.event(format!(
+                "deadman {}: pressed, engaging",
+                self.controls.deadman.describe()
+            ));
+        }
+        self.paused = false;
+        self.held = false;
+        Ok(())
+    }
+
+    /// This cycle's wrist: between glove samples it moves from the previous sample toward the
+    /// latest over one glove period.
+    fn interpolated_wrist(
+        &self,
+        now: Instant,
+        current: &GloveSample,
+        human: &HumanHandFrame,
+    ) -> Transform<Pelvis, Wrist> {
+        match self.previous.and_then(|p| hand_of(&p, self.config.side)) {
+            Some(prev) => {
+                let s = (now
+                    .saturating_duration_since(current.received)
+                    .as_secs_f64()
+                    / self.glove_period.as_secs_f64())
+                .clamp(0.0, 1.0);
+                lerp_pose(&prev.wrist, &human.wrist, s)
+            }
+            None => human.wrist,
+        }
+    }
+
+    /// Holds the mapped target to the speed limits and counts what the limits changed.
+    fn limit(&mut self, wanted: WristTarget) -> WristTarget {
+        let target = self.mapping.limit(wanted, self.dt);
+        self.report.clamped_targets += u64::from(target.clamped);
+        self.report.limited_targets += u64::from(target.limited);
+        target
+    }
+
+    /// Sends the servo target (the pacer's "servo" section) and records it; a lost or stalled
+    /// command port ends teleop, a refused command is counted. Returns when it went out.
+    fn servo(&mut self, target: &WristTarget) -> Result<Instant> {
+        let TeleopDevices { runtime, arm, .. } = self.devices;
+        let tcp = &target.tcp;
+        let sent = self
+            .pacer
+            .section("servo", |_| runtime.block_on(arm.servo_cartesian(tcp)));
+        let servo_sent = Instant::now();
+        match sent {
+            // The command port is gone or stalled: nothing reaches the arm, say so and end.
+            Err(
+                cause @ (ArmError::ConnectionLost { .. }
+                | ArmError::Timeout { .. }
+                | ArmError::Io { .. }),
+            ) => {
+                let error = Error::CommandLost { cause };
+                self.event(error.to_string());
+                return Err(error);
+            }
+            Err(e) => {
+                self.report.arm_error(e.to_string());
+            }
+            Ok(()) => self.record_action(target, servo_sent),
+        }
+        Ok(servo_sent)
+    }
+
+    /// Hands the recorder the action just sent: the flange, the hand's newest targets, whether
+    /// the workspace clamped it.
+    fn record_action(&self, target: &WristTarget, servo_sent: Instant) {
+        if let Some(r) = self.record {
+            let hand_targets = lock(self.log).set.last().map(|(_, _, q)| *q);
+            let _ = r.send(RobotRecord::Action {
+                at: servo_sent,
+                flange: target.tcp.isometry() * self.flange_from_tcp,
+                hand: hand_targets
+                    .or_else(|| self.devices.hand.state().map(|s| s.targets))
+                    .unwrap_or_default(),
+                clamped: target.clamped,
+            });
+        }
+    }
+
+    /// Every 10th cycle: how far the measured TCP is from this cycle's target.
+    fn sample_tracking_error(&mut self, target: &Transform<ArmBase, Tcp>) {
+        if self.cycle.is_multiple_of(10)
+            && let Some(state) = self.devices.arm.latest_state()
+        {
+            self.report
                 .arm_tracking_errors
                 .push((state.tcp.translation() - target.translation()).norm());
         }
     }
-    if report.stopped_by_estop {
-        emergency_stop(runtime, arm, hand);
-    } else {
-        arm.disarm_streaming();
-    }
-    let log = lock();
-    let set_times: HashMap<u32, Instant> = log.set.iter().map(|(c, t, _)| (*c, *t)).collect();
-    for e in &mut report.events {
-        if let Some(t) = set_times.get(&e.sample_counter) {
-            e.hand_targets_set = *t;
+
+    /// After the last cycle: the arm stopped and the hand off (e-stop) or the stream disarmed,
+    /// and the report completed with the hand's timings.
+    fn finish(mut self) -> TeleopReport {
+        let TeleopDevices {
+            runtime, arm, hand, ..
+        } = self.devices;
+        if self.report.stopped_by_estop {
+            emergency_stop(runtime, arm, hand);
+        } else {
+            arm.disarm_streaming();
         }
-        e.torques_sent = torque_times.get(&e.sample_counter).copied();
+        let log = lock(self.log);
+        let set_times: HashMap<u32, Instant> = log.set.iter().map(|(c, t, _)| (*c, *t)).collect();
+        for e in &mut self.report.events {
+            if let Some(t) = set_times.get(&e.sample_counter) {
+                e.hand_targets_set = *t;
+            }
+            e.torques_sent = self.torque_times.get(&e.sample_counter).copied();
+        }
+        self.report.retarget_failures = log.failures;
+        self.report.loop_stats = self.pacer.stats();
+        self.report
     }
-    report.retarget_failures = log.failures;
-    report.loop_stats = pacer.stats();
-    Ok(report)
 }
 
 /// Before teleop in the absolute mapping: a slow joint move (mode 0) to where the mapping puts
@@ -582,19 +775,13 @@ pub fn approach<A: Arm + 'static>(
     arm: &SafeArm<A>,
     glove: &GloveReceiver,
     speed: f64,
-) -> anyhow::Result<Option<XArm6Joints>> {
+) -> Result<Option<XArm6Joints>> {
     let mapping = WristMapping::new(MappingConfig {
         side: config.side,
         ..config.mapping.clone()
     });
-    let sample = glove
-        .latest()
-        .context("no glove sample: the approach needs the operator's wrist")?;
-    let human = match config.side {
-        HandSide::Right => sample.right,
-        HandSide::Left => sample.left,
-    }
-    .with_context(|| format!("the glove stream has no {:?} hand", config.side))?;
+    let sample = glove.latest().ok_or(Error::NoGloveSample)?;
+    let human = hand_of(&sample, config.side).ok_or(Error::NoGloveHand { side: config.side })?;
     let Some(tcp) = mapping.mapped(&human.wrist) else {
         return Ok(None);
     };
@@ -604,12 +791,9 @@ pub fn approach<A: Arm + 'static>(
     let seed = runtime.block_on(arm.joints())?;
     let joints = kinematics
         .inverse_kinematics(&flange, &seed, &IkOptions::default())
-        .with_context(|| {
-            let p = tcp.translation();
-            format!(
-                "the operator's wrist maps to a TCP at ({:.3}, {:.3}, {:.3}) m that the arm cannot reach: check the registrations and --offset",
-                p.x, p.y, p.z
-            )
+        .map_err(|source| Error::WristUnreachable {
+            tcp: tcp.translation(),
+            source: Box::new(source),
         })?;
     // A stop, pause or error by anyone else meanwhile aborts the approach; nothing re-arms.
     runtime
@@ -620,7 +804,7 @@ pub fn approach<A: Arm + 'static>(
             arm.move_joints(&joints, speed, 2.0).await?;
             arm.wait_until_idle(Duration::from_secs(60)).await
         })
-        .map_err(|e| anyhow::anyhow!("the teleop approach was aborted: {e}"))?;
+        .map_err(|cause| Error::ApproachAborted { cause })?;
     Ok(Some(joints))
 }
 

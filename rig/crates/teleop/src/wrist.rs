@@ -17,7 +17,6 @@
 
 use std::path::Path;
 
-use anyhow::Context;
 use drivers::safety::WorkspaceBox;
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use retarget::geometry::{ArmBase, Pelvis, Tcp, Transform, Wrist};
@@ -26,6 +25,8 @@ use retarget::robots::HandSide;
 use serde::{Deserialize, Serialize};
 
 use episode::PoseRecord;
+
+use crate::{Error, PoseError, Result};
 
 /// How the human wrist reaches the base frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -343,31 +344,39 @@ pub struct RegistrationFile {
 }
 
 impl RegistrationFile {
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the registration {}", path.display()))?;
-        toml::from_str(&text)
-            .with_context(|| format!("{} is not a registration file", path.display()))
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::ReadRegistration {
+            path: path.to_owned(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|source| Error::NotARegistration {
+            path: path.to_owned(),
+            source,
+        })
     }
 
-    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+    pub fn save(&self, path: &Path) -> Result<()> {
         let text = toml::to_string(self)?;
-        std::fs::write(path, text)
-            .with_context(|| format!("cannot write the registration {}", path.display()))
+        std::fs::write(path, text).map_err(|source| Error::WriteRegistration {
+            path: path.to_owned(),
+            source,
+        })
     }
 
     /// T_base_pelvis from the robot's and the glove's registrations.
-    pub fn base_from_pelvis(robot: &Self, glove: &Self) -> anyhow::Result<Isometry3<f64>> {
-        anyhow::ensure!(
-            robot.device == RegisteredDevice::Robot,
-            "the robot registration places the {:?}, not the robot",
-            robot.device
-        );
-        anyhow::ensure!(
-            glove.device == RegisteredDevice::Glove,
-            "the glove registration places the {:?}, not the glove",
-            glove.device
-        );
+    pub fn base_from_pelvis(robot: &Self, glove: &Self) -> Result<Isometry3<f64>> {
+        if robot.device != RegisteredDevice::Robot {
+            return Err(Error::WrongRegistration {
+                role: "robot",
+                device: robot.device,
+            });
+        }
+        if glove.device != RegisteredDevice::Glove {
+            return Err(Error::WrongRegistration {
+                role: "glove",
+                device: glove.device,
+            });
+        }
         Ok(robot.t_world_device.isometry().inverse() * glove.t_world_device.isometry())
     }
 }
@@ -375,6 +384,156 @@ impl RegistrationFile {
 /// A rotation of the base frame for messages and tests.
 pub fn yaw(angle: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(&Vector3::z_axis(), angle))
+}
+
+/// One simultaneous observation for a registration: the marker's tracked pose in the world (A)
+/// and the device's own pose of the part carrying it (B: the flange in the arm's base frame, or
+/// the glove's wrist in its pelvis frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegistrationPair {
+    pub marker: PoseRecord,
+    pub device: PoseRecord,
+}
+
+/// The pairs of a JSON-lines file (one [`RegistrationPair`] per line; blank lines skipped).
+pub fn read_pairs(path: &Path) -> Result<Vec<RegistrationPair>> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::ReadPairs {
+        path: path.to_owned(),
+        source,
+    })?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let pair: RegistrationPair =
+                serde_json::from_str(l).map_err(|source| Error::NotAPair {
+                    path: path.to_owned(),
+                    line: i + 1,
+                    source,
+                })?;
+            for (side, pose) in [("marker", &pair.marker), ("device", &pair.device)] {
+                check_pose(pose).map_err(|source| Error::BadPose {
+                    path: path.to_owned(),
+                    line: i + 1,
+                    side,
+                    source,
+                })?;
+            }
+            Ok(pair)
+        })
+        .collect()
+}
+
+/// A pose as read: finite, within reach, and a unit quaternion (a zero one has no rotation to
+/// normalise to).
+fn check_pose(pose: &PoseRecord) -> std::result::Result<(), PoseError> {
+    let mut values = pose.position.iter().chain(&pose.quaternion);
+    if !values.all(|v| v.is_finite()) {
+        return Err(PoseError::NotFinite {
+            position: pose.position,
+            quaternion: pose.quaternion,
+        });
+    }
+    let far = calibration::registration::MAX_DISTANCE_M;
+    if !pose.position.iter().all(|v| v.abs() <= far) {
+        return Err(PoseError::TooFar {
+            position: pose.position,
+            limit: far,
+        });
+    }
+    let norm = pose.quaternion.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let tolerance = calibration::registration::UNIT_TOLERANCE;
+    if (norm - 1.0).abs() > tolerance {
+        return Err(PoseError::NotUnit {
+            quaternion: pose.quaternion,
+            norm,
+            tolerance,
+        });
+    }
+    Ok(())
+}
+
+/// Pairs from a recorded teleop episode: each frame-set where `object` (a marker-tagged part on
+/// the flange, or on the glove) was tracked, with the arm's measured flange (`Robot`, from the
+/// forward kinematics of the joints reported nearest in time) or the glove's wrist (`Glove`) at
+/// that frame-set.
+pub fn episode_pairs(
+    episode: &episode::Episode,
+    object: &str,
+    device: RegisteredDevice,
+) -> Result<Vec<RegistrationPair>> {
+    use retarget::repr::{FrameRecord, HumanHandFrame};
+    let name = &episode.meta.name;
+    let index = episode
+        .meta
+        .objects
+        .iter()
+        .position(|o| o == object)
+        .ok_or_else(|| Error::UntrackedObject {
+            episode: name.clone(),
+            object: object.to_owned(),
+            tracked: episode.meta.objects.clone(),
+        })?;
+    let arm = retarget::robots::XArm6::builtin()?;
+    let mut arm_states = episode.arm_states.clone();
+    arm_states.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let hands: std::collections::BTreeMap<u64, &episode::HandRecord> =
+        episode.hands.iter().map(|h| (h.index, h)).collect();
+    let mut pairs = Vec::new();
+    for record in &episode.objects {
+        let Some(marker) = record.objects.get(index).and_then(|o| o.pose) else {
+            continue;
+        };
+        let part = match device {
+            RegisteredDevice::Robot => {
+                let k = arm_states.partition_point(|s| s.t < record.t);
+                let nearest = [k.checked_sub(1), Some(k)]
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|i| arm_states.get(i))
+                    .min_by(|a, b| (a.t - record.t).abs().total_cmp(&(b.t - record.t).abs()));
+                let Some(state) = nearest.filter(|s| (s.t - record.t).abs() < 0.02) else {
+                    continue;
+                };
+                let flange = arm.flange_pose(&retarget::robots::XArm6Joints(state.joints))?;
+                PoseRecord::from_isometry(flange.isometry())
+            }
+            RegisteredDevice::Glove => {
+                let Some(h) = hands.get(&record.index).and_then(|h| h.right.as_ref()) else {
+                    continue;
+                };
+                let hand = HumanHandFrame::read_channels(h, record.index as usize)?;
+                PoseRecord::from_isometry(hand.wrist.isometry())
+            }
+        };
+        pairs.push(RegistrationPair {
+            marker,
+            device: part,
+        });
+    }
+    Ok(pairs)
+}
+
+/// Solves AX = YB for the pairs and names the result.
+pub fn register(pairs: &[RegistrationPair], device: RegisteredDevice) -> Result<RegistrationFile> {
+    if pairs.len() < 3 {
+        return Err(Error::TooFewPairs { pairs: pairs.len() });
+    }
+    let pairs_iso: Vec<(Isometry3<f64>, Isometry3<f64>)> = pairs
+        .iter()
+        .map(|p| (p.marker.isometry(), p.device.isometry()))
+        .collect();
+    // One radian weighs as much as 10 cm.
+    let solution = calibration::registration::solve(&pairs_iso, 0.1)?;
+    Ok(RegistrationFile {
+        device,
+        t_world_device: PoseRecord::from_isometry(&solution.y),
+        t_marker_part: PoseRecord::from_isometry(&solution.x),
+        pairs: pairs.len(),
+        rotation_rms_rad: solution.rotation_rms,
+        translation_rms_m: solution.translation_rms,
+    })
 }
 
 #[cfg(test)]
@@ -628,153 +787,4 @@ mod tests {
         let wrong = RegistrationFile::base_from_pelvis(&glove, &robot);
         assert!(wrong.is_err_and(|e| e.to_string().contains("robot registration")));
     }
-}
-
-/// One simultaneous observation for a registration: the marker's tracked pose in the world (A)
-/// and the device's own pose of the part carrying it (B: the flange in the arm's base frame, or
-/// the glove's wrist in its pelvis frame).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RegistrationPair {
-    pub marker: PoseRecord,
-    pub device: PoseRecord,
-}
-
-/// The pairs of a JSON-lines file (one [`RegistrationPair`] per line; blank lines skipped).
-pub fn read_pairs(path: &Path) -> anyhow::Result<Vec<RegistrationPair>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the pairs {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            let pair: RegistrationPair = serde_json::from_str(l).with_context(|| {
-                format!(
-                    "{} line {}: not a pair {{\"marker\": POSE, \"device\": POSE}}",
-                    path.display(),
-                    i + 1
-                )
-            })?;
-            for (side, pose) in [("marker", &pair.marker), ("device", &pair.device)] {
-                check_pose(pose).with_context(|| {
-                    format!("{} line {}: the {side} pose", path.display(), i + 1)
-                })?;
-            }
-            Ok(pair)
-        })
-        .collect()
-}
-
-/// A pose as read: finite, within reach, and a unit quaternion (a zero one has no rotation to
-/// normalise to).
-fn check_pose(pose: &PoseRecord) -> anyhow::Result<()> {
-    let values = pose.position.iter().chain(&pose.quaternion);
-    anyhow::ensure!(
-        values.clone().all(|v| v.is_finite()),
-        "not finite: position {:?}, quaternion {:?}",
-        pose.position,
-        pose.quaternion
-    );
-    let far = calibration::registration::MAX_DISTANCE_M;
-    anyhow::ensure!(
-        pose.position.iter().all(|v| v.abs() <= far),
-        "the position {:?} is farther than {far} m",
-        pose.position
-    );
-    let norm = pose.quaternion.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let tolerance = calibration::registration::UNIT_TOLERANCE;
-    anyhow::ensure!(
-        (norm - 1.0).abs() <= tolerance,
-        "the quaternion {:?} has norm {norm}: it must be a unit quaternion [x, y, z, w] (within {tolerance})",
-        pose.quaternion
-    );
-    Ok(())
-}
-
-/// Pairs from a recorded teleop episode: each frame-set where `object` (a marker-tagged part on
-/// the flange, or on the glove) was tracked, with the arm's measured flange (`Robot`, from the
-/// forward kinematics of the joints reported nearest in time) or the glove's wrist (`Glove`) at
-/// that frame-set.
-pub fn episode_pairs(
-    episode: &episode::Episode,
-    object: &str,
-    device: RegisteredDevice,
-) -> anyhow::Result<Vec<RegistrationPair>> {
-    use retarget::repr::{FrameRecord, HumanHandFrame};
-    let name = &episode.meta.name;
-    let index = episode
-        .meta
-        .objects
-        .iter()
-        .position(|o| o == object)
-        .with_context(|| {
-            format!(
-                "episode {name} did not track {object:?} (it tracked {})",
-                episode.meta.objects.join(", ")
-            )
-        })?;
-    let arm = retarget::robots::XArm6::builtin()?;
-    let mut arm_states = episode.arm_states.clone();
-    arm_states.sort_by(|a, b| a.t.total_cmp(&b.t));
-    let hands: std::collections::BTreeMap<u64, &episode::HandRecord> =
-        episode.hands.iter().map(|h| (h.index, h)).collect();
-    let mut pairs = Vec::new();
-    for record in &episode.objects {
-        let Some(marker) = record.objects.get(index).and_then(|o| o.pose) else {
-            continue;
-        };
-        let part = match device {
-            RegisteredDevice::Robot => {
-                let k = arm_states.partition_point(|s| s.t < record.t);
-                let nearest = [k.checked_sub(1), Some(k)]
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|i| arm_states.get(i))
-                    .min_by(|a, b| (a.t - record.t).abs().total_cmp(&(b.t - record.t).abs()));
-                let Some(state) = nearest.filter(|s| (s.t - record.t).abs() < 0.02) else {
-                    continue;
-                };
-                let flange = arm.flange_pose(&retarget::robots::XArm6Joints(state.joints))?;
-                PoseRecord::from_isometry(flange.isometry())
-            }
-            RegisteredDevice::Glove => {
-                let Some(h) = hands.get(&record.index).and_then(|h| h.right.as_ref()) else {
-                    continue;
-                };
-                let hand = HumanHandFrame::read_channels(h, record.index as usize)?;
-                PoseRecord::from_isometry(hand.wrist.isometry())
-            }
-        };
-        pairs.push(RegistrationPair {
-            marker,
-            device: part,
-        });
-    }
-    Ok(pairs)
-}
-
-/// Solves AX = YB for the pairs and names the result.
-pub fn register(
-    pairs: &[RegistrationPair],
-    device: RegisteredDevice,
-) -> anyhow::Result<RegistrationFile> {
-    anyhow::ensure!(
-        pairs.len() >= 3,
-        "a registration needs at least 3 pairs with different orientations, got {}",
-        pairs.len()
-    );
-    let pairs_iso: Vec<(Isometry3<f64>, Isometry3<f64>)> = pairs
-        .iter()
-        .map(|p| (p.marker.isometry(), p.device.isometry()))
-        .collect();
-    // One radian weighs as much as 10 cm.
-    let solution = calibration::registration::solve(&pairs_iso, 0.1)?;
-    Ok(RegistrationFile {
-        device,
-        t_world_device: PoseRecord::from_isometry(&solution.y),
-        t_marker_part: PoseRecord::from_isometry(&solution.x),
-        pairs: pairs.len(),
-        rotation_rms_rad: solution.rotation_rms,
-        translation_rms_m: solution.translation_rms,
-    })
 }
