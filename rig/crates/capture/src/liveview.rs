@@ -16,6 +16,8 @@ use nalgebra::Isometry3;
 use opencv::core::Mat;
 use retarget::repr::HumanHandFrame;
 
+use crate::{Error, Result};
+
 /// Where the live view goes.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ViewTarget {
@@ -29,7 +31,7 @@ pub enum ViewTarget {
 
 impl ViewTarget {
     /// `spawn`, a `rerun+http://` URL, or a path ending in `.rrd`.
-    pub fn parse(text: &str) -> anyhow::Result<Self> {
+    pub fn parse(text: &str) -> Result<Self> {
         if text == "spawn" {
             Ok(Self::Spawn)
         } else if text.starts_with("rerun+http://") || text.starts_with("rerun://") {
@@ -37,9 +39,9 @@ impl ViewTarget {
         } else if text.ends_with(".rrd") {
             Ok(Self::Save(PathBuf::from(text)))
         } else {
-            anyhow::bail!(
-                "--view {text:?}: `spawn`, a viewer URL (rerun+http://host:9876/proxy) or a FILE.rrd"
-            )
+            Err(Error::ViewTarget {
+                text: text.to_owned(),
+            })
         }
     }
 }
@@ -47,7 +49,6 @@ impl ViewTarget {
 #[cfg(feature = "rerun")]
 mod imp {
     use super::*;
-    use anyhow::Context;
     use opencv::prelude::*;
 
     /// The recording stream (cheap to clone, safe to log from every camera thread).
@@ -68,18 +69,25 @@ mod imp {
     }
 
     impl LiveView {
-        pub fn open(target: &ViewTarget, every: u64) -> anyhow::Result<Self> {
+        /// Opens the view at `target`, with camera images every `every` frame-sets.
+        pub fn open(target: &ViewTarget, every: u64) -> Result<Self> {
             let builder = rerun::RecordingStreamBuilder::new("rig");
             let rec = match target {
                 ViewTarget::Spawn => builder
                     .spawn()
-                    .context("cannot start the rerun viewer (is `rerun` on the PATH?)")?,
-                ViewTarget::Connect(url) => builder
-                    .connect_grpc_opts(url.clone())
-                    .with_context(|| format!("cannot reach the rerun viewer at {url}"))?,
-                ViewTarget::Save(path) => builder
-                    .save(path)
-                    .with_context(|| format!("cannot write the live view to {}", path.display()))?,
+                    .map_err(|source| Error::ViewerSpawn { source })?,
+                ViewTarget::Connect(url) => {
+                    builder.connect_grpc_opts(url.clone()).map_err(|source| {
+                        Error::ViewerConnect {
+                            url: url.clone(),
+                            source,
+                        }
+                    })?
+                }
+                ViewTarget::Save(path) => builder.save(path).map_err(|source| Error::ViewSave {
+                    path: path.clone(),
+                    source,
+                })?,
             };
             rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())?;
             Ok(Self {
@@ -88,13 +96,14 @@ mod imp {
             })
         }
 
+        /// Sets the timelines to frame-set `index` at `t` seconds.
         fn at(&self, index: u64, t: f64) {
             self.rec.set_time_sequence("frame_set", index as i64);
             self.rec.set_duration_secs("time", t);
         }
 
         /// The cameras' poses and frusta, and the objects' marker squares (once).
-        pub fn rig(&self, cameras: &[Camera], objects: &[ObjectModel]) -> anyhow::Result<()> {
+        pub fn rig(&self, cameras: &[Camera], objects: &[ObjectModel]) -> Result<()> {
             for c in cameras {
                 let path = format!("world/{}", c.name);
                 self.rec.log_static(
@@ -143,12 +152,13 @@ mod imp {
             t: f64,
             image: &Mat,
             markers: &[Marker],
-        ) -> anyhow::Result<()> {
+        ) -> Result<()> {
             self.at(index, t);
             let path = format!("world/{camera}/image");
             if index.is_multiple_of(self.every) {
                 let mut jpeg = opencv::core::Vector::<u8>::new();
-                opencv::imgcodecs::imencode_def(".jpg", image, &mut jpeg)?;
+                opencv::imgcodecs::imencode_def(".jpg", image, &mut jpeg)
+                    .map_err(Error::ViewImage)?;
                 self.rec.log(
                     path.as_str(),
                     &rerun::EncodedImage::from_file_contents(jpeg.to_vec()),
@@ -178,7 +188,7 @@ mod imp {
             t: f64,
             objects: &[(String, Option<Isometry3<f64>>)],
             hand: Option<(&HumanHandFrame, &Isometry3<f64>)>,
-        ) -> anyhow::Result<()> {
+        ) -> Result<()> {
             self.at(index, t);
             for (name, pose) in objects {
                 let path = format!("world/objects/{name}");
@@ -217,13 +227,12 @@ mod imp {
     pub enum LiveView {}
 
     impl LiveView {
-        pub fn open(_target: &ViewTarget, _every: u64) -> anyhow::Result<Self> {
-            anyhow::bail!(
-                "this rig was built without the live view: build it with `cargo build --release --features rerun`"
-            )
+        /// Fails: a live view needs the `rerun` feature.
+        pub fn open(_target: &ViewTarget, _every: u64) -> Result<Self> {
+            Err(Error::NoLiveView)
         }
 
-        pub fn rig(&self, _cameras: &[Camera], _objects: &[ObjectModel]) -> anyhow::Result<()> {
+        pub fn rig(&self, _cameras: &[Camera], _objects: &[ObjectModel]) -> Result<()> {
             match *self {}
         }
 
@@ -234,7 +243,7 @@ mod imp {
             _t: f64,
             _image: &Mat,
             _markers: &[Marker],
-        ) -> anyhow::Result<()> {
+        ) -> Result<()> {
             match *self {}
         }
 
@@ -244,7 +253,7 @@ mod imp {
             _t: f64,
             _objects: &[(String, Option<Isometry3<f64>>)],
             _hand: Option<(&HumanHandFrame, &Isometry3<f64>)>,
-        ) -> anyhow::Result<()> {
+        ) -> Result<()> {
             match *self {}
         }
     }
