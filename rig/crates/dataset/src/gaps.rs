@@ -35,7 +35,7 @@ pub struct GapFill {
 
 /// The signed distances (positive outside, negative inside) of the hand's `points` to the surface
 /// of the object at `pose` (world), the hand's wrist at `world_from_wrist`: the paper's contact
-/// measure (`rig::learned::contacts`) and the test of a holding hand here.
+/// measure (`experiments::learned::contacts`) and the test of a holding hand here.
 pub fn hand_point_distances(
     surface: &Surface,
     pose: &Isometry3<f64>,
