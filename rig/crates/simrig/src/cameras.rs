@@ -9,13 +9,13 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
-use anyhow::Context;
 use calibration::camera::Camera;
 use calibration::markers::{DetectorConfig, Marker};
 use calibration::render::{RenderSettings, Renderer, Surface};
 use calibration::tracking::{ObjectModel, Track, TrackerOptions};
 use nalgebra::Isometry3;
 
+use crate::{Error, Result};
 use episode::{
     CameraFrameRecord, MarkerRecord, ObjectPoseRecord, PoseRecord, VideoRecorder, video_path,
 };
@@ -25,8 +25,8 @@ type Job = (u64, Arc<Vec<Surface>>);
 
 struct Lane {
     jobs: Sender<Job>,
-    results: Receiver<anyhow::Result<Vec<Marker>>>,
-    worker: JoinHandle<anyhow::Result<()>>,
+    results: Receiver<Result<Vec<Marker>>>,
+    worker: JoinHandle<Result<()>>,
 }
 
 /// What the cameras made of one frame-set.
@@ -66,8 +66,10 @@ impl OfflineCameras {
         model: ObjectModel,
         options: TrackerOptions,
         videos: Option<(&Path, f64)>,
-    ) -> anyhow::Result<Self> {
-        anyhow::ensure!(!cameras.is_empty(), "offline cameras: no camera given");
+    ) -> Result<Self> {
+        if cameras.is_empty() {
+            return Err(Error::NoCameras);
+        }
         let dictionary = model.dictionary;
         let mut lanes = Vec::with_capacity(cameras.len());
         for (c, camera) in cameras.iter().enumerate() {
@@ -82,20 +84,25 @@ impl OfflineCameras {
             };
             let (jobs, job_rx) = channel::<Job>();
             let (result_tx, results) = channel();
+            let thread_camera = camera.name.clone();
             let camera = camera.clone();
             let worker = std::thread::Builder::new()
                 .name(format!("camera-{c}"))
-                .spawn(move || -> anyhow::Result<()> {
+                .spawn(move || -> Result<()> {
                     let mut detector =
                         calibration::markers::detector(dictionary, &DetectorConfig::default())?;
                     let mut renderer = Renderer::new();
                     let settings = RenderSettings::default();
                     let name = camera.name.clone();
-                    let mut one = |index: u64, surfaces: &[Surface]| -> anyhow::Result<_> {
+                    let mut one = |index: u64, surfaces: &[Surface]| -> Result<_> {
                         let seed = drivers::capture::frame_seed(c as u64, index);
                         let image = renderer
                             .render(&camera, surfaces, &settings, seed)
-                            .with_context(|| format!("camera {name}: rendering frame {index}"))?;
+                            .map_err(|source| Error::Render {
+                                camera: name.clone(),
+                                index,
+                                source,
+                            })?;
                         if let Some(v) = video.as_mut() {
                             v.write(&image)?;
                         }
@@ -111,7 +118,10 @@ impl OfflineCameras {
                     }
                     Ok(())
                 })
-                .context("cannot start a camera thread")?;
+                .map_err(|source| Error::CameraThread {
+                    camera: thread_camera,
+                    source,
+                })?;
             lanes.push(Lane {
                 jobs,
                 results,
@@ -129,24 +139,20 @@ impl OfflineCameras {
 
     /// Frame `index` of `surfaces`, `t` s on the episode's timeline: rendered, recorded and
     /// detected by every camera, then tracked.
-    pub fn capture(
-        &mut self,
-        index: u64,
-        t: f64,
-        surfaces: Vec<Surface>,
-    ) -> anyhow::Result<Captured> {
+    pub fn capture(&mut self, index: u64, t: f64, surfaces: Vec<Surface>) -> Result<Captured> {
         let surfaces = Arc::new(surfaces);
         for (lane, camera) in self.lanes.iter().zip(&self.cameras) {
             lane.jobs
                 .send((index, surfaces.clone()))
-                .map_err(|_| anyhow::anyhow!("camera {}: its thread has stopped", camera.name))?;
+                .map_err(|_| Error::CameraStopped {
+                    camera: camera.name.clone(),
+                })?;
         }
         let mut detections = Vec::with_capacity(self.lanes.len());
         for (lane, camera) in self.lanes.iter().zip(&self.cameras) {
-            let markers = lane
-                .results
-                .recv()
-                .map_err(|_| anyhow::anyhow!("camera {}: its thread has stopped", camera.name))??;
+            let markers = lane.results.recv().map_err(|_| Error::CameraStopped {
+                camera: camera.name.clone(),
+            })??;
             detections.push(markers);
         }
         let frames = detections
@@ -203,12 +209,12 @@ impl OfflineCameras {
     }
 
     /// Stops the workers and closes the videos.
-    pub fn finish(self) -> anyhow::Result<()> {
+    pub fn finish(self) -> Result<()> {
         for (lane, camera) in self.lanes.into_iter().zip(&self.cameras) {
             drop(lane.jobs);
-            lane.worker
-                .join()
-                .map_err(|_| anyhow::anyhow!("camera {}: its thread panicked", camera.name))??;
+            lane.worker.join().map_err(|_| Error::CameraPanicked {
+                camera: camera.name.clone(),
+            })??;
         }
         Ok(())
     }

@@ -1,9 +1,13 @@
 #![doc = include_str!("../README.md")]
 
 pub mod cameras;
+pub mod demos;
+pub mod error;
 pub mod pipeline;
 pub mod rig;
 pub mod robot_demo;
 pub mod scene;
+pub mod teleop_capture;
 
+pub use error::{Error, Result};
 pub use rig::{PhysicalWorld, SimRig};

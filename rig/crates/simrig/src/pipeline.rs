@@ -17,6 +17,7 @@ use episode::EpisodeKind;
 use nalgebra::Isometry3;
 use sim::objects::ObjectKind;
 
+use crate::Error;
 use crate::scene::{Demonstration, Scene};
 
 /// Settings of a simulated capture.
@@ -83,9 +84,9 @@ pub fn run_sim(
     config: &SimCaptureConfig,
     record: Option<&RecordSettings>,
     watch: &mut dyn FnMut(&Progress) -> Control,
-) -> anyhow::Result<CaptureReport> {
+) -> crate::Result<CaptureReport> {
     let (pipeline, _trigger_emulator) = sim_pipeline(config)?;
-    run(pipeline, record, watch)
+    Ok(run(pipeline, record, watch)?)
 }
 
 /// The simulated rig's cameras: `count` of them on a ring 1.8 m around the table, alternately
@@ -99,7 +100,7 @@ pub fn sim_cameras(count: usize, width: u32, height: u32) -> Vec<Camera> {
 /// while the capture runs).
 pub fn sim_pipeline(
     config: &SimCaptureConfig,
-) -> anyhow::Result<(Pipeline, Option<TriggerEmulator>)> {
+) -> crate::Result<(Pipeline, Option<TriggerEmulator>)> {
     let (demo, object) = match config.task {
         Some((kind, seed)) => (Demonstration::for_task(kind, seed, config.seconds), 0),
         None => {
@@ -139,7 +140,7 @@ pub fn sim_pipeline(
     };
     // The trigger box emulator lives as long as the capture.
     let emulator = if config.realtime {
-        Some(TriggerEmulator::start(config.cameras as u32)?)
+        Some(TriggerEmulator::start(config.cameras as u32).map_err(Error::TriggerEmulator)?)
     } else {
         None
     };

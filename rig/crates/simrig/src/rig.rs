@@ -4,7 +4,6 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
 use drivers::allegro::driver::AllegroDriver;
 use drivers::allegro::emulator::{AllegroEmulator, DynamicsConfig};
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
@@ -19,6 +18,8 @@ use nalgebra::Isometry3;
 use retarget::robots::{AllegroJoints, HandSide, XArm6, XArm6Joints};
 use sim::World;
 use teleop::emulated::EmulatedHand;
+
+use crate::{Error, Result};
 
 /// Every emulator and driver of the simulated rig. Dropping it stops them all.
 pub struct SimRig {
@@ -41,38 +42,37 @@ impl std::fmt::Debug for SimRig {
 impl SimRig {
     /// Starts everything, enables the arm in servo-ready state and waits for the first glove
     /// sample; the glove streams the hand model's default motion.
-    pub fn start() -> anyhow::Result<Self> {
+    pub fn start() -> Result<Self> {
         Self::start_with(HandModelSource::default())
     }
 
     /// As [`SimRig::start`], the glove streaming `hands`.
-    pub fn start_with(hands: HandModelSource) -> anyhow::Result<Self> {
+    pub fn start_with(hands: HandModelSource) -> Result<Self> {
         Self::start_inner(hands, None)
     }
 
     /// As [`SimRig::start_with`], with the physics world in place of the hand emulator's joint
     /// model: the arm (standing at `physics.t_world_base`) carries the world's Allegro hand,
     /// whose fingers move by the torques the emulator receives, against the world's objects.
-    pub fn start_physical(hands: HandModelSource, physics: &PhysicalWorld) -> anyhow::Result<Self> {
+    pub fn start_physical(hands: HandModelSource, physics: &PhysicalWorld) -> Result<Self> {
         Self::start_inner(hands, Some(physics))
     }
 
-    fn start_inner(
-        hands: HandModelSource,
-        physics: Option<&PhysicalWorld>,
-    ) -> anyhow::Result<Self> {
+    fn start_inner(hands: HandModelSource, physics: Option<&PhysicalWorld>) -> Result<Self> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()
-            .context("cannot start the async runtime")?;
+            .map_err(Error::Runtime)?;
         let arm_config = EmulatorConfig {
             initial_joints: physics
                 .map_or(EmulatorConfig::default().initial_joints, |p| p.arm_joints),
             ..EmulatorConfig::default()
         };
         let tick_hz = arm_config.tick_hz;
-        let arm_emulator = runtime.block_on(XArmEmulator::start(arm_config))?;
+        let arm_emulator = runtime
+            .block_on(XArmEmulator::start(arm_config))
+            .map_err(Error::ArmEmulator)?;
         let a = arm_emulator.addresses();
         let driver = runtime.block_on(XArmDriver::connect(DriverConfig::for_emulator(&a)))?;
         let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
@@ -101,23 +101,25 @@ impl SimRig {
                 PositionUnits::Auto,
                 SourceFilter::Only([127, 0, 0, 1].into()),
             )
-            .await?;
+            .await
+            .map_err(Error::GloveReceiver)?;
             let emulator = GloveEmulator::start(
                 GloveEmulatorConfig::to(glove.local_address()),
                 Box::new(hands),
             )
-            .await?;
+            .await
+            .map_err(Error::GloveEmulator)?;
             // Only the rig's own emulator drives it.
             glove.set_source(SourceFilter::OnlyAddr(emulator.local_address()));
-            anyhow::Ok((glove, emulator))
+            Ok::<_, Error>((glove, emulator))
         })?;
         let deadline = Instant::now() + Duration::from_secs(5);
         while glove.latest().is_none() {
-            anyhow::ensure!(
-                Instant::now() < deadline,
-                "no glove sample within 5 s: {:?}",
-                glove.last_error()
-            );
+            if Instant::now() >= deadline {
+                return Err(Error::NoGloveSample {
+                    last_error: glove.last_error(),
+                });
+            }
             std::thread::sleep(Duration::from_millis(5));
         }
         Ok(Self {
@@ -153,7 +155,7 @@ impl PhysicalWorld {
         t_world_base: Isometry3<f64>,
         mount: Isometry3<f64>,
         arm_joints: &XArm6Joints,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self> {
         let arm = XArm6::builtin()?;
         let palm = t_world_base * arm.flange_pose(arm_joints)?.isometry() * mount;
         world.add_hand(HandSide::Right, &palm, &AllegroJoints::home())?;
@@ -171,7 +173,7 @@ impl PhysicalWorld {
         &self,
         joints: Box<dyn Fn() -> XArm6Joints + Send>,
         arm_period: f64,
-    ) -> anyhow::Result<sim::PhysicsJointDynamics> {
+    ) -> Result<sim::PhysicsJointDynamics> {
         let arm = XArm6::builtin()?;
         let (t_world_base, mount) = (self.t_world_base, self.mount);
         let mut last = t_world_base * arm.flange_pose(&joints())?.isometry() * mount;

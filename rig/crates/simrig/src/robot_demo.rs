@@ -16,23 +16,24 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::Context;
 use calibration::camera::Camera;
 use calibration::tracking::TrackerOptions;
 use drivers::glove::emulator::{HandModelSource, OfflineGlove};
+use nalgebra::Isometry3;
 use retarget::geometry::Transform;
 use retarget::repr::FrameRecord;
-use retarget::robots::{HandSide, IkOptions, XArm6, XArm6Joints};
-use sim::objects::ObjectSpec;
+use retarget::robots::{AllegroJoints, HandSide, IkOptions, XArm6, XArm6Joints};
+use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::{Criteria, PLACE_TOLERANCE, TaskOutcome};
 use sim::{World, WorldConfig};
 
 use crate::cameras::OfflineCameras;
-use crate::scene::{Demonstration, Scene};
+use crate::scene::{Demonstration, Scene, SceneObject};
+use crate::{Error, Result};
 use episode::{
-    ActionRecord, ArmStateRecord, EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter,
-    FrameSetRecord, HandRecord, HandStateRecord, ObjectPoseRecord, ObjectsRecord, Outcome,
-    PoseRecord, Topic, TruthRecord,
+    ActionRecord, ArmStateRecord, CameraFrameRecord, EpisodeKind, EpisodeMeta, EpisodeStatus,
+    EpisodeWriter, FrameSetRecord, HandRecord, HandStateRecord, ObjectPoseRecord, ObjectsRecord,
+    Outcome, PoseRecord, Topic, TruthRecord,
 };
 
 /// What one robot demo did.
@@ -70,10 +71,8 @@ impl std::fmt::Debug for Run {
 }
 
 impl Run {
-    pub fn new(demo: &Demonstration) -> anyhow::Result<Self> {
-        let kind = demo
-            .task_kind()
-            .context("only the paper's task demos have an Allegro grasp")?;
+    pub fn new(demo: &Demonstration) -> Result<Self> {
+        let kind = demo.task_kind().ok_or(Error::NotATaskDemo)?;
         let spec = ObjectSpec::of(kind);
         let start = demo.object_poses(0.0)[demo.object];
         let mut world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
@@ -93,7 +92,7 @@ impl Run {
     pub fn judge(
         &self,
         demo: &Demonstration,
-        trajectory: &[(f64, nalgebra::Isometry3<f64>)],
+        trajectory: &[(f64, Isometry3<f64>)],
     ) -> (TaskOutcome, f64, bool) {
         let outcome = sim::tasks::evaluate(&self.spec, trajectory, &Criteria::default());
         let placed = demo.object_poses(demo.duration)[demo.object];
@@ -136,19 +135,24 @@ pub fn record(
     settle: f64,
     min_free_bytes: u64,
     cameras: Vec<Camera>,
-) -> anyhow::Result<RobotDemo> {
-    let mut run = Run::new(demo)?;
-    let kind = run.spec.kind;
-    let mut glove = OfflineGlove::new(HandModelSource {
-        script: Some(Arc::new(demo.clone())),
-        ..HandModelSource::default()
-    });
-    let arm = XArm6::builtin()?;
-    let base_from_world = Scene::tabletop().t_world_robot_base().inverse();
-    let flange_from_palm = Scene::allegro_mount().inverse();
-    let mut joints: XArm6Joints = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+) -> Result<RobotDemo> {
+    let mut recording = Recording::start(demo, name, root, fps, min_free_bytes, cameras)?;
+    let steps = ((demo.duration + settle) / recording.run.hand.period).ceil() as usize;
+    for k in 0..=steps {
+        recording.step(k)?;
+    }
+    recording.finish(root)
+}
 
-    let object_model = &demo.scene.objects[demo.object];
+/// The episode's metadata before the first frame-set: a simulated teleop episode of `demo`'s
+/// task with `kind`, filmed by `cameras` (none: O is the engine's pose).
+fn episode_meta(
+    demo: &Demonstration,
+    name: &str,
+    kind: ObjectKind,
+    fps: f64,
+    cameras: &[Camera],
+) -> EpisodeMeta {
     let (width, height) = cameras
         .first()
         .map_or((0, 0), |c| (c.intrinsics.width, c.intrinsics.height));
@@ -161,7 +165,7 @@ pub fn record(
             cameras.len()
         )
     };
-    let meta = EpisodeMeta {
+    EpisodeMeta {
         name: name.to_string(),
         kind: EpisodeKind::Teleop,
         task: demo.task(),
@@ -182,81 +186,226 @@ pub fn record(
             "scripted robot demonstrator: the Allegro on the demo's palm path in the physics \
              world; {measured}; the arm's joints are the IK of the flange path"
         )],
+    }
+}
+
+/// The cameras filming `object` into the episode directory `dir` at `fps` (none without
+/// cameras).
+fn start_filming(
+    cameras: Vec<Camera>,
+    object: &SceneObject,
+    dir: &Path,
+    fps: f64,
+) -> Result<Option<OfflineCameras>> {
+    if cameras.is_empty() {
+        return Ok(None);
+    }
+    // As the live capture of a task demo: a pose needs two views.
+    let options = TrackerOptions {
+        min_cameras: 2,
+        ..TrackerOptions::default()
     };
-    // Computed, not captured: the episode's bytes depend on the demo alone.
-    let mut log = EpisodeWriter::create_offline(root, meta, min_free_bytes)?;
-    let mut filming = if cameras.is_empty() {
-        None
-    } else {
-        // As the live capture of a task demo: a pose needs two views.
-        let options = TrackerOptions {
-            min_cameras: 2,
-            ..TrackerOptions::default()
-        };
-        Some(OfflineCameras::start(
-            cameras,
-            object_model.model.clone(),
-            options,
-            Some((log.dir(), fps)),
-        )?)
-    };
-    let (mut tracked, mut position_errors) = (0u64, Vec::new());
-    let mut trajectory = Vec::new();
-    let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
-    let mut index = 0u64;
-    for k in 0..=steps {
+    Ok(Some(OfflineCameras::start(
+        cameras,
+        object.model.clone(),
+        options,
+        Some((dir, fps)),
+    )?))
+}
+
+/// A robot demo being recorded: the physics run, the glove reading the demo's hand, the arm's
+/// kinematics, the episode's log and cameras, and what the steps so far measured.
+struct Recording<'a> {
+    demo: &'a Demonstration,
+    name: &'a str,
+    fps: f64,
+    run: Run,
+    glove: OfflineGlove,
+    arm: XArm6,
+    base_from_world: Isometry3<f64>,
+    flange_from_palm: Isometry3<f64>,
+    /// The arm's joints at the last frame-set (where the next inverse kinematics starts).
+    joints: XArm6Joints,
+    log: EpisodeWriter,
+    filming: Option<OfflineCameras>,
+    /// Frame-sets whose object the tracker measured.
+    tracked: u64,
+    /// The tracked positions' errors against the engine's, m.
+    position_errors: Vec<f64>,
+    /// The object's pose at every physics step (world time, T_world_object).
+    trajectory: Vec<(f64, Isometry3<f64>)>,
+    /// The next frame-set's index (and trigger pulse).
+    index: u64,
+}
+
+/// What one frame-set logs besides its index and time.
+struct FrameSetValues {
+    frames: Vec<Option<CameraFrameRecord>>,
+    /// O as measured (tracked, or the engine's pose without cameras).
+    measured: ObjectPoseRecord,
+    /// The engine's object pose.
+    truth: PoseRecord,
+    /// The glove's right hand (H).
+    right: Option<Vec<f32>>,
+    /// The flange's pose in the arm's base frame (R's wrist).
+    flange: Isometry3<f64>,
+    /// The palm's pose in the arm's base frame (the TCP).
+    tcp: Isometry3<f64>,
+    /// The hand's joint targets (R's hand).
+    target: AllegroJoints,
+    positions: [f64; 16],
+    velocities: [f64; 16],
+}
+
+impl<'a> Recording<'a> {
+    /// The physics run of `demo`, the offline glove on its hand, and the episode `root/name`
+    /// created with its cameras started.
+    fn start(
+        demo: &'a Demonstration,
+        name: &'a str,
+        root: &Path,
+        fps: f64,
+        min_free_bytes: u64,
+        cameras: Vec<Camera>,
+    ) -> Result<Self> {
+        let run = Run::new(demo)?;
+        let kind = run.spec.kind;
+        let glove = OfflineGlove::new(HandModelSource {
+            script: Some(Arc::new(demo.clone())),
+            ..HandModelSource::default()
+        });
+        let arm = XArm6::builtin()?;
+        let base_from_world = Scene::tabletop().t_world_robot_base().inverse();
+        let flange_from_palm = Scene::allegro_mount().inverse();
+        let joints = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+        let meta = episode_meta(demo, name, kind, fps, &cameras);
+        // Computed, not captured: the episode's bytes depend on the demo alone.
+        let log = EpisodeWriter::create_offline(root, meta, min_free_bytes)?;
+        let object = &demo.scene.objects[demo.object];
+        let filming = start_filming(cameras, object, log.dir(), fps)?;
+        Ok(Self {
+            demo,
+            name,
+            fps,
+            run,
+            glove,
+            arm,
+            base_from_world,
+            flange_from_palm,
+            joints,
+            log,
+            filming,
+            tracked: 0,
+            position_errors: Vec::new(),
+            trajectory: Vec::new(),
+            index: 0,
+        })
+    }
+
+    /// Physics step `k` (none at 0: the start): the hand's PD toward the demo's grip on its palm
+    /// path, the object's pose kept, and a frame-set logged when one is due.
+    fn step(&mut self, k: usize) -> Result<()> {
+        let run = &mut self.run;
         let t = k as f64 * run.hand.period;
-        let target = run.grasp.closed_by(demo.grip(t));
+        let target = run.grasp.closed_by(self.demo.grip(t));
         if k > 0 {
-            run.hand.control(&mut run.world, &target, &demo.palm(t))?;
+            run.hand
+                .control(&mut run.world, &target, &self.demo.palm(t))?;
         }
         let object = run.world.object_pose(0)?;
-        trajectory.push((run.world.time(), object));
-        if (index as f64) / fps > run.world.time() + 1e-9 {
-            continue;
+        self.trajectory.push((run.world.time(), object));
+        if (self.index as f64) / self.fps > run.world.time() + 1e-9 {
+            return Ok(());
         }
-        // A frame-set: what the rig would log at this pulse.
-        let now = run.world.time();
-        let palm = demo.palm(now);
-        let flange = base_from_world * palm * flange_from_palm;
-        joints = arm
+        self.frame_set(target, object)
+    }
+
+    /// A frame-set: what the rig would log at this pulse, the hand driven toward `target` and
+    /// the object at `object`.
+    fn frame_set(&mut self, target: AllegroJoints, object: Isometry3<f64>) -> Result<()> {
+        let now = self.run.world.time();
+        let palm = self.demo.palm(now);
+        let flange = self.base_from_world * palm * self.flange_from_palm;
+        self.joints = self
+            .arm
             .inverse_kinematics(
                 &Transform::from_isometry(flange),
-                &joints,
+                &self.joints,
                 &IkOptions::default(),
             )
-            .unwrap_or(joints);
-        let (positions, velocities) = run.world.hand_joints()?;
-        let pose = PoseRecord::from_isometry(&object);
-        let (frames, measured) = match filming.as_mut() {
-            Some(cameras) => {
-                let mut surfaces = object_model.surfaces(&object);
-                surfaces.extend(crate::scene::allegro_surfaces(&run.world.hand_parts()));
-                let captured = cameras
-                    .capture(index, now, surfaces)
-                    .with_context(|| format!("{name}: the cameras at {now:.3} s"))?;
-                if let Some(p) = captured.pose {
-                    tracked += 1;
-                    position_errors.push((p.translation.vector - object.translation.vector).norm());
-                }
-                (captured.frames, captured.object)
-            }
-            None => (
-                Vec::new(),
-                ObjectPoseRecord {
-                    name: kind.name().to_string(),
-                    pose: Some(pose),
-                    cameras: 0,
-                    rms_px: None,
-                    lost_reason: None,
-                },
-            ),
-        };
-        let right = glove
+            .unwrap_or(self.joints);
+        let (positions, velocities) = self.run.world.hand_joints()?;
+        let truth = PoseRecord::from_isometry(&object);
+        let (frames, measured) = self.observe(now, &object, truth)?;
+        let name = self.name;
+        let right = self
+            .glove
             .hands_at(now)
-            .with_context(|| format!("{name}: the glove at {now:.3} s"))?
+            .map_err(|source| Error::Glove {
+                episode: name.to_string(),
+                t: now,
+                source,
+            })?
             .right
             .map(|h| h.to_channels());
+        let values = FrameSetValues {
+            frames,
+            measured,
+            truth,
+            right,
+            flange,
+            tcp: self.base_from_world * palm,
+            target,
+            positions,
+            velocities,
+        };
+        self.write_frame_set(now, values)?;
+        self.log.maybe_flush()?;
+        self.index += 1;
+        Ok(())
+    }
+
+    /// The cameras' frames of the object at `object` (`truth`) and the Allegro at `now`, and O
+    /// as they track it; without cameras, no frames and O the engine's pose.
+    fn observe(
+        &mut self,
+        now: f64,
+        object: &Isometry3<f64>,
+        truth: PoseRecord,
+    ) -> Result<(Vec<Option<CameraFrameRecord>>, ObjectPoseRecord)> {
+        let Some(cameras) = self.filming.as_mut() else {
+            let measured = ObjectPoseRecord {
+                name: self.run.spec.kind.name().to_string(),
+                pose: Some(truth),
+                cameras: 0,
+                rms_px: None,
+                lost_reason: None,
+            };
+            return Ok((Vec::new(), measured));
+        };
+        let object_model = &self.demo.scene.objects[self.demo.object];
+        let mut surfaces = object_model.surfaces(object);
+        surfaces.extend(crate::scene::allegro_surfaces(&self.run.world.hand_parts()));
+        let name = self.name;
+        let captured = cameras
+            .capture(self.index, now, surfaces)
+            .map_err(|source| Error::Cameras {
+                episode: name.to_string(),
+                t: now,
+                source: Box::new(source),
+            })?;
+        if let Some(p) = captured.pose {
+            self.tracked += 1;
+            self.position_errors
+                .push((p.translation.vector - object.translation.vector).norm());
+        }
+        Ok((captured.frames, captured.object))
+    }
+
+    /// Writes the frame-set's records at `now`, in the log's topic order.
+    fn write_frame_set(&mut self, now: f64, values: FrameSetValues) -> Result<()> {
+        let index = self.index;
+        let log = &mut self.log;
         log.write(
             Topic::FrameSet,
             now,
@@ -264,7 +413,7 @@ pub fn record(
                 index,
                 pulse: index,
                 t: now,
-                frames,
+                frames: values.frames,
             },
         )?;
         log.write(
@@ -273,7 +422,7 @@ pub fn record(
             &ObjectsRecord {
                 index,
                 t: now,
-                objects: vec![measured],
+                objects: vec![values.measured],
             },
         )?;
         log.write(
@@ -282,7 +431,7 @@ pub fn record(
             &TruthRecord {
                 index,
                 t: now,
-                objects: vec![pose],
+                objects: vec![values.truth],
             },
         )?;
         log.write(
@@ -291,7 +440,7 @@ pub fn record(
             &HandRecord {
                 index,
                 t: now,
-                right,
+                right: values.right,
                 age_s: Some(0.0),
                 interpolated: false,
             },
@@ -301,8 +450,8 @@ pub fn record(
             now,
             &ActionRecord {
                 t: now,
-                wrist: PoseRecord::from_isometry(&flange),
-                hand: target.0.to_vec(),
+                wrist: PoseRecord::from_isometry(&values.flange),
+                hand: values.target.0.to_vec(),
                 clamped: false,
             },
         )?;
@@ -311,8 +460,8 @@ pub fn record(
             now,
             &ArmStateRecord {
                 t: now,
-                joints: joints.0,
-                tcp: PoseRecord::from_isometry(&(base_from_world * palm)),
+                joints: self.joints.0,
+                tcp: PoseRecord::from_isometry(&values.tcp),
             },
         )?;
         log.write(
@@ -320,37 +469,41 @@ pub fn record(
             now,
             &HandStateRecord {
                 t: now,
-                positions: positions.to_vec(),
-                velocities: velocities.to_vec(),
+                positions: values.positions.to_vec(),
+                velocities: values.velocities.to_vec(),
             },
         )?;
-        log.maybe_flush()?;
-        index += 1;
+        Ok(())
     }
-    let filmed = filming.is_some();
-    if let Some(cameras) = filming {
-        cameras.finish()?;
+
+    /// Stops the cameras, judges the object's trajectory and closes the episode (in `root`)
+    /// with its outcome.
+    fn finish(self, root: &Path) -> Result<RobotDemo> {
+        let filmed = self.filming.is_some();
+        if let Some(cameras) = self.filming {
+            cameras.finish()?;
+        }
+        let (outcome, place_error, success) = self.run.judge(self.demo, &self.trajectory);
+        let meta = self.log.finish(
+            EpisodeStatus::Complete,
+            Some(if success {
+                Outcome::Success
+            } else {
+                Outcome::Failure
+            }),
+            Vec::new(),
+        )?;
+        Ok(RobotDemo {
+            dir: root.join(&meta.name),
+            frames: meta.frame_sets,
+            outcome,
+            place_error,
+            success,
+            tracked: filmed.then_some((self.tracked, meta.frame_sets)),
+            position_errors: self.position_errors,
+            simulated_s: self.run.world.time(),
+        })
     }
-    let (outcome, place_error, success) = run.judge(demo, &trajectory);
-    let meta = log.finish(
-        EpisodeStatus::Complete,
-        Some(if success {
-            Outcome::Success
-        } else {
-            Outcome::Failure
-        }),
-        Vec::new(),
-    )?;
-    Ok(RobotDemo {
-        dir: root.join(&meta.name),
-        frames: meta.frame_sets,
-        outcome,
-        place_error,
-        success,
-        tracked: filmed.then_some((tracked, meta.frame_sets)),
-        position_errors,
-        simulated_s: run.world.time(),
-    })
 }
 
 #[cfg(test)]
@@ -362,7 +515,7 @@ mod tests {
     /// and some are.
     #[test]
     fn the_allegro_hides_markers_it_is_in_front_of() {
-        let demo = Demonstration::for_task(sim::objects::ObjectKind::Bottle, 200, 10.0);
+        let demo = Demonstration::for_task(ObjectKind::Bottle, 200, 10.0);
         let mut run = Run::new(&demo).unwrap_or_else(|e| panic!("{e:#}"));
         let object = &demo.scene.objects[demo.object];
         let cameras = crate::pipeline::sim_cameras(6, 640, 480);
@@ -421,7 +574,7 @@ mod tests {
     /// cameras' tracker measures the object close to the engine's pose.
     #[test]
     fn a_robot_demo_is_byte_identical_when_recorded_twice() {
-        let demo = Demonstration::for_task(sim::objects::ObjectKind::Bottle, 7, 3.0);
+        let demo = Demonstration::for_task(ObjectKind::Bottle, 7, 3.0);
         let temp = || tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
         let roots = [temp(), temp()];
         let names = [

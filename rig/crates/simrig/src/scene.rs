@@ -23,6 +23,8 @@ use retarget::robots::HandSide;
 use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::task_description;
 
+use crate::Error;
+
 /// One object on the table.
 #[derive(Debug, Clone)]
 pub struct SceneObject {
@@ -138,12 +140,10 @@ impl Scene {
     }
 
     /// The object called `name`, or an error naming the objects there are.
-    pub fn named(&self, name: &str) -> anyhow::Result<usize> {
-        self.find(name).ok_or_else(|| {
-            anyhow::anyhow!(
-                "no object called {name:?} on the simulated table (it has {})",
-                self.names().join(", ")
-            )
+    pub fn named(&self, name: &str) -> crate::Result<usize> {
+        self.find(name).ok_or_else(|| Error::NoSuchObject {
+            name: name.to_string(),
+            available: self.names().iter().map(|n| n.to_string()).collect(),
         })
     }
 
@@ -266,7 +266,7 @@ fn deepest(
 
 /// The human hand's grasp of `spec` at `object` with the hand segment at `hand` (world): each
 /// digit closes on its own from `open` toward `full`, its two proximal joints by one fraction
-/// and its two distal ones by another, to where its deepest point presses [`PAD_DEPTH`] into
+/// and its two distal ones by another, to where its deepest point presses `PAD_DEPTH` (4 mm) into
 /// the object with the least flexion, as a hand closing around something does (or, where it
 /// cannot reach the object, as close as it gets). The glove's hand model (the emulator's) gives
 /// the points.
@@ -395,6 +395,64 @@ fn blend(a: &Isometry3<f64>, b: &Isometry3<f64>, u: f64) -> Isometry3<f64> {
     )
 }
 
+/// Moves the task demo's `place` (T_world_object) toward the arm's base at `t_world_base`
+/// until it is within the arm's reach, and so is the way out after it (the demonstrator works
+/// in the robot's workspace): the hand segment holds the object as the Allegro's palm at
+/// `t_object_palm` does (the segment at `segment` in the palm's frame), and leaves it by
+/// `back`; five tries at most.
+fn within_reach(
+    place: &mut Isometry3<f64>,
+    t_world_base: &Isometry3<f64>,
+    t_object_palm: &Isometry3<f64>,
+    segment: &Isometry3<f64>,
+    back: &Isometry3<f64>,
+) {
+    // Where the flange would be too far out, the place comes nearer the arm's base.
+    let reach = |place: &Isometry3<f64>| {
+        let hand = place * t_object_palm * segment;
+        [hand, hand * back]
+            .iter()
+            .map(|h| {
+                let flange = t_world_base.inverse()
+                    * h
+                    * segment.inverse()
+                    * Scene::allegro_mount().inverse();
+                flange.translation.vector.xy().norm()
+            })
+            .fold(0.0, f64::max)
+    };
+    for _ in 0..5 {
+        let excess = reach(place) - ARM_REACH;
+        if excess <= 0.0 {
+            break;
+        }
+        let toward = (t_world_base.translation.vector - place.translation.vector)
+            .xy()
+            .normalize();
+        place.translation.x += toward.x * (excess + 1e-3);
+        place.translation.y += toward.y * (excess + 1e-3);
+    }
+}
+
+/// A task demo's phases (fractions of its duration: reached, closed, lifting, carried,
+/// opened, leaving), each nominal length jittered by ±20 % from `rng`.
+fn task_timeline(rng: &mut StdRng) -> [f64; 6] {
+    let mut jitter = |nominal: f64| nominal * rng.random_range(0.8..1.2);
+    let reach = jitter(0.25);
+    let close = reach + jitter(0.1);
+    // The hand holds still a moment once closed, as one does before lifting something
+    // heavy: the Allegro, closing under its PD, needs that long to load its grip.
+    let lift_at = close + jitter(0.06);
+    let carry = lift_at + jitter(0.3);
+    let open = carry + jitter(0.1);
+    // And once open, so that the fingers are off the object before the hand leaves.
+    let leave = open + jitter(0.05);
+    // A quarter of the demo at least to withdraw and come back to rest: faster, the arm
+    // could not follow.
+    let scale = (0.75 / leave).min(1.0);
+    [reach, close, lift_at, carry, open, leave].map(|p| p * scale)
+}
+
 impl Demonstration {
     pub fn new(scene: Scene, object: usize, duration: f64) -> Self {
         let target = &scene.objects[object];
@@ -493,34 +551,13 @@ impl Demonstration {
         let hand_grasp = start * grasp.t_object_palm * segment;
         let approach = axes * grasp.approach;
         let back = Isometry3::from_parts(Translation3::from(-approach), UnitQuaternion::identity());
-        // The place is within the arm's reach, and so is the way out after it (the
-        // demonstrator works in the robot's workspace): where the flange would be too far out
-        // the place comes nearer the arm's base.
-        let t_world_base = scene.t_world_robot_base();
-        let reach = |place: &Isometry3<f64>| {
-            let hand = place * grasp.t_object_palm * segment;
-            [hand, hand * back]
-                .iter()
-                .map(|h| {
-                    let flange = t_world_base.inverse()
-                        * h
-                        * segment.inverse()
-                        * Scene::allegro_mount().inverse();
-                    flange.translation.vector.xy().norm()
-                })
-                .fold(0.0, f64::max)
-        };
-        for _ in 0..5 {
-            let excess = reach(&place) - ARM_REACH;
-            if excess <= 0.0 {
-                break;
-            }
-            let toward = (t_world_base.translation.vector - place.translation.vector)
-                .xy()
-                .normalize();
-            place.translation.x += toward.x * (excess + 1e-3);
-            place.translation.y += toward.y * (excess + 1e-3);
-        }
+        within_reach(
+            &mut place,
+            &scene.t_world_robot_base(),
+            &grasp.t_object_palm,
+            &segment,
+            &back,
+        );
         let hand_place = place * grasp.t_object_palm * segment;
         // At rest the hand is already turned the way it will grasp (the arm's wrist would
         // otherwise have to turn faster than it may on the way).
@@ -545,20 +582,7 @@ impl Demonstration {
         };
         let (grasp_shape, hand_offset) =
             closer_grasp(&full, digits_on(pinch), &hand_grasp, &spec, &start);
-        let mut jitter = |nominal: f64| nominal * rng.random_range(0.8..1.2);
-        let reach = jitter(0.25);
-        let close = reach + jitter(0.1);
-        // The hand holds still a moment once closed, as one does before lifting something
-        // heavy: the Allegro, closing under its PD, needs that long to load its grip.
-        let lift_at = close + jitter(0.06);
-        let carry = lift_at + jitter(0.3);
-        let open = carry + jitter(0.1);
-        // And once open, so that the fingers are off the object before the hand leaves.
-        let leave = open + jitter(0.05);
-        // A quarter of the demo at least to withdraw and come back to rest: faster, the arm
-        // could not follow.
-        let scale = (0.75 / leave).min(1.0);
-        let timeline = [reach, close, lift_at, carry, open, leave].map(|p| p * scale);
+        let timeline = task_timeline(&mut rng);
         Self {
             scene,
             object: 0,
