@@ -12,6 +12,11 @@
 //! frame success, the TCDM `‖·‖_F / N`, the subtasks (pick, place) and success by the task's
 //! criteria ([`sim::tasks`]), which here also needs the object put down within 5 cm of where the
 //! demo put it.
+//!
+//! The methods themselves ([`Method`], [`retarget_demo`]) are in [`crate::method`], re-exported
+//! here; [`run_episode`] takes an episode through named steps: the world and rig set up, the
+//! replay planned (slower if the arm cannot follow), executed with the object sampled, then
+//! scored and judged.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -19,88 +24,24 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Isometry3;
 use plotters::prelude::*;
-use rand::SeedableRng;
-use rand::rngs::StdRng;
-use rand_distr::{Distribution, Normal};
-use retarget::geometry::{Pelvis, Transform, Wrist};
-use retarget::hand::HandPoints;
-use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame, Trajectory};
-use retarget::retargeting::RetargeterConfig;
-use retarget::robots::{AllegroHand, HandSide};
+use retarget::repr::{FrameRecord, ObjectFrame, RobotActionFrame, Trajectory};
+use retarget::robots::XArm6Joints;
 use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::{Criteria, TaskOutcome};
 use sim::{World, WorldConfig};
 
+use crate::error::{Error, Result, chain};
+pub use crate::method::{Method, retarget_demo};
 use dataset::export::EpisodeFrames;
 use episode::RobotRecord;
 use episode::{Damaged, EpisodeKind};
 use simrig::rig::{PhysicalWorld, SimRig};
 use simrig::scene::{Demonstration, Scene};
-use teleop::replay::{self, ReplayConfig};
-use teleop::wrist::{MappingConfig, MappingMode, WristMapping};
+use teleop::replay::{self, Plan, ReplayConfig};
 
 use sim::tasks::PLACE_TOLERANCE;
-
-/// What turns the human's fingers into the Allegro's.
-#[derive(Debug, Clone)]
-pub enum Method {
-    /// A retargeting method.
-    Retarget(RetargeterConfig),
-    /// Not retargeting: the scripted Allegro grasp of the task's object ([`sim::grasp::Grasp`]),
-    /// closed as far as the human's fingers are. It tells the harness and the world apart from
-    /// the retargeting: the wrist path alone, with a hand shape known to hold the object.
-    Oracle,
-    /// The paper's F: R by latent optimisation through the task's Ψ ([`crate::learned`]).
-    Learned(Arc<crate::learned::Learned>),
-}
-
-impl Method {
-    pub fn name(&self) -> &'static str {
-        match self {
-            Method::Retarget(r) => r.name(),
-            Method::Oracle => "oracle",
-            Method::Learned(_) => "learned",
-        }
-    }
-}
-
-/// How closed the human's fingers are, 0 (flat) … 1 (the power grasp of a task demo), from the
-/// index, middle and ring fingers' tip-to-knuckle distances.
-struct Closure {
-    open: f64,
-    closed: f64,
-}
-
-impl Closure {
-    fn new() -> Self {
-        let hand = retarget::hand::HumanHand::new(HandSide::Right, Default::default());
-        let of = |pose: &retarget::hand::HandPose| Self::span(&hand.points(pose));
-        Self {
-            open: of(&retarget::hand::HandPose::flat()),
-            closed: of(&retarget::hand::HandPose::power_grasp(0.75)),
-        }
-    }
-
-    fn span(points: &HandPoints) -> f64 {
-        use retarget::hand::HandPoint as P;
-        [
-            (P::SecondTip, P::SecondMcp),
-            (P::ThirdTip, P::ThirdMcp),
-            (P::FourthTip, P::FourthMcp),
-        ]
-        .iter()
-        .map(|(tip, mcp)| (points.get(*tip) - points.get(*mcp)).norm())
-        .sum::<f64>()
-            / 3.0
-    }
-
-    fn of(&self, points: &HandPoints) -> f64 {
-        ((self.open - Self::span(points)) / (self.open - self.closed)).clamp(0.0, 1.0)
-    }
-}
 
 /// How an evaluation runs.
 #[derive(Debug, Clone)]
@@ -148,118 +89,20 @@ pub struct EpisodeResult {
     pub place_error: f64,
 }
 
-/// The wrist mapping of the evaluation: the absolute teleop mapping through the simulated
-/// scene's registrations (the TCP where the human wrist is).
-pub fn demo_wrist_mapping() -> WristMapping {
-    let scene = Scene::tabletop();
-    let base_from_pelvis = scene.t_world_robot_base().inverse() * scene.t_world_pelvis();
-    WristMapping::new(MappingConfig {
-        mode: MappingMode::Absolute {
-            base_from_pelvis,
-            offset: Isometry3::identity(),
-            centre: Vector3::zeros(),
-            max_correction_speed: 0.25,
-            max_correction_rate: 1.0,
-        },
-        ..MappingConfig::default()
-    })
-}
-
-/// R's wrist (the flange in the arm base frame) for a human wrist, by [`demo_wrist_mapping`].
-pub fn flange_of(mapping: &WristMapping, wrist: &Transform<Pelvis, Wrist>) -> Isometry3<f64> {
-    let tcp = mapping
-        .mapped(wrist)
-        .unwrap_or_else(|| Transform::from_isometry(Isometry3::identity()));
-    tcp.isometry() * Scene::allegro_mount().inverse()
-}
-
-/// The human wrist that R's wrist (the flange) was mapped from: the inverse of [`flange_of`].
-pub fn wrist_of(mapping: &WristMapping, flange: &Isometry3<f64>) -> Transform<Pelvis, Wrist> {
-    let tcp = Transform::from_isometry(flange * Scene::allegro_mount());
-    mapping
-        .unmapped(&tcp)
-        .unwrap_or_else(|| Transform::from_isometry(Isometry3::identity()))
-}
-
-/// A demo's H rows as a method sees them: with Gaussian noise of σ `noise` (m) on the wrist
-/// position and every finger point (the wrist's rotation channels stay as they are), drawn from
-/// `seed`.
-pub fn hand_input(frames: &EpisodeFrames, noise: f64, seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let normal = Normal::new(0.0, noise.max(0.0)).context("the noise's σ")?;
-    Ok(frames
-        .hand
-        .iter()
-        .map(|row| {
-            let mut values = row.clone();
-            if noise > 0.0 {
-                for (c, v) in values.iter_mut().enumerate() {
-                    if !(3..9).contains(&c) {
-                        *v += normal.sample(&mut rng) as f32;
-                    }
-                }
-            }
-            values
-        })
-        .collect())
-}
-
-/// Maps a demo's H to R: the palm where the absolute teleop mapping puts it, the fingers by the
-/// retargeter, noise (σ `noise` m) added to the human input first.
-pub fn retarget_demo(
-    frames: &EpisodeFrames,
-    task: ObjectKind,
-    method: &Method,
-    noise: f64,
-    seed: u64,
-) -> anyhow::Result<Trajectory<RobotActionFrame>> {
-    if let Method::Learned(learned) = method {
-        return Ok(learned.retarget(frames, task, noise, seed)?.0);
-    }
-    let mapping = demo_wrist_mapping();
-    let mut retargeter = match method {
-        Method::Retarget(r) => Some(r.build(AllegroHand::builtin(HandSide::Right)?)?),
-        Method::Oracle | Method::Learned(_) => None,
-    };
-    let grasp = sim::grasp::Grasp::for_object(&ObjectSpec::of(task));
-    let closure = Closure::new();
-    let mut out = Vec::with_capacity(frames.len());
-    for (k, values) in hand_input(frames, noise, seed)?.iter().enumerate() {
-        let human = HumanHandFrame::from_channels(values)
-            .with_context(|| format!("episode {} frame {k}: H", frames.name))?;
-        let flange = flange_of(&mapping, &human.wrist);
-        let fingers: HandPoints = human.fingers;
-        let hand = match retargeter.as_mut() {
-            Some(r) => {
-                r.retarget(&fingers)
-                    .with_context(|| {
-                        format!(
-                            "episode {} frame {k}: {} retargeting",
-                            frames.name,
-                            method.name()
-                        )
-                    })?
-                    .joints
-            }
-            None => grasp.closed_by(closure.of(&fingers)),
-        };
-        out.push(RobotActionFrame {
-            wrist: Transform::from_isometry(flange),
-            hand,
-        });
-    }
-    Ok(Trajectory::new(frames.fps, out)?)
-}
-
 /// The object's target trajectory of a demo (world).
-fn target_poses(frames: &EpisodeFrames) -> anyhow::Result<Vec<Isometry3<f64>>> {
+fn target_poses(frames: &EpisodeFrames) -> Result<Vec<Isometry3<f64>>> {
     frames
         .object
         .iter()
         .enumerate()
         .map(|(k, row)| {
             Ok(*ObjectFrame::from_channels(row)
-                .with_context(|| format!("episode {} frame {k}: O", frames.name))?
+                .map_err(|source| Error::Frame {
+                    episode: frames.name.clone(),
+                    frame: k,
+                    record: "O",
+                    source: Box::new(source),
+                })?
                 .pose
                 .isometry())
         })
@@ -269,32 +112,15 @@ fn target_poses(frames: &EpisodeFrames) -> anyhow::Result<Vec<Isometry3<f64>>> {
 /// The object's and the palm's poses and when they were read.
 type Samples = Vec<(Instant, Isometry3<f64>, Isometry3<f64>)>;
 
+/// The object's and the palm's poses from the first streamed command on: (s since it, object,
+/// palm).
+type Streamed = Vec<(f64, Isometry3<f64>, Isometry3<f64>)>;
+
 /// Retargets and executes one demo in a fresh physics world.
-pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Result<EpisodeResult> {
+pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> Result<EpisodeResult> {
     let spec = ObjectSpec::of(config.task);
     let targets = target_poses(frames)?;
-    let mut result = EpisodeResult {
-        episode: frames.name.clone(),
-        frames: frames.len(),
-        failure: None,
-        outcome: None,
-        success: false,
-        paper_success: false,
-        com_error: f64::NAN,
-        orientation_error: f64::NAN,
-        tcdm_success: 0.0,
-        tcdm_frobenius: f64::NAN,
-        target: targets
-            .iter()
-            .map(|p| p.translation.vector.into())
-            .collect(),
-        measured: Vec::new(),
-        fps: frames.fps,
-        speed: 1.0,
-        world_rate: f64::NAN,
-        palm_error: f64::NAN,
-        place_error: f64::NAN,
-    };
+    let mut result = EpisodeResult::unexecuted(frames, &targets);
     let robot = match retarget_demo(
         frames,
         config.task,
@@ -304,17 +130,218 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
     ) {
         Ok(t) => t,
         Err(e) => {
-            result.failure = Some(format!("{e:#}"));
+            result.failure = Some(chain(&e));
             return Ok(result);
         }
     };
-    let start = simrig::scene::settle(&targets[0], spec.size()[2] / 2.0);
-    let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
-    let scene = Scene::tabletop();
-    // The arm starts where R does (the demonstrator's hand at rest, away from the object): an
-    // approach from anywhere else could sweep the hand through the object before the replay.
+    let stage = Stage::build(frames, &spec, &targets, &robot)?;
+    let (plan, replay_config) = match plan_replay(&robot, &stage.initial) {
+        Ok(planned) => planned,
+        Err(refusals) => {
+            result.failure = Some(format!("pre-flight: {}", refusals.join("; ")));
+            return Ok(result);
+        }
+    };
+    result.speed = replay_config.speed;
+    let replayed = stage.replay(&plan, &replay_config, config.settle);
+    result.world_rate = replayed.world_rate;
+    if let Err(e) = replayed.executed {
+        result.failure = Some(format!("replay: {}", chain(&e)));
+    }
+    let Some(t0) = replayed.streaming else {
+        result
+            .failure
+            .get_or_insert("no command was streamed".into());
+        return Ok(result);
+    };
+    let streamed = streamed_since(&replayed.samples, t0);
+    let trajectory: Vec<(f64, Isometry3<f64>)> = streamed
+        .iter()
+        .map(|(t, object, _)| (*t, *object))
+        .collect();
+    if trajectory.is_empty() {
+        return Err(Error::NoObjectSample {
+            episode: frames.name.clone(),
+        });
+    }
+    let tracking = Tracking {
+        streamed: &streamed,
+        fps: frames.fps,
+        speed: replay_config.speed,
+    };
+    result.palm_error = tracking.palm_error(&robot, &stage.physics.t_world_base);
+    result.score_object(&tracking, &targets);
+    result.judge(&spec, &trajectory, &targets);
+    Ok(result)
+}
+
+impl EpisodeResult {
+    /// The result of a demo before it is executed: its target path, nothing measured.
+    fn unexecuted(frames: &EpisodeFrames, targets: &[Isometry3<f64>]) -> Self {
+        Self {
+            episode: frames.name.clone(),
+            frames: frames.len(),
+            failure: None,
+            outcome: None,
+            success: false,
+            paper_success: false,
+            com_error: f64::NAN,
+            orientation_error: f64::NAN,
+            tcdm_success: 0.0,
+            tcdm_frobenius: f64::NAN,
+            target: targets
+                .iter()
+                .map(|p| p.translation.vector.into())
+                .collect(),
+            measured: Vec::new(),
+            fps: frames.fps,
+            speed: 1.0,
+            world_rate: f64::NAN,
+            palm_error: f64::NAN,
+            place_error: f64::NAN,
+        }
+    }
+
+    /// The object's errors against its targets at the demo's frames (COM, orientation, the
+    /// TCDM measures) and its measured positions there.
+    fn score_object(&mut self, tracking: &Tracking<'_>, targets: &[Isometry3<f64>]) {
+        let measured: Vec<Isometry3<f64>> =
+            (0..self.frames).map(|k| tracking.nearest(k).1).collect();
+        let distances: Vec<f64> = measured
+            .iter()
+            .zip(targets)
+            .map(|(m, t)| (m.translation.vector - t.translation.vector).norm())
+            .collect();
+        let n = distances.len() as f64;
+        self.com_error = distances.iter().sum::<f64>() / n;
+        self.orientation_error = measured
+            .iter()
+            .zip(targets)
+            .map(|(m, t)| m.rotation.angle_to(&t.rotation))
+            .sum::<f64>()
+            / n;
+        self.tcdm_success = distances.iter().filter(|d| **d <= 0.01).count() as f64 / n;
+        self.tcdm_frobenius = distances.iter().map(|d| d * d).sum::<f64>().sqrt() / n;
+        self.measured = measured
+            .iter()
+            .map(|p| p.translation.vector.into())
+            .collect();
+    }
+
+    /// The task's verdict on the object's trajectory, the place against the demo's, and the
+    /// success (ours and the paper's) that follows.
+    fn judge(
+        &mut self,
+        spec: &ObjectSpec,
+        trajectory: &[(f64, Isometry3<f64>)],
+        targets: &[Isometry3<f64>],
+    ) {
+        let outcome = sim::tasks::evaluate(spec, trajectory, &Criteria::default());
+        let place_error = match (trajectory.last(), targets.last()) {
+            (Some((_, m)), Some(t)) => (m.translation.vector - t.translation.vector).xy().norm(),
+            _ => f64::INFINITY,
+        };
+        self.place_error = place_error;
+        self.paper_success = self.failure.is_none() && outcome.success;
+        let placed_near = place_error <= PLACE_TOLERANCE;
+        self.success = self.failure.is_none() && outcome.success && placed_near;
+        if self.failure.is_none() && outcome.success && !placed_near {
+            self.failure = Some(format!(
+                "put down {:.1} cm from where the demo put it (more than {:.0} cm)",
+                place_error * 100.0,
+                PLACE_TOLERANCE * 100.0
+            ));
+        }
+        self.outcome = Some(outcome);
+    }
+}
+
+/// The physics world and the simulated rig of one episode, the arm where R starts.
+struct Stage {
+    /// Every emulator and driver; dropping it (before the world) stops them.
+    rig: SimRig,
+    physics: PhysicalWorld,
+    /// The arm's joints at R's first wrist pose.
+    initial: XArm6Joints,
+}
+
+impl Stage {
+    /// A fresh world with the object where the demo's starts (set down upright on the table),
+    /// and the rig around it, its arm at R's first wrist pose.
+    fn build(
+        frames: &EpisodeFrames,
+        spec: &ObjectSpec,
+        targets: &[Isometry3<f64>],
+        robot: &Trajectory<RobotActionFrame>,
+    ) -> Result<Self> {
+        let start = simrig::scene::settle(&targets[0], spec.size()[2] / 2.0);
+        let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
+        let scene = Scene::tabletop();
+        let initial = initial_joints(frames, robot)?;
+        let physics = PhysicalWorld::new(
+            world,
+            scene.t_world_robot_base(),
+            Scene::allegro_mount(),
+            &initial,
+        )?;
+        let rig = SimRig::start_physical(Default::default(), &physics)?;
+        Ok(Self {
+            rig,
+            physics,
+            initial,
+        })
+    }
+
+    /// Streams the plan to the rig with the object and the palm sampled meanwhile, lets the
+    /// world run on `settle` s, and collects what happened.
+    fn replay(&self, plan: &Plan, replay_config: &ReplayConfig, settle: f64) -> Replayed {
+        let sampler = Sampler::start(self.physics.world.clone());
+        let (sender, receiver) = std::sync::mpsc::channel();
+        let world_time = || {
+            self.physics
+                .world
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .time()
+        };
+        let (wall_start, world_start) = (Instant::now(), world_time());
+        let executed: Result<_> = replay::execute(
+            self.rig.runtime.handle(),
+            plan,
+            replay_config,
+            &self.rig.arm,
+            &self.rig.hand,
+            Some(&sender),
+            &teleop::session::EStop::default(),
+        )
+        .map_err(Error::from);
+        std::thread::sleep(Duration::from_secs_f64(settle));
+        let world_rate =
+            (world_time() - world_start) / wall_start.elapsed().as_secs_f64().max(1e-9);
+        let samples = sampler.stop();
+        drop(sender);
+        let streaming = receiver.try_iter().find_map(|r| match r {
+            RobotRecord::Action { at, .. } => Some(at),
+            _ => None,
+        });
+        Replayed {
+            executed,
+            world_rate,
+            streaming,
+            samples,
+        }
+    }
+}
+
+/// The arm's joints with the flange at R's first wrist pose. The arm starts where R does (the
+/// demonstrator's hand at rest, away from the object): an approach from anywhere else could
+/// sweep the hand through the object before the replay.
+fn initial_joints(
+    frames: &EpisodeFrames,
+    robot: &Trajectory<RobotActionFrame>,
+) -> Result<XArm6Joints> {
     let arm = retarget::robots::XArm6::builtin()?;
-    let initial = match robot.frames().first() {
+    match robot.frames().first() {
         Some(first) => arm
             .inverse_kinematics(
                 // R's wrist is the flange (the teleop mapping's convention).
@@ -322,117 +349,118 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
                 &drivers::xarm::emulator::EmulatorConfig::default().initial_joints,
                 &Default::default(),
             )
-            .with_context(|| format!("episode {}: R's first wrist pose", frames.name))?,
-        None => anyhow::bail!("episode {}: R has no frames", frames.name),
-    };
-    let physics = PhysicalWorld::new(
-        world,
-        scene.t_world_robot_base(),
-        Scene::allegro_mount(),
-        &initial,
-    )?;
-    let rig = SimRig::start_physical(Default::default(), &physics)?;
-    // The demo's speed if the arm can follow it; else slower, down to 0.6 of it (a human's
-    // wrist turns faster than the xArm's 1.5 rad/s now and then), the target slowed alike.
+            .map_err(|source| Error::FirstWrist {
+                episode: frames.name.clone(),
+                source: Box::new(source),
+            }),
+        None => Err(Error::NoRobotFrames {
+            episode: frames.name.clone(),
+        }),
+    }
+}
+
+/// The replay's plan at the demo's speed if the arm can follow it; else slower, down to 0.6 of
+/// it (a human's wrist turns faster than the xArm's 1.5 rad/s now and then), the target slowed
+/// alike. Without one, each speed's refusal.
+fn plan_replay(
+    robot: &Trajectory<RobotActionFrame>,
+    initial: &XArm6Joints,
+) -> std::result::Result<(Plan, ReplayConfig), Vec<String>> {
     let mut refusals = Vec::new();
-    let mut planned = None;
     for speed in [1.0, 0.8, 0.6] {
         let replay_config = ReplayConfig {
             speed,
             ..ReplayConfig::default()
         };
-        match replay::preflight(&robot, &initial, &replay_config) {
-            Ok(plan) => {
-                planned = Some((plan, replay_config));
-                break;
-            }
-            Err(e) => refusals.push(format!("at {speed}×: {e:#}")),
+        match replay::preflight(robot, initial, &replay_config) {
+            Ok(plan) => return Ok((plan, replay_config)),
+            Err(e) => refusals.push(format!("at {speed}×: {}", chain(&Error::from(e)))),
         }
     }
-    let Some((plan, replay_config)) = planned else {
-        result.failure = Some(format!("pre-flight: {}", refusals.join("; ")));
-        return Ok(result);
-    };
-    result.speed = replay_config.speed;
+    Err(refusals)
+}
 
-    // The object, sampled every 5 ms while the robot moves.
-    let samples: Arc<Mutex<Samples>> = Arc::default();
-    let stop = Arc::new(AtomicBool::new(false));
-    let sampler = {
-        let (samples, stop, world) = (samples.clone(), stop.clone(), physics.world.clone());
-        std::thread::spawn(move || {
-            while !stop.load(Ordering::SeqCst) {
-                let poses = {
-                    let world = world.lock().unwrap_or_else(|p| p.into_inner());
-                    world
-                        .object_pose(0)
-                        .and_then(|o| Ok((o, world.palm_pose()?)))
-                };
-                if let Ok((object, palm)) = poses {
-                    samples.lock().unwrap_or_else(|p| p.into_inner()).push((
-                        Instant::now(),
-                        object,
-                        palm,
-                    ));
+/// The object and the palm, read every 5 ms on a thread of their own while the robot moves.
+struct Sampler {
+    samples: Arc<Mutex<Samples>>,
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Sampler {
+    /// Starts sampling `world`.
+    fn start(world: Arc<Mutex<World>>) -> Self {
+        let samples: Arc<Mutex<Samples>> = Arc::default();
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (samples, stop) = (samples.clone(), stop.clone());
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::SeqCst) {
+                    let poses = {
+                        let world = world.lock().unwrap_or_else(|p| p.into_inner());
+                        world
+                            .object_pose(0)
+                            .and_then(|o| Ok((o, world.palm_pose()?)))
+                    };
+                    if let Ok((object, palm)) = poses {
+                        samples.lock().unwrap_or_else(|p| p.into_inner()).push((
+                            Instant::now(),
+                            object,
+                            palm,
+                        ));
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
                 }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        })
-    };
-    let (sender, receiver) = std::sync::mpsc::channel();
-    let world_time = || {
-        physics
-            .world
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .time()
-    };
-    let (wall_start, world_start) = (Instant::now(), world_time());
-    let executed = replay::execute(
-        rig.runtime.handle(),
-        &plan,
-        &replay_config,
-        &rig.arm,
-        &rig.hand,
-        Some(&sender),
-        &teleop::session::EStop::default(),
-    );
-    std::thread::sleep(Duration::from_secs_f64(config.settle));
-    result.world_rate = (world_time() - world_start) / wall_start.elapsed().as_secs_f64().max(1e-9);
-    stop.store(true, Ordering::SeqCst);
-    let _ = sampler.join();
-    drop(sender);
-    if let Err(e) = executed {
-        result.failure = Some(format!("replay: {e:#}"));
+            })
+        };
+        Self {
+            samples,
+            stop,
+            thread,
+        }
     }
-    let streaming = receiver.try_iter().find_map(|r| match r {
-        RobotRecord::Action { at, .. } => Some(at),
-        _ => None,
-    });
-    let samples = samples.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let Some(t0) = streaming else {
-        result
-            .failure
-            .get_or_insert("no command was streamed".into());
-        return Ok(result);
-    };
-    let streamed: Vec<(f64, Isometry3<f64>, Isometry3<f64>)> = samples
+
+    /// Stops the sampling, waits for its thread and gives what it read.
+    fn stop(self) -> Samples {
+        self.stop.store(true, Ordering::SeqCst);
+        let _ = self.thread.join();
+        std::mem::take(&mut *self.samples.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+/// What a replay left: its outcome, the world's pace, when the first command was streamed and
+/// the samples.
+struct Replayed {
+    /// The replay's error as this crate's, whose [`chain`] is how the failure reads.
+    executed: Result<replay::ReplayReport>,
+    /// Simulated seconds per wall second from the start of the replay to the end of the settling.
+    world_rate: f64,
+    streaming: Option<Instant>,
+    samples: Samples,
+}
+
+/// The samples from `t0` (the first streamed command) on, timed from it.
+fn streamed_since(samples: &Samples, t0: Instant) -> Streamed {
+    samples
         .iter()
         .filter(|(at, _, _)| *at >= t0)
         .map(|(at, object, palm)| (at.duration_since(t0).as_secs_f64(), *object, *palm))
-        .collect();
-    let trajectory: Vec<(f64, Isometry3<f64>)> = streamed
-        .iter()
-        .map(|(t, object, _)| (*t, *object))
-        .collect();
-    anyhow::ensure!(
-        !trajectory.is_empty(),
-        "episode {}: no sample of the object after the replay started",
-        frames.name
-    );
-    // The measured poses at each demo frame's time: the nearest sample.
-    let nearest = |k: usize| {
-        let t = k as f64 / frames.fps / replay_config.speed;
+        .collect()
+}
+
+/// The streamed samples on the demo's clock: demo frame k is replayed at k / fps / speed s.
+struct Tracking<'a> {
+    /// Not empty.
+    streamed: &'a Streamed,
+    fps: f64,
+    speed: f64,
+}
+
+impl Tracking<'_> {
+    /// The sample nearest demo frame `k`'s time.
+    fn nearest(&self, k: usize) -> &(f64, Isometry3<f64>, Isometry3<f64>) {
+        let streamed = self.streamed;
+        let t = k as f64 / self.fps / self.speed;
         let n = streamed.partition_point(|(s, _, _)| *s < t);
         let i = n.min(streamed.len() - 1);
         let j = n.saturating_sub(1);
@@ -441,56 +469,25 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> anyhow::Resul
         } else {
             &streamed[i]
         }
-    };
-    let measured: Vec<Isometry3<f64>> = (0..frames.len()).map(|k| nearest(k).1).collect();
-    // How far the arm kept the palm from R's wrist (the flange target · mount).
-    let t_world_base = scene.t_world_robot_base();
-    result.palm_error = robot
-        .frames()
-        .iter()
-        .enumerate()
-        .map(|(k, action)| {
-            let planned = t_world_base * action.wrist.isometry() * Scene::allegro_mount();
-            (nearest(k).2.translation.vector - planned.translation.vector).norm()
-        })
-        .fold(0.0, f64::max);
-    let distances: Vec<f64> = measured
-        .iter()
-        .zip(&targets)
-        .map(|(m, t)| (m.translation.vector - t.translation.vector).norm())
-        .collect();
-    let n = distances.len() as f64;
-    result.com_error = distances.iter().sum::<f64>() / n;
-    result.orientation_error = measured
-        .iter()
-        .zip(&targets)
-        .map(|(m, t)| m.rotation.angle_to(&t.rotation))
-        .sum::<f64>()
-        / n;
-    result.tcdm_success = distances.iter().filter(|d| **d <= 0.01).count() as f64 / n;
-    result.tcdm_frobenius = distances.iter().map(|d| d * d).sum::<f64>().sqrt() / n;
-    result.measured = measured
-        .iter()
-        .map(|p| p.translation.vector.into())
-        .collect();
-    let outcome = sim::tasks::evaluate(&spec, &trajectory, &Criteria::default());
-    let place_error = match (trajectory.last(), targets.last()) {
-        (Some((_, m)), Some(t)) => (m.translation.vector - t.translation.vector).xy().norm(),
-        _ => f64::INFINITY,
-    };
-    result.place_error = place_error;
-    result.paper_success = result.failure.is_none() && outcome.success;
-    let placed_near = place_error <= PLACE_TOLERANCE;
-    result.success = result.failure.is_none() && outcome.success && placed_near;
-    if result.failure.is_none() && outcome.success && !placed_near {
-        result.failure = Some(format!(
-            "put down {:.1} cm from where the demo put it (more than {:.0} cm)",
-            place_error * 100.0,
-            PLACE_TOLERANCE * 100.0
-        ));
     }
-    result.outcome = Some(outcome);
-    Ok(result)
+
+    /// The largest distance between the palm and R's wrist (the flange target · mount) at the
+    /// demo's frames, m: how well the arm followed.
+    fn palm_error(
+        &self,
+        robot: &Trajectory<RobotActionFrame>,
+        t_world_base: &Isometry3<f64>,
+    ) -> f64 {
+        robot
+            .frames()
+            .iter()
+            .enumerate()
+            .map(|(k, action)| {
+                let planned = t_world_base * action.wrist.isometry() * Scene::allegro_mount();
+                (self.nearest(k).2.translation.vector - planned.translation.vector).norm()
+            })
+            .fold(0.0, f64::max)
+    }
 }
 
 /// One row of the paper-style table.
@@ -658,8 +655,11 @@ pub fn csv(rows: &[TableRow]) -> String {
 
 /// Target (dashed) and measured (solid) object positions over time, x, y, z, for up to six
 /// episodes.
-pub fn plot(results: &[EpisodeResult], title: &str, path: &Path) -> anyhow::Result<()> {
-    let fail = |e: String| anyhow::anyhow!("cannot draw {}: {e}", path.display());
+pub fn plot(results: &[EpisodeResult], title: &str, path: &Path) -> Result<()> {
+    let fail = |message: String| Error::Draw {
+        path: path.to_path_buf(),
+        message,
+    };
     let shown: Vec<&EpisodeResult> = results
         .iter()
         .filter(|r| !r.measured.is_empty())
@@ -749,7 +749,7 @@ pub struct Rehearsal {
 /// emulators: the palm exactly where the demo's palm is, the fingers on the object's scripted
 /// grasp ([`sim::grasp::Grasp`]) closed as far as the demo's hand, under the driver's PD law.
 /// It says whether the demo is one a robot hand can do at all; `settle` s run on at the end.
-pub fn rehearse(demo: &Demonstration, settle: f64) -> anyhow::Result<Rehearsal> {
+pub fn rehearse(demo: &Demonstration, settle: f64) -> Result<Rehearsal> {
     let mut run = simrig::robot_demo::Run::new(demo)?;
     let mut trajectory = Vec::new();
     let steps = ((demo.duration + settle) / run.hand.period).ceil() as usize;
@@ -772,7 +772,7 @@ pub fn rehearse(demo: &Demonstration, settle: f64) -> anyhow::Result<Rehearsal> 
 }
 
 /// The mocap episodes of `dirs` for `task` (by the object they track), in name order.
-pub fn demos(dirs: &[PathBuf], task: ObjectKind) -> anyhow::Result<Vec<EpisodeFrames>> {
+pub fn demos(dirs: &[PathBuf], task: ObjectKind) -> Result<Vec<EpisodeFrames>> {
     demos_of_kind(dirs, task, EpisodeKind::Mocap, false)
 }
 
@@ -782,7 +782,7 @@ pub fn demos_with(
     dirs: &[PathBuf],
     task: ObjectKind,
     damaged: Damaged,
-) -> anyhow::Result<Vec<EpisodeFrames>> {
+) -> Result<Vec<EpisodeFrames>> {
     load_demos(dirs, task, EpisodeKind::Mocap, false, damaged)
 }
 
@@ -793,7 +793,7 @@ pub fn demos_of_kind(
     task: ObjectKind,
     kind: EpisodeKind,
     include_failures: bool,
-) -> anyhow::Result<Vec<EpisodeFrames>> {
+) -> Result<Vec<EpisodeFrames>> {
     load_demos(dirs, task, kind, include_failures, Damaged::Refuse)
 }
 
@@ -803,7 +803,7 @@ fn load_demos(
     kind: EpisodeKind,
     include_failures: bool,
     damaged: Damaged,
-) -> anyhow::Result<Vec<EpisodeFrames>> {
+) -> Result<Vec<EpisodeFrames>> {
     let episodes = dataset::export::collect_episodes_with(dirs, include_failures, damaged)?;
     let mut frames = Vec::new();
     for episode in &episodes {
@@ -823,7 +823,7 @@ pub fn evaluate(
     demos: &[EpisodeFrames],
     config: &EvalConfig,
     out: &mut dyn Write,
-) -> anyhow::Result<Vec<EpisodeResult>> {
+) -> Result<Vec<EpisodeResult>> {
     let mut results = Vec::with_capacity(demos.len());
     for (i, demo) in demos.iter().enumerate() {
         let started = Instant::now();
@@ -858,8 +858,9 @@ pub fn evaluate(
             started.elapsed().as_secs_f64(),
             r.world_rate,
             r.palm_error * 1e3
-        )?;
-        out.flush()?;
+        )
+        .map_err(Error::Progress)?;
+        out.flush().map_err(Error::Progress)?;
         results.push(r);
     }
     Ok(results)
@@ -933,26 +934,12 @@ mod tests {
     #[test]
     fn a_bottle_demo_is_executable_by_the_allegro() {
         let demo = Demonstration::for_task(ObjectKind::Bottle, 0, 10.0);
-        let r = rehearse(&demo, 1.0).unwrap_or_else(|e| panic!("{e:#}"));
+        let r = rehearse(&demo, 1.0).unwrap_or_else(|e| panic!("{}", chain(&e)));
         assert!(
             r.success,
             "{:?}, {:.3} m from the demo's place",
             r.outcome, r.place_error
         );
         assert!(r.outcome.max_clearance > 0.03, "{:?}", r.outcome);
-    }
-
-    #[test]
-    fn the_closure_of_a_flat_hand_is_0_and_of_the_task_grasp_1() {
-        let closure = Closure::new();
-        let hand = retarget::hand::HumanHand::new(HandSide::Right, Default::default());
-        let flat = closure.of(&hand.points(&retarget::hand::HandPose::flat()));
-        let grasp = closure.of(&hand.points(&retarget::hand::HandPose::power_grasp(0.75)));
-        let half = closure.of(&hand.points(&retarget::hand::HandPose::power_grasp(0.4)));
-        assert!(
-            flat.abs() < 1e-9 && (grasp - 1.0).abs() < 1e-9,
-            "{flat} {grasp}"
-        );
-        assert!(half > 0.1 && half < 0.9, "{half}");
     }
 }

@@ -15,7 +15,6 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use anyhow::Context;
 use nalgebra::Isometry3;
 use retarget::hand::{HandPoint, HandPose, HumanHand};
 use retarget::learned::data::Stream;
@@ -31,7 +30,8 @@ use retarget::robots::{AllegroHand, HandSide};
 use serde::{Deserialize, Serialize};
 use sim::objects::{ObjectKind, ObjectSpec};
 
-use crate::eval::{self, Method};
+use crate::error::{Error, Result};
+use crate::kinematic::{self, fingertip};
 use dataset::export::EpisodeFrames;
 use dataset::gaps::hand_point_distances;
 use simrig::scene::Scene;
@@ -57,18 +57,15 @@ pub fn triplets_dir(models: &Path, task: ObjectKind) -> PathBuf {
 }
 
 /// Rows into a matrix.
-pub fn rows_matrix(rows: &[Vec<f32>], channels: usize) -> anyhow::Result<ChannelMatrix> {
+pub fn rows_matrix(rows: &[Vec<f32>], channels: usize) -> Result<ChannelMatrix> {
     if let Some((k, r)) = rows.iter().enumerate().find(|(_, r)| r.len() != channels) {
-        anyhow::bail!("row {k} has {} channels, not {channels}", r.len());
+        return Err(Error::RowChannels {
+            row: k,
+            found: r.len(),
+            channels,
+        });
     }
     Ok(ChannelMatrix::new(rows.len(), channels, rows.concat())?)
-}
-
-/// The fingertip IK, R_IK's retargeter.
-fn fingertip() -> Method {
-    Method::Retarget(retarget::retargeting::RetargeterConfig::Fingertip(
-        Default::default(),
-    ))
 }
 
 /// Ω's training pairs of a mocap demo: per frame, the robot hand of R_IK (the Fingertip IK of H,
@@ -77,14 +74,18 @@ pub fn regressor_pairs(
     frames: &EpisodeFrames,
     task: ObjectKind,
     hand: &AllegroHand,
-) -> anyhow::Result<PairEpisode> {
-    let r_ik = eval::retarget_demo(frames, task, &fingertip(), 0.0, 0)?;
+) -> Result<PairEpisode> {
+    let r_ik = kinematic::retarget_kinematic(frames, task, Some(&fingertip()), 0.0, 0)?;
     let mut robot = Vec::with_capacity(frames.len());
     let mut human = Vec::with_capacity(frames.len());
     for (k, (action, row)) in r_ik.frames().iter().zip(&frames.hand).enumerate() {
         robot.push(robot_hand_features(hand, action)?);
-        let h = HumanHandFrame::from_channels(row)
-            .with_context(|| format!("episode {} frame {k}: H", frames.name))?;
+        let h = HumanHandFrame::from_channels(row).map_err(|source| Error::Frame {
+            episode: frames.name.clone(),
+            frame: k,
+            record: "H",
+            source: Box::new(source),
+        })?;
         human.push(human_finger_channels(&h)?);
     }
     Ok(PairEpisode {
@@ -95,15 +96,19 @@ pub fn regressor_pairs(
 }
 
 /// [O | H] of a demo, one row per frame: ψ's data.
-pub fn object_human(frames: &EpisodeFrames) -> anyhow::Result<ChannelMatrix> {
+pub fn object_human(frames: &EpisodeFrames) -> Result<ChannelMatrix> {
     let rows: Vec<Vec<f32>> = frames
         .object
         .iter()
         .zip(&frames.hand)
         .map(|(o, h)| [o.as_slice(), h.as_slice()].concat())
         .collect();
-    rows_matrix(&rows, ObjectFrame::CHANNELS + HumanHandFrame::CHANNELS)
-        .with_context(|| format!("episode {}: O and H", frames.name))
+    rows_matrix(&rows, ObjectFrame::CHANNELS + HumanHandFrame::CHANNELS).map_err(|e| {
+        Error::ObjectHuman {
+            episode: frames.name.clone(),
+            source: Box::new(e),
+        }
+    })
 }
 
 /// How E starts the human hand of a teleop demo.
@@ -141,11 +146,7 @@ const MID_JOINTS: [HandPoint; 5] = [
 const HELD_HEIGHT: f64 = 0.01;
 
 /// [`Contacts`] of `hand` (H rows) against the task's object moving along `object` (O rows).
-pub fn contacts(
-    task: ObjectKind,
-    object: &[Vec<f32>],
-    hand: &[Vec<f32>],
-) -> anyhow::Result<Contacts> {
+pub fn contacts(task: ObjectKind, object: &[Vec<f32>], hand: &[Vec<f32>]) -> Result<Contacts> {
     let spec = ObjectSpec::of(task);
     let surface = spec.surface();
     let world_from_pelvis = Scene::tabletop().t_world_pelvis();
@@ -153,13 +154,21 @@ pub fn contacts(
     let mut held = 0usize;
     for (k, (o, h)) in object.iter().zip(hand).enumerate() {
         let pose = *ObjectFrame::from_channels(o)
-            .with_context(|| format!("frame {k}: O"))?
+            .map_err(|source| Error::ContactFrame {
+                frame: k,
+                record: "O",
+                source: Box::new(source),
+            })?
             .pose
             .isometry();
         if spec.lowest_point(&pose) < HELD_HEIGHT {
             continue;
         }
-        let h = HumanHandFrame::from_channels(h).with_context(|| format!("frame {k}: H"))?;
+        let h = HumanHandFrame::from_channels(h).map_err(|source| Error::ContactFrame {
+            frame: k,
+            record: "H",
+            source: Box::new(source),
+        })?;
         let world_from_wrist: Isometry3<f64> = world_from_pelvis * h.wrist.isometry();
         let measure = |points: &[HandPoint]| -> (f64, f64) {
             let d = hand_point_distances(&surface, &pose, &world_from_wrist, &h, points);
@@ -207,7 +216,7 @@ pub struct Triplet {
 
 impl Triplet {
     /// [O | H | R], Ψ's data.
-    pub fn object_human_robot(&self) -> anyhow::Result<ChannelMatrix> {
+    pub fn object_human_robot(&self) -> Result<ChannelMatrix> {
         Ok(ChannelMatrix::hstack(&[
             &self.object,
             &self.human,
@@ -215,20 +224,34 @@ impl Triplet {
         ])?)
     }
 
-    pub fn write(&self, dir: &Path) -> anyhow::Result<PathBuf> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    /// Writes the triplet to `dir` as `<name>.json` (through a temporary file, so that a reader
+    /// never sees half of one) and gives its path.
+    pub fn write(&self, dir: &Path) -> Result<PathBuf> {
+        std::fs::create_dir_all(dir).map_err(|source| Error::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
         let path = dir.join(format!("{}.json", self.name));
         let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, serde_json::to_vec(self)?)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).with_context(|| format!("cannot write {}", path.display()))?;
+        let json = serde_json::to_vec(self).map_err(Error::EncodeTriplet)?;
+        std::fs::write(&tmp, json).map_err(|source| Error::Write {
+            path: tmp.clone(),
+            source,
+        })?;
+        std::fs::rename(&tmp, &path).map_err(|source| Error::Write {
+            path: path.clone(),
+            source,
+        })?;
         Ok(path)
     }
 
     /// The triplets of `dir`, in name order.
-    pub fn read_all(dir: &Path) -> anyhow::Result<Vec<Triplet>> {
+    pub fn read_all(dir: &Path) -> Result<Vec<Triplet>> {
         let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("cannot read the triplets in {}", dir.display()))?
+            .map_err(|source| Error::ReadTriplets {
+                dir: dir.to_path_buf(),
+                source,
+            })?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().is_some_and(|e| e == "json"))
             .collect();
@@ -236,10 +259,14 @@ impl Triplet {
         paths
             .iter()
             .map(|p| {
-                let text =
-                    std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
-                serde_json::from_slice(&text)
-                    .with_context(|| format!("{} is not a triplet file", p.display()))
+                let text = std::fs::read(p).map_err(|source| Error::Read {
+                    path: p.clone(),
+                    source,
+                })?;
+                serde_json::from_slice(&text).map_err(|source| Error::NotATriplet {
+                    path: p.clone(),
+                    source,
+                })
             })
             .collect()
     }
@@ -255,35 +282,36 @@ pub fn synthesize(
     psi: &ManifoldModel,
     latent: &LatentConfig,
     progress: &mut dyn FnMut(usize, f64),
-) -> anyhow::Result<Triplet> {
-    let robot = frames.robot.as_ref().with_context(|| {
-        format!(
-            "episode {} is a {} episode; E takes teleop demos (O, R)",
-            frames.name,
-            frames.kind.command()
-        )
+) -> Result<Triplet> {
+    let robot = frames.robot.as_ref().ok_or_else(|| Error::NotTeleop {
+        episode: frames.name.clone(),
+        kind: frames.kind.command(),
     })?;
     let hand = AllegroHand::builtin(HandSide::Right)?;
-    let mapping = eval::demo_wrist_mapping();
+    let mapping = kinematic::demo_wrist_mapping();
     let actions: Vec<RobotActionFrame> = robot
         .action
         .iter()
         .enumerate()
         .map(|(k, r)| {
-            RobotActionFrame::from_channels(r)
-                .with_context(|| format!("episode {} frame {k}: R", frames.name))
+            RobotActionFrame::from_channels(r).map_err(|source| Error::Frame {
+                episode: frames.name.clone(),
+                frame: k,
+                record: "R",
+                source: Box::new(source),
+            })
         })
-        .collect::<anyhow::Result<_>>()?;
+        .collect::<Result<_>>()?;
     let fingers: Vec<[f32; HUMAN_FINGER_CHANNELS]> = match (init, omega) {
         (HumanInit::Regressor, Some(omega)) => {
             let features = actions
                 .iter()
                 .map(|a| robot_hand_features(&hand, a))
-                .collect::<Result<Vec<_>, _>>()?;
+                .collect::<std::result::Result<Vec<_>, _>>()?;
             omega.predict(&features)?
         }
         (HumanInit::Regressor, None) => {
-            anyhow::bail!("H_init = Ω(R) needs Ω (rig train regressor)")
+            return Err(Error::NoRegressor);
         }
         (HumanInit::ZeroPose, _) => {
             let flat =
@@ -299,7 +327,7 @@ pub fn synthesize(
         .iter()
         .zip(&fingers)
         .map(|(a, f)| {
-            let wrist = eval::wrist_of(&mapping, a.wrist.isometry());
+            let wrist = kinematic::wrist_of(&mapping, a.wrist.isometry());
             let mut row = HumanHandFrame {
                 wrist,
                 fingers: Default::default(),
@@ -412,6 +440,7 @@ pub struct Learned {
 }
 
 impl Learned {
+    /// The method on the Ψs under `models`, with R's wrist the human's (not Ψ's decoded one).
     pub fn new(models: &Path, latent: LatentConfig) -> Self {
         Self {
             models: models.to_path_buf(),
@@ -423,7 +452,7 @@ impl Learned {
     }
 
     /// The task's Ψ.
-    pub fn model(&self, task: ObjectKind) -> anyhow::Result<Arc<ManifoldModel>> {
+    pub fn model(&self, task: ObjectKind) -> Result<Arc<ManifoldModel>> {
         let mut loaded = self
             .loaded
             .lock()
@@ -432,13 +461,10 @@ impl Learned {
             return Ok(m.clone());
         }
         let dir = manifold_ohr_dir(&self.models, task);
-        let model = Arc::new(ManifoldModel::load(&dir).with_context(|| {
-            format!(
-                "the {} task's Ψ (train it with `rig train manifold-ohr --task {} --models {}`)",
-                task.name(),
-                task.name(),
-                self.models.display()
-            )
+        let model = Arc::new(ManifoldModel::load(&dir).map_err(|source| Error::Manifold {
+            task: task.name(),
+            models: self.models.clone(),
+            source: Box::new(source),
         })?);
         loaded.insert(task, model.clone());
         Ok(model)
@@ -453,15 +479,15 @@ impl Learned {
         task: ObjectKind,
         noise: f64,
         seed: u64,
-    ) -> anyhow::Result<(Trajectory<RobotActionFrame>, LatentReport)> {
+    ) -> Result<(Trajectory<RobotActionFrame>, LatentReport)> {
         let model = self.model(task)?;
-        let r_init = eval::retarget_demo(frames, task, &fingertip(), noise, seed)?;
+        let r_init = kinematic::retarget_kinematic(frames, task, Some(&fingertip()), noise, seed)?;
         let init_wrists: Vec<Isometry3<f64>> = r_init
             .frames()
             .iter()
             .map(|a| *a.wrist.isometry())
             .collect();
-        let hand = eval::hand_input(frames, noise, seed)?;
+        let hand = kinematic::hand_input(frames, noise, seed)?;
         let object = rows_matrix(&frames.object, ObjectFrame::CHANNELS)?;
         let initial = ChannelMatrix::hstack(&[
             &object,

@@ -1,0 +1,54 @@
+//! The methods under evaluation, what turns a demo's human hand H into the robot's trajectory R:
+//! a kinematic retargeter, the oracle ([`crate::kinematic`]), or the learned F
+//! ([`crate::learned`]).
+
+use std::sync::Arc;
+
+use retarget::repr::{RobotActionFrame, Trajectory};
+use retarget::retargeting::RetargeterConfig;
+use sim::objects::ObjectKind;
+
+use crate::error::Result;
+use crate::kinematic;
+use crate::learned::Learned;
+use dataset::export::EpisodeFrames;
+
+/// What turns the human's fingers into the Allegro's.
+#[derive(Debug, Clone)]
+pub enum Method {
+    /// A retargeting method.
+    Retarget(RetargeterConfig),
+    /// Not retargeting: the scripted Allegro grasp of the task's object ([`sim::grasp::Grasp`]),
+    /// closed as far as the human's fingers are. It tells the harness and the world apart from
+    /// the retargeting: the wrist path alone, with a hand shape known to hold the object.
+    Oracle,
+    /// The paper's F: R by latent optimisation through the task's Ψ ([`crate::learned`]).
+    Learned(Arc<Learned>),
+}
+
+impl Method {
+    /// The method's name in the tables and the progress lines.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Retarget(r) => r.name(),
+            Method::Oracle => "oracle",
+            Method::Learned(_) => "learned",
+        }
+    }
+}
+
+/// Maps a demo's H to R: the palm where the absolute teleop mapping puts it, the fingers by the
+/// retargeter, noise (σ `noise` m) added to the human input first.
+pub fn retarget_demo(
+    frames: &EpisodeFrames,
+    task: ObjectKind,
+    method: &Method,
+    noise: f64,
+    seed: u64,
+) -> Result<Trajectory<RobotActionFrame>> {
+    match method {
+        Method::Learned(learned) => Ok(learned.retarget(frames, task, noise, seed)?.0),
+        Method::Retarget(r) => kinematic::retarget_kinematic(frames, task, Some(r), noise, seed),
+        Method::Oracle => kinematic::retarget_kinematic(frames, task, None, noise, seed),
+    }
+}
