@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use crate::cli_values;
+use retarget::retargeting::RetargeterConfig;
+use sim::objects::ObjectKind;
+
+use crate::cli_values::{self, DeadmanArg, MethodArg};
 
 /// The controller of the capture-and-teleoperation rig (xArm6 + Allegro hand, 16 cameras, mocap
 /// gloves), on real hardware or on the simulated rig.
@@ -129,8 +132,8 @@ pub struct TrainRegressorArgs {
 #[derive(Debug, Args)]
 pub struct TrainManifoldArgs {
     /// bottle, bowl or book.
-    #[arg(long)]
-    pub task: String,
+    #[arg(long, value_parser = cli_values::task)]
+    pub task: ObjectKind,
     /// ψ: directories of the task's mocap episodes. Ψ: not used (it trains on the triplets).
     #[arg(long, num_args = 1..)]
     pub episodes: Vec<PathBuf>,
@@ -248,8 +251,8 @@ pub enum HumanInitArg {
 
 #[derive(Debug, Args)]
 pub struct SynthesizeArgs {
-    #[arg(long)]
-    pub task: String,
+    #[arg(long, value_parser = cli_values::task)]
+    pub task: ObjectKind,
     /// Directories of the task's teleop episodes (O, R).
     #[arg(long, required = true, num_args = 1..)]
     pub episodes: Vec<PathBuf>,
@@ -268,8 +271,8 @@ pub struct SynthesizeArgs {
 #[derive(Debug, Args)]
 pub struct RetargetArgs {
     /// learned, fingertip or fingertip-midjoint (or dexpilot, direct, oracle).
-    #[arg(long)]
-    pub method: String,
+    #[arg(long, value_parser = cli_values::method)]
+    pub method: MethodArg,
     /// The models directory (learned: MODELS/TASK/manifold-ohr).
     #[arg(long)]
     pub models: Option<PathBuf>,
@@ -302,8 +305,8 @@ pub enum DemoKind {
 #[derive(Debug, Args)]
 pub struct SimulateDemosArgs {
     /// bottle, bowl or book.
-    #[arg(long)]
-    pub task: String,
+    #[arg(long, value_parser = cli_values::task)]
+    pub task: ObjectKind,
     #[arg(long, value_enum, default_value = "mocap")]
     pub kind: DemoKind,
     #[arg(
@@ -373,12 +376,12 @@ pub struct SimulateDemosArgs {
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// The tasks (bottle, bowl, book), comma-separated.
-    #[arg(long, value_delimiter = ',', required = true)]
-    pub task: Vec<String>,
+    #[arg(long, value_delimiter = ',', required = true, value_parser = cli_values::task)]
+    pub task: Vec<ObjectKind>,
     /// The methods (fingertip, fingertip-midjoint, dexpilot, direct; oracle: the scripted
     /// Allegro grasp of the object on the demo's wrist path, no retargeting), comma-separated.
-    #[arg(long, value_delimiter = ',', required = true)]
-    pub method: Vec<String>,
+    #[arg(long, value_delimiter = ',', required = true, value_parser = cli_values::method)]
+    pub method: Vec<MethodArg>,
     /// Directories of held-out mocap episodes (each task takes the episodes of its object).
     #[arg(long, required = true, num_args = 1..)]
     pub episodes: Vec<PathBuf>,
@@ -527,8 +530,8 @@ pub struct TeleopOptions {
     /// The deadman switch: `none`, or `pendant:ADDRESS` (the address to listen on for the
     /// pendant's authenticated UDP datagrams, docs/teleop.md; with --config, the rig file's
     /// `[deadman]` gives it). On the simulated rig the default is an emulated pendant held down.
-    #[arg(long)]
-    pub deadman: Option<String>,
+    #[arg(long, value_parser = cli_values::deadman)]
+    pub deadman: Option<DeadmanArg>,
     /// The pendant's key file (hex, at least 32 bytes, readable by its owner only): required
     /// for a pendant (or the rig file's `[deadman] key_file`).
     #[arg(long, value_name = "FILE")]
@@ -574,8 +577,8 @@ pub struct TeleopOptions {
     )]
     pub offset: Vec<f64>,
     /// The hand retargeter: direct, fingertip, fingertip-midjoint or dexpilot.
-    #[arg(long, default_value = "fingertip")]
-    pub retargeter: String,
+    #[arg(long, default_value = "fingertip", value_parser = cli_values::retargeter)]
+    pub retargeter: RetargeterConfig,
 }
 
 impl Default for TeleopOptions {
@@ -591,7 +594,7 @@ impl Default for TeleopOptions {
             glove_registration: None,
             scale: 1.0,
             offset: Vec::new(),
-            retargeter: "fingertip".into(),
+            retargeter: RetargeterConfig::Fingertip(Default::default()),
         }
     }
 }
@@ -724,8 +727,8 @@ pub struct SimRigArgs {
     pub object: String,
     /// Instead, one of the paper's tasks (bottle, bowl, book) on a table with that object alone
     /// (the physics world's object), its start, path, place and timing varied by --seed.
-    #[arg(long)]
-    pub task: Option<String>,
+    #[arg(long, value_parser = cli_values::task)]
+    pub task: Option<ObjectKind>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }

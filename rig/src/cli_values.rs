@@ -18,6 +18,9 @@ use std::fmt::Display;
 use std::str::FromStr;
 use std::time::Duration;
 
+use retarget::retargeting::RetargeterConfig;
+use sim::objects::ObjectKind;
+
 /// A real range: `min` (included or not) to `max` (included), with its unit and a note.
 #[derive(Debug, Clone, Copy)]
 struct Real {
@@ -408,4 +411,66 @@ mod tests {
             Some(Duration::from_millis(1500))
         );
     }
+}
+
+/// `--task`: one of the paper's tasks, named by its object.
+pub fn task(value: &str) -> Result<ObjectKind, String> {
+    ObjectKind::from_name(value)
+        .ok_or_else(|| format!("no task {value:?}: the tasks are bottle, bowl and book"))
+}
+
+/// `--retargeter`: a retargeter by its name, with its default settings.
+pub fn retargeter(value: &str) -> Result<RetargeterConfig, String> {
+    RetargeterConfig::by_name(value).ok_or_else(|| {
+        format!("no retargeter called {value:?}: direct, fingertip, fingertip-midjoint or dexpilot")
+    })
+}
+
+/// What `--method` names: the scripted grasp, the learned method, or a retargeter.
+#[derive(Debug, Clone)]
+pub enum MethodArg {
+    Oracle,
+    Learned,
+    Retarget(RetargeterConfig),
+}
+
+/// `--method`: `oracle`, `learned` or a retargeter's name.
+pub fn method(value: &str) -> Result<MethodArg, String> {
+    Ok(match value {
+        "oracle" => MethodArg::Oracle,
+        "learned" => MethodArg::Learned,
+        name => MethodArg::Retarget(retargeter(name)?),
+    })
+}
+
+/// What `--deadman` names: no switch, or the pendant listened for on an address.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeadmanArg {
+    None,
+    Pendant(std::net::SocketAddr),
+}
+
+impl Display for DeadmanArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeadmanArg::None => write!(f, "none"),
+            DeadmanArg::Pendant(address) => write!(f, "pendant:{address}"),
+        }
+    }
+}
+
+/// `--deadman`: `none` or `pendant:ADDRESS`.
+pub fn deadman(value: &str) -> Result<DeadmanArg, String> {
+    if value == "none" {
+        return Ok(DeadmanArg::None);
+    }
+    let address = value.strip_prefix("pendant:").ok_or_else(|| {
+        format!(
+            "--deadman {value:?}: expected none or pendant:ADDRESS (e.g. pendant:192.168.1.10:9870, this machine's address on the rig's network)"
+        )
+    })?;
+    let address = address
+        .parse()
+        .map_err(|_| format!("--deadman {value:?}: {address:?} is not an address:port"))?;
+    Ok(DeadmanArg::Pendant(address))
 }

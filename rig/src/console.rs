@@ -162,7 +162,7 @@ pub fn record(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     let state = Arc::new(Mutex::new(ConsoleState::new(&pipeline, settings)));
-    let signals = crate::commands::record::SignalStop::watch()?;
+    let signals = crate::signals::SignalStop::watch()?;
     let capture = {
         let (settings, state) = (settings.clone(), state.clone());
         std::thread::spawn(move || {

@@ -5,3 +5,4 @@ pub mod cli_values;
 pub mod commands;
 pub mod console;
 pub mod rigfile;
+pub mod signals;

@@ -1,5 +1,11 @@
-//! The rig file: which cameras, trigger box, glove stream, calibration and objects a capture on
-//! real hardware uses (`rig capture --config`, `rig record mocap --config`).
+//! The rig file, read once into one typed structure ([`RigFile`]): the capture's cameras,
+//! trigger box, calibration and objects (`rig capture --config`, `rig record mocap --config`), the
+//! robot's arm and hand, the glove stream and the deadman pendant (`rig teleop --config`,
+//! `rig replay --config`, `rig record teleop --config`). Each command takes the parts it needs:
+//! [`RigFile::capture`] checks the capture's sections into the [`CaptureSetup`] that opens its
+//! [`Pipeline`], [`RigFile::robot`] checks the robot's sections into the [`RobotConfig`] that
+//! [`Robot::open`] connects, [`RigFile::deadman`] gives the pendant. Every value is checked before
+//! anything is opened, and every error names the file and the key.
 //!
 //! ```toml
 //! calibration = "calibration.toml"           # from `rig calibrate cameras` (aniposelib)
@@ -24,31 +30,64 @@
 //! height = 800
 //! exposure = 50                              # backend units
 //! external_trigger = true
+//!
+//! [arm]
+//! host = "192.168.1.207"                     # the xArm controller
+//! tcp_offset = [0.0, 0.0, 0.05, 0.0, -1.5708, 3.1416]  # the hand's palm frame on the flange:
+//!                                            # x, y, z (m), roll, pitch, yaw (rad)
+//! # command_port = 502, real_time_port = 30003
+//!
+//! [hand]
+//! can = "can0"                               # SocketCAN interface; "emulated": the Allegro
+//!                                            # emulator on an in-process bus (no hand attached)
+//! side = "right"
+//!
+//! [deadman]                                  # the pendant (`rig teleop`, docs/teleop.md)
+//! listen = "192.168.1.10:9870"
+//! source = "192.168.1.30"
+//! key_file = "pendant.key"                   # hex, at least 32 bytes, chmod 600
 //! ```
 //!
 //! Relative paths are relative to the rig file. Without a `[trigger]`, frames are grouped by
 //! timestamp within `sync_tolerance_ms` (default: a third of a frame), except when every camera
 //! replays a folder: then image k of every folder is frame-set k (`replay = "realtime"` replays
-//! each folder at `fps` and groups by timestamp, as live cameras).
+//! each folder at `fps` and groups by timestamp, as live cameras). A file for the robot alone
+//! needs none of the capture's keys. `tcp_offset` must be finite, each axis and the distance
+//! within [`teleop::devices::TCP_OFFSET_MAX_M`], angles within ±2π.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, bail};
-use drivers::capture::{Device, DeviceSettings, FolderSource, FrameSource, VideoCaptureSource};
+use anyhow::{Context, bail, ensure};
+use capture::Pipeline;
+use capture::setup::{CameraSetup, CaptureSetup, GloveStream, Models, Replay};
+use drivers::glove::hands::PositionUnits;
+use drivers::source::SourceFilter;
+use drivers::xarm::driver::DriverConfig;
+use retarget::robots::HandSide;
 use serde::Deserialize;
+use teleop::devices::{ArmConfig, GloveConfig, HandBus, HandDevice, Robot, RobotConfig};
 
-use capture::{CameraInput, Clock, GloveInput, Pipeline};
-use teleop::devices::{GloveSection, glove_source, glove_units};
+/// A rig file, read and parsed; its sections are checked when a command asks for them.
+#[derive(Debug)]
+pub struct RigFile {
+    path: PathBuf,
+    sections: Sections,
+}
 
+/// Every section of a rig file. The capture's keys are optional here: [`RigFile::capture`]
+/// requires them.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RigFile {
-    calibration: PathBuf,
-    objects: Vec<PathBuf>,
+struct Sections {
+    #[serde(default)]
+    calibration: Option<PathBuf>,
+    #[serde(default)]
+    objects: Option<Vec<PathBuf>>,
     #[serde(default)]
     task: Option<String>,
-    fps: f64,
+    #[serde(default)]
+    fps: Option<f64>,
     #[serde(default)]
     sync_tolerance_ms: Option<f64>,
     /// Folder replays: "in-step" (image k of every folder is frame-set k, as fast as the machine
@@ -59,21 +98,41 @@ struct RigFile {
     trigger: Option<TriggerSection>,
     #[serde(default)]
     glove: Option<GloveSection>,
-    cameras: Vec<CameraSection>,
-    /// The robot's sections, read by `teleop::devices` (teleop, replay).
-    #[serde(default, rename = "arm")]
-    _arm: Option<toml::Table>,
-    #[serde(default, rename = "hand")]
-    _hand: Option<toml::Table>,
-    /// The deadman pendant, read by `rig teleop` / `rig record teleop`.
-    #[serde(default, rename = "deadman")]
-    _deadman: Option<toml::Table>,
+    #[serde(default)]
+    cameras: Option<Vec<CameraSection>>,
+    #[serde(default)]
+    arm: Option<ArmSection>,
+    #[serde(default)]
+    hand: Option<HandSection>,
+    #[serde(default)]
+    deadman: Option<DeadmanSection>,
+}
+
+/// The capture's keys, present.
+#[derive(Debug)]
+struct CaptureKeys<'a> {
+    calibration: &'a Path,
+    objects: &'a [PathBuf],
+    fps: f64,
+    cameras: &'a [CameraSection],
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct TriggerSection {
     port: String,
+}
+
+/// `[glove]`: where the MVN stream arrives, and its position units.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GloveSection {
+    listen: std::net::SocketAddr,
+    /// The MVN host: an IP or IP:port. Required: datagrams from anywhere else are dropped.
+    #[serde(default)]
+    source: Option<String>,
+    #[serde(default)]
+    units: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -91,162 +150,289 @@ struct CameraSection {
     external_trigger: Option<bool>,
 }
 
-/// A capture described by a rig file. `seconds` bounds it (`None`: until the sources end or the
-/// operator stops it).
+impl CameraSection {
+    /// The camera as the capture's setup takes it.
+    fn setup(&self) -> CameraSetup {
+        CameraSetup {
+            name: self.name.clone(),
+            source: self.source.clone(),
+            width: self.width,
+            height: self.height,
+            exposure: self.exposure,
+            external_trigger: self.external_trigger,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ArmSection {
+    host: std::net::IpAddr,
+    #[serde(default)]
+    command_port: Option<u16>,
+    #[serde(default)]
+    real_time_port: Option<u16>,
+    #[serde(default)]
+    tcp_offset: Option<[f64; 6]>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HandSection {
+    can: String,
+    #[serde(default)]
+    side: Option<String>,
+}
+
+/// `[deadman]`: the pendant of a real rig.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeadmanSection {
+    pub listen: std::net::SocketAddr,
+    pub source: String,
+    /// Relative to the rig file once read ([`RigFile::deadman`]).
+    pub key_file: PathBuf,
+}
+
+/// A capture described by the rig file at `path` ([`RigFile::read`], then [`RigFile::capture`]).
 pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the rig file {}", path.display()))?;
-    let file: RigFile = toml::from_str(&text)
-        .with_context(|| format!("the rig file {} is not valid", path.display()))?;
-    let base = path.parent().unwrap_or(Path::new("."));
-    let resolve = |p: &Path| {
+    RigFile::read(path)?.capture(seconds)
+}
+
+/// The robot of the rig file at `path`, connected ([`RigFile::robot`], then [`Robot::open`]).
+pub fn open_robot(path: &Path, glove: bool) -> anyhow::Result<Robot> {
+    Ok(Robot::open(&RigFile::read(path)?.robot(glove)?)?)
+}
+
+/// The joints of the rig file's arm at `path`, read without a command that changes the
+/// controller ([`RigFile::arm`], then [`Robot::read_arm`]).
+pub fn read_arm(path: &Path) -> anyhow::Result<teleop::devices::ArmReading> {
+    let (file, arm) = RigFile::read(path)?.arm()?;
+    Ok(Robot::read_arm(&file, &arm)?)
+}
+
+impl RigFile {
+    /// Reads and parses the rig file at `path` (the errors name it).
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let what = path.display();
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the rig file {what}"))?;
+        let sections =
+            toml::from_str(&text).with_context(|| format!("the rig file {what} is not valid"))?;
+        Ok(Self {
+            path: path.to_owned(),
+            sections,
+        })
+    }
+
+    /// The file's name, as the errors give it.
+    fn what(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    /// A path of the file, relative to the file's folder unless absolute.
+    fn resolve(&self, p: &Path) -> PathBuf {
         if p.is_absolute() {
             p.to_owned()
         } else {
-            base.join(p)
+            self.path.parent().unwrap_or(Path::new(".")).join(p)
         }
-    };
-    let what = path.display();
-    check_values(&file, &what.to_string(), seconds)?;
-    if file.cameras.is_empty() {
-        bail!("{what}: no [[cameras]]");
     }
-    if file.objects.is_empty() {
-        bail!("{what}: no objects to track");
-    }
-    // The glove's settings are checked before any camera opens.
-    let glove = match &file.glove {
-        None => GloveInput::None,
-        Some(g) => GloveInput::Receive {
-            address: g.listen,
-            units: glove_units(g.units.as_deref(), &what.to_string())?,
-            source: glove_source(g, &what.to_string())?,
-        },
-    };
-    if file.calibration.as_os_str().is_empty() {
-        bail!("{what}: calibration is empty: the calibration file from `rig calibrate cameras`");
-    }
-    if let Some(k) = file.objects.iter().position(|o| o.as_os_str().is_empty()) {
-        bail!("{what}: objects[{k}] is empty: an object model file");
-    }
-    let (calibrated, _) = calibration::aniposelib::load(&resolve(&file.calibration))
-        .with_context(|| format!("{what}: calibration = {:?}", file.calibration))?;
-    let objects = file
-        .objects
-        .iter()
-        .enumerate()
-        .map(|(k, o)| {
-            calibration::tracking::ObjectModel::load(&resolve(o))
-                .with_context(|| format!("{what}: objects[{k}] = {o:?}"))
+
+    /// `[deadman]`, its key file resolved, if the file has one.
+    pub fn deadman(&self) -> Option<DeadmanSection> {
+        self.sections.deadman.as_ref().map(|d| DeadmanSection {
+            listen: d.listen,
+            source: d.source.clone(),
+            key_file: self.resolve(&d.key_file),
         })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    if let Some(other) = objects
-        .iter()
-        .find(|o| o.dictionary != objects[0].dictionary)
-    {
-        bail!(
-            "{what}: every object must use one marker dictionary ({} uses {}, {} uses {})",
-            objects[0].name,
-            objects[0].dictionary.name(),
-            other.name,
-            other.dictionary.name()
-        );
     }
-    let mut cameras = Vec::new();
-    // The shortest folder replay, when every camera replays a folder.
-    let mut replay: Option<usize> = Some(usize::MAX);
-    let realtime = match file.replay.as_deref().unwrap_or("in-step") {
-        "in-step" => false,
-        "realtime" => true,
-        other => bail!("{what}: replay {other:?}: in-step or realtime"),
-    };
-    for c in &file.cameras {
-        let camera = calibrated
-            .iter()
-            .find(|k| k.name == c.name)
-            .cloned()
-            .with_context(|| {
-                format!(
-                    "{what}: camera {} is not in the calibration {} (it has {})",
-                    c.name,
-                    file.calibration.display(),
-                    calibrated
-                        .iter()
-                        .map(|k| k.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })?;
-        let source: Box<dyn FrameSource> = match c.source.strip_prefix("folder:") {
-            Some(dir) => {
-                let folder = FolderSource::open(&c.name, &resolve(Path::new(dir)), file.fps)?;
-                replay = replay.map(|n| n.min(folder.len()));
-                if realtime {
-                    Box::new(folder.paced())
-                } else {
-                    Box::new(folder)
-                }
-            }
-            None => {
-                replay = None;
-                let device = match c.source.parse::<i32>() {
-                    Ok(index) => Device::Index(index),
-                    Err(_) => Device::Url(c.source.clone()),
-                };
-                let settings = DeviceSettings {
-                    width: c.width,
-                    height: c.height,
-                    fps: Some(file.fps),
-                    exposure: c.exposure,
-                    external_trigger: c.external_trigger,
-                };
-                let source = VideoCaptureSource::open(&c.name, &device, &settings)?;
-                if !source.refused().is_empty() {
-                    tracing::warn!(
-                        "camera {}: the backend refused {}",
-                        c.name,
-                        source.refused().join(", ")
-                    );
-                }
-                Box::new(source)
+
+    /// The capture's required keys, or the error naming the first one missing.
+    fn capture_keys(&self) -> anyhow::Result<CaptureKeys<'_>> {
+        let s = &self.sections;
+        let missing = |key: &str| {
+            anyhow::anyhow!("missing field `{key}`")
+                .context(format!("the rig file {} is not valid", self.what()))
+        };
+        Ok(CaptureKeys {
+            calibration: s
+                .calibration
+                .as_deref()
+                .ok_or_else(|| missing("calibration"))?,
+            objects: s.objects.as_deref().ok_or_else(|| missing("objects"))?,
+            fps: s.fps.ok_or_else(|| missing("fps"))?,
+            cameras: s.cameras.as_deref().ok_or_else(|| missing("cameras"))?,
+        })
+    }
+
+    /// The capture the file describes, its sources opened. `seconds` bounds it (`None`: until
+    /// the sources end or the operator stops it).
+    pub fn capture(&self, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
+        let keys = self.capture_keys()?;
+        let what = self.what();
+        check_values(&self.sections, &keys, &what, seconds)?;
+        if keys.cameras.is_empty() {
+            bail!("{what}: no [[cameras]]");
+        }
+        if keys.objects.is_empty() {
+            bail!("{what}: no objects to track");
+        }
+        // The glove's settings are checked before any camera opens.
+        let glove = match &self.sections.glove {
+            None => None,
+            Some(g) => {
+                let g = glove_config(g, &what)?;
+                Some(GloveStream {
+                    address: g.listen,
+                    units: g.units,
+                    source: g.source,
+                })
             }
         };
-        cameras.push(CameraInput { camera, source });
+        let base = self.path.parent().unwrap_or(Path::new("."));
+        // The models load before the replay mode is checked, the cameras open after it.
+        let models = Models::load(&what, base, keys.calibration, keys.objects)?;
+        let replay = match self.sections.replay.as_deref().unwrap_or("in-step") {
+            "in-step" => Replay::InStep,
+            "realtime" => Replay::Realtime,
+            other => bail!("{what}: replay {other:?}: in-step or realtime"),
+        };
+        let setup = CaptureSetup {
+            source: what,
+            base: base.to_owned(),
+            calibration: keys.calibration.to_owned(),
+            objects: keys.objects.to_vec(),
+            task: self.sections.task.clone(),
+            fps: keys.fps,
+            sync_tolerance: self
+                .sections
+                .sync_tolerance_ms
+                .map(|t| Duration::from_secs_f64(t / 1000.0)),
+            replay,
+            trigger: self.sections.trigger.as_ref().map(|t| t.port.clone()),
+            cameras: keys.cameras.iter().map(CameraSection::setup).collect(),
+            glove,
+        };
+        Ok(setup.open_with(models, seconds)?)
     }
-    let frames = seconds.map(|s| (s * file.fps).round().max(1.0) as u64);
-    let clock = match (&file.trigger, replay) {
-        // Folders recorded together replay in step: image k of every camera is one frame-set.
-        (None, Some(shortest)) if !realtime => Clock::Stepped {
-            pulses: frames.unwrap_or(u64::MAX).min(shortest as u64),
-        },
-        (Some(t), _) => Clock::Trigger {
-            port: t.port.clone(),
-            fps: file.fps,
-            pulses: frames,
-        },
-        (None, _) => Clock::FreeRun {
-            tolerance: Duration::from_secs_f64(
-                file.sync_tolerance_ms.unwrap_or(1000.0 / file.fps / 3.0) / 1000.0,
-            ),
-            frames,
-        },
+
+    /// The robot's sections checked (`[arm]`, `[hand]`, and `[glove]` when `glove`), in the
+    /// order an operator fixes them; nothing connects.
+    pub fn robot(&self, glove: bool) -> anyhow::Result<RobotConfig> {
+        let what = self.what();
+        let arm_section = self.arm_section()?;
+        let hand_section = self
+            .sections
+            .hand
+            .as_ref()
+            .with_context(|| format!("{what} has no [hand] section (can = the interface)"))?;
+        let side = match hand_section.side.as_deref().unwrap_or("right") {
+            "right" => HandSide::Right,
+            "left" => HandSide::Left,
+            other => bail!("{what}: [hand] side {other:?}: right or left"),
+        };
+        // The arm's settings are checked before anything connects.
+        let arm = arm_config(arm_section, &what)?;
+        ensure!(
+            !hand_section.can.trim().is_empty(),
+            "{what}: [hand] can is empty: the SocketCAN interface (e.g. \"can0\") or \"emulated\""
+        );
+        let bus = if hand_section.can == "emulated" {
+            HandBus::Emulated
+        } else {
+            HandBus::SocketCan(hand_section.can.clone())
+        };
+        // The glove's settings are checked before anything connects.
+        let glove = match (glove, &self.sections.glove) {
+            (false, _) => None,
+            (true, None) => {
+                bail!("{what} has no [glove] section (listen = the MVN stream's address)")
+            }
+            (true, Some(g)) => Some(glove_config(g, &what)?),
+        };
+        Ok(RobotConfig {
+            file: what,
+            arm,
+            hand: HandDevice { bus, side },
+            glove,
+        })
+    }
+
+    /// `[arm]` checked, for the read-only connection of `rig replay --dry-run`.
+    pub fn arm(&self) -> anyhow::Result<(String, ArmConfig)> {
+        let what = self.what();
+        let arm = arm_config(self.arm_section()?, &what)?;
+        Ok((what, arm))
+    }
+
+    /// `[arm]`, or the error saying the file has none.
+    fn arm_section(&self) -> anyhow::Result<&ArmSection> {
+        self.sections.arm.as_ref().with_context(|| {
+            format!(
+                "{} has no [arm] section (host = the xArm's address)",
+                self.what()
+            )
+        })
+    }
+}
+
+/// `[arm]` checked: the driver settings and the TCP offset, every value named on failure.
+fn arm_config(arm: &ArmSection, what: &str) -> anyhow::Result<ArmConfig> {
+    for (key, port) in [
+        ("command_port", arm.command_port),
+        ("real_time_port", arm.real_time_port),
+    ] {
+        ensure!(
+            port != Some(0),
+            "{what}: [arm] {key} = 0: a port is 1 to 65535"
+        );
+    }
+    ensure!(
+        !arm.host.is_unspecified() && !arm.host.is_multicast(),
+        "{what}: [arm] host = {}: the controller's own address",
+        arm.host
+    );
+    let tcp_offset = match arm.tcp_offset {
+        None => None,
+        Some(v) => Some(teleop::devices::tcp_offset(v).with_context(|| {
+            format!(
+                "{what}: [arm] tcp_offset = [{}]",
+                v.map(|x| x.to_string()).join(", ")
+            )
+        })?),
     };
-    Ok(Pipeline {
-        cameras,
-        task: file
-            .task
-            .unwrap_or_else(|| format!("handle the {}", objects[0].name)),
-        objects,
-        truth: None,
-        clock,
-        glove,
-        fps: file.fps,
-        queue_depth: 2,
-        view: None,
-        t_world_pelvis: None,
-        kind: episode::EpisodeKind::Mocap,
-        tracker: calibration::tracking::TrackerOptions::default(),
-        robot: None,
+    let defaults = DriverConfig::default();
+    let driver = DriverConfig {
+        host: arm.host,
+        command_port: arm.command_port.unwrap_or(defaults.command_port),
+        real_time_port: arm.real_time_port.unwrap_or(defaults.real_time_port),
+        ..defaults
+    };
+    Ok(ArmConfig { driver, tcp_offset })
+}
+
+/// `[glove]` checked: its units, and its source, required so that only the rig's MVN host
+/// drives it (`what` names the file in the errors).
+fn glove_config(glove: &GloveSection, what: &str) -> anyhow::Result<GloveConfig> {
+    let units = match glove.units.as_deref().unwrap_or("auto") {
+        "auto" => PositionUnits::Auto,
+        "metres" | "meters" | "m" => PositionUnits::Metres,
+        "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
+        other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
+    };
+    let source = glove.source.as_deref().with_context(|| {
+        format!(
+            "{what}: [glove] source is required: the MVN host's address (e.g. source = \"192.168.1.20\"); datagrams from any other sender are dropped"
+        )
+    })?;
+    let source: SourceFilter = source
+        .parse()
+        .with_context(|| format!("{what}: [glove] source = {source:?}"))?;
+    Ok(GloveConfig {
+        listen: glove.listen,
+        units,
+        source,
     })
 }
 
@@ -255,24 +441,27 @@ const MAX_IMAGE_SIDE: u32 = 8192;
 
 /// The rig file's numbers, checked before anything is opened; each error names the file (`what`)
 /// and the key. `seconds` is the capture's length from the command line.
-fn check_values(file: &RigFile, what: &str, seconds: Option<f64>) -> anyhow::Result<()> {
-    if !(file.fps.is_finite() && file.fps > 0.0 && file.fps <= 240.0) {
-        bail!(
-            "{what}: fps = {}: must be more than 0 and at most 240",
-            file.fps
-        );
+fn check_values(
+    file: &Sections,
+    keys: &CaptureKeys<'_>,
+    what: &str,
+    seconds: Option<f64>,
+) -> anyhow::Result<()> {
+    let fps = keys.fps;
+    if !(fps.is_finite() && fps > 0.0 && fps <= 240.0) {
+        bail!("{what}: fps = {}: must be more than 0 and at most 240", fps);
     }
     if let Some(s) = seconds {
         crate::cli_values::duration(s, &format!("{what}: the capture's seconds"))?;
     }
     // Frames of one set must not be grouped across frames: at most one frame period.
-    let frame_ms = 1000.0 / file.fps;
+    let frame_ms = 1000.0 / fps;
     if let Some(t) = file.sync_tolerance_ms
         && !(t > 0.0 && t <= frame_ms)
     {
         bail!(
             "{what}: sync_tolerance_ms = {t}: must be more than 0 and at most {frame_ms:.1} (one frame at {} fps)",
-            file.fps
+            fps
         );
     }
     if let Some(t) = &file.trigger
@@ -281,7 +470,7 @@ fn check_values(file: &RigFile, what: &str, seconds: Option<f64>) -> anyhow::Res
         bail!("{what}: [trigger] port is empty: the trigger box's serial port (e.g. /dev/ttyACM0)");
     }
     let mut names = std::collections::HashSet::new();
-    for (i, c) in file.cameras.iter().enumerate() {
+    for (i, c) in keys.cameras.iter().enumerate() {
         if c.name.trim().is_empty() {
             bail!("{what}: [[cameras]] number {}: the name is empty", i + 1);
         }

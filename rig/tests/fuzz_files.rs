@@ -4,7 +4,7 @@
 //! to NaN, an infinity, a negative, a huge or a mistyped value).
 //!
 //! Targets: R trajectory files ([`TrajectoryFile::load`]), the rig file ([`rigfile::load`]),
-//! the robot's sections of a rig file ([`Robot::open`], which must refuse a file before it
+//! the robot's sections of a rig file ([`rig::rigfile::open_robot`], which must refuse a file before it
 //! reaches a device), `episode.json` ([`EpisodeMeta::load`], [`episode::scan`]) and the
 //! episode log ([`Episode::load`]) on arbitrary bytes, on a valid `log.mcap` cut at every
 //! offset, and with random edits.
@@ -29,7 +29,7 @@ use episode::{
 use proptest::prelude::*;
 use proptest::sample::Index;
 use rig::rigfile;
-use teleop::devices::Robot;
+
 use teleop::replay::TrajectoryFile;
 
 /// Cases per property: `FUZZ_CASES` when set, else `default` (sized for a short CI run).
@@ -524,7 +524,7 @@ fn check_robot_file(text: &[u8]) -> Result<(), TestCaseError> {
     let dir = temp_dir();
     let path = dir.path().join("rig.toml");
     write(&path, text);
-    match Robot::open(&path, false) {
+    match rigfile::open_robot(&path, false) {
         Ok(_) => prop_assert!(false, "a robot opened with no controller listening"),
         Err(e) => {
             let message = format!("{e:#}");

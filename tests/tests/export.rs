@@ -51,8 +51,8 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
         &mut log,
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
-    assert_eq!(info["total_frames"], 90);
-    assert_eq!(info["total_tasks"], 2);
+    assert_eq!(info.total_frames, 90);
+    assert_eq!(info.total_tasks, 2);
     let stdout = check_lerobot_dataset(&dataset);
     let summary: serde_json::Value =
         serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
@@ -84,7 +84,7 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
     assert_eq!(all.len(), 3);
     let arrays = root.path().join("arrays");
     let index = dataset::export::trajectories(&all, &arrays).unwrap_or_else(|e| panic!("{e:#}"));
-    assert_eq!(index["episodes"].as_array().map(Vec::len), Some(3));
+    assert_eq!(index.episodes.len(), 3);
     for episode in &all {
         check_arrays(
             &arrays.join(format!("{}.parquet", episode.meta.name)),
@@ -178,23 +178,23 @@ fn the_book_is_carried_with_the_hand_where_the_cameras_lose_it() {
         .unwrap_or_else(|e| panic!("{e:#}"));
     let index = dataset::export::trajectories(&episodes, &root.path().join("arrays"))
         .unwrap_or_else(|e| panic!("{e:#}"));
-    let e = &index["episodes"][0];
-    let (tracked, carried) = (
-        e["object_tracked"].as_u64().unwrap_or(0),
-        e["object_carried"].as_u64().unwrap_or(0),
-    );
-    assert!(carried >= 20, "{e}");
+    let e = &index.episodes[0];
+    let (tracked, carried) = (e.object_tracked, e.object_carried);
+    assert!(carried >= 20, "{e:?}");
     assert!(
         tracked + carried < 120,
-        "{e}: every frame tracked or carried"
+        "{e:?}: every frame tracked or carried"
     );
-    let error = |class: &str, stat: &str| {
-        e["object_error_m"][class][stat]
-            .as_f64()
-            .unwrap_or_else(|| panic!("{e}: no {class} {stat}"))
-    };
-    assert!(error("carried", "median") < 0.015, "{e}");
-    assert!(error("carried", "max") < 0.05, "{e}");
+    let errors = e
+        .object_error_m
+        .as_ref()
+        .unwrap_or_else(|| panic!("{e:?}: no object_error_m"));
+    let stat = |value: Option<f64>, what: &str| value.unwrap_or_else(|| panic!("{e:?}: no {what}"));
+    assert!(
+        stat(errors.carried.median, "carried median") < 0.015,
+        "{e:?}"
+    );
+    assert!(stat(errors.carried.max, "carried max") < 0.05, "{e:?}");
     // The frames neither tracked nor carried: the book at rest, or let go.
-    assert!(error("held", "median") < 0.015, "{e}");
+    assert!(stat(errors.held.median, "held median") < 0.015, "{e:?}");
 }

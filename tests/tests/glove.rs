@@ -439,7 +439,7 @@ fn a_rig_file_without_the_mvn_host_is_refused_before_anything_connects() {
         ),
     ] {
         std::fs::write(&path, format!("{robot}{glove}")).unwrap_or_else(|e| panic!("{e}"));
-        let refused = teleop::devices::Robot::open(&path, true).map(|_| ());
+        let refused = rig::rigfile::open_robot(&path, true).map(|_| ());
         let message = refused.err().map(|e| format!("{e:#}")).unwrap_or_default();
         assert!(
             message.contains(want) && message.contains("rig.toml"),

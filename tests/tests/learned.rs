@@ -47,7 +47,7 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
     let mut log = Vec::new();
     rig::commands::simulate::demos(
         &SimulateDemosArgs {
-            task: "bottle".into(),
+            task: ObjectKind::Bottle,
             kind: DemoKind::Teleop,
             count: 3,
             out: episodes.clone(),
@@ -84,7 +84,7 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
     let pairs: Vec<PairEpisode> = demos
         .iter()
         .map(|f| rl::regressor_pairs(f, ObjectKind::Bottle, &hand))
-        .collect::<anyhow::Result<_>>()?;
+        .collect::<experiments::Result<_>>()?;
     let omega = RegressorModel::fit(
         &pairs,
         &RegressorConfig {

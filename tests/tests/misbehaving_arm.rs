@@ -60,7 +60,7 @@ fn bench(glove: bool) -> Bench {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let path = dir.path().join("rig.toml");
     std::fs::write(&path, rig_file(&emulated, &proxy, "")).unwrap_or_else(|e| panic!("{e}"));
-    let robot = Robot::open(&path, glove).unwrap_or_else(|e| panic!("{e:#}"));
+    let robot = rig::rigfile::open_robot(&path, glove).unwrap_or_else(|e| panic!("{e:#}"));
     Bench {
         robot,
         proxy,
@@ -111,6 +111,8 @@ fn replay_with_fault(
                 None,
                 &estop,
             )
+            // The app's words: the error and its causes, as anyhow's `{:#}` prints them.
+            .map_err(anyhow::Error::from)
         });
         let count = if wait_for == Register::MOVE_SERVOJ {
             100
@@ -402,16 +404,14 @@ fn teleop_with_fault(bench: &Bench, fault: impl FnOnce(&Bench) -> Instant + Send
     let controls = Controls::default();
     let result = std::thread::scope(|scope| {
         let running = scope.spawn(|| {
-            teleop::run(
-                bench.robot.runtime.handle(),
-                &config,
-                &bench.robot.arm,
-                &bench.robot.hand,
+            let devices = teleop::TeleopDevices {
+                runtime: bench.robot.runtime.handle(),
+                arm: &bench.robot.arm,
+                hand: &bench.robot.hand,
                 glove,
-                Duration::from_secs(20),
-                &controls,
-                None,
-            )
+            };
+            teleop::run(devices, &config, Duration::from_secs(20), &controls, None)
+                .map_err(anyhow::Error::from)
         });
         assert!(
             bench
@@ -551,7 +551,7 @@ fn the_dry_run_reads_the_arm_and_sends_nothing_that_changes_it() {
         text.contains("read-only") && text.contains("pre-flight passed"),
         "{text}"
     );
-    let reading = Robot::read_arm(&path).unwrap_or_else(|e| panic!("{e:#}"));
+    let reading = rig::rigfile::read_arm(&path).unwrap_or_else(|e| panic!("{e:#}"));
     let truth = emulated.arm.with_controller(|c| c.joints());
     for (read, true_value) in reading.joints.0.iter().zip(truth.0) {
         // f32 on the wire.
@@ -595,8 +595,8 @@ fn a_bad_tcp_offset_is_refused_before_anything_connects() {
         )
         .unwrap_or_else(|e| panic!("{e}"));
         for err in [
-            Robot::open(&path, false).err(),
-            Robot::read_arm(&path).err(),
+            rig::rigfile::open_robot(&path, false).err(),
+            rig::rigfile::read_arm(&path).err(),
         ] {
             let err = err
                 .map(|e| format!("{e:#}"))
@@ -641,6 +641,8 @@ fn without_the_freshness_check_the_replay_streams_blind() {
                 None,
                 &estop,
             )
+            // The app's words: the error and its causes, as anyhow's `{:#}` prints them.
+            .map_err(anyhow::Error::from)
         });
         assert!(
             bench
@@ -699,7 +701,7 @@ fn bad_numbers_are_refused_before_anything_connects() {
             config: Some(path.clone()),
             seconds,
             teleop: rig::cli::TeleopOptions {
-                deadman: Some("none".into()),
+                deadman: Some(rig::cli_values::DeadmanArg::None),
                 ..rig::cli::TeleopOptions::default()
             },
         };

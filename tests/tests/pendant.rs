@@ -229,7 +229,7 @@ fn the_rig_refuses_a_pendant_without_its_key_or_address_before_it_listens() {
     // A free port for the pendant's listener.
     let port = udp().local_addr().unwrap_or_else(|e| panic!("{e}")).port();
     let pendant = TeleopOptions {
-        deadman: Some(format!("pendant:127.0.0.1:{port}")),
+        deadman: Some(rig::cli_values::DeadmanArg::Pendant(([127, 0, 0, 1], port).into())),
         ..TeleopOptions::default()
     };
     let no_key = resolve(&pendant);
@@ -298,7 +298,7 @@ fn the_rig_refuses_a_pendant_without_its_key_or_address_before_it_listens() {
     );
     // `--deadman none` on the command line still wins.
     let none = TeleopOptions {
-        deadman: Some("none".into()),
+        deadman: Some(rig::cli_values::DeadmanArg::None),
         ..TeleopOptions::default()
     }
     .with_rig_file(&file)

@@ -147,7 +147,7 @@ fn a_teleop_episode_holds_o_r_and_the_measured_robot_and_exports() {
     let mut log = Vec::new();
     let info = dataset::export::lerobot(std::slice::from_ref(&episode), &[], &dataset, &mut log)
         .unwrap_or_else(|e| panic!("{e:#}"));
-    assert_eq!(info["robot_type"], "xarm6_allegro");
+    assert_eq!(info.robot_type, "xarm6_allegro");
     check_lerobot_dataset(&dataset);
     // A dataset holds one kind of episode.
     let mocap = dataset::export::lerobot(

@@ -24,7 +24,8 @@ fn refusal(edit: impl Fn(&mut Vec<retarget::repr::RobotActionFrame>)) -> String 
     let t = Trajectory::new(t.rate_hz(), frames).unwrap_or_else(|e| panic!("{e}"));
     match replay::preflight(&t, &seed(), &ReplayConfig::default()) {
         Ok(_) => panic!("the pre-flight accepted an invalid trajectory"),
-        Err(e) => format!("{e:#}"),
+        // The app's words: the error and its causes, as anyhow's `{:#}` prints them.
+        Err(e) => format!("{:#}", anyhow::Error::from(e)),
     }
 }
 
@@ -126,6 +127,7 @@ fn execute(
         record,
         estop,
     )
+    .map_err(anyhow::Error::from)
 }
 
 /// What the e-stop leaves: the arm stopped (state 4), the hand switched off.
@@ -230,7 +232,7 @@ fn a_trajectory_file_with_a_bad_row_is_refused_with_its_number() {
     file.save(&path).unwrap_or_else(|e| panic!("{e:#}"));
     let err = TrajectoryFile::load(&path)
         .err()
-        .map(|e| format!("{e:#}"))
+        .map(|e| format!("{:#}", anyhow::Error::from(e)))
         .unwrap_or_default();
     assert!(err.contains("frame 7 has 24 channels"), "{err}");
     file.frames[7].push(0.0);
@@ -241,7 +243,7 @@ fn a_trajectory_file_with_a_bad_row_is_refused_with_its_number() {
     file.save(&path).unwrap_or_else(|e| panic!("{e:#}"));
     let err = TrajectoryFile::load(&path)
         .err()
-        .map(|e| format!("{e:#}"))
+        .map(|e| format!("{:#}", anyhow::Error::from(e)))
         .unwrap_or_default();
     assert!(
         err.contains("R frame 7") && err.contains("degenerate"),
@@ -274,7 +276,7 @@ fn a_hand_joint_at_its_limit_survives_the_trajectory_file() {
     let t = Trajectory::new(loaded.rate_hz(), frames).unwrap_or_else(|e| panic!("{e}"));
     let err = replay::preflight(&t, &seed(), &ReplayConfig::default())
         .err()
-        .map(|e| format!("{e:#}"))
+        .map(|e| format!("{:#}", anyhow::Error::from(e)))
         .unwrap_or_default();
     assert!(
         err.contains("frame 10") && err.contains("joint_3.0"),

@@ -176,7 +176,7 @@ fn a_rig_file_with_a_robot_records_a_teleop_episode() {
     );
     args.sim = false;
     args.config = Some(rig_file);
-    args.teleop.deadman = Some("none".into());
+    args.teleop.deadman = Some(rig::cli_values::DeadmanArg::None);
     let mut out = Vec::new();
     rig::commands::record::teleop(&args, &mut out).unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&out);

@@ -22,7 +22,7 @@ fn teleop_args(config: &Path, deadman: Option<&str>) -> TeleopArgs {
         config: Some(config.to_owned()),
         seconds: 2.0,
         teleop: TeleopOptions {
-            deadman: deadman.map(str::to_owned),
+            deadman: deadman.map(|d| rig::cli_values::deadman(d).unwrap_or_else(|e| panic!("{e}"))),
             ..TeleopOptions::default()
         },
     }

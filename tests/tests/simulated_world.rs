@@ -117,7 +117,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
     let mut out = Vec::new();
     rig::commands::simulate::demos(
         &SimulateDemosArgs {
-            task: "bottle".into(),
+            task: sim::objects::ObjectKind::Bottle,
             kind: DemoKind::Mocap,
             count: 1,
             first_seed: 9,
@@ -141,8 +141,8 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
     let mut out = Vec::new();
     rig::commands::eval::eval(
         &EvalArgs {
-            task: vec!["bottle".into()],
-            method: vec!["fingertip".into()],
+            task: vec![sim::objects::ObjectKind::Bottle],
+            method: vec![rig::cli_values::method("fingertip").unwrap_or_else(|e| panic!("{e}"))],
             episodes: vec![demos],
             noise: 0.0,
             models: None,

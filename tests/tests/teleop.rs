@@ -42,12 +42,15 @@ fn teleop_runs_without_watchdog_trips_and_reports_its_latency() {
 
 /// Teleop with the default settings until `seconds` pass or the e-stop.
 fn run_teleop(rig: &SimRig, controls: &Controls, seconds: u64) -> teleop::TeleopReport {
+    let devices = teleop::TeleopDevices {
+        runtime: rig.runtime.handle(),
+        arm: &rig.arm,
+        hand: &rig.hand,
+        glove: &rig.glove,
+    };
     teleop::run(
-        rig.runtime.handle(),
+        devices,
         &TeleopConfig::default(),
-        &rig.arm,
-        &rig.hand,
-        &rig.glove,
         Duration::from_secs(seconds),
         controls,
         None,

@@ -3,10 +3,8 @@
 
 use std::io::Write;
 
-use anyhow::Context as _;
 use capture::{Control, Pipeline, pipeline_title, print, run};
 use drivers::trigger::emulator::TriggerEmulator;
-use sim::objects::ObjectKind;
 use simrig::pipeline::{SimCaptureConfig, sim_pipeline};
 
 impl crate::cli::SimRigArgs {
@@ -34,19 +32,10 @@ impl crate::cli::SimRigArgs {
             seconds,
             realtime: self.realtime,
             object: self.object.clone(),
-            task: match &self.task {
-                Some(name) => Some((task_kind(name)?, self.seed)),
-                None => None,
-            },
+            task: self.task.map(|kind| (kind, self.seed)),
             ..SimCaptureConfig::default()
         })
     }
-}
-
-/// The task called `name` (bottle, bowl or book).
-pub fn task_kind(name: &str) -> anyhow::Result<ObjectKind> {
-    ObjectKind::from_name(name)
-        .with_context(|| format!("no task {name:?}: the tasks are bottle, bowl and book"))
 }
 
 /// The capture a command line asks for: the simulated rig (`--sim`) or a rig file (`--config`),
@@ -85,7 +74,7 @@ pub fn capture(args: &crate::cli::CaptureArgs, out: &mut dyn Write) -> anyhow::R
     let (pipeline, _trigger_emulator, title) =
         from_args(&args.rig, &args.view, args.seconds, "rig capture")?;
     // SIGINT / SIGTERM end the capture as its planned end does: the summary is printed.
-    let signals = crate::commands::record::SignalStop::watch()?;
+    let signals = crate::signals::SignalStop::watch()?;
     writeln!(
         out,
         "capturing: {title}, up to {} s (Ctrl-C ends it with the summary)",

@@ -1,11 +1,12 @@
-//! `rig demo`: the main job on the simulated rig.
-//!
-//! Today the rig has its robot models, kinematics, the human hand model and the paper's motion
-//! records, so the demo shows those: forward kinematics of the arm and both hands, fingertip
-//! distances of the human hand model in its named postures, and a short demonstration trajectory
-//! (O, H, R) stacked into the time × channel matrices the learned retargeter will train on. Each
-//! later capability (devices, cameras, teleoperation, physics, learning) extends it: the vision
-//! step calibrates synthetic cameras and tracks with them, the capture step runs the live pipeline.
+//! `rig demo`: the main job on the simulated rig, one step after another, each printing its
+//! figures: the robot models' forward kinematics (xArm6, both Allegro hands), the human hand
+//! model in its named postures, a demonstration's O / H / R records stacked into the learned
+//! retargeter's time × channel matrices; the xArm6 driver and safety layer, the Allegro PD driver
+//! and the glove stream, each against its device's emulator; teleoperation and replay on the
+//! simulated rig; camera calibration and tracking with synthetic cameras; the live capture with
+//! the trigger box emulator, recording a human demo and a robot teleop demo and exporting them as
+//! a LeRobot dataset and as training arrays; and the physics world with a scripted task demo,
+//! retargeted, replayed and evaluated.
 
 use std::f64::consts::FRAC_PI_3;
 use std::io::Write;
@@ -19,7 +20,10 @@ use retarget::repr::{
 };
 use retarget::robots::{AllegroHand, AllegroJoints, Finger, HandSide, XArm6, XArm6Joints};
 
+use retarget::retargeting::{IkConfig, RetargeterConfig};
+
 use crate::cli::DemoArgs;
+use crate::cli_values::MethodArg;
 
 /// Rate of the demonstration trajectory, as the capture system records.
 const CAPTURE_RATE_HZ: f64 = 30.0;
@@ -706,10 +710,10 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
         )?;
         writeln!(
             out,
-            "  LeRobot v3 dataset {}: {} frames at {} Hz, videos of cam00 and cam04",
+            "  LeRobot v3 dataset {}: {} frames at {:?} Hz, videos of cam00 and cam04",
             dataset.display(),
-            info["total_frames"],
-            info["fps"]
+            info.total_frames,
+            info.fps
         )?;
         let arrays = root.join("trajectories");
         dataset::export::trajectories(loaded, &arrays)?;
@@ -769,7 +773,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         let demos = root.join("demos");
         crate::commands::simulate::demos(
             &crate::cli::SimulateDemosArgs {
-                task: "bottle".into(),
+                task: sim::objects::ObjectKind::Bottle,
                 kind: crate::cli::DemoKind::Mocap,
                 count: 1,
                 first_seed: 0,
@@ -785,8 +789,11 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         )?;
         crate::commands::eval::eval(
             &crate::cli::EvalArgs {
-                task: vec!["bottle".into()],
-                method: vec!["fingertip".into(), "fingertip-midjoint".into()],
+                task: vec![sim::objects::ObjectKind::Bottle],
+                method: vec![
+                    MethodArg::Retarget(RetargeterConfig::Fingertip(IkConfig::default())),
+                    MethodArg::Retarget(RetargeterConfig::FingertipMidjoint(IkConfig::default())),
+                ],
                 episodes: vec![demos],
                 noise: 0.0,
                 models: None,

@@ -5,6 +5,7 @@ use std::io::Write;
 use anyhow::Context;
 
 use crate::cli::EvalArgs;
+use crate::cli_values::MethodArg;
 use experiments::eval::{self, EvalConfig, Method, TableRow};
 
 pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -15,11 +16,7 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         "--noise {} must be a standard deviation in metres (0 or more)",
         args.noise
     );
-    let tasks = args
-        .task
-        .iter()
-        .map(|t| crate::commands::capture::task_kind(t))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let tasks = args.task.clone();
     let methods = args
         .method
         .iter()
@@ -129,16 +126,16 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The method called `name`: `oracle`, `learned` (its models under `models`, its latent optimised
-/// as `latent` says), or a retargeter's name.
+/// The method `--method` names: the scripted grasp, the learned method (its models under
+/// `models`, its latent optimised as `latent` says), or a retargeter.
 pub fn method(
-    name: &str,
+    method: &MethodArg,
     models: Option<&std::path::Path>,
     latent: &crate::cli::LatentOptions,
 ) -> anyhow::Result<Method> {
-    match name {
-        "oracle" => Ok(Method::Oracle),
-        "learned" => {
+    match method {
+        MethodArg::Oracle => Ok(Method::Oracle),
+        MethodArg::Learned => {
             let models = models
                 .context("--method learned needs --models DIR (the models `rig train` wrote)")?;
             let mut learned = experiments::learned::Learned::new(models, latent.config());
@@ -146,6 +143,6 @@ pub fn method(
             learned.wrist_smoothing_s = latent.wrist_smoothing;
             Ok(Method::Learned(std::sync::Arc::new(learned)))
         }
-        _ => Ok(Method::Retarget(crate::commands::teleop::retargeter(name)?)),
+        MethodArg::Retarget(config) => Ok(Method::Retarget(config.clone())),
     }
 }

@@ -18,10 +18,11 @@ pub fn lerobot(args: &crate::cli::ExportArgs, out: &mut dyn Write) -> anyhow::Re
         args.out.display()
     )?;
     let info = dataset::export::lerobot(&episodes, &args.cameras, &args.out, out)?;
+    // The rate as info.json has it (30.0).
     writeln!(
         out,
-        "wrote {} episodes, {} frames at {} Hz, {} tasks",
-        info["total_episodes"], info["total_frames"], info["fps"], info["total_tasks"]
+        "wrote {} episodes, {} frames at {:?} Hz, {} tasks",
+        info.total_episodes, info.total_frames, info.fps, info.total_tasks
     )?;
     Ok(())
 }
@@ -34,15 +35,15 @@ pub fn trajectories(args: &crate::cli::ExportArgs, out: &mut dyn Write) -> anyho
         damaged(args.accept_damaged),
     )?;
     let index = dataset::export::trajectories(&episodes, &args.out)?;
-    for e in index["episodes"].as_array().into_iter().flatten() {
+    for e in &index.episodes {
         writeln!(
             out,
             "{}: {} frames, object tracked in {} (carried with the hand in {} more), hand in {}",
-            args.out.join(e["file"].as_str().unwrap_or("")).display(),
-            e["frames"],
-            e["object_tracked"],
-            e["object_carried"],
-            e["hand_valid"]
+            args.out.join(&e.file).display(),
+            e.frames,
+            e.object_tracked,
+            e.object_carried,
+            e.hand_valid
         )?;
     }
     Ok(())

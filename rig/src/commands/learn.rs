@@ -4,60 +4,50 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::prelude::*;
-use retarget::learned::{
-    EpochLoss, Layout, ManifoldConfig, ManifoldModel, Progress, RegressorConfig, RegressorModel,
-    TrainConfig,
-};
-use retarget::robots::{AllegroHand, HandSide};
-use sim::objects::ObjectKind;
+use retarget::learned::{EpochLoss, Progress};
 
 use crate::cli::{
     HumanInitArg, RetargetArgs, SynthesizeArgs, TrainManifoldArgs, TrainOptions, TrainRegressorArgs,
 };
-use dataset::export::EpisodeFrames;
-use episode::{Episode, EpisodeKind};
-use experiments::eval;
-use experiments::learned::{self as rl, HumanInit, Triplet};
-use teleop::replay::TrajectoryFile;
+use experiments::learned::HumanInit;
+use experiments::pipeline::{
+    self, Checkpoint, Demo, ManifoldData, ManifoldOptions, RegressorOptions, Synthesis,
+    SynthesisOptions, TrainingReport,
+};
 
 fn bar_style() -> ProgressStyle {
     ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps, {elapsed} elapsed, ETA {eta}")
         .unwrap_or_else(|_| ProgressStyle::default_bar())
 }
 
-/// The training configuration from the options and a model's defaults.
-fn train_config(options: &TrainOptions, defaults: TrainConfig) -> TrainConfig {
-    TrainConfig {
-        epochs: options.epochs.unwrap_or(defaults.epochs),
-        batch: options.batch.unwrap_or(defaults.batch),
-        learning_rate: options.learning_rate.unwrap_or(defaults.learning_rate),
+/// The domain's training options from the command line's.
+fn train_options(options: &TrainOptions) -> pipeline::TrainOptions {
+    pipeline::TrainOptions {
+        models: options.models.clone(),
+        epochs: options.epochs,
+        batch: options.batch,
+        learning_rate: options.learning_rate,
         seed: options.seed,
-        ..defaults
+        fresh: options.fresh,
     }
 }
 
-/// Deletes a model directory's checkpoint for `--fresh`; says whether a run resumes.
+/// Clears a model directory's checkpoint for `--fresh`; says whether a run resumes.
 fn prepare(dir: &Path, fresh: bool, out: &mut dyn Write) -> anyhow::Result<()> {
-    let checkpoint = retarget::learned::model::checkpoint_dir(dir);
-    if checkpoint.exists() {
-        if fresh {
-            std::fs::remove_dir_all(&checkpoint)
-                .with_context(|| format!("cannot delete {}", checkpoint.display()))?;
-            writeln!(
-                out,
-                "  --fresh: deleted the checkpoint in {}",
-                checkpoint.display()
-            )?;
-        } else {
-            writeln!(
-                out,
-                "  resuming from the checkpoint in {} (--fresh starts over)",
-                checkpoint.display()
-            )?;
-        }
+    match pipeline::prepare_checkpoint(dir, fresh)? {
+        Checkpoint::Absent => {}
+        Checkpoint::Deleted(checkpoint) => writeln!(
+            out,
+            "  --fresh: deleted the checkpoint in {}",
+            checkpoint.display()
+        )?,
+        Checkpoint::Resuming(checkpoint) => writeln!(
+            out,
+            "  resuming from the checkpoint in {} (--fresh starts over)",
+            checkpoint.display()
+        )?,
     }
     Ok(())
 }
@@ -173,21 +163,20 @@ pub fn plot_losses(history: &[EpochLoss], title: &str, path: &Path) -> anyhow::R
 fn report_training(
     dir: &Path,
     what: &str,
-    history: &[EpochLoss],
-    seconds: f64,
-    examples: (usize, usize),
+    report: &TrainingReport,
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     let plot = dir.join("loss.png");
-    plot_losses(history, &format!("{what}: loss per epoch"), &plot)?;
-    let last = history.last();
+    plot_losses(&report.history, &format!("{what}: loss per epoch"), &plot)?;
+    let last = report.history.last();
     writeln!(
         out,
-        "{what}: {} epochs on {} training and {} validation examples in {seconds:.0} s ({}); final train loss {}, validation loss {}; wrote {} and {}",
-        history.len(),
-        examples.0,
-        examples.1,
-        retarget::learned::backend_name(),
+        "{what}: {} epochs on {} training and {} validation examples in {:.0} s ({}); final train loss {}, validation loss {}; wrote {} and {}",
+        report.history.len(),
+        report.train_examples,
+        report.validation_examples,
+        report.seconds,
+        report.backend,
         last.map_or("-".into(), |e| format!("{:.5}", e.train)),
         last.and_then(|e| e.validation)
             .map_or("-".into(), |v| format!("{v:.5}")),
@@ -198,349 +187,149 @@ fn report_training(
 }
 
 pub fn train_regressor(args: &TrainRegressorArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let hand = AllegroHand::builtin(HandSide::Right)?;
-    let mut episodes = Vec::new();
-    for task in ObjectKind::ALL {
-        for frames in eval::demos(&args.episodes, task)? {
-            episodes.push(rl::regressor_pairs(&frames, task, &hand)?);
-        }
-    }
-    anyhow::ensure!(
-        episodes.len() >= 2,
-        "Ω needs at least 2 mocap episodes (one to validate on), found {} in {}",
-        episodes.len(),
-        display_paths(&args.episodes)
-    );
-    let dir = rl::regressor_dir(&args.train.models);
-    writeln!(
-        out,
-        "Ω on {} mocap demos ({} frames; R_IK by the Fingertip IK) into {}",
-        episodes.len(),
-        episodes.iter().map(|e| e.robot.len()).sum::<usize>(),
-        dir.display()
-    )?;
-    prepare(&dir, args.train.fresh, out)?;
-    let config = RegressorConfig {
+    let options = RegressorOptions {
+        episodes: args.episodes.clone(),
+        train: train_options(&args.train),
         width: args.width,
         layers: args.layers,
         heads: args.heads,
-        feed_forward: 4 * args.width,
-        ..RegressorConfig::default()
     };
-    let train = train_config(
-        &args.train,
-        TrainConfig {
-            epochs: 30,
-            batch: 256,
-            learning_rate: 3e-4,
-            weight_decay: 0.0,
-            input_noise: 0.0,
-            seed: 0,
-        },
-    );
-    let model = RegressorModel::fit(
-        &episodes,
-        &config,
-        &train,
-        &dir,
-        &mut training_progress(out, "Ω"),
-    )?;
-    report_training(
-        &dir,
-        "Ω",
-        &model.history,
-        model.info.seconds,
-        (model.info.train_examples, model.info.validation_examples),
+    let data = pipeline::regressor_data(&options)?;
+    writeln!(
         out,
-    )
+        "Ω on {} mocap demos ({} frames; R_IK by the Fingertip IK) into {}",
+        data.episodes.len(),
+        data.frames(),
+        data.dir.display()
+    )?;
+    prepare(&data.dir, args.train.fresh, out)?;
+    let report = pipeline::train_regressor(&options, &data, &mut training_progress(out, "Ω"))?;
+    report_training(&data.dir, "Ω", &report, out)
 }
 
-fn display_paths(paths: &[std::path::PathBuf]) -> String {
-    paths
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-fn manifold_config(args: &TrainManifoldArgs, layout: Layout) -> ManifoldConfig {
-    ManifoldConfig {
+fn manifold_options(args: &TrainManifoldArgs) -> ManifoldOptions {
+    ManifoldOptions {
+        task: args.task,
+        episodes: args.episodes.clone(),
+        train: train_options(&args.train),
         width: args.width,
         kernel: args.kernel,
         levels: args.levels,
         window: args.window,
-        ..ManifoldConfig::new(layout)
+        offset: args.offset,
     }
 }
 
-/// The manifolds' training defaults: LAMA's weight decay and input noise; a higher learning
-/// rate and fewer epochs than its 1e-4 × 250, for a CPU.
-fn manifold_training(options: &TrainOptions) -> TrainConfig {
-    train_config(
-        options,
-        TrainConfig {
-            epochs: 40,
-            batch: 32,
-            learning_rate: 5e-4,
-            weight_decay: 1e-5,
-            input_noise: 0.01,
-            seed: 0,
-        },
-    )
-}
-
 fn train_manifold(
-    args: &TrainManifoldArgs,
-    task: ObjectKind,
+    options: &ManifoldOptions,
     what: &str,
-    dir: &Path,
-    layout: Layout,
-    episodes: Vec<(String, retarget::repr::ChannelMatrix)>,
+    data: &ManifoldData,
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     writeln!(
         out,
         "{what} over {} of the {} task on {} sequences ({} frames) into {}",
-        layout.name(),
-        task.name(),
-        episodes.len(),
-        episodes.iter().map(|(_, m)| m.frames()).sum::<usize>(),
-        dir.display()
+        data.layout.name(),
+        data.task.name(),
+        data.episodes.len(),
+        data.frames(),
+        data.dir.display()
     )?;
-    prepare(dir, args.train.fresh, out)?;
-    let model = ManifoldModel::fit(
-        Some(task.name()),
-        &episodes,
-        &manifold_config(args, layout),
-        &manifold_training(&args.train),
-        args.offset,
-        dir,
-        &mut training_progress(out, what),
-    )?;
-    report_training(
-        dir,
-        what,
-        &model.history,
-        model.info.seconds,
-        (model.info.train_examples, model.info.validation_examples),
-        out,
-    )
+    prepare(&data.dir, options.train.fresh, out)?;
+    let report = pipeline::train_manifold(options, data, &mut training_progress(out, what))?;
+    report_training(&data.dir, what, &report, out)
 }
 
 pub fn train_manifold_oh(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let task = crate::commands::capture::task_kind(&args.task)?;
-    anyhow::ensure!(
-        !args.episodes.is_empty(),
-        "ψ trains on the task's mocap demos: --episodes DIR"
-    );
-    let episodes = eval::demos(&args.episodes, task)?
-        .iter()
-        .map(|f| Ok((f.name.clone(), rl::object_human(f)?)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    anyhow::ensure!(
-        episodes.len() >= 2,
-        "ψ needs at least 2 {} mocap demos (one to validate on), found {} in {}",
-        task.name(),
-        episodes.len(),
-        display_paths(&args.episodes)
-    );
-    let dir = rl::manifold_oh_dir(&args.train.models, task);
-    train_manifold(args, task, "ψ", &dir, Layout::object_human(), episodes, out)
+    let options = manifold_options(args);
+    let data = pipeline::manifold_oh_data(&options)?;
+    train_manifold(&options, "ψ", &data, out)
 }
 
 pub fn train_manifold_ohr(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let task = crate::commands::capture::task_kind(&args.task)?;
-    let triplets_dir = rl::triplets_dir(&args.train.models, task);
-    let triplets = Triplet::read_all(&triplets_dir).with_context(|| {
-        format!(
-            "Ψ trains on E's triplets: `rig synthesize --task {} --models {}` writes them",
-            task.name(),
-            args.train.models.display()
-        )
-    })?;
-    let episodes = triplets
-        .iter()
-        .map(|t| Ok((t.name.clone(), t.object_human_robot()?)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    anyhow::ensure!(
-        episodes.len() >= 2,
-        "Ψ needs at least 2 triplets (one to validate on), found {} in {}",
-        episodes.len(),
-        triplets_dir.display()
-    );
-    let dir = rl::manifold_ohr_dir(&args.train.models, task);
-    train_manifold(
-        args,
-        task,
-        "Ψ",
-        &dir,
-        Layout::object_human_robot(),
-        episodes,
-        out,
-    )
-}
-
-fn mean(values: impl Iterator<Item = f64>) -> f64 {
-    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    sum / n.max(1) as f64
+    let options = manifold_options(args);
+    let data = pipeline::manifold_ohr_data(&options)?;
+    train_manifold(&options, "Ψ", &data, out)
 }
 
 pub fn synthesize(args: &SynthesizeArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let task = crate::commands::capture::task_kind(&args.task)?;
-    // Failed teleop demos too: their O is still what the robot's R made of the object, which is
-    // what a triplet pairs.
-    let demos = eval::demos_of_kind(&args.episodes, task, EpisodeKind::Teleop, true)?;
-    anyhow::ensure!(
-        !demos.is_empty(),
-        "no {} teleop episode in {} (record some with `rig simulate demos --kind teleop --task {}`)",
-        task.name(),
-        display_paths(&args.episodes),
-        task.name()
-    );
+    let task = args.task;
     let init = match args.init {
         HumanInitArg::Regressor => HumanInit::Regressor,
         HumanInitArg::ZeroPose => HumanInit::ZeroPose,
     };
-    let omega = match init {
-        HumanInit::Regressor => Some(
-            RegressorModel::load(&rl::regressor_dir(&args.models))
-                .context("Ω (train it with `rig train regressor`)")?,
-        ),
-        HumanInit::ZeroPose => None,
-    };
-    let psi = ManifoldModel::load(&rl::manifold_oh_dir(&args.models, task)).with_context(|| {
-        format!(
-            "the {} task's ψ (train it with `rig train manifold-oh --task {}`)",
-            task.name(),
-            task.name()
-        )
+    let synthesis = Synthesis::load(&SynthesisOptions {
+        task,
+        episodes: args.episodes.clone(),
+        models: args.models.clone(),
+        init,
+        out: args.out.clone(),
+        latent: args.latent.config(),
     })?;
-    let dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| rl::triplets_dir(&args.models, task));
-    let latent = args.latent.config();
-    let failed = demos
-        .iter()
-        .filter(|d| d.outcome == Some(episode::Outcome::Failure))
-        .count();
     writeln!(
         out,
-        "E on {} {} teleop demos ({failed} of them failed the task): H_init {}, {} latent iterations per window, into {}",
-        demos.len(),
+        "E on {} {} teleop demos ({} of them failed the task): H_init {}, {} latent iterations per window, into {}",
+        synthesis.demos.len(),
         task.name(),
+        synthesis.failed(),
         match init {
             HumanInit::Regressor => "= Ω(R)",
             HumanInit::ZeroPose => "= a flat hand on R's wrist",
         },
-        latent.iterations,
-        dir.display()
+        synthesis.latent.iterations,
+        synthesis.dir.display()
     )?;
-    let bar = ProgressBar::new((demos.len() * latent.iterations) as u64).with_style(bar_style());
+    let bar = ProgressBar::new(synthesis.iterations() as u64).with_style(bar_style());
     let started = Instant::now();
-    let mut triplets = Vec::new();
-    for frames in &demos {
-        let one = Instant::now();
-        let t = rl::synthesize(
-            frames,
-            task,
-            init,
-            omega.as_ref(),
-            &psi,
-            &latent,
-            &mut |_, loss| {
-                bar.inc(1);
-                bar.set_message(format!("{}: loss {loss:.4}", frames.name));
-            },
-        )?;
-        let path = t.write(&dir)?;
-        let line = format!(
-            "  {}: {} frames, {} windows ({} rejected), O loss {:.4} → {:.4}; tips {:.1} mm off / {:.1} mm in (H_init {:.1} / {:.1}); {:.1} s → {}",
-            t.name,
-            t.object.frames(),
-            t.report.windows,
-            t.report.rejected,
-            t.report.initial_loss,
-            t.report.final_loss,
-            t.contacts.tip_distance * 1e3,
-            t.contacts.tip_penetration * 1e3,
-            t.contacts_init.tip_distance * 1e3,
-            t.contacts_init.tip_penetration * 1e3,
-            one.elapsed().as_secs_f64(),
-            path.display()
-        );
-        bar.suspend(|| writeln!(out, "{line}"))?;
-        triplets.push(t);
-    }
+    let triplets = synthesis.run(
+        &mut |name, loss| {
+            bar.inc(1);
+            bar.set_message(format!("{name}: loss {loss:.4}"));
+        },
+        &mut |t, path, seconds| {
+            let line = format!(
+                "  {}: {} frames, {} windows ({} rejected), O loss {:.4} → {:.4}; tips {:.1} mm off / {:.1} mm in (H_init {:.1} / {:.1}); {seconds:.1} s → {}",
+                t.name,
+                t.object.frames(),
+                t.report.windows,
+                t.report.rejected,
+                t.report.initial_loss,
+                t.report.final_loss,
+                t.contacts.tip_distance * 1e3,
+                t.contacts.tip_penetration * 1e3,
+                t.contacts_init.tip_distance * 1e3,
+                t.contacts_init.tip_penetration * 1e3,
+                path.display()
+            );
+            bar.suspend(|| writeln!(out, "{line}"))
+        },
+    )?;
     bar.finish_and_clear();
-    let table = contact_table(task, &triplets);
+    let table = pipeline::contact_table(task, &triplets);
     writeln!(out, "\n{table}")?;
-    std::fs::write(dir.join("contacts.md"), &table)
-        .with_context(|| format!("cannot write {}", dir.join("contacts.md").display()))?;
+    let table_path = pipeline::write_contact_table(&synthesis.dir, &table)?;
     writeln!(
         out,
         "{} triplets in {:.0} s; the contact table is in {}",
         triplets.len(),
         started.elapsed().as_secs_f64(),
-        dir.join("contacts.md").display()
+        table_path.display()
     )?;
     Ok(())
 }
 
-/// The paper's Table 1 for one task: contact distance and penetration of the fingertips and
-/// mid-joints, H_init against the refined H, mean over the triplets (mm).
-pub fn contact_table(task: ObjectKind, triplets: &[Triplet]) -> String {
-    let row = |name: &str, pick: &dyn Fn(&Triplet) -> rl::Contacts| {
-        let m = |f: fn(&rl::Contacts) -> f64| mean(triplets.iter().map(|t| f(&pick(t)) * 1e3));
-        format!(
-            "| {} | {name} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
-            task.name(),
-            m(|c| c.tip_distance),
-            m(|c| c.tip_penetration),
-            m(|c| c.midjoint_distance),
-            m(|c| c.midjoint_penetration)
-        )
-    };
-    let mut s = String::from(
-        "| task | hand | tip contact distance (mm) | tip penetration (mm) | mid-joint contact distance (mm) | mid-joint penetration (mm) |\n|---|---|---|---|---|---|\n",
-    );
-    s += &row("H_init", &|t| t.contacts_init);
-    s += &row("refined H", &|t| t.contacts);
-    if triplets.iter().all(|t| t.contacts_glove.is_some()) {
-        s += &row("the operator's glove H", &|t| {
-            t.contacts_glove.unwrap_or_default()
-        });
-    }
-    s
-}
-
 pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let episode = Episode::load_with(&args.episode, dataset::export::damaged(args.accept_damaged))
-        .with_context(|| format!("cannot load the episode {}", args.episode.display()))?;
-    let frames = EpisodeFrames::from_episode(&episode)?;
-    let task = episode
-        .meta
-        .objects
-        .first()
-        .and_then(|o| ObjectKind::from_name(o))
-        .with_context(|| {
-            format!(
-                "episode {} tracks no task object (bottle, bowl, book)",
-                args.episode.display()
-            )
-        })?;
+    let demo = Demo::load(&args.episode, dataset::export::damaged(args.accept_damaged))?;
     let method = crate::commands::eval::method(&args.method, args.models.as_deref(), &args.latent)?;
-    let started = Instant::now();
-    let r = eval::retarget_demo(&frames, task, &method, 0.0, 0)?;
-    let seconds = started.elapsed().as_secs_f64();
-    TrajectoryFile::from_trajectory(&r)?.save(&args.out)?;
+    let r = demo.retarget_to_file(&method, &args.out)?;
     writeln!(
         out,
-        "{}: {} frames ({:.1} s of demo) retargeted with {} in {seconds:.2} s; wrote {}",
-        frames.name,
-        r.len(),
-        r.duration(),
+        "{}: {} frames ({:.1} s of demo) retargeted with {} in {:.2} s; wrote {}",
+        demo.frames.name,
+        r.frames,
+        r.duration_s,
         method.name(),
+        r.seconds,
         args.out.display()
     )?;
     Ok(())

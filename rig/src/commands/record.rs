@@ -3,24 +3,15 @@
 
 use std::io::Write;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, OnceLock};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use calibration::render::RenderSettings;
-use calibration::tracking::TrackerOptions;
 use drivers::arm::Arm;
-use drivers::capture::SyntheticSource;
-use drivers::glove::emulator::HandModelSource;
-use drivers::trigger::emulator::TriggerEmulator;
-use retarget::geometry::Transform;
 
 use crate::cli::{EpisodeArgs, MappingArg, OutcomeArg, RecordMocapArgs, RecordTeleopArgs};
-use capture::pipeline::{CameraInput, Clock, Control, GloveInput, Pipeline, RecordSettings};
+use capture::pipeline::{Control, GloveInput, Pipeline, RecordSettings};
 use episode::{self, EpisodeKind, Outcome};
-use simrig::rig::SimRig;
-use simrig::scene::{Demonstration, EpochScript, Scene, TeleopWorld};
+use simrig::teleop_capture::{TeleopCaptureOptions, TeleopCapturePlan};
 
 impl From<OutcomeArg> for Outcome {
     fn from(o: OutcomeArg) -> Self {
@@ -82,42 +73,6 @@ pub fn recover_unfinished(root: &Path, out: &mut dyn Write) -> anyhow::Result<us
     Ok(found.recovered.len())
 }
 
-/// A SIGINT / SIGTERM watcher for the recording commands: the first signal asks the capture to
-/// stop (the episode is finished and the summary printed, as the operator's stop does); a second
-/// quits at once (the next start recovers the episode).
-pub(crate) struct SignalStop {
-    stop: Arc<AtomicBool>,
-    _runtime: tokio::runtime::Runtime,
-}
-
-impl SignalStop {
-    /// Watches the signals from now on.
-    pub(crate) fn watch() -> anyhow::Result<Self> {
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .thread_name("signals")
-            .enable_all()
-            .build()
-            .context("cannot start the signal watcher")?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = stop.clone();
-        crate::commands::teleop::on_signal(
-            runtime.handle(),
-            "stopping (what was captured is finished and kept)",
-            move || flag.store(true, Ordering::Release),
-        )?;
-        Ok(Self {
-            stop,
-            _runtime: runtime,
-        })
-    }
-
-    /// A signal has come.
-    pub(crate) fn signalled(&self) -> bool {
-        self.stop.load(Ordering::Acquire)
-    }
-}
-
 /// The default episode name.
 pub fn default_name(prefix: &str) -> String {
     let now = SystemTime::now()
@@ -147,15 +102,16 @@ fn teleop_on_robot(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     prepare(&args.episode, out)?;
-    let resolved = args
-        .teleop
-        .with_rig_file(path)?
-        .resolve(false, None, MappingArg::Relative)?;
+    let rig_file = crate::rigfile::RigFile::read(path)?;
+    let resolved =
+        args.teleop
+            .with_deadman_of(&rig_file)
+            .resolve(false, None, MappingArg::Relative)?;
     // The whole rig file is checked before the robot is opened (and the arm enabled).
-    let mut pipeline = crate::rigfile::load(path, Some(args.seconds))?;
+    let mut pipeline = rig_file.capture(Some(args.seconds))?;
     crate::commands::teleop::run_duration(args.seconds)?;
-    let robot = teleop::devices::Robot::open(path, true)?;
-    crate::commands::teleop::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
+    let robot = teleop::devices::Robot::open(&rig_file.robot(true)?)?;
+    crate::signals::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
     let glove = robot.wait_for_glove(Duration::from_secs(5))?;
     // The teleop loop owns the glove's socket; the capture follows the same samples.
     pipeline.glove = GloveInput::Subscribed(glove.subscribe());
@@ -293,7 +249,7 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
     if args.console {
         return crate::console::record(pipeline, &title, &settings, out);
     }
-    let signals = SignalStop::watch()?;
+    let signals = crate::signals::SignalStop::watch()?;
     writeln!(
         out,
         "recording {} into {} ({title}, up to {} s)",
@@ -353,38 +309,23 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         "--cameras must be at least 1, --fps between 1 and 120, --seconds positive"
     );
     prepare(&args.episode, out)?;
-    let scene = Scene::tabletop();
-    let object = scene.named(&args.object)?;
-    let (t_world_base, t_world_pelvis) = (scene.t_world_robot_base(), scene.t_world_pelvis());
+    let plan = TeleopCapturePlan::new(TeleopCaptureOptions {
+        cameras: args.cameras,
+        width: args.width,
+        height: args.height,
+        fps: args.fps,
+        seconds: args.seconds,
+        object: args.object.clone(),
+        lead: simrig::teleop_capture::LEAD,
+    })?;
+    let t_world_pelvis = plan.t_world_pelvis();
     let resolved = args.teleop.resolve(
         true,
-        Some((t_world_base, t_world_pelvis)),
+        Some((plan.t_world_base(), t_world_pelvis)),
         MappingArg::Absolute,
     )?;
-    // The arm first works off the engage correction while the operator's hand rests.
-    let lead = 1.5;
-    let demo = Arc::new(Demonstration::new(scene, object, args.seconds));
-    let epoch = Arc::new(OnceLock::new());
-    let script = EpochScript {
-        demo: demo.clone(),
-        epoch: epoch.clone(),
-    };
-    let rig = SimRig::start_with(HandModelSource {
-        script: Some(Arc::new(script.clone())),
-        ..HandModelSource::default()
-    })?;
-    rig.runtime.block_on(
-        rig.arm
-            .set_tcp_offset(&Transform::from_isometry(Scene::allegro_mount())),
-    )?;
-    let approached = teleop::session::approach(
-        rig.runtime.handle(),
-        &resolved.config,
-        &rig.arm,
-        &rig.glove,
-        0.5,
-    )?;
-    if let Some(q) = approached {
+    let sim = plan.start(&resolved.config)?;
+    if let Some(q) = &sim.approached {
         writeln!(
             out,
             "approached the operator's mapped wrist: joints [{}] rad",
@@ -394,72 +335,10 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
                 .join(", ")
         )?;
     }
-    crate::commands::teleop::estop_on_signal(rig.runtime.handle(), &resolved.controls.estop)?;
-    let tcp = rig.arm_emulator.tcp_reader();
-    let world = Arc::new(TeleopWorld::new(
-        script,
-        t_world_base,
-        Box::new(move || *tcp().isometry()),
-    ));
-    let total = lead + args.seconds + 0.5;
-    let pulses = (total * args.fps).round() as u64;
-    let trigger = TriggerEmulator::start(args.cameras as u32)?;
-    let fps = args.fps;
-    let focal = 900.0 * f64::from(args.width) / 1280.0;
-    let cameras =
-        calibration::synthetic::ring_rig(args.cameras, 1.8, args.width, args.height, focal, 7)
-            .into_iter()
-            .enumerate()
-            .map(|(c, camera)| {
-                let world = world.clone();
-                let source = SyntheticSource::new(
-                    camera.clone(),
-                    RenderSettings::default(),
-                    fps,
-                    None,
-                    c as u64,
-                    move |t| world.surfaces((t.as_secs_f64() * fps).round() as u64),
-                );
-                CameraInput {
-                    camera,
-                    source: Box::new(source),
-                }
-            })
-            .collect();
-    let mut order = vec![object];
-    order.extend((0..demo.scene.objects.len()).filter(|&i| i != object));
+    crate::signals::estop_on_signal(sim.rig.runtime.handle(), &resolved.controls.estop)?;
     let (sender, receiver) = std::sync::mpsc::channel();
-    let truth_world = world.clone();
-    let truth_order = order.clone();
-    let pipeline = Pipeline {
-        cameras,
-        objects: order
-            .iter()
-            .map(|&i| demo.scene.objects[i].model.clone())
-            .collect(),
-        truth: Some(Arc::new(move |t| {
-            let poses = truth_world.poses((t * fps).round() as u64);
-            truth_order.iter().map(|&i| poses[i]).collect()
-        })),
-        clock: Clock::Trigger {
-            port: trigger.path().to_string_lossy().into_owned(),
-            fps,
-            pulses: Some(pulses),
-        },
-        glove: GloveInput::Subscribed(rig.glove.subscribe()),
-        fps,
-        task: format!("teleop: {}", demo.task()),
-        queue_depth: 2,
-        view: None,
-        t_world_pelvis: Some(t_world_pelvis),
-        kind: EpisodeKind::Teleop,
-        // Four cameras often leave one view of the object: its depth is then poorly determined.
-        tracker: TrackerOptions {
-            min_cameras: 2,
-            ..TrackerOptions::default()
-        },
-        robot: Some(receiver),
-    };
+    let (pipeline, _trigger) = sim.pipeline(receiver)?;
+    let (fps, lead) = (args.fps, simrig::teleop_capture::LEAD);
     let settings = record_settings(&args.episode, "teleop");
     writeln!(
         out,
@@ -486,21 +365,24 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         &resolved.controls.estop,
         || {
             let result = crate::commands::teleop::run_with(
-                &rig,
+                &sim.rig,
                 &resolved.config,
-                total - 0.3,
+                sim.teleop_s(),
                 &resolved.controls,
                 Some(&sender),
             );
             drop(sender);
             result
         },
-        || {
-            let _ = epoch.set(Instant::now() + Duration::from_secs_f64(lead));
-        },
+        || sim.engage(),
         out,
     )?;
     let episode = episode::Episode::load(&args.episode.out.join(&settings.name))?;
+    print_episode(&episode, out)
+}
+
+/// What an episode holds, on one line.
+fn print_episode(episode: &episode::Episode, out: &mut dyn Write) -> anyhow::Result<()> {
     writeln!(
         out,
         "  episode {}: {} frame-sets, {} actions sent, {} arm states, {} hand states, events: {}",

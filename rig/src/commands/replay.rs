@@ -53,7 +53,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         // command that changes the controller.
         let seed = match &args.config {
             Some(path) => {
-                let reading = teleop::devices::Robot::read_arm(path)?;
+                let reading = crate::rigfile::read_arm(path)?;
                 writeln!(
                     out,
                     "read the joints of the {} (read-only: no enable, mode, state or TCP offset sent)",
@@ -72,7 +72,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         None
     };
     let robot = match &args.config {
-        Some(path) => Some(teleop::devices::Robot::open(path, false)?),
+        Some(path) => Some(crate::rigfile::open_robot(path, false)?),
         None => None,
     };
     let devices: Option<(&tokio::runtime::Runtime, &SafeArm<XArmDriver>, &dyn Hand)> =
@@ -108,7 +108,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     };
     // Ctrl-C (or SIGTERM) stops the arm and switches the hand off, then the command returns.
     let estop = teleop::session::EStop::default();
-    crate::commands::teleop::estop_on_signal(runtime.handle(), &estop)?;
+    crate::signals::estop_on_signal(runtime.handle(), &estop)?;
     let result = replay::execute(
         runtime.handle(),
         &plan,
@@ -117,7 +117,8 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         hand,
         recorder.as_ref().map(|r| &r.sender),
         &estop,
-    );
+    )
+    .map_err(anyhow::Error::from);
     if let Some(recorder) = recorder {
         let meta = recorder.finish(result.as_ref().err())?;
         writeln!(

@@ -4,17 +4,10 @@ use std::io::Write;
 use std::time::Instant;
 
 use crate::cli::{DemoKind, EpisodeArgs, OutcomeArg, SimulateDemosArgs};
-use capture::Control;
-use simrig::pipeline::SimCaptureConfig;
+use simrig::demos::{DemoEvent, MocapDemoOptions, TeleopDemosOptions, median};
 
 /// Seconds a rehearsal runs on after the demo (the object comes to rest).
 const REHEARSAL_SETTLE: f64 = 1.0;
-
-fn median(values: &[f64]) -> f64 {
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
 
 /// Robot demos: the scripted robot demonstrator ([`simrig::robot_demo`]) on each seed's demo.
 fn teleop_demos(
@@ -41,75 +34,69 @@ fn teleop_demos(
         args.first_seed,
         args.first_seed + args.count - 1
     )?;
-    let started = Instant::now();
-    let (mut recorded, mut succeeded, mut picked) = (0usize, 0usize, 0usize);
-    let (mut simulated, mut tracked_fraction) = (0.0, Vec::new());
-    for i in 0..args.count {
-        let seed = args.first_seed + i;
-        let name = format!("{}-teleop-{seed:04}", kind.name());
-        if args.out.join(&name).join("episode.json").exists() {
-            writeln!(out, "  {name}: already recorded, kept")?;
-            continue;
-        }
-        let one = Instant::now();
-        let demo = simrig::scene::Demonstration::for_task(kind, seed, args.seconds);
-        let r = simrig::robot_demo::record(
-            &demo,
-            &name,
-            &args.out,
-            args.fps,
-            REHEARSAL_SETTLE,
-            500_000_000,
-            simrig::pipeline::sim_cameras(args.cameras, args.width, args.height),
-        )?;
-        let wall = one.elapsed().as_secs_f64();
-        recorded += 1;
-        succeeded += r.success as usize;
-        picked += r.outcome.picked as usize;
-        simulated += r.simulated_s;
-        let tracking = match r.tracked {
-            Some((tracked, sets)) => {
-                let share = tracked as f64 / sets.max(1) as f64;
-                tracked_fraction.push(share);
-                format!(
+    let options = TeleopDemosOptions {
+        kind,
+        out: args.out.clone(),
+        count: args.count,
+        first_seed: args.first_seed,
+        cameras: args.cameras,
+        width: args.width,
+        height: args.height,
+        fps: args.fps,
+        seconds: args.seconds,
+        settle: REHEARSAL_SETTLE,
+        min_free_bytes: 500_000_000,
+    };
+    let report = simrig::demos::teleop_demos(&options, &mut |event| match event {
+        DemoEvent::Kept { name } => writeln!(out, "  {name}: already recorded, kept"),
+        DemoEvent::Recorded {
+            index,
+            name,
+            demo: r,
+            tracked_share,
+            wall_s: wall,
+        } => {
+            let tracking = match tracked_share {
+                Some(share) => format!(
                     ", object tracked in {:.0} % (position error median {:.2} mm)",
                     share * 100.0,
                     median(&r.position_errors) * 1e3
-                )
-            }
-            None => String::new(),
-        };
-        writeln!(
-            out,
-            "  [{}/{}] {name}: {} frame-sets{tracking}, {}, {wall:.1} s wall ({:.2} simulated s per wall s)",
-            i + 1,
-            args.count,
-            r.frames,
-            simrig::robot_demo::verdict(r.success, &r.outcome, r.place_error),
-            r.simulated_s / wall
-        )?;
-        out.flush()?;
-    }
-    let wall = started.elapsed().as_secs_f64();
+                ),
+                None => String::new(),
+            };
+            writeln!(
+                out,
+                "  [{index}/{}] {name}: {} frame-sets{tracking}, {}, {wall:.1} s wall ({:.2} simulated s per wall s)",
+                args.count,
+                r.frames,
+                simrig::robot_demo::verdict(r.success, &r.outcome, r.place_error),
+                r.simulated_s / wall
+            )?;
+            out.flush()
+        }
+    })?;
+    let (recorded, wall) = (report.recorded, report.wall_s);
     writeln!(
         out,
-        "{recorded} robot demos in {wall:.0} s ({:.1} s each, {:.2} simulated s per wall s{}); teleop success {succeeded} of {recorded} (picked {picked})",
+        "{recorded} robot demos in {wall:.0} s ({:.1} s each, {:.2} simulated s per wall s{}); teleop success {} of {recorded} (picked {})",
         wall / recorded.max(1) as f64,
-        simulated / wall,
-        if tracked_fraction.is_empty() {
+        report.simulated_s / wall,
+        if report.tracked_shares.is_empty() {
             String::new()
         } else {
             format!(
                 "; object tracked in {:.0} % of frame-sets, median over demos",
-                median(&tracked_fraction) * 100.0
+                median(&report.tracked_shares) * 100.0
             )
-        }
+        },
+        report.succeeded,
+        report.picked
     )?;
     Ok(())
 }
 
 pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let kind = crate::commands::capture::task_kind(&args.task)?;
+    let kind = args.task;
     anyhow::ensure!(args.count > 0, "--count must be at least 1");
     let mut episode = EpisodeArgs {
         out: args.out.clone(),
@@ -141,40 +128,35 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
     let mut rehearsals = Vec::new();
     for i in 0..args.count {
         let seed = args.first_seed + i;
-        let name = format!("{}-mocap-{seed:04}", kind.name());
+        let name = simrig::demos::demo_name(kind, "mocap", seed);
         if args.out.join(&name).join("episode.json").exists() {
             writeln!(out, "  {name}: already recorded, kept")?;
             continue;
         }
         episode.name = Some(name.clone());
-        let config = SimCaptureConfig {
-            cameras: args.cameras,
-            width: args.width,
-            height: args.height,
-            fps: args.fps,
-            seconds: args.seconds,
-            task: Some((kind, seed)),
-            ..SimCaptureConfig::default()
-        };
-        let (pipeline, _trigger) = simrig::pipeline::sim_pipeline(&config)?;
         let settings = crate::commands::record::record_settings(&episode, "mocap");
-        let one = Instant::now();
-        let report = capture::pipeline::run(pipeline, Some(&settings), &mut |_| Control::Continue)?;
-        if let Some(stopped) = &report.stopped {
-            anyhow::bail!("{name}: the recording stopped early: {stopped}");
-        }
-        let object = report.task_object();
-        let share = object.tracked as f64 / (object.tracked + object.lost).max(1) as f64;
-        tracked_fraction.push(share);
+        let demo = simrig::demos::record_mocap(
+            &MocapDemoOptions {
+                kind,
+                seed,
+                cameras: args.cameras,
+                width: args.width,
+                height: args.height,
+                fps: args.fps,
+                seconds: args.seconds,
+            },
+            &settings,
+        )?;
+        tracked_fraction.push(demo.tracked_share);
         writeln!(
             out,
             "  [{}/{}] {name}: {} frame-sets, object tracked in {:.0} %, position error median {:.2} mm, {:.1} s wall",
             i + 1,
             args.count,
-            report.sets,
-            share * 100.0,
-            median(&object.position_errors) * 1e3,
-            one.elapsed().as_secs_f64()
+            demo.sets,
+            demo.tracked_share * 100.0,
+            demo.position_error_median * 1e3,
+            demo.wall_s
         )?;
         if !args.no_rehearsal {
             let demo = simrig::scene::Demonstration::for_task(kind, seed, args.seconds);

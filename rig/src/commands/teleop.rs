@@ -8,9 +8,11 @@ use drivers::hand::Hand;
 use anyhow::Context;
 use drivers::deadman::{Deadman, PendantConfig, PendantEmulator, PendantKey, SourceFilter};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use retarget::retargeting::RetargeterConfig;
 
 use crate::cli::{MappingArg, TeleopArgs, TeleopOptions};
+use crate::cli_values::DeadmanArg;
+use crate::rigfile::RigFile;
+use teleop::devices::Robot;
 use episode::RobotRecord;
 use simrig::rig::SimRig;
 use teleop::session::{Controls, EStop, TeleopConfig, TeleopReport};
@@ -77,16 +79,13 @@ pub fn run_with(
     controls: &Controls,
     record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
 ) -> anyhow::Result<TeleopSummary> {
-    let report = teleop::run(
-        rig.runtime.handle(),
-        config,
-        &rig.arm,
-        &rig.hand,
-        &rig.glove,
-        run_duration(seconds)?,
-        controls,
-        record,
-    )?;
+    let devices = teleop::TeleopDevices {
+        runtime: rig.runtime.handle(),
+        arm: &rig.arm,
+        hand: &rig.hand,
+        glove: &rig.glove,
+    };
+    let report = teleop::run(devices, config, run_duration(seconds)?, controls, record)?;
     let hand_tracking_rms = match rig.hand.state() {
         Some(state) => {
             let truth = rig.hand_emulator.positions();
@@ -141,7 +140,7 @@ fn summarize(
 /// Teleop on the devices of a rig file (after an approach in the absolute mapping); with
 /// `record`, the actions and measured states go there.
 pub fn run_on_robot(
-    robot: &teleop::devices::Robot,
+    robot: &Robot,
     resolved: &Resolved,
     seconds: f64,
     record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
@@ -153,16 +152,13 @@ pub fn run_on_robot(
     };
     let duration = run_duration(seconds)?;
     teleop::approach(robot.runtime.handle(), &config, &robot.arm, glove, 0.3)?;
-    let report = teleop::run(
-        robot.runtime.handle(),
-        &config,
-        &robot.arm,
-        &robot.hand,
+    let devices = teleop::TeleopDevices {
+        runtime: robot.runtime.handle(),
+        arm: &robot.arm,
+        hand: &robot.hand,
         glove,
-        duration,
-        &resolved.controls,
-        record,
-    )?;
+    };
+    let report = teleop::run(devices, &config, duration, &resolved.controls, record)?;
     let hand_tracking_rms = robot
         .hand
         .state()
@@ -253,92 +249,25 @@ impl std::fmt::Debug for Resolved {
     }
 }
 
-/// SIGINT (Ctrl-C) or SIGTERM triggers the e-stop: the teleop loop then stops the arm and
-/// switches the hand off before the command returns. A second signal ends the process at once.
-/// The handlers are in place when this returns.
-pub fn estop_on_signal(runtime: &tokio::runtime::Handle, estop: &EStop) -> anyhow::Result<()> {
-    let estop = estop.clone();
-    on_signal(
-        runtime,
-        "e-stop (the arm stops, the hand is switched off)",
-        move || estop.trigger(),
-    )
-}
-
-/// Watches SIGINT and SIGTERM on `runtime`: the first logs `what` and calls `first`, a second
-/// quits at once (exit 130). Every command that ends on a signal goes through here.
-pub(crate) fn on_signal(
-    runtime: &tokio::runtime::Handle,
-    what: &'static str,
-    first: impl FnOnce() + Send + 'static,
-) -> anyhow::Result<()> {
-    use tokio::signal::unix::{SignalKind, signal};
-    let _context = runtime.enter();
-    let mut interrupt = signal(SignalKind::interrupt()).context("cannot watch SIGINT")?;
-    let mut terminate = signal(SignalKind::terminate()).context("cannot watch SIGTERM")?;
-    runtime.spawn(async move {
-        tokio::select! {
-            _ = interrupt.recv() => {}
-            _ = terminate.recv() => {}
-        }
-        tracing::warn!("signal: {what}; again to quit at once");
-        first();
-        tokio::select! {
-            _ = interrupt.recv() => {}
-            _ = terminate.recv() => {}
-        }
-        std::process::exit(130);
-    });
-    Ok(())
-}
-
-/// The retargeter called `name`, with its default settings.
-pub fn retargeter(name: &str) -> anyhow::Result<RetargeterConfig> {
-    RetargeterConfig::by_name(name).with_context(|| {
-        format!("no retargeter called {name:?}: direct, fingertip, fingertip-midjoint or dexpilot")
-    })
-}
-
 impl TeleopOptions {
+    /// These options with the `[deadman]` of the rig file at `path` filling what the command
+    /// line left out ([`TeleopOptions::with_deadman_of`]).
+    pub fn with_rig_file(&self, path: &std::path::Path) -> anyhow::Result<TeleopOptions> {
+        Ok(self.with_deadman_of(&RigFile::read(path)?))
+    }
+
     /// These options with the rig file's `[deadman]` (listen, source, key_file; the key file
     /// relative to the rig file) filling what the command line left out.
-    pub fn with_rig_file(&self, path: &std::path::Path) -> anyhow::Result<TeleopOptions> {
-        /// `[deadman]`: the pendant of a real rig.
-        #[derive(Debug, serde::Deserialize)]
-        #[serde(deny_unknown_fields)]
-        struct DeadmanSection {
-            listen: std::net::SocketAddr,
-            source: String,
-            key_file: std::path::PathBuf,
-        }
-        #[derive(Debug, serde::Deserialize)]
-        struct File {
-            #[serde(default)]
-            deadman: Option<DeadmanSection>,
-            #[serde(flatten)]
-            _rest: toml::Table,
-        }
-        let what = path.display();
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the rig file {what}"))?;
-        let file: File =
-            toml::from_str(&text).with_context(|| format!("the rig file {what} is not valid"))?;
+    pub fn with_deadman_of(&self, file: &RigFile) -> TeleopOptions {
         let mut options = self.clone();
-        if let Some(d) = file.deadman {
-            let key_file = if d.key_file.is_absolute() {
-                d.key_file
-            } else {
-                path.parent()
-                    .unwrap_or(std::path::Path::new("."))
-                    .join(d.key_file)
-            };
+        if let Some(d) = file.deadman() {
             options.deadman = options
                 .deadman
-                .or_else(|| Some(format!("pendant:{}", d.listen)));
-            options.deadman_key = options.deadman_key.or(Some(key_file));
+                .or(Some(DeadmanArg::Pendant(d.listen)));
+            options.deadman_key = options.deadman_key.or(Some(d.key_file));
             options.deadman_source = options.deadman_source.or(Some(d.source));
         }
-        Ok(options)
+        options
     }
 
     /// The deadman switch asked for. A pendant needs its key and its address, checked (key
@@ -346,7 +275,7 @@ impl TeleopOptions {
     fn resolve_deadman(&self, sim: bool) -> anyhow::Result<(Deadman, Option<PendantEmulator>)> {
         let timeout = Duration::from_millis(self.deadman_timeout_ms);
         let loopback: std::net::IpAddr = [127, 0, 0, 1].into();
-        match self.deadman.as_deref() {
+        match self.deadman {
             None if sim => {
                 let key = PendantKey::ephemeral()?;
                 let deadman = Deadman::pendant(
@@ -367,16 +296,8 @@ impl TeleopOptions {
             None => anyhow::bail!(
                 "choose the deadman switch: --deadman pendant:ADDRESS with --deadman-key FILE and --deadman-source IP (or the rig file's [deadman] listen, key_file and source; docs/teleop.md) or --deadman none (no switch: the robot moves whenever the glove streams)"
             ),
-            Some("none") => Ok((Deadman::absent(), None)),
-            Some(spec) => {
-                let address = spec.strip_prefix("pendant:").with_context(|| {
-                    format!(
-                        "--deadman {spec:?}: expected none or pendant:ADDRESS (e.g. pendant:192.168.1.10:9870, this machine's address on the rig's network)"
-                    )
-                })?;
-                let address: std::net::SocketAddr = address.parse().with_context(|| {
-                    format!("--deadman {spec:?}: {address:?} is not an address:port")
-                })?;
+            Some(DeadmanArg::None) => Ok((Deadman::absent(), None)),
+            Some(spec @ DeadmanArg::Pendant(address)) => {
                 let key_file = self.deadman_key.as_deref().with_context(|| {
                     format!(
                         "--deadman {spec}: a pendant needs its key: --deadman-key FILE (or [deadman] key_file in the rig file; docs/teleop.md)"
@@ -454,7 +375,7 @@ impl TeleopOptions {
             }
         };
         let config = TeleopConfig {
-            retargeter: retargeter(&self.retargeter)?,
+            retargeter: self.retargeter.clone(),
             mapping: MappingConfig {
                 mode,
                 scale: self.scale,
@@ -482,12 +403,13 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     run_duration(args.seconds)?;
     if let Some(path) = &args.config {
         anyhow::ensure!(!args.sim, "give --sim or --config RIG.toml, not both");
-        let resolved =
-            args.teleop
-                .with_rig_file(path)?
-                .resolve(false, None, MappingArg::Relative)?;
-        let robot = teleop::devices::Robot::open(path, true)?;
-        estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
+        let rig_file = RigFile::read(path)?;
+        let resolved = args
+            .teleop
+            .with_deadman_of(&rig_file)
+            .resolve(false, None, MappingArg::Relative)?;
+        let robot = Robot::open(&rig_file.robot(true)?)?;
+        crate::signals::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
         writeln!(
             out,
             "rig teleop: {}, {}, glove on {}; {} retargeting, deadman {}",
@@ -511,7 +433,7 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     );
     let resolved = args.teleop.resolve(true, None, MappingArg::Relative)?;
     let rig = SimRig::start()?;
-    estop_on_signal(rig.runtime.handle(), &resolved.controls.estop)?;
+    crate::signals::estop_on_signal(rig.runtime.handle(), &resolved.controls.estop)?;
     writeln!(
         out,
         "rig teleop --sim: xArm6 emulator over TCP, Allegro emulator on the in-process CAN bus, glove emulator over UDP; {} retargeting, deadman {}",
