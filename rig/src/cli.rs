@@ -577,8 +577,8 @@ pub struct TeleopOptions {
     )]
     pub offset: Vec<f64>,
     /// The hand retargeter: direct, fingertip, fingertip-midjoint or dexpilot.
-    #[arg(long, default_value = "fingertip", value_parser = cli_values::retargeter)]
-    pub retargeter: RetargeterConfig,
+    #[arg(long, value_enum, default_value = "fingertip")]
+    pub retargeter: RetargeterArg,
 }
 
 impl Default for TeleopOptions {
@@ -594,7 +594,31 @@ impl Default for TeleopOptions {
             glove_registration: None,
             scale: 1.0,
             offset: Vec::new(),
-            retargeter: RetargeterConfig::Fingertip(Default::default()),
+            retargeter: RetargeterArg::Fingertip,
+        }
+    }
+}
+
+/// The hand retargeters, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RetargeterArg {
+    Direct,
+    Fingertip,
+    FingertipMidjoint,
+    Dexpilot,
+}
+
+impl RetargeterArg {
+    /// The retargeter with its default settings.
+    pub fn config(self) -> RetargeterConfig {
+        use retarget::retargeting::{DexPilotConfig, DirectConfig, IkConfig};
+        match self {
+            RetargeterArg::Direct => RetargeterConfig::Direct(DirectConfig::default()),
+            RetargeterArg::Fingertip => RetargeterConfig::Fingertip(IkConfig::default()),
+            RetargeterArg::FingertipMidjoint => {
+                RetargeterConfig::FingertipMidjoint(IkConfig::default())
+            }
+            RetargeterArg::Dexpilot => RetargeterConfig::Dexpilot(DexPilotConfig::default()),
         }
     }
 }

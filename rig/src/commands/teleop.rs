@@ -12,53 +12,12 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use crate::cli::{MappingArg, TeleopArgs, TeleopOptions};
 use crate::cli_values::DeadmanArg;
 use crate::rigfile::RigFile;
-use teleop::devices::Robot;
 use episode::RobotRecord;
 use simrig::rig::SimRig;
-use teleop::session::{Controls, EStop, TeleopConfig, TeleopReport};
+use teleop::devices::Robot;
+use teleop::session::{Controls, EStop, TeleopConfig};
+use teleop::summary::{TeleopSummary, rms};
 use teleop::wrist::{MappingConfig, MappingMode, RegistrationFile};
-
-/// Latency percentiles in ms.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Latency {
-    pub count: usize,
-    pub p50_ms: f64,
-    pub p99_ms: f64,
-    pub max_ms: f64,
-}
-
-fn latency(mut values: Vec<f64>) -> Latency {
-    values.sort_by(f64::total_cmp);
-    let at = |q: f64| {
-        if values.is_empty() {
-            f64::NAN
-        } else {
-            values[((values.len() - 1) as f64 * q).round() as usize]
-        }
-    };
-    Latency {
-        count: values.len(),
-        p50_ms: at(0.5),
-        p99_ms: at(0.99),
-        max_ms: at(1.0),
-    }
-}
-
-/// The run's numbers.
-#[derive(Debug, Clone)]
-pub struct TeleopSummary {
-    pub report: TeleopReport,
-    /// Where the latencies start.
-    pub from: &'static str,
-    /// Glove datagram leaving the emulator → the xArm servo command that used it.
-    pub arm_latency: Latency,
-    /// Glove datagram leaving the emulator → the Allegro torque frames computed from it.
-    pub hand_latency: Latency,
-    /// RMS |commanded − measured TCP|, m.
-    pub arm_tracking_rms: f64,
-    /// RMS |target − measured joint| of the hand at the end, rad.
-    pub hand_tracking_rms: f64,
-}
 
 /// Runs teleop on a started simulated rig with the default settings and no deadman switch.
 pub fn run_on(rig: &SimRig, seconds: f64) -> anyhow::Result<TeleopSummary> {
@@ -98,43 +57,12 @@ pub fn run_with(
         }
         None => f64::NAN,
     };
-    Ok(summarize(
+    Ok(TeleopSummary::of(
         report,
         "glove datagram leaving the emulator",
         |e| rig.glove_emulator.sent_at(e.sample_counter),
         hand_tracking_rms,
     ))
-}
-
-/// The latencies of a run, from `start` (when a sample left the emulator, or arrived) to the
-/// devices.
-fn summarize(
-    report: TeleopReport,
-    from: &'static str,
-    start: impl Fn(&teleop::SampleEvent) -> Option<std::time::Instant>,
-    hand_tracking_rms: f64,
-) -> TeleopSummary {
-    let ms = |a: std::time::Instant, b: std::time::Instant| {
-        b.saturating_duration_since(a).as_secs_f64() * 1000.0
-    };
-    let mut arm = Vec::new();
-    let mut hand = Vec::new();
-    for e in &report.events {
-        if let Some(sent) = start(e) {
-            arm.push(ms(sent, e.servo_sent));
-            if let Some(t) = e.torques_sent {
-                hand.push(ms(sent, t));
-            }
-        }
-    }
-    TeleopSummary {
-        arm_tracking_rms: rms(&report.arm_tracking_errors),
-        report,
-        from,
-        arm_latency: latency(arm),
-        hand_latency: latency(hand),
-        hand_tracking_rms,
-    }
 }
 
 /// Teleop on the devices of a rig file (after an approach in the absolute mapping); with
@@ -173,19 +101,12 @@ pub fn run_on_robot(
             rms(&errors)
         })
         .unwrap_or(f64::NAN);
-    Ok(summarize(
+    Ok(TeleopSummary::of(
         report,
         "glove datagram arriving",
         |e| Some(e.received),
         hand_tracking_rms,
     ))
-}
-
-fn rms(values: &[f64]) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    (values.iter().map(|v| v * v).sum::<f64>() / values.len() as f64).sqrt()
 }
 
 pub fn print(summary: &TeleopSummary, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -261,9 +182,7 @@ impl TeleopOptions {
     pub fn with_deadman_of(&self, file: &RigFile) -> TeleopOptions {
         let mut options = self.clone();
         if let Some(d) = file.deadman() {
-            options.deadman = options
-                .deadman
-                .or(Some(DeadmanArg::Pendant(d.listen)));
+            options.deadman = options.deadman.or(Some(DeadmanArg::Pendant(d.listen)));
             options.deadman_key = options.deadman_key.or(Some(d.key_file));
             options.deadman_source = options.deadman_source.or(Some(d.source));
         }
@@ -375,7 +294,7 @@ impl TeleopOptions {
             }
         };
         let config = TeleopConfig {
-            retargeter: self.retargeter.clone(),
+            retargeter: self.retargeter.config(),
             mapping: MappingConfig {
                 mode,
                 scale: self.scale,
@@ -404,10 +323,10 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some(path) = &args.config {
         anyhow::ensure!(!args.sim, "give --sim or --config RIG.toml, not both");
         let rig_file = RigFile::read(path)?;
-        let resolved = args
-            .teleop
-            .with_deadman_of(&rig_file)
-            .resolve(false, None, MappingArg::Relative)?;
+        let resolved =
+            args.teleop
+                .with_deadman_of(&rig_file)
+                .resolve(false, None, MappingArg::Relative)?;
         let robot = Robot::open(&rig_file.robot(true)?)?;
         crate::signals::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
         writeln!(

@@ -1,10 +1,12 @@
 //! The capture's errors ([`Error`]): what failed, naming the device, file or value at fault, with
 //! the error of our other crates beneath it (the episode's, the trigger box's, a camera's, the
-//! tracker's, the glove's) as its source; and [`is_disk_full`], which tells a full disk apart.
+//! tracker's, the glove's) as its source (a setup's errors name its file first); and
+//! [`is_disk_full`], which tells a full disk apart.
 
 use std::path::PathBuf;
 
 use calibration::CalibrationError;
+use calibration::board::Dictionary;
 use drivers::capture::CaptureError;
 use drivers::glove::codec::GloveCodecError;
 use drivers::glove::hands::SampleError;
@@ -35,7 +37,7 @@ pub enum Error {
         file: String,
         path: PathBuf,
         #[source]
-        source: CalibrationError,
+        source: Box<CalibrationError>,
     },
     /// A setup's object model number `index` (`path`, as the setup gives it) could not be loaded.
     #[error("{file}: objects[{index}] = {path:?}")]
@@ -44,18 +46,20 @@ pub enum Error {
         index: usize,
         path: PathBuf,
         #[source]
-        source: CalibrationError,
+        source: Box<CalibrationError>,
     },
     /// A setup's objects use more than one marker dictionary.
     #[error(
-        "{file}: every object must use one marker dictionary ({first} uses {first_dictionary}, {other} uses {other_dictionary})"
+        "{file}: every object must use one marker dictionary ({first} uses {}, {other} uses {})",
+        .first_dictionary.name(),
+        .other_dictionary.name()
     )]
     MixedDictionaries {
         file: String,
         first: String,
-        first_dictionary: String,
+        first_dictionary: Dictionary,
         other: String,
-        other_dictionary: String,
+        other_dictionary: Dictionary,
     },
     /// A setup's camera is not in its calibration file (which has the cameras `calibrated`).
     #[error(

@@ -67,7 +67,7 @@ pub struct CaptureSetup {
     pub calibration: PathBuf,
     /// The objects' model files, as the setup gives them; the first is the task's object.
     pub objects: Vec<PathBuf>,
-    /// The task; `None`: "handle the <first object>".
+    /// The task; `None`: "handle the" and the first object's name.
     pub task: Option<String>,
     /// The frame rate, Hz.
     pub fps: f64,
@@ -109,7 +109,7 @@ impl Models {
                 Error::CalibrationFile {
                     file: file.clone(),
                     path: calibration.to_owned(),
-                    source,
+                    source: Box::new(source),
                 }
             })?;
         let objects = objects
@@ -120,7 +120,7 @@ impl Models {
                     file: file.clone(),
                     index,
                     path: o.clone(),
-                    source,
+                    source: Box::new(source),
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -131,9 +131,9 @@ impl Models {
             return Err(Error::MixedDictionaries {
                 file,
                 first: objects[0].name.clone(),
-                first_dictionary: objects[0].dictionary.name(),
+                first_dictionary: objects[0].dictionary,
                 other: other.name.clone(),
-                other_dictionary: other.dictionary.name(),
+                other_dictionary: other.dictionary,
             });
         }
         Ok(Self {

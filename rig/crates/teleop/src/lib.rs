@@ -5,6 +5,7 @@ pub mod emulated;
 mod error;
 pub mod replay;
 pub mod session;
+pub mod summary;
 pub mod wrist;
 
 pub use error::{Error, PoseError, Result};
