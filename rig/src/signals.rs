@@ -82,4 +82,3 @@ impl SignalStop {
         self.stop.load(Ordering::Acquire)
     }
 }
-

@@ -229,7 +229,9 @@ fn the_rig_refuses_a_pendant_without_its_key_or_address_before_it_listens() {
     // A free port for the pendant's listener.
     let port = udp().local_addr().unwrap_or_else(|e| panic!("{e}")).port();
     let pendant = TeleopOptions {
-        deadman: Some(rig::cli_values::DeadmanArg::Pendant(([127, 0, 0, 1], port).into())),
+        deadman: Some(rig::cli_values::DeadmanArg::Pendant(
+            ([127, 0, 0, 1], port).into(),
+        )),
         ..TeleopOptions::default()
     };
     let no_key = resolve(&pendant);

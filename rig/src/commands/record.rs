@@ -162,7 +162,7 @@ fn capture_with_teleop(
     title: &str,
     progress: bool,
     estop: &teleop::session::EStop,
-    teleop: impl FnOnce() -> anyhow::Result<crate::commands::teleop::TeleopSummary> + Send,
+    teleop: impl FnOnce() -> anyhow::Result<teleop::summary::TeleopSummary> + Send,
     started: impl FnOnce(),
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {

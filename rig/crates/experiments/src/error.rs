@@ -204,13 +204,32 @@ pub enum Error {
     Physics(#[from] sim::Error),
     /// The simulated rig (its scene, emulators and drivers, the robot demos).
     #[error(transparent)]
-    SimRig(#[from] simrig::Error),
+    SimRig(Box<simrig::Error>),
     /// The replay's pre-flight and execution.
     #[error(transparent)]
-    Teleop(#[from] teleop::Error),
+    Teleop(Box<teleop::Error>),
     /// Reading episodes as frames.
     #[error(transparent)]
-    Dataset(#[from] dataset::Error),
+    Dataset(Box<dataset::Error>),
+}
+
+// The crates above are boxed: their errors carry theirs, and the size adds up.
+impl From<simrig::Error> for Error {
+    fn from(error: simrig::Error) -> Self {
+        Error::SimRig(Box::new(error))
+    }
+}
+
+impl From<teleop::Error> for Error {
+    fn from(error: teleop::Error) -> Self {
+        Error::Teleop(Box::new(error))
+    }
+}
+
+impl From<dataset::Error> for Error {
+    fn from(error: dataset::Error) -> Self {
+        Error::Dataset(Box::new(error))
+    }
 }
 
 /// Directories as the messages name them: their paths, joined by ", ".
