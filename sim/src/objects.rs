@@ -2,7 +2,7 @@
 //! a compound of convex pieces) and a book, with the size, mass and friction of the real things.
 //!
 //! Each object's frame is at the centre of its bounding box, z up when it stands the right way
-//! up, as the rig's marker models are (`rig::scene`).
+//! up, as the rig's marker models are (`simrig::scene`).
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
