@@ -36,20 +36,6 @@ pub enum RetargeterConfig {
 }
 
 impl RetargeterConfig {
-    /// The retargeters' names, as [`RetargeterConfig::name`] gives them.
-    pub const NAMES: [&'static str; 4] = ["direct", "fingertip", "fingertip-midjoint", "dexpilot"];
-
-    /// The retargeter called `name` ([`RetargeterConfig::NAMES`]) with its default settings.
-    pub fn by_name(name: &str) -> Option<Self> {
-        Some(match name {
-            "direct" => RetargeterConfig::Direct(DirectConfig::default()),
-            "fingertip" => RetargeterConfig::Fingertip(IkConfig::default()),
-            "fingertip-midjoint" => RetargeterConfig::FingertipMidjoint(IkConfig::default()),
-            "dexpilot" => RetargeterConfig::Dexpilot(DexPilotConfig::default()),
-            _ => return None,
-        })
-    }
-
     /// The method's name as `rig` and the evaluation tables print it.
     pub fn name(&self) -> &'static str {
         match self {

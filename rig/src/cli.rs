@@ -4,10 +4,9 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use retarget::retargeting::RetargeterConfig;
 use sim::objects::ObjectKind;
 
-use crate::cli_values::{self, DeadmanArg, MethodArg};
+use crate::cli_values::{self, DeadmanArg, MethodArg, RetargeterArg};
 
 /// The controller of the capture-and-teleoperation rig (xArm6 + Allegro hand, 16 cameras, mocap
 /// gloves), on real hardware or on the simulated rig.
@@ -595,30 +594,6 @@ impl Default for TeleopOptions {
             scale: 1.0,
             offset: Vec::new(),
             retargeter: RetargeterArg::Fingertip,
-        }
-    }
-}
-
-/// The hand retargeters, by name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum RetargeterArg {
-    Direct,
-    Fingertip,
-    FingertipMidjoint,
-    Dexpilot,
-}
-
-impl RetargeterArg {
-    /// The retargeter with its default settings.
-    pub fn config(self) -> RetargeterConfig {
-        use retarget::retargeting::{DexPilotConfig, DirectConfig, IkConfig};
-        match self {
-            RetargeterArg::Direct => RetargeterConfig::Direct(DirectConfig::default()),
-            RetargeterArg::Fingertip => RetargeterConfig::Fingertip(IkConfig::default()),
-            RetargeterArg::FingertipMidjoint => {
-                RetargeterConfig::FingertipMidjoint(IkConfig::default())
-            }
-            RetargeterArg::Dexpilot => RetargeterConfig::Dexpilot(DexPilotConfig::default()),
         }
     }
 }

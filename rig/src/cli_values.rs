@@ -18,6 +18,7 @@ use std::fmt::Display;
 use std::str::FromStr;
 use std::time::Duration;
 
+use clap::ValueEnum;
 use retarget::retargeting::RetargeterConfig;
 use sim::objects::ObjectKind;
 
@@ -419,11 +420,28 @@ pub fn task(value: &str) -> Result<ObjectKind, String> {
         .ok_or_else(|| format!("no task {value:?}: the tasks are bottle, bowl and book"))
 }
 
-/// `--retargeter`: a retargeter by its name, with its default settings.
-pub fn retargeter(value: &str) -> Result<RetargeterConfig, String> {
-    RetargeterConfig::by_name(value).ok_or_else(|| {
-        format!("no retargeter called {value:?}: direct, fingertip, fingertip-midjoint or dexpilot")
-    })
+/// The hand retargeters, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RetargeterArg {
+    Direct,
+    Fingertip,
+    FingertipMidjoint,
+    Dexpilot,
+}
+
+impl RetargeterArg {
+    /// The retargeter with its default settings.
+    pub fn config(self) -> RetargeterConfig {
+        use retarget::retargeting::{DexPilotConfig, DirectConfig, IkConfig};
+        match self {
+            RetargeterArg::Direct => RetargeterConfig::Direct(DirectConfig::default()),
+            RetargeterArg::Fingertip => RetargeterConfig::Fingertip(IkConfig::default()),
+            RetargeterArg::FingertipMidjoint => {
+                RetargeterConfig::FingertipMidjoint(IkConfig::default())
+            }
+            RetargeterArg::Dexpilot => RetargeterConfig::Dexpilot(DexPilotConfig::default()),
+        }
+    }
 }
 
 /// What `--method` names: the scripted grasp, the learned method, or a retargeter.
@@ -431,7 +449,7 @@ pub fn retargeter(value: &str) -> Result<RetargeterConfig, String> {
 pub enum MethodArg {
     Oracle,
     Learned,
-    Retarget(RetargeterConfig),
+    Retarget(RetargeterArg),
 }
 
 /// `--method`: `oracle`, `learned` or a retargeter's name.
@@ -439,7 +457,11 @@ pub fn method(value: &str) -> Result<MethodArg, String> {
     Ok(match value {
         "oracle" => MethodArg::Oracle,
         "learned" => MethodArg::Learned,
-        name => MethodArg::Retarget(retargeter(name)?),
+        name => MethodArg::Retarget(RetargeterArg::from_str(name, false).map_err(|_| {
+            format!(
+                "no retargeter called {name:?}: direct, fingertip, fingertip-midjoint or dexpilot"
+            )
+        })?),
     })
 }
 

@@ -20,10 +20,8 @@ use retarget::repr::{
 };
 use retarget::robots::{AllegroHand, AllegroJoints, Finger, HandSide, XArm6, XArm6Joints};
 
-use retarget::retargeting::{IkConfig, RetargeterConfig};
-
 use crate::cli::DemoArgs;
-use crate::cli_values::MethodArg;
+use crate::cli_values::{MethodArg, RetargeterArg};
 
 /// Rate of the demonstration trajectory, as the capture system records.
 const CAPTURE_RATE_HZ: f64 = 30.0;
@@ -791,8 +789,8 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             &crate::cli::EvalArgs {
                 task: vec![sim::objects::ObjectKind::Bottle],
                 method: vec![
-                    MethodArg::Retarget(RetargeterConfig::Fingertip(IkConfig::default())),
-                    MethodArg::Retarget(RetargeterConfig::FingertipMidjoint(IkConfig::default())),
+                    MethodArg::Retarget(RetargeterArg::Fingertip),
+                    MethodArg::Retarget(RetargeterArg::FingertipMidjoint),
                 ],
                 episodes: vec![demos],
                 noise: 0.0,

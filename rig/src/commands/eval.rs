@@ -143,6 +143,6 @@ pub fn method(
             learned.wrist_smoothing_s = latent.wrist_smoothing;
             Ok(Method::Learned(std::sync::Arc::new(learned)))
         }
-        MethodArg::Retarget(config) => Ok(Method::Retarget(config.clone())),
+        MethodArg::Retarget(retargeter) => Ok(Method::Retarget(retargeter.config())),
     }
 }
