@@ -8,6 +8,7 @@ pub mod deadman;
 pub mod glove;
 pub mod hand;
 pub mod pacer;
+pub mod realtime;
 pub mod safety;
 pub mod source;
 pub mod trigger;

@@ -60,10 +60,100 @@ pub enum Command {
     /// Train the learned retargeter's networks (the paper's Ω, ψ and Ψ) on recorded demos.
     #[command(subcommand)]
     Train(TrainCommand),
+    /// Benchmarks on the simulated rig.
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// E: synthesise (O, H, R) triplets from teleop demos (O, R) with Ω and the task's ψ.
     Synthesize(SynthesizeArgs),
     /// Retarget one human demo (O, H) to a robot trajectory R for `rig replay`.
     Retarget(RetargetArgs),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// The teleop loop alone, then while the capture records the simulated cameras on the same
+    /// machine: the arm loop's overruns and period, glove → servo and glove → torque latency,
+    /// the PD loop's jitter and the capture's drops, medians of several runs side by side.
+    Teleop(BenchTeleopArgs),
+}
+
+/// The simulated rig's synthetic cameras beside teleop: 4 cameras of 640 × 480 at 15 Hz keep up
+/// on two cores next to the teleop loop.
+#[derive(Debug, Clone, Args)]
+pub struct SimCamerasArgs {
+    #[arg(
+        long,
+        default_value_t = 4,
+        value_parser = cli_values::cameras,
+        allow_hyphen_values = true,
+    )]
+    pub cameras: usize,
+    #[arg(
+        long,
+        default_value_t = 640,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
+    pub width: u32,
+    #[arg(
+        long,
+        default_value_t = 480,
+        value_parser = cli_values::image_size,
+        allow_hyphen_values = true,
+    )]
+    pub height: u32,
+    #[arg(
+        long,
+        default_value_t = 15.0,
+        value_parser = cli_values::fps,
+        allow_hyphen_values = true,
+    )]
+    pub fps: f64,
+}
+
+impl SimCamerasArgs {
+    /// The simulated teleop recording of `seconds` of the task on `object` with these cameras.
+    pub fn plan(
+        &self,
+        seconds: f64,
+        object: &str,
+    ) -> simrig::Result<simrig::teleop_capture::TeleopCapturePlan> {
+        simrig::teleop_capture::TeleopCapturePlan::new(
+            simrig::teleop_capture::TeleopCaptureOptions {
+                cameras: self.cameras,
+                width: self.width,
+                height: self.height,
+                fps: self.fps,
+                seconds,
+                object: object.to_owned(),
+                lead: simrig::teleop_capture::LEAD,
+            },
+        )
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTeleopArgs {
+    /// The cameras recording beside teleop in the loaded runs (as many as the machine
+    /// sustains: rendering the synthetic cameras is what costs).
+    #[command(flatten)]
+    pub cameras: SimCamerasArgs,
+    /// Seconds of each run (the loaded runs add the engage time before the task).
+    #[arg(
+        long,
+        default_value_t = 8.0,
+        value_parser = cli_values::seconds,
+        allow_hyphen_values = true,
+    )]
+    pub seconds: f64,
+    /// Runs of each kind; the table gives their medians.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=50))]
+    pub runs: u32,
+    /// Keep the loaded runs' episodes here (default: a temporary directory, removed).
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+    #[command(flatten)]
+    pub teleop: TeleopOptions,
 }
 
 #[derive(Debug, Subcommand)]
@@ -434,34 +524,8 @@ pub struct RecordTeleopArgs {
     /// and its [arm], [hand] and [glove] (docs/teleop.md).
     #[arg(long, conflicts_with = "sim")]
     pub config: Option<PathBuf>,
-    #[arg(
-        long,
-        default_value_t = 4,
-        value_parser = cli_values::cameras,
-        allow_hyphen_values = true,
-    )]
-    pub cameras: usize,
-    #[arg(
-        long,
-        default_value_t = 640,
-        value_parser = cli_values::image_size,
-        allow_hyphen_values = true,
-    )]
-    pub width: u32,
-    #[arg(
-        long,
-        default_value_t = 480,
-        value_parser = cli_values::image_size,
-        allow_hyphen_values = true,
-    )]
-    pub height: u32,
-    #[arg(
-        long,
-        default_value_t = 15.0,
-        value_parser = cli_values::fps,
-        allow_hyphen_values = true,
-    )]
-    pub fps: f64,
+    #[command(flatten)]
+    pub cameras: SimCamerasArgs,
     /// The object the scripted operator has the robot pick up: bottle, bowl or book.
     #[arg(long, default_value = "bottle")]
     pub object: String,
@@ -485,10 +549,12 @@ impl RecordTeleopArgs {
         Self {
             sim: true,
             config: None,
-            cameras: 4,
-            width: 640,
-            height: 480,
-            fps: 15.0,
+            cameras: SimCamerasArgs {
+                cameras: 4,
+                width: 640,
+                height: 480,
+                fps: 15.0,
+            },
             object: "bottle".into(),
             teleop: TeleopOptions::default(),
             episode: EpisodeArgs {
@@ -578,6 +644,13 @@ pub struct TeleopOptions {
     /// The hand retargeter: direct, fingertip, fingertip-midjoint or dexpilot.
     #[arg(long, value_enum, default_value = "fingertip")]
     pub retargeter: RetargeterArg,
+    /// Scheduling of the control threads (the PD loop, the arm loop, the hand worker, the
+    /// devices' I/O): `fifo:PRIORITY` (SCHED_FIFO, the PD loop at PRIORITY, the others up to 3
+    /// below, memory locked) or `off`. Default: the rig file's `[realtime]`, else fifo:80. Where
+    /// the OS refuses, the threads stay SCHED_OTHER with a warning that says why
+    /// (docs/realtime.md).
+    #[arg(long, value_parser = cli_values::realtime, value_name = "fifo:PRIORITY|off")]
+    pub realtime: Option<drivers::realtime::RealtimeConfig>,
 }
 
 impl Default for TeleopOptions {
@@ -594,6 +667,7 @@ impl Default for TeleopOptions {
             scale: 1.0,
             offset: Vec::new(),
             retargeter: RetargeterArg::Fingertip,
+            realtime: None,
         }
     }
 }

@@ -19,6 +19,7 @@ use std::str::FromStr;
 use std::time::Duration;
 
 use clap::ValueEnum;
+use drivers::realtime::RealtimeConfig;
 use retarget::retargeting::RetargeterConfig;
 use sim::objects::ObjectKind;
 
@@ -495,4 +496,26 @@ pub fn deadman(value: &str) -> Result<DeadmanArg, String> {
         .parse()
         .map_err(|_| format!("--deadman {value:?}: {address:?} is not an address:port"))?;
     Ok(DeadmanArg::Pendant(address))
+}
+
+/// `--realtime`: `off`, or `fifo:PRIORITY` (SCHED_FIFO for the control threads, the PD loop at
+/// PRIORITY, the others up to 3 below; memory locked), checked.
+pub fn realtime(value: &str) -> Result<RealtimeConfig, String> {
+    if value == "off" {
+        return Ok(RealtimeConfig::off());
+    }
+    let priority = value
+        .strip_prefix("fifo:")
+        .and_then(|p| p.parse::<u8>().ok())
+        .ok_or_else(|| {
+            format!("--realtime {value:?}: expected off or fifo:PRIORITY (e.g. fifo:80)")
+        })?;
+    let config = RealtimeConfig {
+        priority,
+        ..RealtimeConfig::default()
+    };
+    config
+        .check()
+        .map_err(|e| format!("--realtime {value:?}: {e}"))?;
+    Ok(config)
 }

@@ -4,5 +4,4 @@ pub mod cli;
 pub mod cli_values;
 pub mod commands;
 pub mod console;
-pub mod rigfile;
 pub mod signals;

@@ -3,8 +3,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use rig::cli::{
-    BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, ExportCommand, KinematicsCommand,
-    RecordCommand, SimulateCommand, TrainCommand,
+    BenchCommand, BoardCommand, CalibrateCommand, Cli, Command, EmulateCommand, ExportCommand,
+    KinematicsCommand, RecordCommand, SimulateCommand, TrainCommand,
 };
 use rig::commands;
 
@@ -70,6 +70,9 @@ fn main() -> ExitCode {
         Command::Retarget(args) => commands::learn::retarget(&args, &mut std::io::stdout().lock()),
         Command::Export(ExportCommand::Trajectories(args)) => {
             commands::export::trajectories(&args, &mut std::io::stdout().lock())
+        }
+        Command::Bench(BenchCommand::Teleop(args)) => {
+            commands::bench::teleop(&args, &mut std::io::stdout().lock())
         }
     };
     match result {

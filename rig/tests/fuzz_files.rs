@@ -4,7 +4,7 @@
 //! to NaN, an infinity, a negative, a huge or a mistyped value).
 //!
 //! Targets: R trajectory files ([`TrajectoryFile::load`]), the rig file ([`rigfile::load`]),
-//! the robot's sections of a rig file ([`rig::rigfile::open_robot`], which must refuse a file before it
+//! the robot's sections of a rig file ([`rigfile::open_robot`], which must refuse a file before it
 //! reaches a device), `episode.json` ([`EpisodeMeta::load`], [`episode::scan`]) and the
 //! episode log ([`Episode::load`]) on arbitrary bytes, on a valid `log.mcap` cut at every
 //! offset, and with random edits.
@@ -28,7 +28,6 @@ use episode::{
 };
 use proptest::prelude::*;
 use proptest::sample::Index;
-use rig::rigfile;
 
 use teleop::replay::TrajectoryFile;
 

@@ -377,7 +377,7 @@ fn bad_rig_file_values_are_refused_naming_the_file_and_the_key() {
         "sync_tolerance_ms = 10.0",
         "width = 64\nexposure = 50",
     );
-    if let Err(e) = rig::rigfile::load(&good, Some(1.0)) {
+    if let Err(e) = rigfile::load(&good, Some(1.0)) {
         panic!("the good rig file: {e:#}");
     }
     // (the key the message names, fps, top-level lines, camera lines)
@@ -408,7 +408,7 @@ fn bad_rig_file_values_are_refused_naming_the_file_and_the_key() {
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
         let path = rig_file(dir.path(), fps, extra, camera);
         tried += 1;
-        match rig::rigfile::load(&path, Some(1.0)) {
+        match rigfile::load(&path, Some(1.0)) {
             Ok(_) => panic!("accepted {key}: {fps} / {extra} / {camera}"),
             Err(e) => {
                 let message = format!("{e:#}");
@@ -422,7 +422,7 @@ fn bad_rig_file_values_are_refused_naming_the_file_and_the_key() {
     // A capture's seconds that reach the loader from elsewhere than the command line.
     for seconds in [f64::NAN, -1.0, f64::INFINITY, 1e300] {
         tried += 1;
-        let message = rig::rigfile::load(&good, Some(seconds))
+        let message = rigfile::load(&good, Some(seconds))
             .err()
             .map(|e| format!("{e:#}"))
             .unwrap_or_default();

@@ -29,11 +29,12 @@ ALLOWED = {
     "episode": {"calibration", "retarget"},
     "dataset": {"episode", "sim", "retarget"},
     "capture": {"episode", "drivers", "calibration", "retarget"},
-    "teleop": {"episode", "drivers", "calibration", "retarget"},
+    "teleop": {"capture", "episode", "drivers", "calibration", "retarget"},
     "simrig": {"capture", "teleop", "episode", "sim", "drivers", "calibration", "retarget"},
     "experiments": {"simrig", "teleop", "dataset", "episode", "sim", "drivers", "retarget"},
-    "rig": {"experiments", "simrig", "capture", "teleop", "dataset", "episode", "sim", "drivers",
-            "calibration", "retarget"},
+    "rigfile": {"capture", "teleop", "drivers", "retarget"},
+    "rig": {"experiments", "simrig", "rigfile", "capture", "teleop", "dataset", "episode", "sim",
+            "drivers", "calibration", "retarget"},
     "rig-tests": None,  # the cross-crate scenarios: anything
 }
 

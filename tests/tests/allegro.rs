@@ -1,13 +1,17 @@
 //! The Allegro driver and its host-side PD loop against the hand emulator on the in-process CAN
-//! bus: start-up, step and sine tracking, and the safety cut-offs.
+//! bus: start-up, step and sine tracking, the safety cut-offs, the requests' DLC and the gain
+//! presets.
 
 use std::time::{Duration, Instant};
 
+use drivers::allegro::codec::AllegroMessage;
 use drivers::allegro::driver::{AllegroDriver, HandConfig};
 use drivers::allegro::emulator::{
     AllegroEmulator, DynamicsConfig, EmulatorConfig, SimpleJointDynamics,
 };
-use drivers::can::CanNetwork;
+use drivers::allegro::gains::GainPreset;
+use drivers::allegro::settings::PdSettings;
+use drivers::can::{CanBus, CanFrame, CanNetwork};
 use drivers::hand::{Hand, HandError, HandFault};
 use retarget::robots::{AllegroJoints, HandSide};
 
@@ -289,4 +293,137 @@ fn start_up_refuses_unknown_hardware_the_wrong_side_and_silence() {
         .unwrap_or_default();
     assert!(err.contains("no HAND_INFO reply within 500 ms"), "{err}");
     assert!(err.contains("empty bus"), "{err}");
+}
+
+#[test]
+fn the_driver_sends_its_requests_with_dlc_0_and_the_emulator_answers_any_dlc() {
+    let _serial = one_at_a_time();
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let hand = start(&network);
+    // HAND_INFO and SERIAL at start, then HAND_INFO every 100 ms.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while emulator.requests_by_dlc()[0] < 4 {
+        assert!(
+            Instant::now() < deadline,
+            "requests: {:?}",
+            emulator.requests_by_dlc()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let by_dlc = emulator.requests_by_dlc();
+    println!("remote requests from the driver by DLC: {by_dlc:?}");
+    assert_eq!(by_dlc[1..], [0; 8], "requests with a DLC other than 0");
+    drop(hand);
+    drop(emulator);
+
+    // A request with the reply's length (as this driver sent them before) is answered too.
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let mut host = network.node();
+    let request = CanFrame::remote(0x200, 7).unwrap_or_else(|| panic!("valid"));
+    host.send(&request).unwrap_or_else(|e| panic!("{e}"));
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let reply = loop {
+        assert!(Instant::now() < deadline, "no HAND_INFO reply");
+        let frame = host
+            .recv(Duration::from_millis(50))
+            .unwrap_or_else(|e| panic!("{e}"));
+        if let Some(frame) = frame
+            && !frame.is_remote()
+            && frame.id() == 0x200
+        {
+            break frame;
+        }
+    };
+    assert!(matches!(
+        AllegroMessage::decode(&reply),
+        Ok((0, AllegroMessage::HandInfo(_)))
+    ));
+    assert_eq!(emulator.requests_by_dlc()[7], 1);
+}
+
+#[test]
+fn gains_from_a_preset_drive_the_hand_and_bad_ones_are_refused_at_start() {
+    let _serial = one_at_a_time();
+    let (network, emulator) = emulated_hand(EmulatorConfig::default());
+    let settings = PdSettings {
+        gains: Some("ros2-v4".into()),
+        max_error: Some(0.5),
+        ..PdSettings::default()
+    };
+    let config = settings
+        .apply(HandConfig {
+            missing_periods: 20.0,
+            ..HandConfig::default_for(HandSide::Right)
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(config.kp, GainPreset::Ros2V4.gains().kp);
+    let hand = AllegroDriver::start(network.node(), config).unwrap_or_else(|e| panic!("{e}"));
+    let mut target = AllegroJoints::home();
+    for q in &mut target.0 {
+        *q += 0.2;
+    }
+    let target = hand.set_targets(&target).unwrap_or_else(|e| panic!("{e}"));
+    wait_cycles(&hand, 250);
+    let error = max_error(&emulator.positions(), &target.0);
+    println!("ros2-v4 gains: 0.2 rad step, error after 250 cycles {error:.4} rad");
+    assert!(error < 0.03, "error {error}");
+    drop(hand);
+
+    let mut kp = GainPreset::Ros2V4.gains().kp;
+    kp[7] = f64::NAN;
+    let err = AllegroDriver::start(
+        network.node(),
+        HandConfig {
+            kp,
+            ..HandConfig::default_for(HandSide::Right)
+        },
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(
+        err.contains("invalid configuration: kp[7] (middle joint 3) = NaN"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_rig_files_hand_pd_settings_are_checked_before_anything_connects() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let file = dir.path().join("rig.toml");
+    let robot = |hand_extra: &str| {
+        std::fs::write(
+            &file,
+            format!("[arm]\nhost = \"127.0.0.1\"\n\n[hand]\ncan = \"emulated\"\n{hand_extra}"),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        rigfile::RigFile::read(&file)
+            .and_then(|f| f.robot(false))
+            .map(|_| String::new())
+            .unwrap_or_else(|e| format!("{e:#}"))
+    };
+    assert_eq!(robot("gains = \"ros1-v4\"\nmax_error = 0.15\n"), "");
+    let what = file.display();
+    assert_eq!(
+        robot("gains = \"ros1\"\n"),
+        format!(
+            "{what}: [hand] gains = \"ros1\": not a preset (the presets: ros2-v4-defaults, ros2-v4, ros1-v4, ros1-v4-fallback)"
+        )
+    );
+    let mut kd = vec!["0.01"; 16];
+    kd[13] = "-0.5";
+    assert_eq!(
+        robot(&format!("kd = [{}]\n", kd.join(", "))),
+        format!(
+            "{what}: [hand] kd[13] (thumb joint 1) = -0.5: must be a finite number, at least 0"
+        )
+    );
+    assert!(
+        robot("kp = [0.5, 0.5]\n").ends_with(
+            "kp: 2 entries, expected 16 (one per joint, CAN order: index, middle, ring, thumb)"
+        ),
+        "{}",
+        robot("kp = [0.5, 0.5]\n")
+    );
+    assert!(robot("max_error = nan\n").contains("[hand] max_error = NaN: must be a finite angle"));
 }

@@ -439,7 +439,7 @@ fn a_rig_file_without_the_mvn_host_is_refused_before_anything_connects() {
         ),
     ] {
         std::fs::write(&path, format!("{robot}{glove}")).unwrap_or_else(|e| panic!("{e}"));
-        let refused = rig::rigfile::open_robot(&path, true).map(|_| ());
+        let refused = rigfile::open_robot(&path, true).map(|_| ());
         let message = refused.err().map(|e| format!("{e:#}")).unwrap_or_default();
         assert!(
             message.contains(want) && message.contains("rig.toml"),
@@ -462,7 +462,7 @@ fn a_capture_rig_file_without_the_mvn_host_is_refused_naming_the_key() {
         "calibration = \"missing.toml\"\nobjects = [\"missing-object.toml\"]\nfps = 30.0\n\n[glove]\nlisten = \"127.0.0.1:0\"\n\n[[cameras]]\nname = \"cam00\"\nsource = \"folder:missing\"\n",
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let refused = rig::rigfile::load(&path, None).map(|_| ());
+    let refused = rigfile::load(&path, None).map(|_| ());
     let message = refused.err().map(|e| format!("{e:#}")).unwrap_or_default();
     assert!(
         message.contains("[glove] source is required") && message.contains("rig.toml"),

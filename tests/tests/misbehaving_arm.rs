@@ -60,7 +60,7 @@ fn bench(glove: bool) -> Bench {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let path = dir.path().join("rig.toml");
     std::fs::write(&path, rig_file(&emulated, &proxy, "")).unwrap_or_else(|e| panic!("{e}"));
-    let robot = rig::rigfile::open_robot(&path, glove).unwrap_or_else(|e| panic!("{e:#}"));
+    let robot = rigfile::open_robot(&path, glove).unwrap_or_else(|e| panic!("{e:#}"));
     Bench {
         robot,
         proxy,
@@ -551,7 +551,7 @@ fn the_dry_run_reads_the_arm_and_sends_nothing_that_changes_it() {
         text.contains("read-only") && text.contains("pre-flight passed"),
         "{text}"
     );
-    let reading = rig::rigfile::read_arm(&path).unwrap_or_else(|e| panic!("{e:#}"));
+    let reading = rigfile::read_arm(&path).unwrap_or_else(|e| panic!("{e:#}"));
     let truth = emulated.arm.with_controller(|c| c.joints());
     for (read, true_value) in reading.joints.0.iter().zip(truth.0) {
         // f32 on the wire.
@@ -595,8 +595,8 @@ fn a_bad_tcp_offset_is_refused_before_anything_connects() {
         )
         .unwrap_or_else(|e| panic!("{e}"));
         for err in [
-            rig::rigfile::open_robot(&path, false).err(),
-            rig::rigfile::read_arm(&path).err(),
+            rigfile::open_robot(&path, false).err(),
+            rigfile::read_arm(&path).err(),
         ] {
             let err = err
                 .map(|e| format!("{e:#}"))

@@ -84,7 +84,7 @@ fn a_realtime_replay_is_grouped_by_timestamp() {
 fn record_replay(extra: &str, mode: &str) -> capture::pipeline::CaptureReport {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let rig_file = write_rig(dir.path(), extra);
-    let pipeline = rig::rigfile::load(&rig_file, None).unwrap_or_else(|e| panic!("{e:#}"));
+    let pipeline = rigfile::load(&rig_file, None).unwrap_or_else(|e| panic!("{e:#}"));
     let title = capture::pipeline::pipeline_title(&pipeline);
     assert!(title.contains(mode), "{title}");
     let settings = RecordSettings {
@@ -149,7 +149,7 @@ fn a_rig_file_naming_a_camera_the_calibration_lacks_is_refused() {
         text.replace("name = \"cam04\"", "name = \"cam17\""),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let error = rig::rigfile::load(&rig_file, None)
+    let error = rigfile::load(&rig_file, None)
         .err()
         .unwrap_or_else(|| panic!("cam17 is not calibrated"));
     let message = format!("{error:#}");

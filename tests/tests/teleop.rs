@@ -19,10 +19,15 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 fn teleop_runs_without_watchdog_trips_and_reports_its_latency() {
     let _serial = one_at_a_time();
     let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
-    let summary = rig::commands::teleop::run_on(&rig, 3.0).unwrap_or_else(|e| panic!("{e:#}"));
-    let mut text = Vec::new();
-    rig::commands::teleop::print(&summary, &mut text).unwrap_or_else(|e| panic!("{e}"));
-    println!("{}", String::from_utf8_lossy(&text));
+    let summary = rig
+        .teleop(
+            &TeleopConfig::default(),
+            Duration::from_secs(3),
+            &Controls::default(),
+            None,
+        )
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    println!("{summary}");
     let r = &summary.report;
     assert_eq!(r.glove_timeouts, 0);
     assert_eq!(r.arm_errors, 0, "{:?}", r.last_arm_error);
@@ -38,6 +43,61 @@ fn teleop_runs_without_watchdog_trips_and_reports_its_latency() {
         "{}",
         summary.arm_tracking_rms
     );
+}
+
+/// The control threads ask for SCHED_FIFO and the run says what they got: FIFO where the OS
+/// allows it (root here), else SCHED_OTHER with the reason; with real-time scheduling off, every
+/// role says so and no thread is promoted.
+#[test]
+fn the_run_reports_how_its_control_threads_were_scheduled() {
+    use drivers::realtime::{RealtimeConfig, Scheduling};
+    let _serial = one_at_a_time();
+    let run = |config: RealtimeConfig| {
+        drivers::realtime::configure(config).unwrap_or_else(|e| panic!("{e}"));
+        let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
+        rig.teleop(
+            &TeleopConfig::default(),
+            Duration::from_millis(500),
+            &Controls::default(),
+            None,
+        )
+        .unwrap_or_else(|e| panic!("{e:#}"))
+    };
+    let off = run(RealtimeConfig::off());
+    let (roles, _) = drivers::realtime::report();
+    assert!(roles.len() >= 4, "{roles:?}");
+    for r in &roles {
+        assert_eq!(
+            r.scheduling,
+            Scheduling::Normal {
+                reason: "real-time scheduling is off".into()
+            },
+            "{:?}",
+            r.role
+        );
+    }
+    assert!(
+        off.to_string()
+            .contains("device I/O runtime (real-time scheduling is off)"),
+        "{off}"
+    );
+    let on = run(RealtimeConfig {
+        lock_memory: false,
+        ..RealtimeConfig::default()
+    });
+    let (roles, _) = drivers::realtime::report();
+    for r in &roles {
+        match &r.scheduling {
+            Scheduling::Fifo { priority } => assert!((77..=80).contains(priority), "{r:?}"),
+            Scheduling::Normal { reason } => assert!(reason.contains("refused"), "{r:?}"),
+        }
+    }
+    assert!(
+        on.scheduling.contains("teleop arm loop"),
+        "{}",
+        on.scheduling
+    );
+    drivers::realtime::configure(RealtimeConfig::default()).unwrap_or_else(|e| panic!("{e}"));
 }
 
 /// Teleop with the default settings until `seconds` pass or the e-stop.

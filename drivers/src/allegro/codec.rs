@@ -158,7 +158,8 @@ pub enum AllegroMessage {
         imu_ms: u16,
         temperature_ms: u16,
     },
-    /// A remote request for a message id (HAND_INFO, SERIAL, FINGER_POSE + f, …).
+    /// A remote request for a message id (HAND_INFO, SERIAL, FINGER_POSE + f, …). Encoded with
+    /// DLC 0 (the vendor drivers' requests); decoded from a remote frame of any DLC.
     Request {
         message: u16,
     },
@@ -241,13 +242,10 @@ impl AllegroMessage {
                 data[4..6].copy_from_slice(&temperature_ms.to_le_bytes());
                 frame(can_id(msg::SET_PERIOD, device), &data)
             }
+            // DLC 0, as both vendor drivers send their requests (ROS 1 `canSentRTR`:
+            // `CanMsg.LEN = 0`; ROS 2 `send_message(id)`: `can_dlc = 0`).
             AllegroMessage::Request { message } => {
-                let len = match *message {
-                    msg::HAND_INFO => 7,
-                    msg::IMU => 6,
-                    _ => 8,
-                };
-                CanFrame::remote_masked(can_id(*message, device), len)
+                CanFrame::remote_masked(can_id(*message, device), 0)
             }
             AllegroMessage::HandInfo(info) => {
                 let mut data = [0u8; 7];
@@ -410,7 +408,7 @@ mod tests {
         }
         .encode(0);
         assert!(info.is_remote());
-        assert_eq!((info.id(), info.len()), (0x200, 7));
+        assert_eq!((info.id(), info.len()), (0x200, 0));
         // Middle finger position frame, id 0x21 << 2 = 0x84.
         let pose = AllegroMessage::FingerPose {
             finger: 1,
@@ -419,6 +417,37 @@ mod tests {
         assert_eq!(
             bytes(&pose.encode(0)),
             (0x084, vec![0x00, 0x00, 0x8F, 0x22, 0x52, 0xF8, 0xFF, 0x7F])
+        );
+    }
+
+    #[test]
+    fn requests_go_out_with_dlc_0_as_the_vendor_drivers_send_them() {
+        let requests = [msg::HAND_INFO, msg::SERIAL, msg::IMU]
+            .into_iter()
+            .chain((0..4).map(|f| msg::FINGER_POSE + f))
+            .chain((0..4).map(|f| msg::TEMPERATURE + f));
+        for message in requests {
+            for device in 0..4 {
+                let frame = AllegroMessage::Request { message }.encode(device);
+                assert!(frame.is_remote(), "{frame:?}");
+                assert_eq!(frame.len(), 0, "request for 0x{message:02X}: {frame:?}");
+                assert_eq!(frame.id(), can_id(message, device));
+                assert_eq!(
+                    AllegroMessage::decode(&frame),
+                    Ok((device, AllegroMessage::Request { message }))
+                );
+            }
+        }
+        // Remote frames of another length still decode as requests (the emulator answers them).
+        let seven = CanFrame::remote(0x200, 7).unwrap_or_else(|| panic!("valid"));
+        assert_eq!(
+            AllegroMessage::decode(&seven),
+            Ok((
+                0,
+                AllegroMessage::Request {
+                    message: msg::HAND_INFO
+                }
+            ))
         );
     }
 

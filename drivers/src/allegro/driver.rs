@@ -2,15 +2,18 @@
 //! that runs when the four position frames of a period have arrived (333 Hz with the 3 ms
 //! period), not on a timer.
 //!
-//! Each cycle: encoder counts → radians (the hardware profile), a first-order Tustin low-pass on
-//! positions and on the finite-difference velocities (30 Hz by default, as the ROS 2 driver),
-//! τ = Kp·clamp(q* − q) − Kd·q̇ in normalised units, a total-torque clamp, the per-joint PWM
-//! clamps, four SET_TORQUE frames. New targets set between two position sets are applied at once
-//! with the latest filtered state (the filters step only on measurements), so a target reaches the
-//! motors within a fraction of a period instead of waiting for the next set. Safety: position frames missing for more than three periods,
-//! a fault bit in HAND_INFO, a joint over its temperature limit, a bus failure or shutdown → zero
-//! torque and servo off, and the fault is reported by [`Hand::status`] and by every later
-//! [`Hand::set_targets`].
+//! Each cycle: encoder counts → radians (the hardware profile), a first-order low-pass on
+//! positions and on the finite-difference velocities (bilinear transform with the cut-off
+//! pre-warped, 30 Hz by default, as the ROS 2 driver's `LowpassFilter`), τ = Kp·(q* − q) − Kd·q̇
+//! in normalised units (no clamp of the error, as the vendor drivers, unless
+//! [`HandConfig::max_error`] sets one), a total-torque clamp, the per-joint PWM clamps, four
+//! SET_TORQUE frames. The gains are the vendor's sets ([`gains`](crate::allegro::gains)). New
+//! targets set between two position sets are applied at once with the latest filtered state (the
+//! filters step only on measurements), so a target reaches the motors within a fraction of a
+//! period instead of waiting for the next set. Safety: position frames missing for more than three
+//! periods, a fault bit in HAND_INFO, a joint over its temperature limit, a bus failure or
+//! shutdown → zero torque and servo off, and the fault is reported by [`Hand::status`] and by every
+//! later [`Hand::set_targets`].
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -20,6 +23,7 @@ use std::time::{Duration, Instant};
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide};
 
 use crate::allegro::codec::{AllegroMessage, HandInfo, HandProfile, msg};
+use crate::allegro::gains::{self, GainPreset};
 use crate::can::{CanBus, CanFrame};
 use crate::hand::{Hand, HandError, HandFault, HandState, HandStatus};
 use crate::pacer::EventRate;
@@ -36,14 +40,19 @@ pub struct HandConfig {
     pub temperature_period_ms: u16,
     /// How often HAND_INFO is asked for, to watch its fault bits.
     pub info_poll: Duration,
+    /// Duty per rad, CAN order ([`GainPreset`] has the vendor's sets).
     pub kp: [f64; 16],
+    /// Duty per rad/s, CAN order.
     pub kd: [f64; 16],
-    /// The position error is clamped to ±this before the P term, rad.
+    /// The position error is clamped to ±this before the P term, rad; ∞ (the default): no
+    /// clamp, as the vendor drivers. A clamp caps the P torque at Kp·max_error, so a target
+    /// inside an object grips no harder than one max_error deep.
     pub max_error: f64,
     /// The total normalised torque of a joint is clamped to ±this (before the per-joint PWM
     /// clamps of the profile).
     pub max_torque: f64,
-    /// Low-pass cut-off for positions and velocities, Hz.
+    /// Low-pass cut-off for positions and velocities, Hz: more than 0 and below half the
+    /// position stream's rate.
     pub filter_cutoff_hz: f64,
     /// The hand is switched off after this many periods without a complete position set.
     pub missing_periods: f64,
@@ -54,32 +63,19 @@ pub struct HandConfig {
 }
 
 impl HandConfig {
-    /// The ROS 2 V4 driver's default gains (the ROS 1 fallback gains / 1200).
+    /// The ROS 2 V4 driver's default gains ([`GainPreset::DEFAULT`]: the ROS 1 fallback gains
+    /// / 1200), no error clamp.
     pub fn default_for(side: HandSide) -> Self {
-        let finger_kp = [0.5, 0.5, 0.5, 0.833];
-        let finger_kd = [0.013, 0.017, 0.013, 0.013];
-        let thumb_kp = [0.833, 0.833, 0.833, 0.5];
-        let thumb_kd = [0.025, 0.017, 0.017, 0.013];
-        let mut kp = [0.0; 16];
-        let mut kd = [0.0; 16];
-        for f in 0..4 {
-            let (p, d) = if f == 3 {
-                (thumb_kp, thumb_kd)
-            } else {
-                (finger_kp, finger_kd)
-            };
-            kp[4 * f..4 * f + 4].copy_from_slice(&p);
-            kd[4 * f..4 * f + 4].copy_from_slice(&d);
-        }
+        let gains = GainPreset::DEFAULT.gains();
         Self {
             side,
             device_id: 0,
             period_ms: 3,
             temperature_period_ms: 500,
             info_poll: Duration::from_millis(100),
-            kp,
-            kd,
-            max_error: 0.5,
+            kp: gains.kp,
+            kd: gains.kd,
+            max_error: f64::INFINITY,
             max_torque: 0.65,
             filter_cutoff_hz: 30.0,
             missing_periods: 3.0,
@@ -89,7 +85,11 @@ impl HandConfig {
     }
 }
 
-/// First-order low-pass, Tustin (bilinear) discretisation.
+/// First-order low-pass, bilinear (Tustin) discretisation with the cut-off pre-warped, so that
+/// the gain at the cut-off is exactly −3 dB: the analogue design frequency is
+/// ωa = (2/T)·tan(ωd·T/2), so K = ωa·T/2 = tan(π·fc·T), and
+/// y[n] = a·y[n−1] + b·(x[n] + x[n−1]) with a = (1 − K)/(1 + K), b = K/(1 + K) (the ROS 2 V4
+/// driver's `LowpassFilter`, `allegro_hand_utility/src/utility.cpp`).
 #[derive(Debug, Clone, Copy)]
 struct LowPass {
     a: f64,
@@ -97,22 +97,29 @@ struct LowPass {
     x: f64,
     y: f64,
     primed: bool,
+    /// No filtering (a cut-off that cannot be designed).
+    bypass: bool,
 }
 
 impl LowPass {
+    /// The filter for `cutoff_hz` at the sample period `dt` s. A cut-off that is not more than 0
+    /// and below the Nyquist frequency 1/(2·dt) (the driver refuses those at start) gives a
+    /// pass-through instead of coefficients that are not finite.
     fn new(cutoff_hz: f64, dt: f64) -> Self {
-        let w = 2.0 * std::f64::consts::PI * cutoff_hz * dt;
+        let k = (std::f64::consts::PI * cutoff_hz * dt).tan();
+        let bypass = !(cutoff_valid(cutoff_hz, dt) && k.is_finite());
         Self {
-            a: (2.0 - w) / (2.0 + w),
-            b: w / (2.0 + w),
+            a: (1.0 - k) / (1.0 + k),
+            b: k / (1.0 + k),
             x: 0.0,
             y: 0.0,
             primed: false,
+            bypass,
         }
     }
 
     fn update(&mut self, x: f64) -> f64 {
-        if !self.primed {
+        if !self.primed || self.bypass {
             self.x = x;
             self.y = x;
             self.primed = true;
@@ -122,6 +129,12 @@ impl LowPass {
         self.x = x;
         self.y
     }
+}
+
+/// Whether a low-pass cut-off can be designed at the sample period `dt` s: more than 0 and below
+/// the Nyquist frequency (NaN fails).
+fn cutoff_valid(cutoff_hz: f64, dt: f64) -> bool {
+    cutoff_hz > 0.0 && cutoff_hz * dt < 0.5
 }
 
 /// The PD controller of one hand: pure computation, no I/O (benchmarked on its own).
@@ -134,6 +147,10 @@ pub struct PdController {
     previous: Option<[f64; 16]>,
     velocities: [f64; 16],
     dt: f64,
+    /// [`HandConfig::max_error`] where it is more than 0 (∞: no clamp), else 0.
+    error_limit: f64,
+    /// [`HandConfig::max_torque`] where it is more than 0, else 0.
+    torque_limit: f64,
 }
 
 /// One PD cycle's output.
@@ -146,10 +163,15 @@ pub struct PdOutput {
 }
 
 impl PdController {
+    /// The controller of `config` (checked by [`check_config`] where a driver starts; here a
+    /// clamp that is NaN or not more than 0 gives no torque rather than a panic).
     pub fn new(config: HandConfig, profile: HandProfile) -> Self {
         let dt = f64::from(config.period_ms.max(1)) / 1000.0;
         let filter = LowPass::new(config.filter_cutoff_hz, dt);
+        let positive = |limit: f64| if limit > 0.0 { limit } else { 0.0 };
         Self {
+            error_limit: positive(config.max_error),
+            torque_limit: positive(config.max_torque),
             config,
             profile,
             position_filters: [filter; 16],
@@ -178,10 +200,12 @@ impl PdController {
         Some(out)
     }
 
+    /// The PWM of one joint. A NaN error or torque stays NaN through the clamps and is sent as 0
+    /// by the profile.
     fn torque(&self, joint: usize, target: f64, q: f64, v: f64) -> i16 {
-        let error = (target - q).clamp(-self.config.max_error, self.config.max_error);
+        let error = (target - q).clamp(-self.error_limit, self.error_limit);
         let tau = (self.config.kp[joint] * error - self.config.kd[joint] * v)
-            .clamp(-self.config.max_torque, self.config.max_torque);
+            .clamp(-self.torque_limit, self.torque_limit);
         self.profile.torque_to_pwm(joint, tau)
     }
 
@@ -268,14 +292,8 @@ impl AllegroDriver {
             device: device.clone(),
             source,
         };
-        if config.period_ms == 0 || config.device_id > 3 {
-            return Err(HandError::Config {
-                device,
-                detail: format!(
-                    "period_ms must be positive and device_id 0–3 (got {} and {})",
-                    config.period_ms, config.device_id
-                ),
-            });
+        if let Err(detail) = check_config(&config) {
+            return Err(HandError::Config { device, detail });
         }
         let model = AllegroHand::builtin(config.side).map_err(|e| HandError::Config {
             device: device.clone(),
@@ -351,7 +369,10 @@ impl AllegroDriver {
             let config = config.clone();
             std::thread::Builder::new()
                 .name("allegro-pd".into())
-                .spawn(move || control_loop(&mut bus, &config, profile, &shared, &stop, &name))
+                .spawn(move || {
+                    crate::realtime::promote(crate::realtime::Role::HandPd);
+                    control_loop(&mut bus, &config, profile, &shared, &stop, &name)
+                })
                 .map_err(|e| HandError::Config {
                     device: device.clone(),
                     detail: format!("cannot start the control thread: {e}"),
@@ -372,6 +393,47 @@ impl AllegroDriver {
     pub fn profile(&self) -> &HandProfile {
         &self.profile
     }
+}
+
+/// The settings a driver can run with, or what is wrong with the first one that is not (NaN
+/// fails every check).
+pub fn check_config(config: &HandConfig) -> Result<(), String> {
+    if config.period_ms == 0 || config.device_id > 3 {
+        return Err(format!(
+            "period_ms must be positive and device_id 0–3 (got {} and {})",
+            config.period_ms, config.device_id
+        ));
+    }
+    gains::check_table("kp", &config.kp).map_err(|e| e.to_string())?;
+    gains::check_table("kd", &config.kd).map_err(|e| e.to_string())?;
+    if config.max_error.is_nan() || config.max_error <= 0.0 {
+        return Err(format!(
+            "max_error = {}: must be more than 0 rad (∞: no clamp)",
+            config.max_error
+        ));
+    }
+    if !(config.max_torque > 0.0 && config.max_torque.is_finite()) {
+        return Err(format!(
+            "max_torque = {}: must be a finite normalised torque of more than 0",
+            config.max_torque
+        ));
+    }
+    if !(config.missing_periods.is_finite() && (1.0..=1000.0).contains(&config.missing_periods)) {
+        return Err(format!(
+            "missing_periods = {}: must be from 1 to 1000 periods",
+            config.missing_periods
+        ));
+    }
+    let dt = f64::from(config.period_ms) / 1000.0;
+    if !cutoff_valid(config.filter_cutoff_hz, dt) {
+        return Err(format!(
+            "filter_cutoff_hz = {}: must be more than 0 and below {:.1} Hz (half the {} ms position stream's rate)",
+            config.filter_cutoff_hz,
+            0.5 / dt,
+            config.period_ms
+        ));
+    }
+    Ok(())
 }
 
 fn unreachable_reply<T>(device: &str) -> Result<T, HandError> {
@@ -577,10 +639,13 @@ impl<'a> ControlLoop<'a> {
         Ok(())
     }
 
-    /// The targets for this cycle (on the first, where the hand is), marked as consumed.
+    /// The targets for this cycle (on the first, where the hand is unless targets were set
+    /// before it), marked as consumed.
     fn take_targets(&mut self) -> AllegroJoints {
         let mut s = lock(self.shared);
-        if !self.targets_initialised {
+        if !self.targets_initialised && s.new_targets {
+            self.targets_initialised = true;
+        } else if !self.targets_initialised {
             // Hold where the hand is until told otherwise.
             let held: [f64; 16] =
                 std::array::from_fn(|j| self.profile.counts_to_radians(self.counts[j]));
@@ -849,8 +914,205 @@ mod tests {
         let out = pd.update(&counts, &targets);
         // 0.5 duty/rad × 0.1 rad = 0.05 duty = 60 PWM counts.
         assert_eq!(out.pwm[1], 60);
-        // A huge error is clamped to 0.5 rad: 0.25 duty = −300 counts, within joint 2's 450.
-        assert_eq!(out.pwm[2], -300);
+        // No error clamp (the vendor's law): 0.5 × −5 rad = −2.5 duty, cut by the total-torque
+        // clamp (0.65) and then joint 2's PWM limit, 450 counts. (With the old ±0.5 rad clamp
+        // this was −300.)
+        assert_eq!(out.pwm[2], -450);
         assert_eq!(out.pwm[0], 0);
+    }
+
+    /// The duty a joint held at `q` = 0 pushes with toward a target `depth` rad inside an object.
+    fn grip(max_error: f64, joint: usize, depth: f64) -> f64 {
+        let config = HandConfig {
+            max_error,
+            ..HandConfig::default_for(HandSide::Right)
+        };
+        let mut pd = PdController::new(config, HandProfile::v4());
+        let mut targets = [0.0; 16];
+        targets[joint] = depth;
+        pd.update(&[0; 16], &targets).torques[joint]
+    }
+
+    #[test]
+    fn an_error_clamp_caps_the_grip_on_a_target_inside_an_object() {
+        // Joint 1 (index proximal): Kp 0.5 duty/rad, PWM limit 675 = 0.5625 duty.
+        let unclamped: Vec<f64> = [0.3, 0.5, 0.8, 1.2]
+            .map(|d| grip(f64::INFINITY, 1, d))
+            .into();
+        let clamped: Vec<f64> = [0.3, 0.5, 0.8, 1.2].map(|d| grip(0.5, 1, d)).into();
+        println!(
+            "grip (duty) at 0.3/0.5/0.8/1.2 rad: no clamp {unclamped:?}, ±0.5 rad {clamped:?}"
+        );
+        assert_eq!(unclamped, [0.15, 0.25, 0.4, 0.5625]);
+        assert_eq!(clamped, [0.15, 0.25, 0.25, 0.25]);
+        // The setting still clamps where a rig file asks for it.
+        assert_eq!(grip(0.15, 1, 0.8), 0.075);
+        // A NaN clamp gives no push instead of a panic in the loop.
+        assert_eq!(grip(f64::NAN, 1, 0.8), 0.0);
+    }
+
+    /// |H(e^{jωT})| of a first-order section y = a·y₋₁ + b·(x + x₋₁).
+    fn gain_at(f: &LowPass, hz: f64, dt: f64) -> f64 {
+        let w = std::f64::consts::TAU * hz * dt;
+        // H = b (1 + z⁻¹) / (1 − a z⁻¹), z⁻¹ = e^{−jw}.
+        let (num_re, num_im) = (f.b * (1.0 + w.cos()), -f.b * w.sin());
+        let (den_re, den_im) = (1.0 - f.a * w.cos(), f.a * w.sin());
+        (num_re.hypot(num_im)) / (den_re.hypot(den_im))
+    }
+
+    #[test]
+    fn the_low_pass_is_3_db_down_exactly_at_the_cutoff() {
+        let dt = 0.003;
+        let half_power = std::f64::consts::FRAC_1_SQRT_2;
+        for cutoff in [5.0, 30.0, 100.0, 150.0] {
+            let f = LowPass::new(cutoff, dt);
+            let g = gain_at(&f, cutoff, dt);
+            assert!((g - half_power).abs() < 1e-12, "{cutoff} Hz: gain {g}");
+        }
+        // In time: a 30 Hz sine through the filter at 333 Hz, amplitude after the transient.
+        let mut f = LowPass::new(30.0, dt);
+        let mut peak = 0.0f64;
+        for n in 0..20_000 {
+            let y = f.update((std::f64::consts::TAU * 30.0 * n as f64 * dt).sin());
+            if n > 10_000 {
+                peak = peak.max(y.abs());
+            }
+        }
+        let db = 20.0 * peak.log10();
+        println!("30 Hz at 333 Hz: steady amplitude {peak:.5} ({db:.3} dB)");
+        // The sampled peak of a sine 11 samples per period lies below the true one by at most
+        // 1 − cos(π/11) ≈ 4 %.
+        assert!(
+            peak <= half_power + 1e-9 && peak > half_power * 0.95,
+            "{peak}"
+        );
+        // Without pre-warping (K = π·fc·T) the same design is 3 dB down at 29.2 Hz instead.
+        let k: f64 = std::f64::consts::PI * 30.0 * dt;
+        let unwarped = LowPass {
+            a: (1.0 - k) / (1.0 + k),
+            b: k / (1.0 + k),
+            ..LowPass::new(30.0, dt)
+        };
+        let at_30 = gain_at(&unwarped, 30.0, dt);
+        let corner = 2.0 * k.atan() / (std::f64::consts::TAU * dt);
+        println!("unwarped: {at_30:.4} at 30 Hz, 3 dB corner at {corner:.2} Hz");
+        assert!(at_30 < half_power - 1e-3 && (corner - 29.24).abs() < 0.01);
+    }
+
+    #[test]
+    fn a_cutoff_that_cannot_be_designed_is_refused_at_start_and_bypassed_in_the_filter() {
+        let base = HandConfig::default_for(HandSide::Right);
+        assert_eq!(check_config(&base), Ok(()));
+        for cutoff in [0.0, -1.0, f64::NAN, 166.7, 1000.0] {
+            let config = HandConfig {
+                filter_cutoff_hz: cutoff,
+                ..base.clone()
+            };
+            let err = check_config(&config).err().unwrap_or_default();
+            assert!(
+                err.starts_with(&format!("filter_cutoff_hz = {cutoff}: ")),
+                "{err}"
+            );
+            let mut f = LowPass::new(cutoff, 0.003);
+            assert_eq!((f.update(1.0), f.update(3.0)), (1.0, 3.0));
+        }
+        for (config, setting) in [
+            (
+                HandConfig {
+                    max_error: 0.0,
+                    ..base.clone()
+                },
+                "max_error = 0",
+            ),
+            (
+                HandConfig {
+                    max_torque: f64::NAN,
+                    ..base.clone()
+                },
+                "max_torque = NaN",
+            ),
+            (
+                HandConfig {
+                    missing_periods: -2.0,
+                    ..base.clone()
+                },
+                "missing_periods = -2",
+            ),
+        ] {
+            let err = check_config(&config).err().unwrap_or_default();
+            assert!(err.starts_with(setting), "{err}");
+        }
+        let mut kd = base.kd;
+        kd[15] = f64::INFINITY;
+        let err = check_config(&HandConfig { kd, ..base })
+            .err()
+            .unwrap_or_default();
+        assert!(err.starts_with("kd[15] (thumb joint 3) = inf"), "{err}");
+    }
+
+    /// A 0.3 rad step on every joint, the PD closed around the emulator's joint dynamics at 3 ms
+    /// (no bus, no threads) for 1.5 s: the cycle from which every joint stays within 0.02 rad
+    /// of the target (`None`: never for 10 cycles in a row), the largest overshoot, and the
+    /// largest error over the last 0.3 s.
+    fn step_response(gains: gains::PdGains) -> (Option<usize>, f64, f64) {
+        use crate::allegro::emulator::{DynamicsConfig, JointDynamics, SimpleJointDynamics};
+        let config = HandConfig {
+            kp: gains.kp,
+            kd: gains.kd,
+            ..HandConfig::default_for(HandSide::Right)
+        };
+        let profile = HandProfile::v4();
+        let dynamics =
+            DynamicsConfig::allegro_v4(HandSide::Right).unwrap_or_else(|e| panic!("{e}"));
+        let home = AllegroJoints::home();
+        let mut hand = SimpleJointDynamics::new(dynamics, &home);
+        let mut pd = PdController::new(config, profile);
+        let targets = home.0.map(|q| q + 0.3);
+        let counts = |q: [f64; 16]| q.map(|x| (x / profile.radians_per_count).round() as i16);
+        let (mut inside, mut settled, mut overshoot, mut tail) = (0, None, 0.0f64, 0.0f64);
+        for cycle in 0..500 {
+            let out = pd.update(&counts(hand.positions()), &targets);
+            hand.step(&out.pwm.map(|p| p as f64 / profile.pwm_full_scale), 0.003);
+            let q = hand.positions();
+            let error = (0..16)
+                .map(|j| (q[j] - targets[j]).abs())
+                .fold(0.0, f64::max);
+            overshoot = overshoot.max((0..16).map(|j| q[j] - targets[j]).fold(0.0, f64::max));
+            inside = if error < 0.02 { inside + 1 } else { 0 };
+            if inside == 10 && settled.is_none() {
+                settled = Some(cycle - 9);
+            } else if inside == 0 {
+                settled = None;
+            }
+            if cycle >= 400 {
+                tail = tail.max(error);
+            }
+        }
+        (settled, overshoot, tail)
+    }
+
+    #[test]
+    fn the_vendor_presets_on_the_emulated_joints() {
+        for preset in GainPreset::ALL {
+            let (cycles, overshoot, tail) = step_response(preset.gains());
+            println!(
+                "{}: 0.3 rad step within 0.02 rad from cycle {cycles:?} (×3 ms), overshoot {overshoot:.3} rad, largest error over the last 0.3 s {tail:.3} rad",
+                preset.name(),
+            );
+            if preset == GainPreset::Ros1V4 {
+                // Kd 0.125–0.25 duty/(rad/s) on the emulator's assumed 2·10⁻⁴ kg·m² joints is
+                // Kd·T/J ≈ 1.3–2.6 per 3 ms period: more damping than one sample can carry, so the
+                // joints chatter around the target. The real hand's effective inertia is not
+                // known (the emulator's is assumed); here only: bounded, no runaway.
+                assert!(
+                    tail < 0.2 && overshoot < 0.2,
+                    "{}: {tail} {overshoot}",
+                    preset.name()
+                );
+            } else {
+                let cycles = cycles.unwrap_or_else(|| panic!("{} does not settle", preset.name()));
+                assert!(cycles * 3 < 600, "{}: {cycles} cycles", preset.name());
+            }
+        }
     }
 }

@@ -2,6 +2,14 @@
 //! servo on/off and the stream periods, drives 16 joint dynamics from the PWM it receives, and
 //! emits the four position frames every period, like the firmware.
 //!
+//! Remote requests are answered by identifier, whatever their DLC: the vendor drivers send DLC 0,
+//! and the vendor's protocol pages ("AH V4 CAN protocol", wiki "CAN Protocol v4.0") say only that
+//! a message marked RTR is answered when the host sends it as a remote frame; the data length
+//! they give is the reply's. Nothing says the firmware checks a request's DLC, and CAN
+//! controllers accept frames by identifier, so refusing other lengths would be a guess about the
+//! firmware. The DLCs of the requests are counted ([`AllegroEmulator::requests_by_dlc`]), so that
+//! a test can check what a driver sends.
+//!
 //! The joint dynamics are a separate piece ([`JointDynamics`]) so that a physics world can drive
 //! the fingers instead. What the firmware does when torque frames stop is not documented; the
 //! emulator keeps applying the last PWM (the host-side driver must cut it).
@@ -14,7 +22,7 @@ use std::time::Duration;
 use retarget::robots::{AllegroHand, AllegroJoints, HandSide};
 
 use crate::allegro::codec::{AllegroMessage, HandInfo, HandProfile, HandStatusBits, msg};
-use crate::can::CanBus;
+use crate::can::{CanBus, CanFrame};
 use crate::pacer::{LoopPacer, SystemClock};
 
 /// Joint dynamics driven by the motors' commands.
@@ -179,6 +187,8 @@ struct Shared {
     temperatures: [u8; 16],
     position_sets_sent: u64,
     torque_frames: u64,
+    /// Remote requests received, by DLC (0–8).
+    requests_by_dlc: [u64; 9],
     last_position_set: Option<std::time::Instant>,
     servo_off_at: Option<std::time::Instant>,
 }
@@ -219,6 +229,7 @@ impl AllegroEmulator {
             temperatures: [config.temperature; 16],
             position_sets_sent: 0,
             torque_frames: 0,
+            requests_by_dlc: [0; 9],
             last_position_set: None,
             servo_off_at: None,
         }));
@@ -228,7 +239,11 @@ impl AllegroEmulator {
             let stop = stop.clone();
             std::thread::Builder::new()
                 .name("allegro-emulator".into())
-                .spawn(move || run(&mut bus, &config, dynamics.as_mut(), &shared, &stop))
+                .spawn(move || {
+                    // The hand's firmware runs on its own hardware: here, as the PD loop does.
+                    crate::realtime::promote(crate::realtime::Role::HandFirmware);
+                    run(&mut bus, &config, dynamics.as_mut(), &shared, &stop)
+                })
                 .ok()
         };
         Self {
@@ -275,6 +290,11 @@ impl AllegroEmulator {
 
     pub fn torque_frames(&self) -> u64 {
         lock(&self.shared).torque_frames
+    }
+
+    /// The remote requests for this device received so far, counted by DLC (index 0–8).
+    pub fn requests_by_dlc(&self) -> [u64; 9] {
+        lock(&self.shared).requests_by_dlc
     }
 
     /// When the last position set went out, and when the servo was switched off after it.
@@ -327,53 +347,7 @@ fn run(
             if device != config.device_id {
                 continue;
             }
-            let mut s = lock(shared);
-            let reply = match message {
-                AllegroMessage::SystemOn => {
-                    s.servo_on = true;
-                    s.servo_off_at = None;
-                    None
-                }
-                AllegroMessage::SystemOff => {
-                    if s.servo_on {
-                        s.servo_off_at = Some(std::time::Instant::now());
-                    }
-                    s.servo_on = false;
-                    None
-                }
-                AllegroMessage::SetTorque { finger, pwm } => {
-                    let f = finger as usize;
-                    s.pwm[4 * f..4 * f + 4].copy_from_slice(&pwm);
-                    s.torque_frames += 1;
-                    None
-                }
-                AllegroMessage::SetPeriod {
-                    position_ms,
-                    temperature_ms,
-                    ..
-                } => {
-                    s.position_ms = position_ms;
-                    s.temperature_ms = temperature_ms;
-                    None
-                }
-                AllegroMessage::Request { message } => match message {
-                    msg::HAND_INFO => Some(AllegroMessage::HandInfo(HandInfo {
-                        hardware_version: config.hardware_version,
-                        firmware_version: config.firmware_version,
-                        side: config.side,
-                        temperature: s.temperatures.iter().copied().max().unwrap_or(0),
-                        status: HandStatusBits(u8::from(s.servo_on) | s.status_fault_bits),
-                    })),
-                    msg::SERIAL => Some(AllegroMessage::Serial(config.serial)),
-                    m if (msg::FINGER_POSE..msg::FINGER_POSE + 4).contains(&m) => {
-                        let f = (m - msg::FINGER_POSE) as usize;
-                        Some(pose_frame(f, &s.positions, &profile))
-                    }
-                    _ => None,
-                },
-                _ => None,
-            };
-            drop(s);
+            let reply = take_frame(&frame, message, config, &profile, shared);
             if let Some(reply) = reply {
                 let _ = bus.send(&reply.encode(config.device_id));
             }
@@ -414,6 +388,68 @@ fn run(
                 );
             }
         }
+    }
+}
+
+/// One frame for this device: its effect on the hand, and the reply it asks for. Remote
+/// requests are counted by DLC.
+fn take_frame(
+    frame: &CanFrame,
+    message: AllegroMessage,
+    config: &EmulatorConfig,
+    profile: &HandProfile,
+    shared: &Mutex<Shared>,
+) -> Option<AllegroMessage> {
+    let mut s = lock(shared);
+    if frame.is_remote()
+        && let Some(count) = s.requests_by_dlc.get_mut(frame.len())
+    {
+        *count += 1;
+    }
+    match message {
+        AllegroMessage::SystemOn => {
+            s.servo_on = true;
+            s.servo_off_at = None;
+            None
+        }
+        AllegroMessage::SystemOff => {
+            if s.servo_on {
+                s.servo_off_at = Some(std::time::Instant::now());
+            }
+            s.servo_on = false;
+            None
+        }
+        AllegroMessage::SetTorque { finger, pwm } => {
+            let f = finger as usize;
+            s.pwm[4 * f..4 * f + 4].copy_from_slice(&pwm);
+            s.torque_frames += 1;
+            None
+        }
+        AllegroMessage::SetPeriod {
+            position_ms,
+            temperature_ms,
+            ..
+        } => {
+            s.position_ms = position_ms;
+            s.temperature_ms = temperature_ms;
+            None
+        }
+        AllegroMessage::Request { message } => match message {
+            msg::HAND_INFO => Some(AllegroMessage::HandInfo(HandInfo {
+                hardware_version: config.hardware_version,
+                firmware_version: config.firmware_version,
+                side: config.side,
+                temperature: s.temperatures.iter().copied().max().unwrap_or(0),
+                status: HandStatusBits(u8::from(s.servo_on) | s.status_fault_bits),
+            })),
+            msg::SERIAL => Some(AllegroMessage::Serial(config.serial)),
+            m if (msg::FINGER_POSE..msg::FINGER_POSE + 4).contains(&m) => {
+                let f = (m - msg::FINGER_POSE) as usize;
+                Some(pose_frame(f, &s.positions, profile))
+            }
+            _ => None,
+        },
+        _ => None,
     }
 }
 

@@ -49,7 +49,7 @@ pub fn from_args(
     let (mut pipeline, emulator, title) = match rig.config.as_deref() {
         Some(_) if rig.sim => anyhow::bail!("--config and --sim exclude each other"),
         Some(file) => {
-            let pipeline = crate::rigfile::load(file, Some(seconds))?;
+            let pipeline = rigfile::load(file, Some(seconds))?;
             let title = pipeline_title(&pipeline);
             (pipeline, None, title)
         }

@@ -1,6 +1,7 @@
 //! The subcommands. Each takes its parsed arguments and the stream to print on, so that tests can
 //! run them in-process.
 
+pub mod bench;
 pub mod capture;
 pub mod demo;
 pub mod emulate;

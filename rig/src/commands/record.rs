@@ -9,9 +9,9 @@ use anyhow::Context;
 use drivers::arm::Arm;
 
 use crate::cli::{EpisodeArgs, MappingArg, OutcomeArg, RecordMocapArgs, RecordTeleopArgs};
-use capture::pipeline::{Control, GloveInput, Pipeline, RecordSettings};
+use capture::pipeline::{Control, GloveInput, RecordSettings};
 use episode::{self, EpisodeKind, Outcome};
-use simrig::teleop_capture::{TeleopCaptureOptions, TeleopCapturePlan};
+use teleop::recording::{Recorded, Recording};
 
 impl From<OutcomeArg> for Outcome {
     fn from(o: OutcomeArg) -> Self {
@@ -43,32 +43,7 @@ pub fn recover_unfinished(root: &Path, out: &mut dyn Write) -> anyhow::Result<us
         )?;
     }
     for r in &found.recovered {
-        let videos: Vec<String> = r
-            .video_frames
-            .iter()
-            .map(|(camera, frames, lost)| {
-                if *lost > 0 {
-                    format!("{camera} {frames} ({lost} referenced frames lost)")
-                } else {
-                    format!("{camera} {frames}")
-                }
-            })
-            .collect();
-        writeln!(
-            out,
-            "recovered {}: the recorder had stopped without finishing it; {} frame-sets ({:.2} s) intact{}; video frames: {}",
-            r.dir.display(),
-            r.frame_sets,
-            r.duration_s,
-            r.cut
-                .as_ref()
-                .map(|c| format!(", the log's last chunk was cut ({c})"))
-                .unwrap_or_default(),
-            videos.join(", ")
-        )?;
-        for kept in &r.kept {
-            writeln!(out, "warning: {kept}")?;
-        }
+        writeln!(out, "{r}")?;
     }
     Ok(found.recovered.len())
 }
@@ -102,10 +77,10 @@ fn teleop_on_robot(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     prepare(&args.episode, out)?;
-    let rig_file = crate::rigfile::RigFile::read(path)?;
+    let rig_file = rigfile::RigFile::read(path)?;
     let resolved =
         args.teleop
-            .with_deadman_of(&rig_file)
+            .with_settings_of(&rig_file)?
             .resolve(false, None, MappingArg::Relative)?;
     // The whole rig file is checked before the robot is opened (and the arm enabled).
     let mut pipeline = rig_file.capture(Some(args.seconds))?;
@@ -130,17 +105,21 @@ fn teleop_on_robot(
         resolved.controls.deadman.describe(),
         args.seconds
     )?;
-    capture_with_teleop(
+    let duration = crate::commands::teleop::run_duration(args.seconds)?;
+    let recording = Recording {
         pipeline,
-        &settings,
-        &title,
-        args.episode.progress,
-        &resolved.controls.estop,
+        settings: &settings,
+        estop: &resolved.controls.estop,
+    };
+    capture_with_teleop(
+        recording,
+        (&title, args.episode.progress),
         || {
-            let result = crate::commands::teleop::run_on_robot(
+            let result = teleop::summary::on_robot(
                 &robot,
-                &resolved,
-                args.seconds,
+                &resolved.config,
+                &resolved.controls,
+                duration,
                 Some(&sender),
             );
             drop(sender);
@@ -152,48 +131,28 @@ fn teleop_on_robot(
     Ok(())
 }
 
-/// Runs the capture on this thread and `teleop` beside it (it sends its records into the
-/// episode, and returns its summary), `started` once both are under way; prints both reports.
-/// A capture that fails e-stops the robot.
-#[allow(clippy::too_many_arguments)]
+/// Records `recording` with `teleop` beside it ([`teleop::recording::beside_capture`]), the
+/// progress printed once a second (or every frame-set with `progress`), then prints both reports.
 fn capture_with_teleop(
-    pipeline: Pipeline,
-    settings: &RecordSettings,
-    title: &str,
-    progress: bool,
-    estop: &teleop::session::EStop,
-    teleop: impl FnOnce() -> anyhow::Result<teleop::summary::TeleopSummary> + Send,
+    recording: Recording<'_>,
+    (title, progress): (&str, bool),
+    teleop: impl FnOnce() -> teleop::Result<teleop::summary::TeleopSummary> + Send,
     started: impl FnOnce(),
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
-    let fps = pipeline.fps;
-    let (capture, teleop) = std::thread::scope(|scope| {
-        let teleop = scope.spawn(teleop);
-        started();
-        let mut watch = |p: &capture::pipeline::Progress| {
-            if progress || p.sets.is_multiple_of((fps.round() as u64).max(1)) {
-                print_progress(p);
-            }
-            // An e-stop (a signal) ends the episode too.
-            if estop.triggered() {
-                Control::Stop
-            } else {
-                Control::Continue
-            }
-        };
-        let capture = capture::pipeline::run(pipeline, Some(settings), &mut watch);
-        if capture.is_err() {
-            estop.trigger();
+    let every = (recording.pipeline.fps.round() as u64).max(1);
+    let settings = recording.settings;
+    let mut show = |p: &capture::pipeline::Progress| {
+        if progress || p.sets.is_multiple_of(every) {
+            print_progress(p);
         }
-        let teleop = teleop
-            .join()
-            .map_err(|_| anyhow::anyhow!("the teleop loop panicked"));
-        (capture, teleop)
-    });
-    let mut report = capture?;
-    let summary = teleop??;
+    };
+    let Recorded {
+        capture: mut report,
+        teleop: summary,
+    } = teleop::recording::beside_capture(recording, &mut show, teleop, started)?;
     capture::pipeline::print(title, &report, out)?;
-    crate::commands::teleop::print(&summary, out)?;
+    write!(out, "{summary}")?;
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
             "the recording stopped early: {stopped}; the episode {} keeps what was written",
@@ -305,19 +264,11 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         "rig record teleop needs --sim (the simulated rig) or --config RIG.toml (a real rig: docs/rig-file.md, docs/teleop.md)"
     );
     anyhow::ensure!(
-        args.cameras > 0 && (1.0..=120.0).contains(&args.fps) && args.seconds > 0.0,
+        args.cameras.cameras > 0 && (1.0..=120.0).contains(&args.cameras.fps) && args.seconds > 0.0,
         "--cameras must be at least 1, --fps between 1 and 120, --seconds positive"
     );
     prepare(&args.episode, out)?;
-    let plan = TeleopCapturePlan::new(TeleopCaptureOptions {
-        cameras: args.cameras,
-        width: args.width,
-        height: args.height,
-        fps: args.fps,
-        seconds: args.seconds,
-        object: args.object.clone(),
-        lead: simrig::teleop_capture::LEAD,
-    })?;
+    let plan = args.cameras.plan(args.seconds, &args.object)?;
     let t_world_pelvis = plan.t_world_pelvis();
     let resolved = args.teleop.resolve(
         true,
@@ -338,16 +289,16 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
     crate::signals::estop_on_signal(sim.rig.runtime.handle(), &resolved.controls.estop)?;
     let (sender, receiver) = std::sync::mpsc::channel();
     let (pipeline, _trigger) = sim.pipeline(receiver)?;
-    let (fps, lead) = (args.fps, simrig::teleop_capture::LEAD);
+    let (fps, lead) = (args.cameras.fps, simrig::teleop_capture::LEAD);
     let settings = record_settings(&args.episode, "teleop");
     writeln!(
         out,
         "recording {} into {} (simulated rig: {} cameras {}×{} at {fps} Hz, {} retargeting, {} wrist mapping, deadman {}; {lead} s to engage, then {} s of the task; the object moves by a kinematic grasp: it follows the hand once the fingers close, no contact physics)",
         settings.name,
         args.episode.out.display(),
-        args.cameras,
-        args.width,
-        args.height,
+        args.cameras.cameras,
+        args.cameras.width,
+        args.cameras.height,
         resolved.config.retargeter.name(),
         match resolved.config.mapping.mode {
             teleop::wrist::MappingMode::Relative { .. } => "relative",
@@ -357,17 +308,19 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
         args.seconds
     )?;
     out.flush()?;
-    capture_with_teleop(
+    let duration = crate::commands::teleop::run_duration(sim.teleop_s())?;
+    let recording = Recording {
         pipeline,
-        &settings,
-        "simulated teleop",
-        args.episode.progress,
-        &resolved.controls.estop,
+        settings: &settings,
+        estop: &resolved.controls.estop,
+    };
+    capture_with_teleop(
+        recording,
+        ("simulated teleop", args.episode.progress),
         || {
-            let result = crate::commands::teleop::run_with(
-                &sim.rig,
+            let result = sim.rig.teleop(
                 &resolved.config,
-                sim.teleop_s(),
+                duration,
                 &resolved.controls,
                 Some(&sender),
             );

@@ -53,7 +53,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         // command that changes the controller.
         let seed = match &args.config {
             Some(path) => {
-                let reading = crate::rigfile::read_arm(path)?;
+                let reading = rigfile::read_arm(path)?;
                 writeln!(
                     out,
                     "read the joints of the {} (read-only: no enable, mode, state or TCP offset sent)",
@@ -72,7 +72,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         None
     };
     let robot = match &args.config {
-        Some(path) => Some(crate::rigfile::open_robot(path, false)?),
+        Some(path) => Some(rigfile::open_robot(path, false)?),
         None => None,
     };
     let devices: Option<(&tokio::runtime::Runtime, &SafeArm<XArmDriver>, &dyn Hand)> =

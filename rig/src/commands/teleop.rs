@@ -11,148 +11,11 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 use crate::cli::{MappingArg, TeleopArgs, TeleopOptions};
 use crate::cli_values::DeadmanArg;
-use crate::rigfile::RigFile;
-use episode::RobotRecord;
+use rigfile::RigFile;
 use simrig::rig::SimRig;
 use teleop::devices::Robot;
 use teleop::session::{Controls, EStop, TeleopConfig};
-use teleop::summary::{TeleopSummary, rms};
 use teleop::wrist::{MappingConfig, MappingMode, RegistrationFile};
-
-/// Runs teleop on a started simulated rig with the default settings and no deadman switch.
-pub fn run_on(rig: &SimRig, seconds: f64) -> anyhow::Result<TeleopSummary> {
-    run_with(
-        rig,
-        &TeleopConfig::default(),
-        seconds,
-        &Controls::default(),
-        None,
-    )
-}
-
-/// Runs teleop on a started simulated rig.
-pub fn run_with(
-    rig: &SimRig,
-    config: &TeleopConfig,
-    seconds: f64,
-    controls: &Controls,
-    record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
-) -> anyhow::Result<TeleopSummary> {
-    let devices = teleop::TeleopDevices {
-        runtime: rig.runtime.handle(),
-        arm: &rig.arm,
-        hand: &rig.hand,
-        glove: &rig.glove,
-    };
-    let report = teleop::run(devices, config, run_duration(seconds)?, controls, record)?;
-    let hand_tracking_rms = match rig.hand.state() {
-        Some(state) => {
-            let truth = rig.hand_emulator.positions();
-            let errors: Vec<f64> = truth
-                .iter()
-                .zip(state.targets.0)
-                .map(|(a, b)| a - b)
-                .collect();
-            rms(&errors)
-        }
-        None => f64::NAN,
-    };
-    Ok(TeleopSummary::of(
-        report,
-        "glove datagram leaving the emulator",
-        |e| rig.glove_emulator.sent_at(e.sample_counter),
-        hand_tracking_rms,
-    ))
-}
-
-/// Teleop on the devices of a rig file (after an approach in the absolute mapping); with
-/// `record`, the actions and measured states go there.
-pub fn run_on_robot(
-    robot: &Robot,
-    resolved: &Resolved,
-    seconds: f64,
-    record: Option<&std::sync::mpsc::Sender<RobotRecord>>,
-) -> anyhow::Result<TeleopSummary> {
-    let glove = robot.wait_for_glove(Duration::from_secs(5))?;
-    let config = TeleopConfig {
-        side: robot.side,
-        ..resolved.config.clone()
-    };
-    let duration = run_duration(seconds)?;
-    teleop::approach(robot.runtime.handle(), &config, &robot.arm, glove, 0.3)?;
-    let devices = teleop::TeleopDevices {
-        runtime: robot.runtime.handle(),
-        arm: &robot.arm,
-        hand: &robot.hand,
-        glove,
-    };
-    let report = teleop::run(devices, &config, duration, &resolved.controls, record)?;
-    let hand_tracking_rms = robot
-        .hand
-        .state()
-        .map(|s| {
-            let errors: Vec<f64> = s
-                .positions
-                .0
-                .iter()
-                .zip(s.targets.0)
-                .map(|(a, b)| a - b)
-                .collect();
-            rms(&errors)
-        })
-        .unwrap_or(f64::NAN);
-    Ok(TeleopSummary::of(
-        report,
-        "glove datagram arriving",
-        |e| Some(e.received),
-        hand_tracking_rms,
-    ))
-}
-
-pub fn print(summary: &TeleopSummary, out: &mut dyn Write) -> anyhow::Result<()> {
-    let r = &summary.report;
-    writeln!(out, "  teleop loop: {}", r.loop_stats)?;
-    writeln!(
-        out,
-        "  glove samples used {}, glove watchdog trips {}, deadman releases {}, arm errors {}, retargeting failures {}, targets held inside the workspace {}, held back by the speed limits {}",
-        r.samples,
-        r.glove_timeouts,
-        r.deadman_releases,
-        r.arm_errors,
-        r.retarget_failures,
-        r.clamped_targets,
-        r.limited_targets
-    )?;
-    if r.stopped_by_estop {
-        writeln!(
-            out,
-            "  stopped by the e-stop: the arm stopped (state 4), the hand switched off"
-        )?;
-    }
-    if let Some(e) = &r.first_arm_error {
-        writeln!(out, "  first arm error: {e}")?;
-    }
-    if let Some(e) = r.last_arm_error.as_ref().filter(|_| r.arm_errors > 1) {
-        writeln!(out, "  last arm error: {e}")?;
-    }
-    for (what, l) in [
-        ("xArm servo command", summary.arm_latency),
-        ("Allegro torque frames", summary.hand_latency),
-    ] {
-        writeln!(
-            out,
-            "  latency {} -> {what}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} samples)",
-            summary.from, l.p50_ms, l.p99_ms, l.max_ms, l.count
-        )?;
-    }
-    writeln!(
-        out,
-        "  tracking: arm TCP RMS {:.2} mm (commanded vs reported), hand joints RMS {:.4} rad at the end",
-        summary.arm_tracking_rms * 1000.0,
-        summary.hand_tracking_rms
-    )?;
-    Ok(())
-}
 
 /// The teleop settings and controls that the command line asks for.
 pub struct Resolved {
@@ -171,22 +34,26 @@ impl std::fmt::Debug for Resolved {
 }
 
 impl TeleopOptions {
-    /// These options with the `[deadman]` of the rig file at `path` filling what the command
-    /// line left out ([`TeleopOptions::with_deadman_of`]).
+    /// These options with the `[deadman]` and `[realtime]` of the rig file at `path` filling
+    /// what the command line left out ([`TeleopOptions::with_settings_of`]).
     pub fn with_rig_file(&self, path: &std::path::Path) -> anyhow::Result<TeleopOptions> {
-        Ok(self.with_deadman_of(&RigFile::read(path)?))
+        self.with_settings_of(&RigFile::read(path)?)
     }
 
     /// These options with the rig file's `[deadman]` (listen, source, key_file; the key file
-    /// relative to the rig file) filling what the command line left out.
-    pub fn with_deadman_of(&self, file: &RigFile) -> TeleopOptions {
+    /// relative to the rig file) and `[realtime]` filling what the command line left out.
+    pub fn with_settings_of(&self, file: &RigFile) -> anyhow::Result<TeleopOptions> {
         let mut options = self.clone();
         if let Some(d) = file.deadman() {
             options.deadman = options.deadman.or(Some(DeadmanArg::Pendant(d.listen)));
             options.deadman_key = options.deadman_key.or(Some(d.key_file));
             options.deadman_source = options.deadman_source.or(Some(d.source));
         }
-        options
+        options.realtime = match options.realtime {
+            Some(r) => Some(r),
+            None => Some(file.realtime()?),
+        };
+        Ok(options)
     }
 
     /// The deadman switch asked for. A pendant needs its key and its address, checked (key
@@ -255,6 +122,8 @@ impl TeleopOptions {
         sim_frames: Option<(Isometry3<f64>, Isometry3<f64>)>,
         default_mapping: MappingArg,
     ) -> anyhow::Result<Resolved> {
+        // The control threads started from here on are scheduled as asked.
+        drivers::realtime::configure(self.realtime.unwrap_or_default())?;
         let (deadman, pendant) = self.resolve_deadman(sim)?;
         anyhow::ensure!(
             self.scale.is_finite() && self.scale > 0.0,
@@ -325,7 +194,7 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         let rig_file = RigFile::read(path)?;
         let resolved =
             args.teleop
-                .with_deadman_of(&rig_file)
+                .with_settings_of(&rig_file)?
                 .resolve(false, None, MappingArg::Relative)?;
         let robot = Robot::open(&rig_file.robot(true)?)?;
         crate::signals::estop_on_signal(robot.runtime.handle(), &resolved.controls.estop)?;
@@ -342,8 +211,14 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             resolved.config.retargeter.name(),
             resolved.controls.deadman.describe()
         )?;
-        let summary = run_on_robot(&robot, &resolved, args.seconds, None)?;
-        print(&summary, out)?;
+        let summary = teleop::summary::on_robot(
+            &robot,
+            &resolved.config,
+            &resolved.controls,
+            run_duration(args.seconds)?,
+            None,
+        )?;
+        write!(out, "{summary}")?;
         return Ok(());
     }
     anyhow::ensure!(
@@ -359,14 +234,13 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         resolved.config.retargeter.name(),
         resolved.controls.deadman.describe()
     )?;
-    let summary = run_with(
-        &rig,
+    let summary = rig.teleop(
         &resolved.config,
-        args.seconds,
+        run_duration(args.seconds)?,
         &resolved.controls,
         None,
     )?;
-    print(&summary, out)?;
+    write!(out, "{summary}")?;
     Ok(())
 }
 

@@ -10,8 +10,9 @@ use calibration::camera::Camera;
 use calibration::images::{self, ImageSet};
 use calibration::intrinsics::{self, IntrinsicsOptions};
 use calibration::markers::{BoardPoints, CornerRefinement, DetectorConfig, detector};
-use calibration::multicam::{self, IntrinsicsRefinement, View};
+use calibration::multicam::{self, IntrinsicsRefinement};
 use calibration::tracking::{ObjectModel, Track, TrackerOptions};
+use calibration::views::RigViews;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -108,28 +109,9 @@ fn detect_folder(
     camera: &str,
 ) -> anyhow::Result<((u32, u32), Vec<BoardPoints>)> {
     let progress = bar(files.len(), camera);
-    let found = calibration::views::detect_board_in_files(
-        board,
-        &DetectorConfig::default(),
-        files,
-        0,
-        &progress,
-    )?;
+    let found = calibration::views::detect_camera(board, files, camera, &progress)?;
     progress.finish_and_clear();
-    let first = found.first().map_or((0, 0), |(size, _)| *size);
-    for (file, (size, _)) in files.iter().zip(&found) {
-        if *size != first {
-            bail!(
-                "camera {camera}: {} is {} × {} but the camera's first image is {} × {}",
-                file.display(),
-                size.0,
-                size.1,
-                first.0,
-                first.1
-            );
-        }
-    }
-    Ok((first, found.into_iter().map(|(_, p)| p).collect()))
+    Ok(found)
 }
 
 pub fn calibrate_intrinsics(args: &IntrinsicsArgs, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -212,39 +194,8 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
     let board = load_board(&args.board)?;
     let set = ImageSet::open(&args.images)?;
     let points_of_board = board.points();
-    let mut views = Vec::new();
+    let RigViews { jobs, views } = calibration::views::detect_rig(&board, &set, bar)?;
     let mut initial = Vec::new();
-    let mut jobs = Vec::new();
-    for (c, name) in set.cameras.iter().enumerate() {
-        let present: Vec<(usize, &Path)> = set.files[c]
-            .iter()
-            .enumerate()
-            .filter_map(|(f, p)| p.as_deref().map(|p| (f, p)))
-            .collect();
-        let paths: Vec<&Path> = present.iter().map(|(_, p)| *p).collect();
-        let (size, points) = detect_folder(&board, &paths, name)?;
-        let own: Vec<(String, BoardPoints)> = present
-            .iter()
-            .zip(&points)
-            .map(|((f, _), p)| (set.frames[*f].clone(), p.clone()))
-            .collect();
-        if own.iter().all(|(_, p)| p.is_empty()) {
-            bail!(
-                "camera {name}: the board was found in none of its {} images",
-                own.len()
-            );
-        }
-        for ((f, _), p) in present.iter().zip(points) {
-            if p.len() >= 6 {
-                views.push(View {
-                    camera: c,
-                    frame: *f,
-                    points: p,
-                });
-            }
-        }
-        jobs.push((name.clone(), size, own));
-    }
     let options = IntrinsicsOptions {
         max_views: args.intrinsics_views.max(3),
         ..IntrinsicsOptions::default()

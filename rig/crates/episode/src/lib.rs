@@ -1319,6 +1319,40 @@ pub struct Recovery {
     pub kept: Vec<String>,
 }
 
+impl std::fmt::Display for Recovery {
+    /// `recovered DIR: …; N frame-sets (T s) intact[, the log's last chunk was cut (…)]; video
+    /// frames: cam00 120, …`, then a `warning:` line for each file kept as it was.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let videos: Vec<String> = self
+            .video_frames
+            .iter()
+            .map(|(camera, frames, lost)| {
+                if *lost > 0 {
+                    format!("{camera} {frames} ({lost} referenced frames lost)")
+                } else {
+                    format!("{camera} {frames}")
+                }
+            })
+            .collect();
+        write!(
+            f,
+            "recovered {}: the recorder had stopped without finishing it; {} frame-sets ({:.2} s) intact{}; video frames: {}",
+            self.dir.display(),
+            self.frame_sets,
+            self.duration_s,
+            self.cut
+                .as_ref()
+                .map(|c| format!(", the log's last chunk was cut ({c})"))
+                .unwrap_or_default(),
+            videos.join(", ")
+        )?;
+        for kept in &self.kept {
+            write!(f, "\nwarning: {kept}")?;
+        }
+        Ok(())
+    }
+}
+
 /// Frames of a video that decode (0 when it does not open).
 fn count_frames(path: &Path) -> u64 {
     let mut n = 0u64;

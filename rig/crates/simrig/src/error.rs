@@ -103,6 +103,18 @@ pub enum Error {
         /// Why it stopped.
         stopped: String,
     },
+    /// A loop rate that is not a positive finite number.
+    #[error(transparent)]
+    Rate(#[from] drivers::pacer::InvalidRate),
+    /// The emulated arm kept running after the servo stream stopped.
+    #[error("the watchdog did not pause the emulated arm")]
+    WatchdogSilent,
+    /// The Allegro driver on the emulated CAN bus (starting it, setting its targets).
+    #[error(transparent)]
+    HandDriver(drivers::hand::HandError),
+    /// The demo's tables could not be written out.
+    #[error("cannot write the demo's output")]
+    Output(#[from] std::io::Error),
     /// A progress callback failed (writing the progress out).
     #[error(transparent)]
     Progress(std::io::Error),

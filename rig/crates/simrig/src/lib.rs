@@ -1,5 +1,6 @@
 #![doc = include_str!("../README.md")]
 
+pub mod bench;
 pub mod cameras;
 pub mod demos;
 pub mod error;
@@ -8,6 +9,7 @@ pub mod rig;
 pub mod robot_demo;
 pub mod scene;
 pub mod teleop_capture;
+pub mod tour;
 
 pub use error::{Error, Result};
 pub use rig::{PhysicalWorld, SimRig};

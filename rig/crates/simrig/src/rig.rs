@@ -1,6 +1,7 @@
 //! The simulated rig: every device emulator on its real transport, with the real drivers on top
 //! (xArm6 over loopback TCP, Allegro on the in-process CAN bus, the glove over loopback UDP).
 
+use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -11,13 +12,17 @@ use drivers::can::CanNetwork;
 use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSource};
 use drivers::glove::hands::PositionUnits;
 use drivers::glove::{GloveReceiver, SourceFilter};
+use drivers::hand::Hand;
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator};
+use episode::RobotRecord;
 use nalgebra::Isometry3;
 use retarget::robots::{AllegroJoints, HandSide, XArm6, XArm6Joints};
 use sim::World;
 use teleop::emulated::EmulatedHand;
+use teleop::summary::{TeleopSummary, rms};
+use teleop::{Controls, TeleopConfig, TeleopDevices};
 
 use crate::{Error, Result};
 
@@ -59,8 +64,14 @@ impl SimRig {
     }
 
     fn start_inner(hands: HandModelSource, physics: Option<&PhysicalWorld>) -> Result<Self> {
+        // The runtime carries the servo stream's replies and the glove's datagrams: its
+        // threads run real-time, just below the control loops.
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
+            .thread_name("device-io")
+            .on_thread_start(|| {
+                drivers::realtime::promote(drivers::realtime::Role::Io);
+            })
             .enable_all()
             .build()
             .map_err(Error::Runtime)?;
@@ -132,6 +143,43 @@ impl SimRig {
             glove_emulator,
             _can: can,
         })
+    }
+
+    /// Teleop on this rig for `duration`: the glove emulator's hand drives the arm and the hand.
+    /// The latencies start when a glove datagram leaves the emulator; the hand's tracking error
+    /// is the emulator's joints against the driver's targets at the end.
+    pub fn teleop(
+        &self,
+        config: &TeleopConfig,
+        duration: Duration,
+        controls: &Controls,
+        record: Option<&Sender<RobotRecord>>,
+    ) -> teleop::Result<TeleopSummary> {
+        let devices = TeleopDevices {
+            runtime: self.runtime.handle(),
+            arm: &self.arm,
+            hand: &self.hand,
+            glove: &self.glove,
+        };
+        let report = teleop::run(devices, config, duration, controls, record)?;
+        let hand_tracking_rms = match self.hand.state() {
+            Some(state) => {
+                let truth = self.hand_emulator.positions();
+                let errors: Vec<f64> = truth
+                    .iter()
+                    .zip(state.targets.0)
+                    .map(|(a, b)| a - b)
+                    .collect();
+                rms(&errors)
+            }
+            None => f64::NAN,
+        };
+        Ok(TeleopSummary::of(
+            report,
+            "glove datagram leaving the emulator",
+            |e| self.glove_emulator.sent_at(e.sample_counter),
+            hand_tracking_rms,
+        ))
     }
 }
 

@@ -100,10 +100,12 @@ pub enum HandBus {
 }
 
 /// `[hand]`, checked.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct HandDevice {
     pub bus: HandBus,
     pub side: HandSide,
+    /// The driver's settings: the side's defaults with `[hand]`'s gains and clamp applied.
+    pub config: HandConfig,
 }
 
 /// `[glove]`, checked: where the MVN stream arrives, from whom, in which units.
@@ -187,8 +189,14 @@ impl Robot {
     /// and listens for the glove when the config has one.
     pub fn open(config: &RobotConfig) -> Result<Self, DeviceError> {
         let file = &config.file;
+        // The runtime carries the servo stream's replies and the glove's datagrams: its
+        // threads run real-time, just below the control loops.
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
+            .thread_name("device-io")
+            .on_thread_start(|| {
+                drivers::realtime::promote(drivers::realtime::Role::Io);
+            })
             .enable_all()
             .build()
             .map_err(DeviceError::Runtime)?;
@@ -251,9 +259,10 @@ impl Robot {
     ) -> Result<(AllegroDriver, Option<(CanNetwork, AllegroEmulator)>), DeviceError> {
         match &hand.bus {
             HandBus::Emulated => {
-                let emulated = crate::emulated::EmulatedHand::start(
+                let emulated = crate::emulated::EmulatedHand::start_for(
                     hand.side,
                     "in-process CAN (emulated hand)",
+                    hand.config.clone(),
                 )?;
                 Ok((emulated.driver, Some((emulated.can, emulated.emulator))))
             }
@@ -263,10 +272,7 @@ impl Robot {
                     can: can.clone(),
                     source,
                 })?;
-                Ok((
-                    AllegroDriver::start(bus, HandConfig::default_for(hand.side))?,
-                    None,
-                ))
+                Ok((AllegroDriver::start(bus, hand.config.clone())?, None))
             }
         }
     }

@@ -37,9 +37,19 @@ impl std::fmt::Debug for EmulatedHand {
 impl EmulatedHand {
     /// Starts the emulator at the home pose (its own joint model) and the driver's PD loop.
     pub fn start(side: HandSide, bus: &str) -> Result<Self, EmulatedHandError> {
+        Self::start_for(side, bus, HandConfig::default_for(side))
+    }
+
+    /// As [`EmulatedHand::start`], the driver's PD settings from `config` (a rig file's
+    /// `[hand]` with `can = "emulated"`).
+    pub fn start_for(
+        side: HandSide,
+        bus: &str,
+        config: HandConfig,
+    ) -> Result<Self, EmulatedHandError> {
         let dynamics =
             SimpleJointDynamics::new(DynamicsConfig::allegro_v4(side)?, &AllegroJoints::home());
-        Self::start_with(side, bus, Box::new(dynamics))
+        Self::start_configured(bus, Box::new(dynamics), config)
     }
 
     /// As [`EmulatedHand::start`], the joints moved by `dynamics`.
@@ -47,6 +57,16 @@ impl EmulatedHand {
         side: HandSide,
         bus: &str,
         dynamics: Box<dyn JointDynamics>,
+    ) -> Result<Self, EmulatedHandError> {
+        Self::start_configured(bus, dynamics, HandConfig::default_for(side))
+    }
+
+    /// As [`EmulatedHand::start_with`], the driver's PD settings (gains, clamp, filter) from
+    /// `config` (a rig file's `[hand]`).
+    pub fn start_configured(
+        bus: &str,
+        dynamics: Box<dyn JointDynamics>,
+        config: HandConfig,
     ) -> Result<Self, EmulatedHandError> {
         let can = CanNetwork::new(bus);
         let emulator = AllegroEmulator::spawn(can.node(), HandEmulatorConfig::default(), dynamics);
@@ -56,7 +76,7 @@ impl EmulatedHand {
         // protect a real hand.
         let config = HandConfig {
             missing_periods: 50.0,
-            ..HandConfig::default_for(side)
+            ..config
         };
         let driver = AllegroDriver::start(can.node(), config)?;
         Ok(Self {

@@ -33,11 +33,21 @@ pub enum Error {
     /// A robot model, a kinematics solve or a trajectory representation failed.
     #[error(transparent)]
     Model(Box<retarget::Error>),
+    /// A device of the rig file (the glove silent, absent).
+    #[error(transparent)]
+    Device(Box<crate::devices::DeviceError>),
     /// A loop rate that is not a positive number of hertz.
     #[error(transparent)]
     Rate(#[from] InvalidRate),
 
     // Teleop.
+    #[error("cannot start a teleop thread")]
+    Thread(#[source] std::io::Error),
+    #[error("the {0} panicked")]
+    Panicked(&'static str),
+    /// The capture recorded beside teleop.
+    #[error(transparent)]
+    Capture(Box<capture::Error>),
     #[error("teleop could not start streaming: {cause}")]
     StartStreaming { cause: ArmError },
     /// The arm's state stream went stale, non-finite or unexpected: the arm was stopped.

@@ -3,6 +3,7 @@
 pub mod devices;
 pub mod emulated;
 mod error;
+pub mod recording;
 pub mod replay;
 pub mod session;
 pub mod summary;

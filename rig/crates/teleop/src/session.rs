@@ -31,6 +31,7 @@ use drivers::deadman::Deadman;
 use drivers::glove::{GloveReceiver, GloveSample};
 use drivers::hand::Hand;
 use drivers::pacer::{LoopPacer, LoopStats, SystemClock};
+use drivers::realtime::Role;
 use drivers::safety::SafeArm;
 use nalgebra::{Isometry3, Translation3};
 use retarget::geometry::{ArmBase, Flange, Pelvis, Tcp, Transform, Wrist};
@@ -268,8 +269,9 @@ fn hand_worker<A: Arm + 'static>(
     }
 }
 
-/// Runs teleop for `duration` (or until the e-stop): the arm loop on this thread at the
-/// configured rate, the hand retargeted on its own thread as samples arrive. With `record`, the
+/// Runs teleop for `duration` (or until the e-stop): the arm loop at the configured rate and the
+/// hand retargeted as samples arrive, each on a thread of its own that asks for real-time
+/// scheduling ([`drivers::realtime`]). With `record`, the
 /// actions sent and the measured states go there as they happen.
 pub fn run<A: Arm + 'static>(
     devices: TeleopDevices<'_, A>,
@@ -281,9 +283,27 @@ pub fn run<A: Arm + 'static>(
     let stop = AtomicBool::new(false);
     let log = Mutex::new(HandLog::default());
     std::thread::scope(|scope| {
-        scope.spawn(|| hand_worker(&devices, config, &controls.deadman, &stop, &log));
-        let result = ArmSession::new(devices, config, controls, record, &log)
-            .and_then(|session| session.run(duration));
+        let spawn = |name: &str| std::thread::Builder::new().name(name.into());
+        spawn("teleop-hand")
+            .spawn_scoped(scope, || {
+                drivers::realtime::promote(Role::HandWorker);
+                hand_worker(&devices, config, &controls.deadman, &stop, &log)
+            })
+            .map_err(Error::Thread)?;
+        // The arm loop on a thread of its own, so that its real-time priority ends with it.
+        let arm = spawn("teleop-arm")
+            .spawn_scoped(scope, || {
+                drivers::realtime::promote(Role::ArmLoop);
+                ArmSession::new(devices, config, controls, record, &log)
+                    .and_then(|session| session.run(duration))
+            })
+            .map_err(|e| {
+                stop.store(true, Ordering::SeqCst);
+                Error::Thread(e)
+            })?;
+        let result = arm
+            .join()
+            .unwrap_or(Err(Error::Panicked("teleop arm loop")));
         stop.store(true, Ordering::SeqCst);
         result
     })
@@ -360,6 +380,17 @@ struct ArmSession<'a, A: Arm + 'static> {
 }
 
 impl<'a, A: Arm + 'static> ArmSession<'a, A> {
+    /// Allocates the logs that grow with the run up front (up to ten minutes' worth), so that
+    /// neither the loop nor the hand worker reallocates them while holding its deadline (and
+    /// the hand worker never holds the log's lock through a reallocation the loop waits on).
+    fn reserve(&mut self, duration: Duration) {
+        let cycles = (duration.as_secs_f64().min(600.0) * self.config.rate_hz) as usize;
+        self.report.events.reserve(cycles);
+        self.report.arm_tracking_errors.reserve(cycles);
+        self.torque_times.reserve(cycles);
+        lock(self.log).set.reserve(cycles);
+    }
+
     /// The session before its first cycle: the clutch disengaged, the pacer at the loop rate.
     fn new(
         devices: TeleopDevices<'a, A>,
@@ -420,6 +451,7 @@ impl<'a, A: Arm + 'static> ArmSession<'a, A> {
 
     /// Streams for `duration` from now, the e-stop or a fault ending it sooner.
     fn run(mut self, duration: Duration) -> Result<TeleopReport> {
+        self.reserve(duration);
         self.start_streaming()?;
         let started = Instant::now();
         while started.elapsed() < duration {

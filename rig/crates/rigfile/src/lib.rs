@@ -1,67 +1,18 @@
-//! The rig file, read once into one typed structure ([`RigFile`]): the capture's cameras,
-//! trigger box, calibration and objects (`rig capture --config`, `rig record mocap --config`), the
-//! robot's arm and hand, the glove stream and the deadman pendant (`rig teleop --config`,
-//! `rig replay --config`, `rig record teleop --config`). Each command takes the parts it needs:
-//! [`RigFile::capture`] checks the capture's sections into the [`CaptureSetup`] that opens its
-//! [`Pipeline`], [`RigFile::robot`] checks the robot's sections into the [`RobotConfig`] that
-//! [`Robot::open`] connects, [`RigFile::deadman`] gives the pendant. Every value is checked before
-//! anything is opened, and every error names the file and the key.
-//!
-//! ```toml
-//! calibration = "calibration.toml"           # from `rig calibrate cameras` (aniposelib)
-//! objects = ["objects/bottle.toml"]          # tracked; the first is the task's object (O)
-//! task = "pick up the bottle"
-//! fps = 30.0
-//!
-//! [trigger]                                  # without it: free-running cameras, software sync
-//! port = "/dev/ttyACM0"
-//!
-//! [glove]                                    # the MVN stream; without it: no hand
-//! listen = "192.168.1.10:9763"               # this machine's address on the rig's network
-//! source = "192.168.1.20"                    # the MVN host (IP or IP:port): required, other
-//!                                            # senders are dropped
-//! units = "auto"                             # auto, metres or centimetres
-//!
-//! [[cameras]]
-//! name = "cam00"                             # as in the calibration
-//! source = "0"                               # V4L2 index, device path, video file, RTSP URL,
-//!                                            # GStreamer pipeline, or folder:<dir> of images
-//! width = 1280
-//! height = 800
-//! exposure = 50                              # backend units
-//! external_trigger = true
-//!
-//! [arm]
-//! host = "192.168.1.207"                     # the xArm controller
-//! tcp_offset = [0.0, 0.0, 0.05, 0.0, -1.5708, 3.1416]  # the hand's palm frame on the flange:
-//!                                            # x, y, z (m), roll, pitch, yaw (rad)
-//! # command_port = 502, real_time_port = 30003
-//!
-//! [hand]
-//! can = "can0"                               # SocketCAN interface; "emulated": the Allegro
-//!                                            # emulator on an in-process bus (no hand attached)
-//! side = "right"
-//!
-//! [deadman]                                  # the pendant (`rig teleop`, docs/teleop.md)
-//! listen = "192.168.1.10:9870"
-//! source = "192.168.1.30"
-//! key_file = "pendant.key"                   # hex, at least 32 bytes, chmod 600
-//! ```
-//!
-//! Relative paths are relative to the rig file. Without a `[trigger]`, frames are grouped by
-//! timestamp within `sync_tolerance_ms` (default: a third of a frame), except when every camera
-//! replays a folder: then image k of every folder is frame-set k (`replay = "realtime"` replays
-//! each folder at `fps` and groups by timestamp, as live cameras). A file for the robot alone
-//! needs none of the capture's keys. `tcp_offset` must be finite, each axis and the distance
-//! within [`teleop::devices::TCP_OFFSET_MAX_M`], angles within ±2π.
+#![doc = include_str!("../README.md")]
+
+mod error;
+
+pub use error::{Error, MissingKey, Result};
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, bail, ensure};
 use capture::Pipeline;
 use capture::setup::{CameraSetup, CaptureSetup, GloveStream, Models, Replay};
+use drivers::allegro::driver::HandConfig;
+use drivers::allegro::settings::PdSettings;
 use drivers::glove::hands::PositionUnits;
+use drivers::realtime::RealtimeConfig;
 use drivers::source::SourceFilter;
 use drivers::xarm::driver::DriverConfig;
 use retarget::robots::HandSide;
@@ -106,6 +57,8 @@ struct Sections {
     hand: Option<HandSection>,
     #[serde(default)]
     deadman: Option<DeadmanSection>,
+    #[serde(default)]
+    realtime: Option<RealtimeSection>,
 }
 
 /// The capture's keys, present.
@@ -182,6 +135,32 @@ struct HandSection {
     can: String,
     #[serde(default)]
     side: Option<String>,
+    /// The PD gains: a vendor preset's name (`drivers::allegro::gains::GainPreset`).
+    #[serde(default)]
+    gains: Option<String>,
+    /// 16 proportional gains (duty per rad, CAN order) replacing the preset's.
+    #[serde(default)]
+    kp: Option<Vec<f64>>,
+    /// 16 derivative gains (duty per rad/s, CAN order) replacing the preset's.
+    #[serde(default)]
+    kd: Option<Vec<f64>>,
+    /// A clamp of the position error before the P term, rad (none: the vendor's law).
+    #[serde(default)]
+    max_error: Option<f64>,
+}
+
+/// `[hand]`'s PD settings, checked (`what` names the file in the errors).
+fn hand_pd(hand: &HandSection, what: &str) -> Result<PdSettings> {
+    let pd = PdSettings {
+        gains: hand.gains.clone(),
+        kp: hand.kp.clone(),
+        kd: hand.kd.clone(),
+        max_error: hand.max_error,
+    };
+    if let Err(e) = pd.apply(HandConfig::default_for(HandSide::Right)) {
+        return Err(Error::invalid(format!("{what}: [hand] {e}")));
+    }
+    Ok(pd)
 }
 
 /// `[deadman]`: the pendant of a real rig.
@@ -194,31 +173,53 @@ pub struct DeadmanSection {
     pub key_file: PathBuf,
 }
 
+/// `[realtime]`: how the control threads are scheduled (docs/realtime.md).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RealtimeSection {
+    /// SCHED_FIFO for the control threads (false: SCHED_OTHER).
+    #[serde(default = "yes")]
+    enabled: bool,
+    /// The PD loop's priority, 4–98; the other control threads run up to 3 below.
+    #[serde(default)]
+    priority: Option<u8>,
+    /// mlockall once the first control thread is promoted.
+    #[serde(default = "yes")]
+    lock_memory: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
 /// A capture described by the rig file at `path` ([`RigFile::read`], then [`RigFile::capture`]).
-pub fn load(path: &Path, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
+pub fn load(path: &Path, seconds: Option<f64>) -> Result<Pipeline> {
     RigFile::read(path)?.capture(seconds)
 }
 
 /// The robot of the rig file at `path`, connected ([`RigFile::robot`], then [`Robot::open`]).
-pub fn open_robot(path: &Path, glove: bool) -> anyhow::Result<Robot> {
+pub fn open_robot(path: &Path, glove: bool) -> Result<Robot> {
     Ok(Robot::open(&RigFile::read(path)?.robot(glove)?)?)
 }
 
 /// The joints of the rig file's arm at `path`, read without a command that changes the
 /// controller ([`RigFile::arm`], then [`Robot::read_arm`]).
-pub fn read_arm(path: &Path) -> anyhow::Result<teleop::devices::ArmReading> {
+pub fn read_arm(path: &Path) -> Result<teleop::devices::ArmReading> {
     let (file, arm) = RigFile::read(path)?.arm()?;
     Ok(Robot::read_arm(&file, &arm)?)
 }
 
 impl RigFile {
     /// Reads and parses the rig file at `path` (the errors name it).
-    pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let what = path.display();
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the rig file {what}"))?;
-        let sections =
-            toml::from_str(&text).with_context(|| format!("the rig file {what} is not valid"))?;
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let sections = toml::from_str(&text).map_err(|source| Error::Parse {
+            path: path.to_owned(),
+            source: Box::new(source),
+        })?;
         Ok(Self {
             path: path.to_owned(),
             sections,
@@ -248,12 +249,29 @@ impl RigFile {
         })
     }
 
+    /// `[realtime]`, checked (the default when the file has none).
+    pub fn realtime(&self) -> Result<RealtimeConfig> {
+        let Some(r) = &self.sections.realtime else {
+            return Ok(RealtimeConfig::default());
+        };
+        let config = RealtimeConfig {
+            enabled: r.enabled,
+            priority: r.priority.unwrap_or(RealtimeConfig::default().priority),
+            lock_memory: r.lock_memory,
+        };
+        config.check().map_err(|source| Error::Realtime {
+            file: self.what(),
+            source,
+        })?;
+        Ok(config)
+    }
+
     /// The capture's required keys, or the error naming the first one missing.
-    fn capture_keys(&self) -> anyhow::Result<CaptureKeys<'_>> {
+    fn capture_keys(&self) -> Result<CaptureKeys<'_>> {
         let s = &self.sections;
-        let missing = |key: &str| {
-            anyhow::anyhow!("missing field `{key}`")
-                .context(format!("the rig file {} is not valid", self.what()))
+        let missing = |key: &'static str| Error::Missing {
+            file: self.what(),
+            source: MissingKey(key),
         };
         Ok(CaptureKeys {
             calibration: s
@@ -268,15 +286,15 @@ impl RigFile {
 
     /// The capture the file describes, its sources opened. `seconds` bounds it (`None`: until
     /// the sources end or the operator stops it).
-    pub fn capture(&self, seconds: Option<f64>) -> anyhow::Result<Pipeline> {
+    pub fn capture(&self, seconds: Option<f64>) -> Result<Pipeline> {
         let keys = self.capture_keys()?;
         let what = self.what();
         check_values(&self.sections, &keys, &what, seconds)?;
         if keys.cameras.is_empty() {
-            bail!("{what}: no [[cameras]]");
+            return Err(Error::invalid(format!("{what}: no [[cameras]]")));
         }
         if keys.objects.is_empty() {
-            bail!("{what}: no objects to track");
+            return Err(Error::invalid(format!("{what}: no objects to track")));
         }
         // The glove's settings are checked before any camera opens.
         let glove = match &self.sections.glove {
@@ -296,7 +314,11 @@ impl RigFile {
         let replay = match self.sections.replay.as_deref().unwrap_or("in-step") {
             "in-step" => Replay::InStep,
             "realtime" => Replay::Realtime,
-            other => bail!("{what}: replay {other:?}: in-step or realtime"),
+            other => {
+                return Err(Error::invalid(format!(
+                    "{what}: replay {other:?}: in-step or realtime"
+                )));
+            }
         };
         let setup = CaptureSetup {
             source: what,
@@ -319,25 +341,33 @@ impl RigFile {
 
     /// The robot's sections checked (`[arm]`, `[hand]`, and `[glove]` when `glove`), in the
     /// order an operator fixes them; nothing connects.
-    pub fn robot(&self, glove: bool) -> anyhow::Result<RobotConfig> {
+    pub fn robot(&self, glove: bool) -> Result<RobotConfig> {
         let what = self.what();
         let arm_section = self.arm_section()?;
-        let hand_section = self
-            .sections
-            .hand
-            .as_ref()
-            .with_context(|| format!("{what} has no [hand] section (can = the interface)"))?;
+        let hand_section = self.sections.hand.as_ref().ok_or_else(|| {
+            Error::invalid(format!(
+                "{what} has no [hand] section (can = the interface)"
+            ))
+        })?;
         let side = match hand_section.side.as_deref().unwrap_or("right") {
             "right" => HandSide::Right,
             "left" => HandSide::Left,
-            other => bail!("{what}: [hand] side {other:?}: right or left"),
+            other => {
+                return Err(Error::invalid(format!(
+                    "{what}: [hand] side {other:?}: right or left"
+                )));
+            }
         };
-        // The arm's settings are checked before anything connects.
+        // The hand's PD settings and the arm's are checked before anything connects.
+        let hand_config = hand_pd(hand_section, &what)?
+            .apply(HandConfig::default_for(side))
+            .map_err(|e| Error::invalid(format!("{what}: [hand] {e}")))?;
         let arm = arm_config(arm_section, &what)?;
-        ensure!(
-            !hand_section.can.trim().is_empty(),
-            "{what}: [hand] can is empty: the SocketCAN interface (e.g. \"can0\") or \"emulated\""
-        );
+        if hand_section.can.trim().is_empty() {
+            return Err(Error::invalid(format!(
+                "{what}: [hand] can is empty: the SocketCAN interface (e.g. \"can0\") or \"emulated\""
+            )));
+        }
         let bus = if hand_section.can == "emulated" {
             HandBus::Emulated
         } else {
@@ -347,60 +377,71 @@ impl RigFile {
         let glove = match (glove, &self.sections.glove) {
             (false, _) => None,
             (true, None) => {
-                bail!("{what} has no [glove] section (listen = the MVN stream's address)")
+                return Err(Error::invalid(format!(
+                    "{what} has no [glove] section (listen = the MVN stream's address)"
+                )));
             }
             (true, Some(g)) => Some(glove_config(g, &what)?),
         };
         Ok(RobotConfig {
             file: what,
             arm,
-            hand: HandDevice { bus, side },
+            hand: HandDevice {
+                bus,
+                side,
+                config: hand_config,
+            },
             glove,
         })
     }
 
     /// `[arm]` checked, for the read-only connection of `rig replay --dry-run`.
-    pub fn arm(&self) -> anyhow::Result<(String, ArmConfig)> {
+    pub fn arm(&self) -> Result<(String, ArmConfig)> {
         let what = self.what();
         let arm = arm_config(self.arm_section()?, &what)?;
         Ok((what, arm))
     }
 
     /// `[arm]`, or the error saying the file has none.
-    fn arm_section(&self) -> anyhow::Result<&ArmSection> {
-        self.sections.arm.as_ref().with_context(|| {
-            format!(
+    fn arm_section(&self) -> Result<&ArmSection> {
+        self.sections.arm.as_ref().ok_or_else(|| {
+            Error::invalid(format!(
                 "{} has no [arm] section (host = the xArm's address)",
                 self.what()
-            )
+            ))
         })
     }
 }
 
 /// `[arm]` checked: the driver settings and the TCP offset, every value named on failure.
-fn arm_config(arm: &ArmSection, what: &str) -> anyhow::Result<ArmConfig> {
+fn arm_config(arm: &ArmSection, what: &str) -> Result<ArmConfig> {
     for (key, port) in [
         ("command_port", arm.command_port),
         ("real_time_port", arm.real_time_port),
     ] {
-        ensure!(
-            port != Some(0),
-            "{what}: [arm] {key} = 0: a port is 1 to 65535"
-        );
+        if port == Some(0) {
+            return Err(Error::invalid(format!(
+                "{what}: [arm] {key} = 0: a port is 1 to 65535"
+            )));
+        }
     }
-    ensure!(
-        !arm.host.is_unspecified() && !arm.host.is_multicast(),
-        "{what}: [arm] host = {}: the controller's own address",
-        arm.host
-    );
+    if arm.host.is_unspecified() || arm.host.is_multicast() {
+        return Err(Error::invalid(format!(
+            "{what}: [arm] host = {}: the controller's own address",
+            arm.host
+        )));
+    }
     let tcp_offset = match arm.tcp_offset {
         None => None,
-        Some(v) => Some(teleop::devices::tcp_offset(v).with_context(|| {
-            format!(
-                "{what}: [arm] tcp_offset = [{}]",
-                v.map(|x| x.to_string()).join(", ")
-            )
-        })?),
+        Some(v) => Some(
+            teleop::devices::tcp_offset(v).map_err(|e| Error::TcpOffset {
+                key: format!(
+                    "{what}: [arm] tcp_offset = [{}]",
+                    v.map(|x| x.to_string()).join(", ")
+                ),
+                source: Box::new(e),
+            })?,
+        ),
     };
     let defaults = DriverConfig::default();
     let driver = DriverConfig {
@@ -414,21 +455,26 @@ fn arm_config(arm: &ArmSection, what: &str) -> anyhow::Result<ArmConfig> {
 
 /// `[glove]` checked: its units, and its source, required so that only the rig's MVN host
 /// drives it (`what` names the file in the errors).
-fn glove_config(glove: &GloveSection, what: &str) -> anyhow::Result<GloveConfig> {
+fn glove_config(glove: &GloveSection, what: &str) -> Result<GloveConfig> {
     let units = match glove.units.as_deref().unwrap_or("auto") {
         "auto" => PositionUnits::Auto,
         "metres" | "meters" | "m" => PositionUnits::Metres,
         "centimetres" | "centimeters" | "cm" => PositionUnits::Centimetres,
-        other => bail!("{what}: glove units {other:?}: auto, metres or centimetres"),
+        other => {
+            return Err(Error::invalid(format!(
+                "{what}: glove units {other:?}: auto, metres or centimetres"
+            )));
+        }
     };
-    let source = glove.source.as_deref().with_context(|| {
-        format!(
+    let source = glove.source.as_deref().ok_or_else(|| {
+        Error::invalid(format!(
             "{what}: [glove] source is required: the MVN host's address (e.g. source = \"192.168.1.20\"); datagrams from any other sender are dropped"
-        )
+        ))
     })?;
-    let source: SourceFilter = source
-        .parse()
-        .with_context(|| format!("{what}: [glove] source = {source:?}"))?;
+    let source: SourceFilter = source.parse().map_err(|e| Error::GloveSource {
+        key: format!("{what}: [glove] source = {source:?}"),
+        source: e,
+    })?;
     Ok(GloveConfig {
         listen: glove.listen,
         units,
@@ -446,45 +492,61 @@ fn check_values(
     keys: &CaptureKeys<'_>,
     what: &str,
     seconds: Option<f64>,
-) -> anyhow::Result<()> {
+) -> Result<()> {
     let fps = keys.fps;
     if !(fps.is_finite() && fps > 0.0 && fps <= 240.0) {
-        bail!("{what}: fps = {}: must be more than 0 and at most 240", fps);
+        return Err(Error::invalid(format!(
+            "{what}: fps = {}: must be more than 0 and at most 240",
+            fps
+        )));
     }
     if let Some(s) = seconds {
-        crate::cli_values::duration(s, &format!("{what}: the capture's seconds"))?;
+        // As the command line's --seconds: more than 0, at most a day.
+        if !(s > 0.0 && s <= 86_400.0) {
+            return Err(Error::invalid(format!(
+                "{what}: the capture's seconds = {s}: must be more than 0 and at most 86400 s (one day)"
+            )));
+        }
     }
     // Frames of one set must not be grouped across frames: at most one frame period.
     let frame_ms = 1000.0 / fps;
     if let Some(t) = file.sync_tolerance_ms
         && !(t > 0.0 && t <= frame_ms)
     {
-        bail!(
+        return Err(Error::invalid(format!(
             "{what}: sync_tolerance_ms = {t}: must be more than 0 and at most {frame_ms:.1} (one frame at {} fps)",
             fps
-        );
+        )));
     }
     if let Some(t) = &file.trigger
         && t.port.trim().is_empty()
     {
-        bail!("{what}: [trigger] port is empty: the trigger box's serial port (e.g. /dev/ttyACM0)");
+        return Err(Error::invalid(format!(
+            "{what}: [trigger] port is empty: the trigger box's serial port (e.g. /dev/ttyACM0)"
+        )));
     }
     let mut names = std::collections::HashSet::new();
     for (i, c) in keys.cameras.iter().enumerate() {
         if c.name.trim().is_empty() {
-            bail!("{what}: [[cameras]] number {}: the name is empty", i + 1);
+            return Err(Error::invalid(format!(
+                "{what}: [[cameras]] number {}: the name is empty",
+                i + 1
+            )));
         }
         if !names.insert(c.name.as_str()) {
-            bail!("{what}: camera {}: listed twice in [[cameras]]", c.name);
+            return Err(Error::invalid(format!(
+                "{what}: camera {}: listed twice in [[cameras]]",
+                c.name
+            )));
         }
         for (key, side) in [("width", c.width), ("height", c.height)] {
             if let Some(side) = side
                 && !(16..=MAX_IMAGE_SIDE).contains(&side)
             {
-                bail!(
+                return Err(Error::invalid(format!(
                     "{what}: camera {}: {key} = {side}: must be from 16 to {MAX_IMAGE_SIDE} pixels",
                     c.name
-                );
+                )));
             }
         }
         // Backend units: V4L2 counts 100 µs steps (up to 10 s here); some OpenCV backends take
@@ -492,10 +554,10 @@ fn check_values(
         if let Some(exposure) = c.exposure
             && !(-20.0..=100_000.0).contains(&exposure)
         {
-            bail!(
+            return Err(Error::invalid(format!(
                 "{what}: camera {}: exposure = {exposure}: must be between -20 and 100000 (backend units; V4L2: 100 µs steps)",
                 c.name
-            );
+            )));
         }
     }
     Ok(())

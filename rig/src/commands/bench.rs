@@ -1,0 +1,86 @@
+//! `rig bench teleop`: the teleop loop on the simulated rig alone, then while the capture
+//! records the simulated cameras ([`simrig::bench`]), the medians side by side.
+
+use std::io::Write;
+use std::time::Duration;
+
+use simrig::bench::{BenchTable, LoopFigures};
+
+use crate::cli::{BenchTeleopArgs, MappingArg};
+
+pub fn teleop(args: &BenchTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    let duration = crate::commands::teleop::run_duration(args.seconds)?;
+    let root = match &args.keep {
+        Some(dir) => dir.clone(),
+        None => std::env::temp_dir().join(format!("rig-bench-teleop-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&root)?;
+    writeln!(
+        out,
+        "rig bench teleop: {} s of teleop on the simulated rig, {} runs alone and {} while {} cameras ({}×{} at {} Hz) record; {} cores",
+        args.seconds,
+        args.runs,
+        args.runs,
+        args.cameras.cameras,
+        args.cameras.width,
+        args.cameras.height,
+        args.cameras.fps,
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    )?;
+    let result = runs(args, duration, &root, out);
+    if args.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&root);
+    }
+    let table = result?;
+    writeln!(out, "{table}")?;
+    Ok(())
+}
+
+/// The idle runs, then the loaded ones, each on a fresh simulated rig.
+fn runs(
+    args: &BenchTeleopArgs,
+    duration: Duration,
+    root: &std::path::Path,
+    out: &mut dyn Write,
+) -> anyhow::Result<BenchTable> {
+    let mut table = BenchTable {
+        idle: Vec::new(),
+        loaded: Vec::new(),
+    };
+    for run in 1..=args.runs {
+        let resolved = args.teleop.resolve(true, None, MappingArg::Relative)?;
+        let figures = simrig::bench::idle(&resolved.config, &resolved.controls, duration)?;
+        progress(out, "idle", run, &figures)?;
+        table.idle.push(figures);
+    }
+    for run in 1..=args.runs {
+        let plan = args.cameras.plan(args.seconds, "bottle")?;
+        let frames = (plan.t_world_base(), plan.t_world_pelvis());
+        let resolved = args
+            .teleop
+            .resolve(true, Some(frames), MappingArg::Absolute)?;
+        let figures = simrig::bench::loaded(
+            plan,
+            &resolved.config,
+            &resolved.controls,
+            &root.join(format!("run{run}")),
+        )?;
+        progress(out, "loaded", run, &figures)?;
+        table.loaded.push(figures);
+    }
+    Ok(table)
+}
+
+/// One run's line.
+fn progress(out: &mut dyn Write, what: &str, run: u32, f: &LoopFigures) -> anyhow::Result<()> {
+    writeln!(
+        out,
+        "  {what} run {run}: {} overruns, glove → servo p99 {:.2} ms, PD jitter p99 {:.2} ms, capture drops {}",
+        f.arm_loop.overruns,
+        f.teleop.arm_latency.p99_ms,
+        f.pd_loop.jitter_p99.as_secs_f64() * 1e3,
+        f.capture_drops
+    )?;
+    out.flush()?;
+    Ok(())
+}
