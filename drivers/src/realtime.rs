@@ -31,8 +31,8 @@ pub struct RealtimeConfig {
     pub enabled: bool,
     /// The PD loop's SCHED_FIFO priority; the other control threads run 1–3 below it.
     pub priority: u8,
-    /// Lock the process's memory (`mlockall`, current and future pages) once the first control
-    /// thread is promoted, so that no page fault delays a loop.
+    /// Lock the process's memory (`mlockall` of the pages mapped then) once the first control
+    /// thread is promoted, so that no page fault on them delays a loop.
     pub lock_memory: bool,
 }
 
@@ -308,14 +308,19 @@ fn config_enabled(s: &State) -> bool {
     s.config.unwrap_or_default().enabled
 }
 
-/// Locks the process's current and future pages, once; warns if the OS refuses.
+/// Locks the process's pages mapped now, once; warns if the OS refuses.
 fn lock_memory_once() {
     let mut s = state();
     if s.memory.is_some() {
         return;
     }
     use nix::sys::mman::{MlockAllFlags, mlockall};
-    let result = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE).map_err(|e| {
+    // The pages mapped now (the code, the control threads' stacks, what the devices allocated
+    // at start), not future ones: with MCL_FUTURE every later allocation of the capture (frames,
+    // encoders) is populated under the process's memory-map lock, and a control thread's page
+    // fault waits behind it (16 simulated cameras stalled the arm loop 101 ms, tripping the
+    // servo watchdog; without the lock 45 ms; docs/realtime.md).
+    let result = mlockall(MlockAllFlags::MCL_CURRENT).map_err(|e| {
         format!("mlockall: {e}: needs CAP_IPC_LOCK or a memlock limit above the process's size (ulimit -l)")
     });
     if let Err(reason) = &result {

@@ -100,6 +100,18 @@ pub enum Error {
         residual: f64,
         limit: f64,
     },
+    /// A retargeter's or the hand fit's setting that cannot be used (a NaN fails).
+    #[error("{what}: {setting} = {value} must be {expected}")]
+    InvalidSetting {
+        /// Whose setting: `[retargeter] kind = "fingertip"`, `hand fit`.
+        what: String,
+        setting: String,
+        value: f64,
+        expected: String,
+    },
+    /// A flat-hand calibration frame that is not a flat hand.
+    #[error("flat-hand calibration: {detail}")]
+    NotAFlatHand { detail: String },
     #[error("a rotation matrix must be orthonormal with determinant +1 (error {error:e})")]
     NotARotation { error: f64 },
 }

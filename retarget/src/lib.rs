@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 mod error;
+pub mod fit;
 pub mod geometry;
 pub mod hand;
 pub mod kinematics;
@@ -10,6 +11,7 @@ pub mod repr;
 pub mod retargeting;
 pub mod robots;
 pub mod rotation6d;
+pub mod smoothness;
 
 pub use error::Error;
 

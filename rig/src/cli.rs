@@ -74,7 +74,19 @@ pub enum BenchCommand {
     /// The teleop loop alone, then while the capture records the simulated cameras on the same
     /// machine: the arm loop's overruns and period, glove → servo and glove → torque latency,
     /// the PD loop's jitter and the capture's drops, medians of several runs side by side.
-    Teleop(BenchTeleopArgs),
+    Teleop(Box<BenchTeleopArgs>),
+    /// The hand retargeters on a smooth human hand sequence (open → power grasp → pinch, 120 Hz)
+    /// and on the same with 0.5 mm of sensor noise: jitter (mean |Δ²q|), steps over the URDF
+    /// velocity limits, fingertip error and time per frame.
+    Retarget(BenchRetargetArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchRetargetArgs {
+    /// Also write both sequences here (sequence.json, sequence-noisy.json) for
+    /// scripts/bench/dex_retargeting_smoothness.py.
+    #[arg(long, value_name = "DIR")]
+    pub write_sequences: Option<PathBuf>,
 }
 
 /// The simulated rig's synthetic cameras beside teleop: 4 cameras of 640 × 480 at 15 Hz keep up
@@ -372,6 +384,8 @@ pub struct RetargetArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub latent: LatentOptions,
+    #[command(flatten)]
+    pub fit: FitArgs,
     /// Use an episode whose log is cut or damaged (or unfinished) as far as it is intact, with a
     /// warning giving the frame-sets lost; without it such an episode is an error.
     #[arg(long)]
@@ -651,6 +665,31 @@ pub struct TeleopOptions {
     /// (docs/realtime.md).
     #[arg(long, value_parser = cli_values::realtime, value_name = "fifo:PRIORITY|off")]
     pub realtime: Option<drivers::realtime::RealtimeConfig>,
+    #[command(flatten)]
+    pub fit: FitArgs,
+}
+
+/// The operator's hand, and what a frame the retargeter cannot fit gives.
+#[derive(Debug, Clone, Default, Args)]
+pub struct FitArgs {
+    /// The operator's hand size over the nominal adult hand's (0.19 m from the wrist to the
+    /// middle fingertip), 0.5–2; or `flat`: calibrated from a flat hand (teleop: the first glove
+    /// sample, the operator holding the hand flat; `rig retarget`: the demo's first flat-hand
+    /// frame). Default 1.
+    #[arg(long, value_parser = cli_values::hand_scale, value_name = "S|flat")]
+    pub hand_scale: Option<HandScaleArg>,
+    /// Refuse a frame the fingertip IK cannot fit within its residual bound (5 cm): `rig
+    /// retarget` fails, teleop keeps the hand's previous targets. Default: the best fit, counted
+    /// and warned.
+    #[arg(long)]
+    pub strict: bool,
+}
+
+/// What `--hand-scale` names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HandScaleArg {
+    Scale(retarget::fit::HandFit),
+    Flat,
 }
 
 impl Default for TeleopOptions {
@@ -668,6 +707,7 @@ impl Default for TeleopOptions {
             offset: Vec::new(),
             retargeter: RetargeterArg::Fingertip,
             realtime: None,
+            fit: FitArgs::default(),
         }
     }
 }

@@ -519,3 +519,17 @@ pub fn realtime(value: &str) -> Result<RealtimeConfig, String> {
         .map_err(|e| format!("--realtime {value:?}: {e}"))?;
     Ok(config)
 }
+
+/// `--hand-scale`: `flat`, or the operator's hand size over the nominal hand's, checked.
+pub fn hand_scale(value: &str) -> Result<crate::cli::HandScaleArg, String> {
+    if value.trim() == "flat" {
+        return Ok(crate::cli::HandScaleArg::Flat);
+    }
+    let scale: f64 = value
+        .trim()
+        .parse()
+        .map_err(|_| format!("--hand-scale {value:?}: expected a number (e.g. 1.1) or flat"))?;
+    retarget::fit::HandFit::new(scale)
+        .map(crate::cli::HandScaleArg::Scale)
+        .map_err(|e| format!("--hand-scale {value:?}: {e}"))
+}

@@ -74,6 +74,9 @@ fn main() -> ExitCode {
         Command::Bench(BenchCommand::Teleop(args)) => {
             commands::bench::teleop(&args, &mut std::io::stdout().lock())
         }
+        Command::Bench(BenchCommand::Retarget(args)) => {
+            commands::bench::retarget(&args, &mut std::io::stdout().lock())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

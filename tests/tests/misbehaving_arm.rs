@@ -598,8 +598,9 @@ fn a_bad_tcp_offset_is_refused_before_anything_connects() {
             rigfile::open_robot(&path, false).err(),
             rigfile::read_arm(&path).err(),
         ] {
+            // As the rig prints it: the message and its sources.
             let err = err
-                .map(|e| format!("{e:#}"))
+                .map(|e| format!("{:#}", anyhow::Error::from(e)))
                 .unwrap_or_else(|| panic!("{offset} was accepted"));
             assert!(
                 err.contains("rig.toml") && err.contains("tcp_offset") && err.contains(named),

@@ -1,11 +1,13 @@
 //! Retargeting accuracy on synthetic human hands: fingertip error after each method (mean, p95),
 //! and the joint limits on every frame.
 
+use retarget::fit::HandFit;
 use retarget::hand::{HandPoint, HandPose, HandShape, HumanHand};
 use retarget::retargeting::{
     DexPilotConfig, DirectConfig, IkConfig, RetargeterConfig, human_in_palm,
 };
 use retarget::robots::{AllegroHand, Finger, HandSide};
+use retarget::smoothness::{SEQUENCE_RATE_HZ, human_sequence, measure, noisy_human_sequence};
 
 /// A seeded xorshift generator: the same hands every run.
 struct Rng(u64);
@@ -121,4 +123,54 @@ fn fingertip_error_of_every_method() {
         );
     }
     assert!(fingertip < 15.0, "fingertip IK mean error {fingertip} mm");
+}
+
+/// Issue 24: an operator whose hand is 1.3 × the nominal one no longer aborts a run at frame 0:
+/// without a fit every frame is a counted best fit (strict mode keeps the refusal); with the fit
+/// calibrated from a flat hand, none fails, and the position IK stays within the URDF velocity
+/// limit on the smooth and the noisy sequence.
+#[test]
+fn a_bigger_operator_is_fitted_and_the_position_ik_keeps_its_velocity_limits() {
+    let allegro = AllegroHand::builtin(HandSide::Right).unwrap_or_else(|e| panic!("{e}"));
+    let big = HumanHand::new(HandSide::Right, HandShape::default().scaled(1.3));
+    let frames = human_sequence(&big);
+    for config in [
+        RetargeterConfig::Fingertip(IkConfig::default()),
+        RetargeterConfig::FingertipMidjoint(IkConfig::default()),
+    ] {
+        let mut r = config
+            .build(allegro.clone())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let outputs = r.retarget_all(&frames).unwrap_or_else(|e| panic!("{e}"));
+        assert!(outputs[0].fit_failed, "{:?}", outputs[0]);
+        let failed = outputs.iter().filter(|o| o.fit_failed).count();
+        assert_eq!(r.fit_failures(), failed);
+        let mut strict = config
+            .clone()
+            .with_strict(true)
+            .build(allegro.clone())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(strict.retarget_all(&frames).is_err());
+        let fit = HandFit::from_flat_hand(&big.points(&HandPose::flat()))
+            .unwrap_or_else(|e| panic!("{e}"));
+        r.reset();
+        r.set_hand_fit(fit).unwrap_or_else(|e| panic!("{e}"));
+        let fitted = r.retarget_all(&frames).unwrap_or_else(|e| panic!("{e}"));
+        assert!(fitted.iter().all(|o| !o.fit_failed) && r.fit_failures() == 0);
+    }
+    let nominal = HumanHand::new(HandSide::Right, HandShape::default());
+    for frames in [human_sequence(&nominal), noisy_human_sequence(&nominal)] {
+        for config in [
+            RetargeterConfig::Fingertip(IkConfig::default()),
+            RetargeterConfig::FingertipMidjoint(IkConfig::default()),
+        ] {
+            let mut r = config
+                .build(allegro.clone())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let report = measure(r.as_mut(), &frames, SEQUENCE_RATE_HZ, &allegro)
+                .unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(report.steps_over_limit, 0, "{report:?}");
+            assert!(report.fingertip_error_mean_m < 0.01, "{report:?}");
+        }
+    }
 }

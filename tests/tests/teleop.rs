@@ -250,3 +250,81 @@ fn the_deadman_pauses_the_arm_and_holds_the_hand_and_resumes_without_a_jump() {
     assert_eq!(report.arm_errors, 0, "{:?}", report.first_arm_error);
     assert!(report.stopped_by_estop);
 }
+
+/// Both hands held flat in front of the body, not moving.
+#[derive(Debug)]
+struct FlatHands;
+
+impl drivers::glove::emulator::HandScript for FlatHands {
+    fn hands_at(
+        &self,
+        _t: f64,
+    ) -> [(
+        retarget::robots::HandSide,
+        retarget::hand::HandPose,
+        nalgebra::Isometry3<f64>,
+    ); 2] {
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        use retarget::hand::HandPose;
+        use retarget::robots::HandSide;
+        let at = |y: f64, yaw: f64| {
+            Isometry3::from_parts(
+                Translation3::new(0.35, y, 1.05),
+                UnitQuaternion::from_euler_angles(0.3, 0.0, yaw),
+            )
+        };
+        [
+            (
+                HandSide::Right,
+                HandPose::flat(),
+                at(-0.2, std::f64::consts::FRAC_PI_2),
+            ),
+            (
+                HandSide::Left,
+                HandPose::flat(),
+                at(0.25, -std::f64::consts::FRAC_PI_2),
+            ),
+        ]
+    }
+}
+
+/// `--hand-scale flat`: an operator whose first sample is a flat hand (1.15 × the nominal
+/// one) is calibrated and teleop runs; one whose hand is bent at the start is refused with the
+/// reason, and the arm stops.
+#[test]
+fn the_operators_hand_size_is_calibrated_from_a_flat_hand_and_a_bent_one_is_refused() {
+    use drivers::glove::emulator::HandModelSource;
+    use retarget::hand::{HandShape, HumanHand};
+    use retarget::robots::HandSide;
+    use teleop::session::HandFitChoice;
+    let _serial = one_at_a_time();
+    let config = TeleopConfig {
+        hand_fit: HandFitChoice::FromFlatHand,
+        ..TeleopConfig::default()
+    };
+    let big = HandShape::default().scaled(1.15);
+    let rig = SimRig::start_with(HandModelSource {
+        right: HumanHand::new(HandSide::Right, big),
+        left: HumanHand::new(HandSide::Left, big),
+        script: Some(std::sync::Arc::new(FlatHands)),
+        ..HandModelSource::default()
+    })
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let summary = rig
+        .teleop(&config, Duration::from_secs(1), &Controls::default(), None)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    assert!(summary.report.samples > 60, "{summary}");
+    assert_eq!(summary.report.best_fits, 0, "{summary}");
+    drop(rig);
+
+    let rig = SimRig::start().unwrap_or_else(|e| panic!("{e:#}"));
+    let refused = rig
+        .teleop(&config, Duration::from_secs(1), &Controls::default(), None)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_else(|| panic!("a bent hand was taken for a flat one"));
+    assert!(
+        refused.starts_with("the operator's hand size: hold the hand flat when teleop starts"),
+        "{refused}"
+    );
+}

@@ -1,12 +1,22 @@
 //! `rig bench teleop`: the teleop loop on the simulated rig alone, then while the capture
-//! records the simulated cameras ([`simrig::bench`]), the medians side by side.
+//! records the simulated cameras ([`simrig::bench`]), the medians side by side. `rig bench
+//! retarget`: the hand retargeters on a smooth and a noisy human hand sequence
+//! ([`retarget::smoothness`]).
 
 use std::io::Write;
+
+use anyhow::Context;
 use std::time::Duration;
 
 use simrig::bench::{BenchTable, LoopFigures};
 
-use crate::cli::{BenchTeleopArgs, MappingArg};
+use clap::ValueEnum;
+use retarget::hand::{HandShape, HumanHand};
+use retarget::robots::{AllegroHand, HandSide};
+use retarget::smoothness::{self, SEQUENCE_RATE_HZ};
+
+use crate::cli::{BenchRetargetArgs, BenchTeleopArgs, MappingArg};
+use crate::cli_values::RetargeterArg;
 
 pub fn teleop(args: &BenchTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let duration = crate::commands::teleop::run_duration(args.seconds)?;
@@ -82,5 +92,59 @@ fn progress(out: &mut dyn Write, what: &str, run: u32, f: &LoopFigures) -> anyho
         f.capture_drops
     )?;
     out.flush()?;
+    Ok(())
+}
+
+pub fn retarget(args: &BenchRetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    let human = HumanHand::new(HandSide::Right, HandShape::default());
+    let allegro = AllegroHand::builtin(HandSide::Right)?;
+    let sequences = [
+        ("smooth", smoothness::human_sequence(&human)),
+        ("noisy", smoothness::noisy_human_sequence(&human)),
+    ];
+    writeln!(
+        out,
+        "{:<8} {:<20} {:>11} {:>9} {:>12} {:>13} {:>9} {:>9}",
+        "sequence",
+        "method",
+        "|Δ²q| rad",
+        "> v_max",
+        "v max rad/s",
+        "tip mean mm",
+        "max mm",
+        "µs/frame"
+    )?;
+    for (label, frames) in &sequences {
+        for method in RetargeterArg::value_variants() {
+            let config = method.config().with_frame_rate_hz(SEQUENCE_RATE_HZ);
+            let mut r = config.build(allegro.clone())?;
+            let m = smoothness::measure(r.as_mut(), frames, SEQUENCE_RATE_HZ, &allegro)?;
+            writeln!(
+                out,
+                "{label:<8} {:<20} {:>11.3e} {:>9} {:>12.2} {:>13.2} {:>9.2} {:>9.1}",
+                m.method,
+                m.jitter_rad,
+                m.steps_over_limit,
+                m.max_joint_velocity,
+                m.fingertip_error_mean_m * 1e3,
+                m.fingertip_error_max_m * 1e3,
+                m.us_per_frame
+            )?;
+        }
+    }
+    if let Some(dir) = &args.write_sequences {
+        std::fs::create_dir_all(dir)?;
+        for ((_, frames), name) in sequences
+            .iter()
+            .zip(["sequence.json", "sequence-noisy.json"])
+        {
+            let path = dir.join(name);
+            let file = std::fs::File::create(&path)
+                .with_context(|| format!("cannot create {}", path.display()))?;
+            smoothness::write_sequence_json(file, frames, HandSide::Right, SEQUENCE_RATE_HZ)
+                .with_context(|| format!("writing {}", path.display()))?;
+            writeln!(out, "wrote {}", path.display())?;
+        }
+    }
     Ok(())
 }

@@ -143,6 +143,9 @@ pub fn method(
             learned.wrist_smoothing_s = latent.wrist_smoothing;
             Ok(Method::Learned(std::sync::Arc::new(learned)))
         }
-        MethodArg::Retarget(retargeter) => Ok(Method::Retarget(retargeter.config())),
+        MethodArg::Retarget(retargeter) => Ok(Method::Retarget(
+            retargeter.config(),
+            retarget::fit::HandFit::default(),
+        )),
     }
 }

@@ -9,13 +9,16 @@ use plotters::prelude::*;
 use retarget::learned::{EpochLoss, Progress};
 
 use crate::cli::{
-    HumanInitArg, RetargetArgs, SynthesizeArgs, TrainManifoldArgs, TrainOptions, TrainRegressorArgs,
+    HandScaleArg, HumanInitArg, RetargetArgs, SynthesizeArgs, TrainManifoldArgs, TrainOptions,
+    TrainRegressorArgs,
 };
 use experiments::learned::HumanInit;
+use experiments::method::Method;
 use experiments::pipeline::{
     self, Checkpoint, Demo, ManifoldData, ManifoldOptions, RegressorOptions, Synthesis,
     SynthesisOptions, TrainingReport,
 };
+use retarget::fit::HandFit;
 
 fn bar_style() -> ProgressStyle {
     ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps, {elapsed} elapsed, ETA {eta}")
@@ -321,6 +324,32 @@ pub fn synthesize(args: &SynthesizeArgs, out: &mut dyn Write) -> anyhow::Result<
 pub fn retarget(args: &RetargetArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let demo = Demo::load(&args.episode, dataset::export::damaged(args.accept_damaged))?;
     let method = crate::commands::eval::method(&args.method, args.models.as_deref(), &args.latent)?;
+    let method = match method {
+        Method::Retarget(config, _) => {
+            let fit = match args.fit.hand_scale {
+                None => HandFit::default(),
+                Some(HandScaleArg::Scale(fit)) => fit,
+                Some(HandScaleArg::Flat) => {
+                    let fit = experiments::kinematic::flat_hand_fit(&demo.frames)?;
+                    writeln!(
+                        out,
+                        "the demonstrator's hand: {:.3} × the nominal hand (from its first flat-hand frame)",
+                        fit.hand_scale
+                    )?;
+                    fit
+                }
+            };
+            Method::Retarget(config.with_strict(args.fit.strict), fit)
+        }
+        other => {
+            anyhow::ensure!(
+                args.fit.hand_scale.is_none() && !args.fit.strict,
+                "--hand-scale and --strict are for the kinematic retargeters (fingertip, fingertip-midjoint, dexpilot, direct), not --method {}",
+                other.name()
+            );
+            other
+        }
+    };
     let r = demo.retarget_to_file(&method, &args.out)?;
     writeln!(
         out,

@@ -9,12 +9,13 @@ use anyhow::Context;
 use drivers::deadman::{Deadman, PendantConfig, PendantEmulator, PendantKey, SourceFilter};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
-use crate::cli::{MappingArg, TeleopArgs, TeleopOptions};
+use crate::cli::{HandScaleArg, MappingArg, TeleopArgs, TeleopOptions};
 use crate::cli_values::DeadmanArg;
+use retarget::fit::HandFit;
 use rigfile::RigFile;
 use simrig::rig::SimRig;
 use teleop::devices::Robot;
-use teleop::session::{Controls, EStop, TeleopConfig};
+use teleop::session::{Controls, EStop, HandFitChoice, TeleopConfig};
 use teleop::wrist::{MappingConfig, MappingMode, RegistrationFile};
 
 /// The teleop settings and controls that the command line asks for.
@@ -163,11 +164,16 @@ impl TeleopOptions {
             }
         };
         let config = TeleopConfig {
-            retargeter: self.retargeter.config(),
+            retargeter: self.retargeter.config().with_strict(self.fit.strict),
             mapping: MappingConfig {
                 mode,
                 scale: self.scale,
                 ..MappingConfig::default()
+            },
+            hand_fit: match self.fit.hand_scale {
+                None => HandFitChoice::Fixed(HandFit::default()),
+                Some(HandScaleArg::Scale(fit)) => HandFitChoice::Fixed(fit),
+                Some(HandScaleArg::Flat) => HandFitChoice::FromFlatHand,
             },
             ..TeleopConfig::default()
         };

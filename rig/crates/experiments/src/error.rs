@@ -32,6 +32,11 @@ pub enum Error {
         #[source]
         source: Box<retarget::Error>,
     },
+    /// No frame of the demo has a flat hand to calibrate the operator's hand size from.
+    #[error(
+        "episode {episode}: no frame has a flat hand to calibrate the hand's size from (give --hand-scale S instead); the last one tried fails with: {closest}"
+    )]
+    NoFlatHand { episode: String, closest: String },
     /// The arm cannot reach R's first wrist pose, where the episode starts it.
     #[error("episode {episode}: R's first wrist pose")]
     FirstWrist {

@@ -9,6 +9,7 @@ use nalgebra::{Isometry3, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
+use retarget::fit::HandFit;
 use retarget::geometry::{Pelvis, Transform, Wrist};
 use retarget::hand::HandPoints;
 use retarget::repr::{FrameRecord, HumanHandFrame, RobotActionFrame, Trajectory};
@@ -116,6 +117,27 @@ pub fn hand_input(frames: &EpisodeFrames, noise: f64, seed: u64) -> Result<Vec<V
         .collect())
 }
 
+/// The operator's hand fit calibrated from the demo's first flat-hand frame (the human's H).
+pub fn flat_hand_fit(frames: &EpisodeFrames) -> Result<HandFit> {
+    let mut last = None;
+    for (values, valid) in frames.hand.iter().zip(&frames.hand_valid) {
+        let Ok(human) = HumanHandFrame::from_channels(values) else {
+            continue;
+        };
+        if !*valid {
+            continue;
+        }
+        match HandFit::from_flat_hand(&human.fingers) {
+            Ok(fit) => return Ok(fit),
+            Err(e) => last = Some(e.to_string()),
+        }
+    }
+    Err(Error::NoFlatHand {
+        episode: frames.name.clone(),
+        closest: last.unwrap_or_else(|| "no valid hand frame".into()),
+    })
+}
+
 /// The Fingertip IK, R_IK's retargeter (and R_init's of the learned method).
 pub fn fingertip() -> RetargeterConfig {
     RetargeterConfig::Fingertip(Default::default())
@@ -128,13 +150,19 @@ pub fn fingertip() -> RetargeterConfig {
 pub fn retarget_kinematic(
     frames: &EpisodeFrames,
     task: ObjectKind,
-    retargeter: Option<&RetargeterConfig>,
+    retargeter: Option<(&RetargeterConfig, HandFit)>,
     noise: f64,
     seed: u64,
 ) -> Result<Trajectory<RobotActionFrame>> {
     let mapping = demo_wrist_mapping();
     let mut built = match retargeter {
-        Some(r) => Some((r.build(AllegroHand::builtin(HandSide::Right)?)?, r.name())),
+        Some((r, fit)) => {
+            // The velocity bound is per frame: at the episode's rate, not the glove's.
+            let config = r.clone().with_frame_rate_hz(frames.fps);
+            let mut built = config.build(AllegroHand::builtin(HandSide::Right)?)?;
+            built.set_hand_fit(fit)?;
+            Some((built, r.name()))
+        }
         None => None,
     };
     let grasp = sim::grasp::Grasp::for_object(&ObjectSpec::of(task));
@@ -166,6 +194,16 @@ pub fn retarget_kinematic(
             wrist: Transform::from_isometry(flange),
             hand,
         });
+    }
+    if let Some((r, name)) = &built
+        && r.fit_failures() > 0
+    {
+        tracing::warn!(
+            "{}: {} of {} frames could not be fit by {name} within its residual bound; their best fit is used",
+            frames.name,
+            r.fit_failures(),
+            frames.len()
+        );
     }
     Ok(Trajectory::new(frames.fps, out)?)
 }

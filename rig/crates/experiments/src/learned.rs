@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use nalgebra::Isometry3;
+use retarget::fit::HandFit;
 use retarget::hand::{HandPoint, HandPose, HumanHand};
 use retarget::learned::data::Stream;
 use retarget::learned::model::PairEpisode;
@@ -75,7 +76,13 @@ pub fn regressor_pairs(
     task: ObjectKind,
     hand: &AllegroHand,
 ) -> Result<PairEpisode> {
-    let r_ik = kinematic::retarget_kinematic(frames, task, Some(&fingertip()), 0.0, 0)?;
+    let r_ik = kinematic::retarget_kinematic(
+        frames,
+        task,
+        Some((&fingertip(), HandFit::default())),
+        0.0,
+        0,
+    )?;
     let mut robot = Vec::with_capacity(frames.len());
     let mut human = Vec::with_capacity(frames.len());
     for (k, (action, row)) in r_ik.frames().iter().zip(&frames.hand).enumerate() {
@@ -481,7 +488,13 @@ impl Learned {
         seed: u64,
     ) -> Result<(Trajectory<RobotActionFrame>, LatentReport)> {
         let model = self.model(task)?;
-        let r_init = kinematic::retarget_kinematic(frames, task, Some(&fingertip()), noise, seed)?;
+        let r_init = kinematic::retarget_kinematic(
+            frames,
+            task,
+            Some((&fingertip(), HandFit::default())),
+            noise,
+            seed,
+        )?;
         let init_wrists: Vec<Isometry3<f64>> = r_init
             .frames()
             .iter()

@@ -4,6 +4,7 @@
 
 use std::sync::Arc;
 
+use retarget::fit::HandFit;
 use retarget::repr::{RobotActionFrame, Trajectory};
 use retarget::retargeting::RetargeterConfig;
 use sim::objects::ObjectKind;
@@ -16,8 +17,8 @@ use dataset::export::EpisodeFrames;
 /// What turns the human's fingers into the Allegro's.
 #[derive(Debug, Clone)]
 pub enum Method {
-    /// A retargeting method.
-    Retarget(RetargeterConfig),
+    /// A retargeting method, with the operator's hand fit.
+    Retarget(RetargeterConfig, HandFit),
     /// Not retargeting: the scripted Allegro grasp of the task's object ([`sim::grasp::Grasp`]),
     /// closed as far as the human's fingers are. It tells the harness and the world apart from
     /// the retargeting: the wrist path alone, with a hand shape known to hold the object.
@@ -30,7 +31,7 @@ impl Method {
     /// The method's name in the tables and the progress lines.
     pub fn name(&self) -> &'static str {
         match self {
-            Method::Retarget(r) => r.name(),
+            Method::Retarget(r, _) => r.name(),
             Method::Oracle => "oracle",
             Method::Learned(_) => "learned",
         }
@@ -48,7 +49,9 @@ pub fn retarget_demo(
 ) -> Result<Trajectory<RobotActionFrame>> {
     match method {
         Method::Learned(learned) => Ok(learned.retarget(frames, task, noise, seed)?.0),
-        Method::Retarget(r) => kinematic::retarget_kinematic(frames, task, Some(r), noise, seed),
+        Method::Retarget(r, fit) => {
+            kinematic::retarget_kinematic(frames, task, Some((r, *fit)), noise, seed)
+        }
         Method::Oracle => kinematic::retarget_kinematic(frames, task, None, noise, seed),
     }
 }

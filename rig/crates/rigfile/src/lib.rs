@@ -562,3 +562,74 @@ fn check_values(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The message and its sources joined by ": ", as the rig prints an error.
+    fn chain(error: &Error) -> String {
+        let mut text = error.to_string();
+        let mut next = std::error::Error::source(error);
+        while let Some(e) = next {
+            text += &format!(": {e}");
+            next = e.source();
+        }
+        text
+    }
+
+    fn file(text: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let path = dir.path().join("rig.toml");
+        std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
+        (dir, path)
+    }
+
+    #[test]
+    fn realtime_is_read_checked_and_defaulted() {
+        let (_d, path) = file("[realtime]\npriority = 60\nlock_memory = false\n");
+        let config = RigFile::read(&path)
+            .and_then(|f| f.realtime())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            config,
+            RealtimeConfig {
+                enabled: true,
+                priority: 60,
+                lock_memory: false
+            }
+        );
+        let (_d, path) = file("");
+        let none = RigFile::read(&path)
+            .and_then(|f| f.realtime())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(none, RealtimeConfig::default());
+        let (_d, path) = file("[realtime]\nenabled = false\n");
+        let off = RigFile::read(&path)
+            .and_then(|f| f.realtime())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(!off.enabled);
+        let (_d, path) = file("[realtime]\npriority = 99\n");
+        let error = RigFile::read(&path)
+            .and_then(|f| f.realtime())
+            .err()
+            .unwrap_or_else(|| panic!("priority 99 accepted"));
+        let text = chain(&error);
+        assert!(
+            text.starts_with(&format!(
+                "the rig file {}: [realtime] priority: realtime priority 99 is out of range",
+                path.display()
+            )),
+            "{text}"
+        );
+        let (_d, path) = file("[realtime]\npriorty = 60\n");
+        let error = RigFile::read(&path)
+            .err()
+            .unwrap_or_else(|| panic!("a misspelt key accepted"));
+        assert!(
+            chain(&error).contains("unknown field `priorty`"),
+            "{}",
+            chain(&error)
+        );
+    }
+}

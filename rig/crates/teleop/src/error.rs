@@ -62,6 +62,10 @@ pub enum Error {
     /// The hand worker could not build its retargeter.
     #[error("{cause}")]
     Retargeter { cause: Box<retarget::Error> },
+    /// The flat-hand calibration of the operator's hand failed (the first sample was not a flat
+    /// hand).
+    #[error("the operator's hand size: hold the hand flat when teleop starts ({cause})")]
+    HandCalibration { cause: Box<retarget::Error> },
     /// The hand refused the hand worker's targets.
     #[error("{cause}")]
     HandTargets { cause: HandError },

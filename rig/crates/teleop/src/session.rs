@@ -34,6 +34,7 @@ use drivers::pacer::{LoopPacer, LoopStats, SystemClock};
 use drivers::realtime::Role;
 use drivers::safety::SafeArm;
 use nalgebra::{Isometry3, Translation3};
+use retarget::fit::HandFit;
 use retarget::geometry::{ArmBase, Flange, Pelvis, Tcp, Transform, Wrist};
 use retarget::repr::HumanHandFrame;
 use retarget::retargeting::{IkConfig, Retargeter, RetargeterConfig};
@@ -55,6 +56,20 @@ pub struct TeleopConfig {
     pub mapping: MappingConfig,
     /// A glove sample older than this pauses the arm and holds the hand.
     pub glove_timeout: Duration,
+    /// The glove stream's rate, Hz: the retargeter's velocity bound is per sample.
+    pub glove_rate_hz: f64,
+    /// The operator's hand against the nominal hand.
+    pub hand_fit: HandFitChoice,
+}
+
+/// How the operator's hand size is known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HandFitChoice {
+    /// Given (`--hand-scale S`).
+    Fixed(HandFit),
+    /// Calibrated from the first glove sample, the operator holding the hand flat
+    /// (`--hand-scale flat`); a sample that is not a flat hand ends teleop with the reason.
+    FromFlatHand,
 }
 
 impl Default for TeleopConfig {
@@ -65,6 +80,8 @@ impl Default for TeleopConfig {
             retargeter: RetargeterConfig::Fingertip(IkConfig::default()),
             mapping: MappingConfig::default(),
             glove_timeout: Duration::from_millis(100),
+            glove_rate_hz: 120.0,
+            hand_fit: HandFitChoice::Fixed(HandFit::default()),
         }
     }
 }
@@ -112,6 +129,8 @@ pub struct TeleopReport {
     pub last_arm_error: Option<String>,
     /// Hand retargeting failures (the previous targets are kept and the failure counted).
     pub retarget_failures: u64,
+    /// Samples whose fit exceeded the retargeter's residual bound: their best fit was applied.
+    pub best_fits: u64,
     /// Per glove sample: when its first servo command and its hand targets went out.
     pub events: Vec<SampleEvent>,
     /// |commanded TCP − measured TCP| at the end of each cycle, m (sampled every 10th cycle).
@@ -166,6 +185,8 @@ struct HandLog {
     /// (sample counter, when the targets were set, the targets applied).
     set: Vec<(u32, Instant, AllegroJoints)>,
     failures: u64,
+    /// Samples whose fit exceeded the retargeter's residual bound (their best fit was applied).
+    best_fits: u64,
     /// What stopped the worker: teleop ends with it.
     fatal: Option<Error>,
 }
@@ -209,6 +230,29 @@ impl<A: Arm + 'static> std::fmt::Debug for TeleopDevices<'_, A> {
     }
 }
 
+/// The hand worker's retargeter: the configured method at the glove's rate, the operator's fit
+/// set when it is given.
+fn build_retargeter(config: &TeleopConfig) -> retarget::Result<Box<dyn Retargeter>> {
+    let model = AllegroHand::builtin(config.side)?;
+    let mut retargeter = config
+        .retargeter
+        .clone()
+        .with_frame_rate_hz(config.glove_rate_hz)
+        .build(model)?;
+    if let HandFitChoice::Fixed(fit) = config.hand_fit {
+        retargeter.set_hand_fit(fit)?;
+    }
+    Ok(retargeter)
+}
+
+/// Counts a sample applied with its best fit; true for the first and then every 120th (a
+/// warning a second at the glove's rate, not one a sample).
+fn note_best_fit(log: &Mutex<HandLog>) -> bool {
+    let mut log = lock(log);
+    log.best_fits += 1;
+    log.best_fits % 120 == 1
+}
+
 /// Retargets every glove sample as it arrives and sets the hand's targets (the hand's own PD
 /// loop runs at 333 Hz in its driver): the hand does not wait for the arm's loop tick.
 fn hand_worker<A: Arm + 'static>(
@@ -224,16 +268,16 @@ fn hand_worker<A: Arm + 'static>(
         glove,
         ..
     } = *devices;
-    let mut retargeter: Box<dyn Retargeter> =
-        match AllegroHand::builtin(config.side).and_then(|m| config.retargeter.build(m)) {
-            Ok(r) => r,
-            Err(cause) => {
-                lock(log).fatal = Some(Error::Retargeter {
-                    cause: Box::new(cause),
-                });
-                return;
-            }
-        };
+    let mut retargeter = match build_retargeter(config) {
+        Ok(r) => r,
+        Err(cause) => {
+            lock(log).fatal = Some(Error::Retargeter {
+                cause: Box::new(cause),
+            });
+            return;
+        }
+    };
+    let mut calibrated = matches!(config.hand_fit, HandFitChoice::Fixed(_));
     let mut samples = glove.subscribe();
     while !stop.load(Ordering::SeqCst) {
         let next = runtime.block_on(async {
@@ -247,20 +291,46 @@ fn hand_worker<A: Arm + 'static>(
         let Some(human) = hand_of(&sample, config.side) else {
             continue;
         };
+        if !calibrated {
+            let fit = HandFit::from_flat_hand(&human.fingers)
+                .and_then(|fit| retargeter.set_hand_fit(fit).map(|()| fit));
+            match fit {
+                Ok(fit) => tracing::info!(
+                    "the operator's hand: {:.3} × the nominal hand (from the flat hand)",
+                    fit.hand_scale
+                ),
+                Err(cause) => {
+                    lock(log).fatal = Some(Error::HandCalibration {
+                        cause: Box::new(cause),
+                    });
+                    return;
+                }
+            }
+            calibrated = true;
+        }
         if !deadman.state().enabled() {
             // The deadman holds the hand where it is.
             continue;
         }
         match retargeter.retarget(&human.fingers) {
-            Ok(out) => match hand.set_targets(&out.joints) {
-                Ok(applied) => lock(log)
-                    .set
-                    .push((sample.sample_counter, Instant::now(), applied)),
-                Err(cause) => {
-                    lock(log).fatal = Some(Error::HandTargets { cause });
-                    return;
+            Ok(out) => {
+                if out.fit_failed && note_best_fit(log) {
+                    tracing::warn!(
+                        "the hand's fit exceeds the retargeter's residual bound: its best fit is applied (counted)"
+                    );
                 }
-            },
+                match hand.set_targets(&out.joints) {
+                    Ok(applied) => {
+                        lock(log)
+                            .set
+                            .push((sample.sample_counter, Instant::now(), applied))
+                    }
+                    Err(cause) => {
+                        lock(log).fatal = Some(Error::HandTargets { cause });
+                        return;
+                    }
+                }
+            }
             Err(e) => {
                 lock(log).failures += 1;
                 tracing::warn!("{e}; the hand keeps its previous targets");
@@ -418,6 +488,7 @@ impl<'a, A: Arm + 'static> ArmSession<'a, A> {
             first_arm_error: None,
             last_arm_error: None,
             retarget_failures: 0,
+            best_fits: 0,
             events: Vec::new(),
             arm_tracking_errors: Vec::new(),
             stopped_by_estop: false,
@@ -793,6 +864,7 @@ impl<'a, A: Arm + 'static> ArmSession<'a, A> {
             e.torques_sent = self.torque_times.get(&e.sample_counter).copied();
         }
         self.report.retarget_failures = log.failures;
+        self.report.best_fits = log.best_fits;
         self.report.loop_stats = self.pacer.stats();
         self.report
     }

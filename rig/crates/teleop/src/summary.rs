@@ -98,12 +98,13 @@ impl fmt::Display for TeleopSummary {
         writeln!(f, "  teleop loop: {}", r.loop_stats)?;
         writeln!(
             f,
-            "  glove samples used {}, glove watchdog trips {}, deadman releases {}, arm errors {}, retargeting failures {}, targets held inside the workspace {}, held back by the speed limits {}",
+            "  glove samples used {}, glove watchdog trips {}, deadman releases {}, arm errors {}, retargeting failures {}, best fits beyond the residual bound {}, targets held inside the workspace {}, held back by the speed limits {}",
             r.samples,
             r.glove_timeouts,
             r.deadman_releases,
             r.arm_errors,
             r.retarget_failures,
+            r.best_fits,
             r.clamped_targets,
             r.limited_targets
         )?;
