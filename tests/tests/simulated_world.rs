@@ -47,7 +47,14 @@ fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
     rig.hand
         .set_targets(&target)
         .unwrap_or_else(|e| panic!("{e}"));
+    // The fingers settle where the P term holds their weight: the proximal joints of the index,
+    // middle and ring fingers rest 0.0875 rad past their targets (Kp 0.5 duty/rad × 0.7 N·m at
+    // full duty ≈ 0.03 N·m, about a finger's weight on its proximal joint; with the old ±0.5 rad
+    // error clamp too). Wait until they have settled, then judge where they rest: the earlier
+    // check, any 100 ms sample within 0.08 rad, passed only when a sample fell in the overshoot's
+    // dip on the way there.
     let deadline = Instant::now() + Duration::from_secs(5);
+    let mut previous = f64::NAN;
     let worst = loop {
         std::thread::sleep(Duration::from_millis(100));
         let (q, _) = physics
@@ -61,12 +68,14 @@ fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
             .zip(&target.0)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
-        if worst < 0.08 || Instant::now() > deadline {
+        let settled = (worst - previous).abs() < 1e-3;
+        previous = worst;
+        if (settled && worst < 0.1) || Instant::now() > deadline {
             break worst;
         }
     };
     assert!(
-        worst < 0.08,
+        worst < 0.1,
         "the physical fingers are {worst} rad off their targets"
     );
     // The driver reads the world's joints back from the emulator.
