@@ -240,7 +240,8 @@ impl AllegroEmulator {
             std::thread::Builder::new()
                 .name("allegro-emulator".into())
                 .spawn(move || {
-                    // The hand's firmware runs on its own hardware: here, as the PD loop does.
+                    // The hand's firmware has hardware of its own; here it runs real-time too,
+                    // below the control loops (it may step a physics world each tick).
                     crate::realtime::promote(crate::realtime::Role::HandFirmware);
                     run(&mut bus, &config, dynamics.as_mut(), &shared, &stop)
                 })

@@ -50,10 +50,9 @@ impl TeleopOptions {
             options.deadman_key = options.deadman_key.or(Some(d.key_file));
             options.deadman_source = options.deadman_source.or(Some(d.source));
         }
-        options.realtime = match options.realtime {
-            Some(r) => Some(r),
-            None => Some(file.realtime()?),
-        };
+        if options.realtime.is_none() {
+            options.realtime = Some(file.realtime()?);
+        }
         Ok(options)
     }
 

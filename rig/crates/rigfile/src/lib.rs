@@ -149,18 +149,17 @@ struct HandSection {
     max_error: Option<f64>,
 }
 
-/// `[hand]`'s PD settings, checked (`what` names the file in the errors).
-fn hand_pd(hand: &HandSection, what: &str) -> Result<PdSettings> {
+/// The driver's settings for `side` with `[hand]`'s PD settings applied, checked once (`what`
+/// names the file in the errors).
+fn hand_config(hand: &HandSection, side: HandSide, what: &str) -> Result<HandConfig> {
     let pd = PdSettings {
         gains: hand.gains.clone(),
         kp: hand.kp.clone(),
         kd: hand.kd.clone(),
         max_error: hand.max_error,
     };
-    if let Err(e) = pd.apply(HandConfig::default_for(HandSide::Right)) {
-        return Err(Error::invalid(format!("{what}: [hand] {e}")));
-    }
-    Ok(pd)
+    pd.apply(HandConfig::default_for(side))
+        .map_err(|e| Error::invalid(format!("{what}: [hand] {e}")))
 }
 
 /// `[deadman]`: the pendant of a real rig.
@@ -359,9 +358,7 @@ impl RigFile {
             }
         };
         // The hand's PD settings and the arm's are checked before anything connects.
-        let hand_config = hand_pd(hand_section, &what)?
-            .apply(HandConfig::default_for(side))
-            .map_err(|e| Error::invalid(format!("{what}: [hand] {e}")))?;
+        let hand_config = hand_config(hand_section, side, &what)?;
         let arm = arm_config(arm_section, &what)?;
         if hand_section.can.trim().is_empty() {
             return Err(Error::invalid(format!(
