@@ -4,7 +4,7 @@
 # package (tests/python/read_mcap_log.py) and the TypeScript `@mcap/core` reader that Foxglove
 # uses (tests/js/read_mcap_log.mjs), then recovers the episode and prints what rig kept.
 # Needs python3 with venv and node with npm; both readers are installed into target/ from the
-# package registries. The suite's own test of this (rig/tests/recording_integrity.rs) runs the
+# package registries. The suite's own test of this (rig/tests/app/recording_integrity.rs) runs the
 # Python reader only.
 #
 #   scripts/check-killed-log.sh [SECONDS_BEFORE_KILL]   # default 3

@@ -6,7 +6,7 @@
 #   drivers/tests/fuzz.rs    the xArm codec and report stream, MVN datagrams and the reassembler,
 #                            Allegro CAN frames, the trigger box's lines (the pendant's datagrams
 #                            are fuzzed beside their decoder, drivers/src/deadman.rs)
-#   rig/tests/fuzz_files.rs  R trajectory files, the rig file and its robot sections,
+#   rig/tests/app/fuzz_files.rs  R trajectory files, the rig file and its robot sections,
 #                            episode.json, the episode log (cut at every offset, mutated); inputs
 #                            that could abort the process run in a child process
 # `scripts/test.sh` (CI) runs them with 24 to 1024 cases each, under half a minute on two cores.
@@ -43,5 +43,8 @@ export PROPTEST_MAX_SHRINK_ITERS="${PROPTEST_MAX_SHRINK_ITERS:-4096}"
 echo "fuzzing with $FUZZ_CASES cases per property"
 start=$(date +%s)
 cargo test --locked -p drivers --test fuzz -- "${filter[@]}"
-cargo test --locked -p rig --test fuzz_files -- "${filter[@]}"
+# The file parsers' properties are the `fuzz_files` module of rig's one test binary; a filter
+# given here may also pick other tests of that binary whose names contain it.
+if ((${#filter[@]})); then rig_filter=("${filter[@]}"); else rig_filter=(fuzz_files::); fi
+cargo test --locked -p rig --test app -- "${rig_filter[@]}"
 echo "fuzzing done in $(( $(date +%s) - start )) s"

@@ -969,9 +969,12 @@ const CHILD: &str = "RIG_FUZZ_CHILD";
 /// the input the child was on, instead of ending the whole run.
 fn in_child(name: &str) {
     let exe = std::env::current_exe().unwrap_or_else(|e| panic!("no test binary: {e}"));
+    // The test's full name in this binary: its module path without the crate's name.
+    let module = module_path!().split_once("::").map_or("", |(_, m)| m);
+    let name = &format!("{module}::{name}");
     let out = std::process::Command::new(exe)
         .args([
-            name,
+            name.as_str(),
             "--exact",
             "--ignored",
             "--nocapture",
