@@ -13,12 +13,13 @@ as_root() {
 # opencv binding generator, libudev for serialport, fontconfig and a font for the report plots,
 # pkg-config, a C toolchain for the -sys crates (AprilTag's C source is compiled from the crate,
 # see .cargo/config.toml), and Python's venv for the tests that drive peer tools (the xArm SDK,
-# aniposelib, pyarrow).
+# aniposelib, pyarrow), and ffmpeg, which encodes the LeRobot export's videos as LeRobot does.
 packages=(
   build-essential pkg-config clang libclang-dev libudev-dev
   libfontconfig1-dev fonts-dejavu-core
   libopencv-dev libopencv-contrib-dev
   python3 python3-venv python3-pip
+  ffmpeg
 )
 
 missing=()
@@ -27,6 +28,12 @@ for p in "${packages[@]}"; do
     missing+=("$p")
   fi
 done
+
+# Node.js and npm, for the tests that read logs with Foxglove's own MCAP library and schemas
+# (`npm install` / `npm pack` at test time): many machines have them from elsewhere (nvm, NodeSource).
+if ! command -v npm >/dev/null 2>&1; then
+  missing+=(npm)
+fi
 
 if ((${#missing[@]})); then
   say "installing Debian packages: ${missing[*]}"

@@ -5,6 +5,7 @@ mod apriltag_image;
 pub mod board;
 pub mod camera;
 pub mod images;
+pub mod interop;
 pub mod intrinsics;
 pub mod lie;
 pub mod markers;

@@ -222,7 +222,8 @@ fn pair_residual(
     (rotation, translation)
 }
 
-fn rms(
+/// RMS of the pairs' rotation (rad) and translation (m) residuals at X and Y.
+pub(crate) fn residual_rms(
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     x: &Isometry3<f64>,
     y: &Isometry3<f64>,
@@ -396,7 +397,7 @@ pub fn solve(
             }
         }
     }
-    let (rotation_rms, translation_rms) = rms(pairs, &x, &y);
+    let (rotation_rms, translation_rms) = residual_rms(pairs, &x, &y);
     Ok(Registration {
         x,
         y,

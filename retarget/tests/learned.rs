@@ -278,3 +278,182 @@ fn the_regressor_learns_a_hand_mapping() -> Result<(), Error> {
     assert_eq!(model.predict(probe)?, loaded.predict(probe)?);
     Ok(())
 }
+
+/// A briefly trained small manifold saved under `dir` (so that its batch norms' running
+/// statistics are not the initial ones).
+fn saved_manifold(dir: &std::path::Path) -> Result<ManifoldModel, Error> {
+    Ok(ManifoldModel::fit(
+        Some("bottle"),
+        &episodes(4)?,
+        &small_manifold(),
+        &quick(2),
+        8,
+        dir,
+        &mut |_| {},
+    )?)
+}
+
+/// Two fixed normalised windows of the small manifold's shape.
+fn probe_windows() -> Vec<f32> {
+    (0..2 * 90 * 32)
+        .map(|i| (i as f32 * 0.013).sin() * 1.5)
+        .collect()
+}
+
+fn bits(values: &[f32]) -> Vec<u32> {
+    values.iter().map(|v| v.to_bits()).collect()
+}
+
+#[test]
+fn saved_weights_load_bit_identically_from_safetensors_alone_and_from_burnpack_alone()
+-> Result<(), Error> {
+    use retarget::learned::model::{BURNPACK_FILE, SAFETENSORS_FILE};
+    let dir = tempfile::tempdir()?;
+    let model = saved_manifold(dir.path())?;
+    let probe = probe_windows();
+    let expected = bits(&model.reconstruct(&probe)?);
+    assert!(dir.path().join(SAFETENSORS_FILE).is_file());
+    assert!(dir.path().join(BURNPACK_FILE).is_file());
+    assert_eq!(
+        bits(&ManifoldModel::load(dir.path())?.reconstruct(&probe)?),
+        expected,
+        "both files"
+    );
+    // Only the burnpack (a directory from before safetensors).
+    let bpk_only = tempfile::tempdir()?;
+    for file in ["card.json", BURNPACK_FILE] {
+        std::fs::copy(dir.path().join(file), bpk_only.path().join(file))?;
+    }
+    assert_eq!(
+        bits(&ManifoldModel::load(bpk_only.path())?.reconstruct(&probe)?),
+        expected,
+        "burnpack only"
+    );
+    // Only the safetensors (weights from elsewhere).
+    std::fs::remove_file(dir.path().join(BURNPACK_FILE))?;
+    let loaded = ManifoldModel::load(dir.path())?;
+    assert_eq!(
+        bits(&loaded.reconstruct(&probe)?),
+        expected,
+        "safetensors only"
+    );
+    // And the safetensors are preferred: a stale burnpack beside them is not read.
+    let other = tempfile::tempdir()?;
+    let other_model = ManifoldModel::fit(
+        None,
+        &episodes(4)?,
+        &small_manifold(),
+        &TrainConfig {
+            seed: 9,
+            ..quick(1)
+        },
+        8,
+        other.path(),
+        &mut |_| {},
+    )?;
+    assert_ne!(bits(&other_model.reconstruct(&probe)?), expected);
+    std::fs::copy(
+        other.path().join(BURNPACK_FILE),
+        dir.path().join(BURNPACK_FILE),
+    )?;
+    assert_eq!(
+        bits(&ManifoldModel::load(dir.path())?.reconstruct(&probe)?),
+        expected,
+        "safetensors beside another burnpack"
+    );
+    Ok(())
+}
+
+#[test]
+fn a_regressor_round_trips_through_safetensors_alone() -> Result<(), Error> {
+    use retarget::learned::model::BURNPACK_FILE;
+    let dir = tempfile::tempdir()?;
+    let episodes: Vec<PairEpisode> = (0..4)
+        .map(|e| PairEpisode {
+            name: format!("demo{e}"),
+            robot: (0..8)
+                .map(|t| std::array::from_fn(|k| ((e * 8 + t + k) as f32 * 0.3).sin() * 0.05))
+                .collect(),
+            human: (0..8)
+                .map(|t| std::array::from_fn(|k| ((e * 8 + t) as f32 * 0.2 + k as f32).cos()))
+                .collect(),
+        })
+        .collect();
+    let config = RegressorConfig {
+        width: 16,
+        heads: 2,
+        layers: 2,
+        feed_forward: 32,
+        dropout: 0.0,
+    };
+    let model = RegressorModel::fit(&episodes, &config, &quick(1), dir.path(), &mut |_| {})?;
+    std::fs::remove_file(dir.path().join(BURNPACK_FILE))?;
+    let loaded = RegressorModel::load(dir.path())?;
+    let probe = &episodes[1].robot;
+    let (a, b) = (model.predict(probe)?, loaded.predict(probe)?);
+    assert_eq!(
+        a.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        b.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+    Ok(())
+}
+
+#[test]
+fn a_damaged_safetensors_file_is_an_error_that_names_it() -> Result<(), Error> {
+    use retarget::learned::model::SAFETENSORS_FILE;
+    let dir = tempfile::tempdir()?;
+    saved_manifold(dir.path())?;
+    let path = dir.path().join(SAFETENSORS_FILE);
+    let good = std::fs::read(&path)?;
+    let header = u64::from_le_bytes(good[..8].try_into()?) as usize;
+    let damaged: [(&str, Vec<u8>); 5] = [
+        ("cut in the data", good[..good.len() - 100].to_vec()),
+        ("cut in the header", good[..8 + header / 2].to_vec()),
+        ("empty", Vec::new()),
+        ("a header length past the end", {
+            let mut b = good.clone();
+            b[..8].copy_from_slice(&(good.len() as u64 * 2).to_le_bytes());
+            b
+        }),
+        ("a header that is not JSON", {
+            let mut b = good.clone();
+            b[8..8 + 16].fill(b'#');
+            b
+        }),
+    ];
+    for (what, bytes) in damaged {
+        std::fs::write(&path, &bytes)?;
+        let err = match ManifoldModel::load(dir.path()) {
+            Ok(_) => return Err(format!("a file {what} loaded").into()),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            err.contains(&path.display().to_string()),
+            "{what}: the error does not name the file: {err}"
+        );
+        eprintln!("{what}: {err}");
+    }
+    // Another network's weights (a wider manifold): refused, naming the file.
+    let other = tempfile::tempdir()?;
+    ManifoldModel::fit(
+        None,
+        &episodes(4)?,
+        &ManifoldConfig {
+            width: 16,
+            ..small_manifold()
+        },
+        &quick(1),
+        8,
+        other.path(),
+        &mut |_| {},
+    )?;
+    std::fs::copy(other.path().join(SAFETENSORS_FILE), &path)?;
+    let Err(err) = ManifoldModel::load(dir.path()) else {
+        return Err("a narrower manifold's weights loaded".into());
+    };
+    let err = err.to_string();
+    eprintln!("another network's weights: {err}");
+    assert!(err.contains(&path.display().to_string()), "{err}");
+    assert!(err.contains("encoder.0.conv.weight"), "{err}");
+    Ok(())
+}

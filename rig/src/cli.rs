@@ -6,12 +6,18 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use sim::objects::ObjectKind;
 
+use crate::cli_help;
 use crate::cli_values::{self, DeadmanArg, MethodArg, RetargeterArg};
 
 /// The controller of the capture-and-teleoperation rig (xArm6 + Allegro hand, 16 cameras, mocap
 /// gloves), on real hardware or on the simulated rig.
 #[derive(Debug, Parser)]
-#[command(name = "rig", version, propagate_version = true)]
+#[command(
+    name = "rig",
+    version,
+    propagate_version = true,
+    after_help = cli_help::TOP
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -20,6 +26,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the demo on the simulated rig: everything the rig can do so far, end to end.
+    #[command(after_help = cli_help::DEMO)]
     Demo(DemoArgs),
     /// Robot kinematics from the URDF models.
     #[command(subcommand)]
@@ -28,12 +35,14 @@ pub enum Command {
     Teleop(TeleopArgs),
     /// Replay a robot trajectory R (25 channels: wrist pose in the arm base frame + 16 Allegro
     /// joints) after a pre-flight check of the whole trajectory.
+    #[command(after_help = cli_help::REPLAY)]
     Replay(ReplayArgs),
     /// Run a device emulator that speaks the device's real wire protocol, until SIGINT / SIGTERM.
     #[command(subcommand)]
     Emulate(EmulateCommand),
     /// Live capture: trigger, cameras, detection, frame-sets and tracking (`--sim`: 16 synthetic
     /// cameras and the trigger box emulator).
+    #[command(after_help = cli_help::CAPTURE)]
     Capture(CaptureArgs),
     /// Find ArUco or AprilTag markers in images.
     Detect(DetectArgs),
@@ -49,14 +58,15 @@ pub enum Command {
     #[command(subcommand)]
     Record(RecordCommand),
     /// Export recorded episodes: a LeRobot v3 dataset, or the O / H / R arrays for training.
-    #[command(subcommand)]
+    #[command(subcommand, after_help = cli_help::EXPORT)]
     Export(ExportCommand),
     /// The simulated rig's physics world: scripted demonstrations of the paper's tasks.
     #[command(subcommand)]
     Simulate(SimulateCommand),
     /// Retarget held-out human demos with a method, replay them in the physics world through
     /// the emulators, and tabulate how well the object followed (the paper's Tables 2 and 3).
-    Eval(EvalArgs),
+    #[command(after_help = cli_help::EVAL)]
+    Eval(EvalCommandArgs),
     /// Train the learned retargeter's networks (the paper's Ω, ψ and Ψ) on recorded demos.
     #[command(subcommand)]
     Train(TrainCommand),
@@ -67,6 +77,27 @@ pub enum Command {
     Synthesize(SynthesizeArgs),
     /// Retarget one human demo (O, H) to a robot trajectory R for `rig replay`.
     Retarget(RetargetArgs),
+    /// Print a shell completion script on stdout (bash, zsh, fish, elvish or powershell).
+    #[command(after_help = cli_help::COMPLETIONS)]
+    Completions(CompletionsArgs),
+    /// The manual pages (roff): the top page on stdout, or one page per command into --out.
+    #[command(after_help = cli_help::MAN)]
+    Man(ManArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CompletionsArgs {
+    /// The shell the script is for.
+    #[arg(value_enum)]
+    pub shell: clap_complete::Shell,
+}
+
+#[derive(Debug, Args)]
+pub struct ManArgs {
+    /// Write one page per command here (rig.1, rig-record-mocap.1, ...; the directory is
+    /// created) instead of the top page on stdout.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -79,6 +110,29 @@ pub enum BenchCommand {
     /// and on the same with 0.5 mm of sensor noise: jitter (mean |Δ²q|), steps over the URDF
     /// velocity limits, fingertip error and time per frame.
     Retarget(BenchRetargetArgs),
+    /// The recording codecs on one simulated camera's frames: bytes per frame, Mbit/s, GB per
+    /// minute for 16 cameras, the writer's CPU time per frame and the decode time.
+    Video(BenchVideoArgs),
+}
+
+/// `rig bench video`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchVideoArgs {
+    /// Frames to write with each codec.
+    #[arg(long, default_value_t = 300)]
+    pub frames: usize,
+    /// Frame width, px.
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    /// Frame height, px.
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    /// The capture's frame rate, Hz (for the bit rates).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// The codecs to measure (default: all of them).
+    #[arg(long, value_delimiter = ',', value_parser = cli_values::video_codec)]
+    pub codec: Vec<episode::VideoCodec>,
 }
 
 #[derive(Debug, Args)]
@@ -93,6 +147,7 @@ pub struct BenchRetargetArgs {
 /// on two cores next to the teleop loop.
 #[derive(Debug, Clone, Args)]
 pub struct SimCamerasArgs {
+    /// Synthetic cameras recording beside teleop, 1–16.
     #[arg(
         long,
         default_value_t = 4,
@@ -100,6 +155,7 @@ pub struct SimCamerasArgs {
         allow_hyphen_values = true,
     )]
     pub cameras: usize,
+    /// Image width of each synthetic camera, pixels.
     #[arg(
         long,
         default_value_t = 640,
@@ -107,6 +163,7 @@ pub struct SimCamerasArgs {
         allow_hyphen_values = true,
     )]
     pub width: u32,
+    /// Image height of each synthetic camera, pixels.
     #[arg(
         long,
         default_value_t = 480,
@@ -114,6 +171,7 @@ pub struct SimCamerasArgs {
         allow_hyphen_values = true,
     )]
     pub height: u32,
+    /// Camera frame rate, Hz (the trigger box's pulse rate).
     #[arg(
         long,
         default_value_t = 15.0,
@@ -172,11 +230,14 @@ pub struct BenchTeleopArgs {
 pub enum TrainCommand {
     /// Ω: robot hand → human hand, per frame (6 × 8-head self-attention, 256 wide), on pairs
     /// (H, R_IK) from mocap demos of every task; into MODELS/regressor.
+    #[command(after_help = cli_help::TRAIN_REGRESSOR)]
     Regressor(TrainRegressorArgs),
     /// ψ: the (O, H) motion manifold of a task, on its mocap demos; into MODELS/TASK/manifold-oh.
+    #[command(after_help = cli_help::TRAIN_MANIFOLD_OH)]
     ManifoldOh(TrainManifoldArgs),
     /// Ψ: the (O, H, R) motion manifold of a task, on E's triplets (MODELS/TASK/triplets); into
     /// MODELS/TASK/manifold-ohr.
+    #[command(after_help = cli_help::TRAIN_MANIFOLD_OHR)]
     ManifoldOhr(TrainManifoldArgs),
 }
 
@@ -187,12 +248,16 @@ pub struct TrainOptions {
     /// checkpoint is there resumes from it; `--fresh` starts over.
     #[arg(long)]
     pub models: PathBuf,
+    /// Passes over the training examples (default: Ω 30, ψ and Ψ 40).
     #[arg(long, value_parser = cli_values::epochs, allow_hyphen_values = true)]
     pub epochs: Option<usize>,
+    /// Examples per gradient step (default: Ω 256, ψ and Ψ 32).
     #[arg(long, value_parser = cli_values::batch, allow_hyphen_values = true)]
     pub batch: Option<usize>,
+    /// The optimiser's learning rate (default: Ω 3e-4, ψ and Ψ 5e-4).
     #[arg(long, value_parser = cli_values::learning_rate, allow_hyphen_values = true)]
     pub learning_rate: Option<f64>,
+    /// Seed of the initial weights, the batches' order and the input noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Delete the model's checkpoint first instead of resuming from it.
@@ -207,6 +272,7 @@ pub struct TrainRegressorArgs {
     pub episodes: Vec<PathBuf>,
     #[command(flatten)]
     pub train: TrainOptions,
+    /// Width of every attention layer (the paper: 256).
     #[arg(
         long,
         default_value_t = 256,
@@ -214,6 +280,7 @@ pub struct TrainRegressorArgs {
         allow_hyphen_values = true,
     )]
     pub width: usize,
+    /// Self-attention layers (the paper: 6).
     #[arg(
         long,
         default_value_t = 6,
@@ -221,6 +288,7 @@ pub struct TrainRegressorArgs {
         allow_hyphen_values = true,
     )]
     pub layers: usize,
+    /// Attention heads per layer (the paper: 8).
     #[arg(
         long,
         default_value_t = 8,
@@ -285,6 +353,7 @@ pub struct TrainManifoldArgs {
 /// How E and F optimise the latent.
 #[derive(Debug, Args)]
 pub struct LatentOptions {
+    /// Gradient steps on Ψ's (or ψ's) latent per window.
     #[arg(
         long,
         default_value_t = retarget::learned::LatentConfig::default().iterations,
@@ -292,6 +361,7 @@ pub struct LatentOptions {
         allow_hyphen_values = true,
     )]
     pub iterations: usize,
+    /// Learning rate of the latent's optimisation (Adam).
     #[arg(
         long,
         default_value_t = retarget::learned::LatentConfig::default().learning_rate,
@@ -352,6 +422,7 @@ pub enum HumanInitArg {
 
 #[derive(Debug, Args)]
 pub struct SynthesizeArgs {
+    /// bottle, bowl or book: the task whose ψ shapes the synthesised hands.
     #[arg(long, value_parser = cli_values::task)]
     pub task: ObjectKind,
     /// Directories of the task's teleop episodes (O, R).
@@ -360,6 +431,8 @@ pub struct SynthesizeArgs {
     /// The models directory: Ω from MODELS/regressor, ψ from MODELS/TASK/manifold-oh.
     #[arg(long)]
     pub models: PathBuf,
+    /// Where H starts before ψ's latent is optimised: regressor (Ω(R), as the
+    /// paper) or zero-pose (a flat open hand on R's wrist, the Q2 ablation).
     #[arg(long, value_enum, default_value = "regressor")]
     pub init: HumanInitArg,
     /// Where the triplets go (default: MODELS/TASK/triplets, where Ψ's training reads them).
@@ -396,12 +469,15 @@ pub struct RetargetArgs {
 pub enum SimulateCommand {
     /// Record scripted demonstrations of a task (mocap: the human demonstrator's glove and the
     /// synthetic cameras, as `rig record mocap --sim --task` records them), one per seed.
+    #[command(after_help = cli_help::SIMULATE_DEMOS)]
     Demos(SimulateDemosArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum DemoKind {
+    /// A human demonstrator's glove and the cameras (O and H).
     Mocap,
+    /// The robot teleoperated by a scripted operator (O, H, the actions R and the robot's states).
     Teleop,
 }
 
@@ -410,8 +486,11 @@ pub struct SimulateDemosArgs {
     /// bottle, bowl or book.
     #[arg(long, value_parser = cli_values::task)]
     pub task: ObjectKind,
+    /// mocap (a human demonstrator's glove and the cameras) or teleop (the robot
+    /// teleoperated by a scripted operator; actions R and the robot's states recorded too).
     #[arg(long, value_enum, default_value = "mocap")]
     pub kind: DemoKind,
+    /// Demonstrations to record, one per seed.
     #[arg(
         long,
         default_value_t = 10,
@@ -439,6 +518,7 @@ pub struct SimulateDemosArgs {
         allow_hyphen_values = true,
     )]
     pub cameras: usize,
+    /// Image width of each synthetic camera, pixels.
     #[arg(
         long,
         default_value_t = 640,
@@ -446,6 +526,7 @@ pub struct SimulateDemosArgs {
         allow_hyphen_values = true,
     )]
     pub width: u32,
+    /// Image height of each synthetic camera, pixels.
     #[arg(
         long,
         default_value_t = 480,
@@ -453,6 +534,7 @@ pub struct SimulateDemosArgs {
         allow_hyphen_values = true,
     )]
     pub height: u32,
+    /// Camera frame rate, Hz (also the rate of the recorded O and H).
     #[arg(
         long,
         default_value_t = 30.0,
@@ -474,6 +556,23 @@ pub struct SimulateDemosArgs {
     /// a robot hand can do it at all.
     #[arg(long)]
     pub no_rehearsal: bool,
+}
+
+/// For scripts: a JSON summary on stdout, the human text on stderr.
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct JsonArgs {
+    /// Print a JSON summary on stdout when done (the human text and progress go to stderr).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `rig eval` as the command line gives it: the evaluation, and how its summary is printed.
+#[derive(Debug, Args)]
+pub struct EvalCommandArgs {
+    #[command(flatten)]
+    pub eval: EvalArgs,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 #[derive(Debug, Args)]
@@ -502,6 +601,7 @@ pub struct EvalArgs {
     /// Evaluate at most this many episodes per task.
     #[arg(long, value_parser = cli_values::limit, allow_hyphen_values = true)]
     pub limit: Option<usize>,
+    /// Seed of the input noise and of the bootstrap behind the 95 % intervals.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Where the table (CSV, Markdown), the per-episode results and the plots go.
@@ -520,9 +620,11 @@ pub struct EvalArgs {
 pub enum RecordCommand {
     /// Record a human demo: the cameras' videos, detections, object poses (O) and the glove's
     /// hand (H) into `OUT/NAME/`. Episodes a crash left unfinished in OUT are recovered first.
+    #[command(after_help = cli_help::RECORD_MOCAP)]
     Mocap(RecordMocapArgs),
     /// Record a robot teleop demo: the cameras and O as for mocap, the glove's hand, the actions
     /// R actually sent to the arm and hand, and their measured states, into `OUT/NAME/`.
+    #[command(after_help = cli_help::RECORD_TELEOP)]
     Teleop(RecordTeleopArgs),
 }
 
@@ -555,6 +657,8 @@ pub struct RecordTeleopArgs {
         allow_hyphen_values = true,
     )]
     pub seconds: f64,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 impl RecordTeleopArgs {
@@ -577,8 +681,11 @@ impl RecordTeleopArgs {
                 min_free_mb: 500,
                 outcome: None,
                 progress: false,
+                video_codec: Default::default(),
+                log_images: None,
             },
             seconds,
+            output: JsonArgs::default(),
         }
     }
 }
@@ -601,6 +708,15 @@ pub struct EpisodeArgs {
     /// Print one line per frame-set (for scripts and tests).
     #[arg(long)]
     pub progress: bool,
+    /// How the cameras' videos are encoded: `mjpeg` (every written frame survives a crash;
+    /// the largest files), `ffv1` (lossless), `h264` (the smallest; a crash loses the frames in
+    /// the encoder). Sizes and CPU per frame: `rig bench video`, docs/episodes.md.
+    #[arg(long, default_value = "mjpeg", value_parser = cli_values::video_codec)]
+    pub video_codec: episode::VideoCodec,
+    /// Also put the camera images into the log as JPEG (Foxglove's Image panel), this many per
+    /// second per camera; none by default (the videos hold every frame).
+    #[arg(long, value_name = "HZ", value_parser = cli_values::log_image_rate)]
+    pub log_images: Option<f64>,
 }
 
 /// How the teleoperator's wrist and hand reach the robot, and the deadman switch.
@@ -714,7 +830,9 @@ impl Default for TeleopOptions {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MappingArg {
+    /// The TCP follows the wrist's motion from where both were when the clutch engaged.
     Relative,
+    /// The TCP goes where the wrist is, through the robot's and the glove's registrations.
     Absolute,
 }
 
@@ -735,13 +853,17 @@ pub struct RecordMocapArgs {
     )]
     pub seconds: f64,
     /// The operator console (ratatui): rates, drops, the episode; keys to stop, discard and mark.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "json")]
     pub console: bool,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum OutcomeArg {
+    /// The task was done.
     Success,
+    /// The task was not done (left out of exports without --include-failures).
     Failure,
 }
 
@@ -758,6 +880,7 @@ pub struct ExportArgs {
     /// Episode directories (or directories of episodes).
     #[arg(required = true)]
     pub episodes: Vec<PathBuf>,
+    /// The directory to write (created; a LeRobot dataset already there is refused).
     #[arg(long)]
     pub out: PathBuf,
     /// Export only these cameras (names such as cam00; default: all).
@@ -770,6 +893,64 @@ pub struct ExportArgs {
     /// warning giving the frame-sets lost; without it such an episode is an error.
     #[arg(long)]
     pub accept_damaged: bool,
+    /// The video encoder (lerobot): libsvtav1 (AV1, LeRobot's default), h264 (libx264) or hevc
+    /// (libx265).
+    #[arg(
+        long,
+        default_value = "libsvtav1",
+        value_name = "CODEC",
+        help_heading = "LeRobot video"
+    )]
+    pub vcodec: dataset::export::VideoCodec,
+    /// The videos' pixel format (lerobot), as ffmpeg names it.
+    #[arg(
+        long,
+        default_value = "yuv420p",
+        value_name = "FORMAT",
+        help_heading = "LeRobot video"
+    )]
+    pub pix_fmt: String,
+    /// A keyframe every this many frames (lerobot; LeRobot's `g`): a reader seeking to a frame
+    /// decodes at most this many − 1 frames before it; larger is smaller and slower to seek.
+    #[arg(
+        long,
+        default_value_t = 2,
+        value_parser = clap::value_parser!(u32).range(1..),
+        value_name = "FRAMES",
+        help_heading = "LeRobot video"
+    )]
+    pub keyframe_interval: u32,
+    /// The constant rate factor (lerobot): lower is better quality and larger files (0–63 for
+    /// libsvtav1, 0–51 for h264 and hevc).
+    #[arg(
+        long,
+        default_value_t = 30,
+        value_parser = clap::value_parser!(u32).range(0..=63),
+        help_heading = "LeRobot video"
+    )]
+    pub crf: u32,
+    /// The encoder's speed preset (lerobot; default: 12 for libsvtav1, the encoder's own for the
+    /// others, e.g. medium for h264).
+    #[arg(long, help_heading = "LeRobot video")]
+    pub preset: Option<String>,
+    /// Fast-decode tuning (lerobot): libsvtav1's fast-decode level 0–2; for h264 and hevc, 1 or
+    /// 2 sets `-tune fastdecode`.
+    #[arg(
+        long,
+        default_value_t = 0,
+        value_parser = clap::value_parser!(u8).range(0..=2),
+        value_name = "LEVEL",
+        help_heading = "LeRobot video"
+    )]
+    pub fast_decode: u8,
+    /// The ffmpeg program that encodes the videos (lerobot).
+    #[arg(
+        long,
+        default_value = "ffmpeg",
+        value_name = "PATH",
+        help_heading = "LeRobot video"
+    )]
+    pub ffmpeg: PathBuf,
 }
 
 /// The live view.
@@ -802,6 +983,7 @@ pub struct SimRigArgs {
     /// and glove emulators).
     #[arg(long)]
     pub sim: bool,
+    /// Cameras of the simulated rig, 1–16.
     #[arg(
         long,
         default_value_t = 16,
@@ -809,6 +991,7 @@ pub struct SimRigArgs {
         allow_hyphen_values = true,
     )]
     pub cameras: usize,
+    /// Image width of each simulated camera, pixels.
     #[arg(
         long,
         default_value_t = 640,
@@ -816,6 +999,7 @@ pub struct SimRigArgs {
         allow_hyphen_values = true,
     )]
     pub width: u32,
+    /// Image height of each simulated camera, pixels.
     #[arg(
         long,
         default_value_t = 480,
@@ -823,6 +1007,7 @@ pub struct SimRigArgs {
         allow_hyphen_values = true,
     )]
     pub height: u32,
+    /// Camera frame rate, Hz (the trigger box's pulse rate).
     #[arg(
         long,
         default_value_t = 30.0,
@@ -842,6 +1027,7 @@ pub struct SimRigArgs {
     /// (the physics world's object), its start, path, place and timing varied by --seed.
     #[arg(long, value_parser = cli_values::task)]
     pub task: Option<ObjectKind>,
+    /// With --task: the seed of the task's variation (start, path, place, timing).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -899,13 +1085,16 @@ pub struct DetectArgs {
 #[derive(Debug, Subcommand)]
 pub enum CalibrateCommand {
     /// One camera's intrinsics from a folder of board images (aniposelib layout, one section).
+    #[command(after_help = cli_help::CALIBRATE_INTRINSICS)]
     Intrinsics(IntrinsicsArgs),
     /// All cameras into one world frame: DIR holds one folder per camera, and images with the
     /// same file stem across folders were taken at the same instant.
+    #[command(after_help = cli_help::CALIBRATE_CAMERAS)]
     Cameras(CamerasArgs),
     /// Place the robot (or the glove's body) in the world: AX = YB from simultaneous poses of a
     /// marker-tagged part (tracked) and the device's own pose of that part (forward kinematics,
     /// or the glove's wrist). Writes the registration file the absolute wrist mapping reads.
+    #[command(after_help = cli_help::CALIBRATE_REGISTER)]
     Register(RegisterArgs),
 }
 
@@ -931,7 +1120,9 @@ pub struct RegisterArgs {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum DeviceArg {
+    /// The arm's base in the world (T_world_base); the tracked part is on the flange.
     Robot,
+    /// The glove's body in the world (T_world_pelvis); the tracked part is on the wrist.
     Glove,
 }
 

@@ -115,6 +115,19 @@ pub fn fps(text: &str) -> Result<f64, String> {
     .parse(text)
 }
 
+/// Images per second per camera in the log (`--log-images`): 0.1 to 240 (at most the capture's
+/// rate is used).
+pub fn log_image_rate(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the log's image rate",
+        min: 0.1,
+        min_included: true,
+        max: 240.0,
+        note: "Hz per camera",
+    }
+    .parse(text)
+}
+
 /// The replay speed (`--speed`): 0.01 (a hundred times slower) to 4; the pre-flight check
 /// then refuses a speed the arm's joints cannot follow.
 pub fn replay_speed(text: &str) -> Result<f64, String> {
@@ -419,6 +432,16 @@ mod tests {
 pub fn task(value: &str) -> Result<ObjectKind, String> {
     ObjectKind::from_name(value)
         .ok_or_else(|| format!("no task {value:?}: the tasks are bottle, bowl and book"))
+}
+
+/// A recording codec, by name (`mjpeg`, `ffv1`, `h264`).
+pub fn video_codec(value: &str) -> Result<episode::VideoCodec, String> {
+    episode::VideoCodec::parse(value).ok_or_else(|| {
+        format!(
+            "no video codec {value:?}: the codecs are {}",
+            episode::VideoCodec::ALL.map(|c| c.name()).join(", ")
+        )
+    })
 }
 
 /// The hand retargeters, by name.

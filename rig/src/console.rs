@@ -8,7 +8,9 @@
 //! | `y` / `n` | mark it a success / a failure (written into `episode.json`) |
 //! | `q`, Esc, Ctrl-C | as `s` |
 //!
-//! SIGINT and SIGTERM from outside stop and keep the episode too, as `s` does.
+//! SIGINT and SIGTERM from outside stop and keep the episode too, as `s` does. With `NO_COLOR`
+//! set (non-empty) the console draws without colour. It needs a terminal: the terminal is taken
+//! before the capture starts, so that a console that cannot run creates no episode.
 
 use std::io::Write;
 use std::sync::{Arc, Mutex};
@@ -38,6 +40,8 @@ pub struct ConsoleState {
     pub stop: Option<Action>,
     pub finished: bool,
     pub message: Option<String>,
+    /// Draw in colour (false where `NO_COLOR` is set).
+    pub colour: bool,
 }
 
 /// What a key asks for.
@@ -72,6 +76,7 @@ impl ConsoleState {
             stop: None,
             finished: false,
             message: None,
+            colour: crate::logging::colour_allowed(),
         }
     }
 
@@ -128,10 +133,11 @@ pub fn draw(frame: &mut ratatui::Frame, state: &ConsoleState) {
         )),
         Line::from(vec![
             "object   ".into(),
-            if p.is_some_and(|p| p.task_object_tracked) {
-                "tracked".fg(Color::Green)
-            } else {
-                "lost".fg(Color::Red)
+            match (p.is_some_and(|p| p.task_object_tracked), state.colour) {
+                (true, true) => "tracked".fg(Color::Green),
+                (false, true) => "lost".fg(Color::Red),
+                (true, false) => "tracked".into(),
+                (false, false) => "lost".bold(),
             },
         ]),
     ])
@@ -143,7 +149,11 @@ pub fn draw(frame: &mut ratatui::Frame, state: &ConsoleState) {
     frame.render_widget(
         Gauge::default()
             .block(Block::default().borders(Borders::ALL).title(" frame-sets "))
-            .gauge_style(Style::default().fg(Color::Cyan))
+            .gauge_style(if state.colour {
+                Style::default().fg(Color::Cyan)
+            } else {
+                Style::default()
+            })
             .ratio(ratio.clamp(0.0, 1.0)),
         areas[2],
     );
@@ -163,6 +173,15 @@ pub fn record(
 ) -> anyhow::Result<()> {
     let state = Arc::new(Mutex::new(ConsoleState::new(&pipeline, settings)));
     let signals = crate::signals::SignalStop::watch()?;
+    // The terminal first: where it cannot be had, nothing has been recorded yet.
+    let mut terminal = match ratatui::try_init() {
+        Ok(terminal) => terminal,
+        Err(e) => {
+            // Undo whatever part of raw mode and the alternate screen it got to.
+            ratatui::restore();
+            anyhow::bail!("--console: cannot take the terminal ({e})");
+        }
+    };
     let capture = {
         let (settings, state) = (settings.clone(), state.clone());
         std::thread::spawn(move || {
@@ -183,7 +202,6 @@ pub fn record(
             report
         })
     };
-    let mut terminal = ratatui::init();
     let ui = run_ui(&mut terminal, &state);
     ratatui::restore();
     ui?;
@@ -253,6 +271,8 @@ mod tests {
             name: "mocap-7".into(),
             min_free_bytes: 0,
             outcome: None,
+            video_codec: Default::default(),
+            log_images: None,
         };
         let (pipeline, _) =
             simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
@@ -296,5 +316,49 @@ mod tests {
         state.apply(action_of(KeyCode::Char('d')).unwrap_or_else(|| panic!("d discards")));
         assert_eq!(state.stop, Some(Action::Discard));
         assert_eq!(action_of(KeyCode::Char('x')), None);
+    }
+
+    #[test]
+    fn without_colour_no_cell_is_coloured() {
+        let config = simrig::pipeline::SimCaptureConfig::default();
+        let settings = RecordSettings {
+            root: "episodes".into(),
+            name: "mocap-8".into(),
+            min_free_bytes: 0,
+            outcome: None,
+            video_codec: Default::default(),
+            log_images: None,
+        };
+        let (pipeline, _) =
+            simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
+        let mut state = ConsoleState::new(&pipeline, &settings);
+        state.progress = Some(Progress {
+            sets: 10,
+            pulses: 20,
+            t: 0.5,
+            dropped: 0,
+            partial: 0,
+            task_object_tracked: true,
+            hand_age: None,
+            glove_samples: 5,
+        });
+        let coloured = |state: &ConsoleState| {
+            let mut terminal = Terminal::new(TestBackend::new(100, 20))
+                .unwrap_or_else(|e| panic!("test terminal: {e}"));
+            terminal
+                .draw(|f| draw(f, state))
+                .unwrap_or_else(|e| panic!("draw: {e}"));
+            terminal
+                .backend()
+                .buffer()
+                .content()
+                .iter()
+                .filter(|c| c.fg != Color::Reset || c.bg != Color::Reset)
+                .count()
+        };
+        state.colour = true;
+        assert!(coloured(&state) > 0, "the colour console has no colour");
+        state.colour = false;
+        assert_eq!(coloured(&state), 0, "NO_COLOR: coloured cells");
     }
 }

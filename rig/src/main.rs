@@ -1,4 +1,3 @@
-use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use clap::Parser;
@@ -10,14 +9,7 @@ use rig::commands;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("RIG_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .init();
+    rig::logging::init();
     let result = match cli.command {
         Command::Demo(args) => commands::demo::run(&args, &mut std::io::stdout().lock()),
         Command::Kinematics(KinematicsCommand::Fk(args)) => {
@@ -54,7 +46,7 @@ fn main() -> ExitCode {
         Command::Simulate(SimulateCommand::Demos(args)) => {
             commands::simulate::demos(&args, &mut std::io::stdout().lock())
         }
-        Command::Eval(args) => commands::eval::eval(&args, &mut std::io::stdout().lock()),
+        Command::Eval(args) => commands::eval::command(&args, &mut std::io::stdout().lock()),
         Command::Train(TrainCommand::Regressor(args)) => {
             commands::learn::train_regressor(&args, &mut std::io::stdout().lock())
         }
@@ -77,12 +69,23 @@ fn main() -> ExitCode {
         Command::Bench(BenchCommand::Retarget(args)) => {
             commands::bench::retarget(&args, &mut std::io::stdout().lock())
         }
+        Command::Bench(BenchCommand::Video(args)) => {
+            commands::bench::video(&args, &mut std::io::stdout().lock())
+        }
+        Command::Completions(args) => {
+            commands::manual::completions(&args, &mut std::io::stdout().lock())
+        }
+        Command::Man(args) => commands::manual::man(&args, &mut std::io::stdout().lock()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("rig: error: {err:#}");
-            ExitCode::FAILURE
+            if err.downcast_ref::<rig::usage::UsageError>().is_some() {
+                ExitCode::from(rig::usage::EXIT_USAGE)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -4,6 +4,8 @@
 //! and linked once, not once per file.
 
 mod detection;
+mod interop;
 mod intrinsics;
 mod multicam;
+mod registration;
 mod tracking;

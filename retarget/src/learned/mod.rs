@@ -4,7 +4,8 @@
 //!
 //! Models run on burn's pure-Rust `flex` CPU backend; with the `cuda` feature, on the first
 //! NVIDIA GPU. Every model directory holds `card.json` (the configuration, the normalisation
-//! and the training history) and `model.bpk` (burnpack weights).
+//! and the training history) and the weights twice: `model.safetensors` (PyTorch's names and
+//! layout, for numpy and PyTorch; read first) and `model.bpk` (burnpack).
 
 pub mod data;
 pub mod latent;

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use burn::module::Module;
 use burn::prelude::*;
+use burn::store::{BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
@@ -63,7 +64,10 @@ struct Card<C> {
 }
 
 const CARD: &str = "card.json";
-const WEIGHTS: &str = "model.bpk";
+/// burn's own weights file (burnpack).
+pub const BURNPACK_FILE: &str = "model.bpk";
+/// The same weights as safetensors, in PyTorch's layout (see [`save_safetensors`]).
+pub const SAFETENSORS_FILE: &str = "model.safetensors";
 
 fn write_card<C: Serialize>(dir: &Path, card: &Card<C>) -> Result<(), LearnedError> {
     std::fs::create_dir_all(dir).map_err(|e| LearnedError::io(dir, e))?;
@@ -91,15 +95,80 @@ fn save_model<C: Serialize, M: Module>(
     net: &M,
 ) -> Result<(), LearnedError> {
     write_card(dir, card)?;
-    let path = dir.join(WEIGHTS);
+    let path = dir.join(BURNPACK_FILE);
     net.clone()
         .save_file(&path)
-        .map_err(|e| LearnedError::record(&path, e))
+        .map_err(|e| LearnedError::record(&path, e))?;
+    let safetensors = dir.join(SAFETENSORS_FILE);
+    save_safetensors(&safetensors, &card.kind, net)?;
+    // burn-store writes it through a private temporary file (mode 0600 on Unix): give it the
+    // burnpack's permissions, so that a model directory shared in a lab reads as one.
+    let permissions = std::fs::metadata(&path)
+        .map_err(|e| LearnedError::io(&path, e))?
+        .permissions();
+    std::fs::set_permissions(&safetensors, permissions)
+        .map_err(|e| LearnedError::io(&safetensors, e))
 }
 
-/// `net` with the directory's weights, frozen for inference.
+/// Writes `net`'s weights to `path` as safetensors, every tensor f32 and named by its module
+/// path (`encoder.0.conv.weight`), in PyTorch's layout: a linear layer's weight is
+/// `[out, in]` (burn keeps `[in, out]`) and a norm's `gamma` / `beta` are `weight` / `bias`,
+/// so that the file is a PyTorch `state_dict` of the same modules. The metadata says which
+/// model it is (`kind`: `manifold` or `regressor`).
+pub fn save_safetensors<M: Module>(path: &Path, kind: &str, net: &M) -> Result<(), LearnedError> {
+    let mut store = SafetensorsStore::from_file(path)
+        .with_to_adapter(BurnToPyTorchAdapter)
+        .metadata("kind", kind)
+        .metadata("layout", "pytorch")
+        .overwrite(true);
+    net.save_into(&mut store)
+        .map_err(|e| LearnedError::record(path, e))
+}
+
+/// `net` with the weights of the safetensors file `path` (as [`save_safetensors`] writes
+/// them). Every tensor of the network must be there with its shape, and nothing else but
+/// PyTorch's BatchNorm `num_batches_tracked` counters.
+pub fn load_safetensors<M: Module>(path: &Path, mut net: M) -> Result<M, LearnedError> {
+    if !path.is_file() {
+        return Err(LearnedError::File {
+            path: path.to_path_buf(),
+            detail: "no such weights file".into(),
+        });
+    }
+    let mut store = SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter);
+    let applied = net.load_from(&mut store).map_err(|e| LearnedError::File {
+        path: path.to_path_buf(),
+        detail: format!("not a safetensors file of this network's weights: {e}"),
+    })?;
+    // PyTorch's BatchNorm keeps a batch counter burn has no use for: a state_dict saved from
+    // PyTorch has one per norm.
+    let unused: Vec<&str> = applied
+        .unused
+        .iter()
+        .map(String::as_str)
+        .filter(|name| !name.ends_with(".num_batches_tracked"))
+        .collect();
+    if !unused.is_empty() {
+        return Err(LearnedError::File {
+            path: path.to_path_buf(),
+            detail: format!(
+                "holds tensors this network does not have: {}",
+                unused.join(", ")
+            ),
+        });
+    }
+    Ok(net)
+}
+
+/// `net` with the directory's weights, frozen for inference: `model.safetensors` where it is
+/// there (the portable file, which a user may have replaced with weights trained elsewhere),
+/// else `model.bpk` (a directory saved before safetensors were written).
 fn load_weights<M: Module>(dir: &Path, net: M) -> Result<M, LearnedError> {
-    let path = dir.join(WEIGHTS);
+    let safetensors = dir.join(SAFETENSORS_FILE);
+    if safetensors.is_file() {
+        return Ok(load_safetensors(&safetensors, net)?.valid());
+    }
+    let path = dir.join(BURNPACK_FILE);
     Ok(net
         .try_load_file(&path)
         .map_err(|e| LearnedError::record(&path, e))?
@@ -196,6 +265,7 @@ impl RegressorModel {
         Ok(model)
     }
 
+    /// Writes the model directory: `card.json`, `model.bpk` and `model.safetensors`.
     pub fn save(&self, dir: &Path) -> Result<(), LearnedError> {
         save_model(
             dir,
@@ -211,6 +281,8 @@ impl RegressorModel {
         )
     }
 
+    /// Reads a model directory [`save`](Self::save) wrote (the weights from
+    /// `model.safetensors`, else `model.bpk`).
     pub fn load(dir: &Path) -> Result<Self, LearnedError> {
         let card: Card<RegressorConfig> = read_card(dir, "regressor")?;
         let [input, output]: [Normaliser; 2] =
@@ -355,6 +427,7 @@ impl ManifoldModel {
         Ok(model)
     }
 
+    /// Writes the model directory: `card.json`, `model.bpk` and `model.safetensors`.
     pub fn save(&self, dir: &Path) -> Result<(), LearnedError> {
         save_model(
             dir,
@@ -370,6 +443,8 @@ impl ManifoldModel {
         )
     }
 
+    /// Reads a model directory [`save`](Self::save) wrote (the weights from
+    /// `model.safetensors`, else `model.bpk`).
     pub fn load(dir: &Path) -> Result<Self, LearnedError> {
         let card: Card<ManifoldConfig> = read_card(dir, "manifold")?;
         let normaliser = card
@@ -389,6 +464,27 @@ impl ManifoldModel {
             info: card.info,
             net,
         })
+    }
+
+    /// The network's reconstruction of windows that are already normalised, channels first:
+    /// `windows` is `[n, channels, window]` row-major, and so is the result.
+    pub fn reconstruct(&self, windows: &[f32]) -> Result<Vec<f32>, LearnedError> {
+        let (c, w) = (self.config.layout.channels(), self.config.window);
+        if windows.is_empty() || !windows.len().is_multiple_of(c * w) {
+            return Err(LearnedError::Data(format!(
+                "{} values are not whole windows of {c} channels × {w} frames",
+                windows.len()
+            )));
+        }
+        let x = Tensor::<3>::from_data(
+            TensorData::new(windows.to_vec(), [windows.len() / (c * w), c, w]),
+            &device(),
+        );
+        self.net
+            .forward(x)
+            .into_data()
+            .try_into_vec::<f32>()
+            .map_err(|e| LearnedError::Data(format!("reading the manifold's output: {e:?}")))
     }
 
     /// The mean reconstruction loss (normalised units, summed over streams) of whole windows of

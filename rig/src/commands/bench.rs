@@ -1,7 +1,7 @@
 //! `rig bench teleop`: the teleop loop on the simulated rig alone, then while the capture
 //! records the simulated cameras ([`simrig::bench`]), the medians side by side. `rig bench
 //! retarget`: the hand retargeters on a smooth and a noisy human hand sequence
-//! ([`retarget::smoothness`]).
+//! ([`retarget::smoothness`]). `rig bench video`: the recording codecs ([`simrig::video_bench`]).
 
 use std::io::Write;
 
@@ -15,7 +15,7 @@ use retarget::hand::{HandShape, HumanHand};
 use retarget::robots::{AllegroHand, HandSide};
 use retarget::smoothness::{self, SEQUENCE_RATE_HZ};
 
-use crate::cli::{BenchRetargetArgs, BenchTeleopArgs, MappingArg};
+use crate::cli::{BenchRetargetArgs, BenchTeleopArgs, BenchVideoArgs, MappingArg};
 use crate::cli_values::RetargeterArg;
 
 pub fn teleop(args: &BenchTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -146,5 +146,41 @@ pub fn retarget(args: &BenchRetargetArgs, out: &mut dyn Write) -> anyhow::Result
             writeln!(out, "wrote {}", path.display())?;
         }
     }
+    Ok(())
+}
+
+pub fn video(args: &BenchVideoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
+    anyhow::ensure!(
+        args.width >= 16
+            && args.height >= 16
+            && args.width.is_multiple_of(2)
+            && args.height.is_multiple_of(2),
+        "--width {} and --height {} must be even and at least 16 px",
+        args.width,
+        args.height
+    );
+    anyhow::ensure!(
+        args.fps.is_finite() && args.fps > 0.0,
+        "--fps {} must be a positive rate",
+        args.fps
+    );
+    let config = simrig::video_bench::VideoBenchConfig {
+        frames: args.frames,
+        width: args.width,
+        height: args.height,
+        fps: args.fps,
+        codecs: if args.codec.is_empty() {
+            episode::VideoCodec::ALL.to_vec()
+        } else {
+            args.codec.clone()
+        },
+    };
+    let dir = std::env::temp_dir().join(format!("rig-bench-video-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let rows = simrig::video_bench::run(&config, &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    let rows = rows?;
+    write!(out, "{}", simrig::video_bench::markdown(&config, &rows))?;
     Ok(())
 }

@@ -214,6 +214,8 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
             name: crate::commands::record::default_name("demo-bottle"),
             min_free_bytes: 100_000_000,
             outcome: Some(episode::Outcome::Success),
+            video_codec: Default::default(),
+            log_images: None,
         };
         writeln!(
             out,

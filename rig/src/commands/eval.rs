@@ -4,11 +4,62 @@ use std::io::Write;
 
 use anyhow::Context;
 
-use crate::cli::EvalArgs;
+use crate::cli::{EvalArgs, EvalCommandArgs};
 use crate::cli_values::MethodArg;
-use experiments::eval::{self, EvalConfig, Method, TableRow};
+use experiments::eval::{self, EvalConfig, Method};
+use experiments::table::{self, TableRow};
 
+/// `rig eval` from the command line: with `--json` the table's rows as JSON on `out`, the
+/// human text on stderr.
+pub fn command(args: &EvalCommandArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if !args.output.json {
+        return eval(&args.eval, out);
+    }
+    let rows = evaluate(&args.eval, &mut std::io::stderr().lock())?;
+    let summary = serde_json::json!({
+        "out": args.eval.out,
+        "files": ["table.md", "table.csv", "table.png", "episodes.json"],
+        "rows": rows.iter().map(row_json).collect::<Vec<_>>(),
+    });
+    writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
+    Ok(())
+}
+
+/// One row of the table for scripts (NaN, where a cell has no value, is null).
+fn row_json(row: &TableRow) -> serde_json::Value {
+    let interval = |i: experiments::intervals::Interval| serde_json::json!([i.lo, i.hi]);
+    serde_json::json!({
+        "task": row.task,
+        "method": row.method,
+        "noise_m": row.noise,
+        "episodes": row.episodes,
+        "succeeded": row.succeeded,
+        "success_rate": row.success_rate,
+        "paper_success_rate": row.paper_success_rate,
+        "subtasks": row.subtasks,
+        "com_error_m": row.com_error,
+        "com_error_all_m": row.com_error_all,
+        "orientation_error_rad": row.orientation_error,
+        "tcdm_success": row.tcdm_success,
+        "tcdm_frobenius": row.tcdm_frobenius,
+        "intervals_95": {
+            "success_rate": interval(row.intervals.success_rate),
+            "paper_success_rate": interval(row.intervals.paper_success_rate),
+            "subtasks": interval(row.intervals.subtasks),
+            "com_error_m": interval(row.intervals.com_error),
+            "orientation_error_rad": interval(row.intervals.orientation_error),
+        },
+    })
+}
+
+/// `rig eval`: the table, the per-episode results and the plots into `--out`, the progress and
+/// the table on `out`.
 pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    evaluate(args, out).map(|_| ())
+}
+
+/// As [`eval`], returning the table's rows.
+fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Vec<TableRow>> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     anyhow::ensure!(
@@ -24,6 +75,9 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     let mut rows: Vec<TableRow> = Vec::new();
     let mut per_episode = Vec::new();
+    // Each method's results per task, for its total row (whose intervals resample per task).
+    let mut by_method: std::collections::BTreeMap<&str, Vec<Vec<eval::EpisodeResult>>> =
+        Default::default();
     for &task in &tasks {
         let mut demos = eval::demos_with(
             &args.episodes,
@@ -92,35 +146,56 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                     "failure": r.failure.clone().or_else(|| r.outcome.as_ref().and_then(|o| o.failure.clone())),
                 }));
             }
-            rows.push(eval::summarize(
+            rows.push(table::summarize(
                 task.name(),
                 method.name(),
                 args.noise,
                 &results,
+                args.seed,
             ));
+            by_method.entry(method.name()).or_default().push(results);
         }
     }
     if tasks.len() > 1 {
         for method in &methods {
-            let of_method: Vec<&TableRow> =
-                rows.iter().filter(|r| r.method == method.name()).collect();
-            if let Some(t) = eval::total(&of_method) {
+            let per_task = by_method.get(method.name()).map_or(&[][..], Vec::as_slice);
+            let strata: Vec<&[eval::EpisodeResult]> = per_task.iter().map(Vec::as_slice).collect();
+            if let Some(t) = table::total(method.name(), args.noise, &strata, args.seed) {
                 rows.push(t);
             }
         }
     }
-    let markdown = eval::markdown(&rows);
+    write_table(args, &rows, &per_episode, out)?;
+    Ok(rows)
+}
+
+/// The table (plot, Markdown, CSV) and the per-episode results into `--out`; the table on `out`.
+fn write_table(
+    args: &EvalArgs,
+    rows: &[TableRow],
+    per_episode: &[serde_json::Value],
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    experiments::table_plot::plot_table(
+        rows,
+        &format!(
+            "input noise σ = {} m: ours with 95 % intervals, the paper's numbers as crosses",
+            args.noise
+        ),
+        &args.out.join("table.png"),
+    )?;
+    let markdown = table::markdown(rows);
     writeln!(out, "\n{markdown}")?;
     let write = |name: &str, text: String| {
         let path = args.out.join(name);
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
     };
     write("table.md", markdown)?;
-    write("table.csv", eval::csv(&rows))?;
-    write("episodes.json", serde_json::to_string_pretty(&per_episode)?)?;
+    write("table.csv", table::csv(rows))?;
+    write("episodes.json", serde_json::to_string_pretty(per_episode)?)?;
     writeln!(
         out,
-        "wrote {}/table.md, table.csv, episodes.json and a plot per task and method",
+        "wrote {}/table.md, table.csv, table.png, episodes.json and a plot per task and method",
         args.out.display()
     )?;
     Ok(())

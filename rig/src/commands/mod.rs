@@ -9,6 +9,7 @@ pub mod eval;
 pub mod export;
 pub mod kinematics;
 pub mod learn;
+pub mod manual;
 pub mod record;
 pub mod replay;
 pub mod simulate;

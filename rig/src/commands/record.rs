@@ -113,7 +113,7 @@ fn teleop_on_robot(
     };
     capture_with_teleop(
         recording,
-        (&title, args.episode.progress),
+        (&title, args.episode.progress, args.output.json),
         || {
             let result = teleop::summary::on_robot(
                 &robot,
@@ -135,7 +135,7 @@ fn teleop_on_robot(
 /// progress printed once a second (or every frame-set with `progress`), then prints both reports.
 fn capture_with_teleop(
     recording: Recording<'_>,
-    (title, progress): (&str, bool),
+    (title, progress, json): (&str, bool, bool),
     teleop: impl FnOnce() -> teleop::Result<teleop::summary::TeleopSummary> + Send,
     started: impl FnOnce(),
     out: &mut dyn Write,
@@ -144,7 +144,7 @@ fn capture_with_teleop(
     let settings = recording.settings;
     let mut show = |p: &capture::pipeline::Progress| {
         if progress || p.sets.is_multiple_of(every) {
-            print_progress(p);
+            print_progress(p, json);
         }
     };
     let Recorded {
@@ -153,6 +153,14 @@ fn capture_with_teleop(
     } = teleop::recording::beside_capture(recording, &mut show, teleop, started)?;
     capture::pipeline::print(title, &report, out)?;
     write!(out, "{summary}")?;
+    if json {
+        let summary = summary_json(&report, settings, false);
+        writeln!(
+            std::io::stdout().lock(),
+            "{}",
+            serde_json::to_string_pretty(&summary)?
+        )?;
+    }
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
             "the recording stopped early: {stopped}; the episode {} keeps what was written",
@@ -169,12 +177,22 @@ pub(crate) fn record_settings(episode: &EpisodeArgs, prefix: &str) -> RecordSett
         name: episode.name.clone().unwrap_or_else(|| default_name(prefix)),
         min_free_bytes: episode.min_free_mb.saturating_mul(1_000_000),
         outcome: episode.outcome.map(Outcome::from),
+        video_codec: episode.video_codec,
+        log_images: episode.log_images.map(|rate_hz| episode::ImageOptions {
+            rate_hz,
+            ..Default::default()
+        }),
     }
 }
 
-/// One line of a recording's progress on stdout.
-fn print_progress(p: &capture::pipeline::Progress) {
-    let mut stdout = std::io::stdout().lock();
+/// One line of a recording's progress on stdout (on stderr with `--json`, whose stdout is the
+/// summary's).
+fn print_progress(p: &capture::pipeline::Progress, json: bool) {
+    let mut stdout: Box<dyn Write> = if json {
+        Box::new(std::io::stderr().lock())
+    } else {
+        Box::new(std::io::stdout().lock())
+    };
     let _ = writeln!(
         stdout,
         "frame-set {} / {}  t {:.2} s  dropped {}  partial {}  object {}  hand {}",
@@ -195,8 +213,50 @@ fn print_progress(p: &capture::pipeline::Progress) {
     let _ = stdout.flush();
 }
 
-/// `rig record mocap`.
+/// What a recording did, for scripts (`--json`): the episode, its counts, why it stopped early.
+pub(crate) fn summary_json(
+    report: &capture::pipeline::CaptureReport,
+    settings: &RecordSettings,
+    signalled: bool,
+) -> serde_json::Value {
+    serde_json::json!({
+        "episode": settings.root.join(&settings.name),
+        "name": settings.name,
+        "frame_sets": report.sets,
+        "pulses": report.pulses,
+        "partial_sets": report.partial_sets,
+        "frames_dropped": report.worker_drops.iter().sum::<u64>(),
+        "detections_dropped": report.result_drops,
+        "glove_samples": report.glove_samples,
+        "sets_with_hand": report.hands,
+        "wall_s": report.wall.as_secs_f64(),
+        "stopped_early": report.stopped,
+        "stopped_by_signal": signalled,
+        "meta": report.episode,
+    })
+}
+
+/// `rig record mocap` (with `--json`: the human text on stderr, the summary on `out`).
 pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if args.output.json {
+        return mocap_to(args, &mut std::io::stderr().lock(), Some(out));
+    }
+    mocap_to(args, out, None)
+}
+
+/// `rig record mocap`: the human text on `out`, the JSON summary on `json` if given.
+fn mocap_to(
+    args: &RecordMocapArgs,
+    out: &mut dyn Write,
+    json: Option<&mut dyn Write>,
+) -> anyhow::Result<()> {
+    if args.console {
+        // Before anything is started or created: the console cannot run here.
+        crate::usage::require_terminal(
+            "--console",
+            "run without it for one progress line a second (or --progress for one per frame-set)",
+        )?;
+    }
     let (pipeline, _trigger_emulator, title) = crate::commands::capture::from_args(
         &args.rig,
         &args.view,
@@ -225,7 +285,7 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
     let mut report = {
         let mut watch = |p: &capture::pipeline::Progress| {
             if p.sets.is_multiple_of(every) {
-                print_progress(p);
+                print_progress(p, json.is_some());
             }
             if signals.signalled() {
                 Control::Stop
@@ -244,6 +304,10 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
             report.episode.as_ref().map_or(0, |m| m.frame_sets)
         )?;
     }
+    if let Some(json) = json {
+        let summary = summary_json(&report, &settings, signals.signalled());
+        writeln!(json, "{}", serde_json::to_string_pretty(&summary)?)?;
+    }
     if let Some(stopped) = report.stopped.take() {
         anyhow::bail!(
             "the recording stopped early: {stopped}; the episode {} keeps what was written",
@@ -254,8 +318,17 @@ pub fn mocap(args: &RecordMocapArgs, out: &mut dyn Write) -> anyhow::Result<()> 
 }
 
 /// `rig record teleop --sim`: the simulated rig's robot teleoperated by a scripted operator's
-/// glove while the cameras track the object the robot's hand carries.
+/// glove while the cameras track the object the robot's hand carries. With `--json` the human
+/// text goes to stderr and the summary to stdout.
 pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if args.output.json {
+        return teleop_to(args, &mut std::io::stderr().lock());
+    }
+    teleop_to(args, out)
+}
+
+/// `rig record teleop`, its human text on `out`.
+fn teleop_to(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some(path) = &args.config {
         return teleop_on_robot(args, path, out);
     }
@@ -316,7 +389,7 @@ pub fn teleop(args: &RecordTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()
     };
     capture_with_teleop(
         recording,
-        ("simulated teleop", args.episode.progress),
+        ("simulated teleop", args.episode.progress, args.output.json),
         || {
             let result = sim.rig.teleop(
                 &resolved.config,

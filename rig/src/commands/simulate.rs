@@ -104,6 +104,8 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
         min_free_mb: 500,
         outcome: Some(OutcomeArg::Success),
         progress: false,
+        video_codec: Default::default(),
+        log_images: None,
     };
     crate::commands::record::prepare(&episode, out)?;
     if args.kind == DemoKind::Teleop {

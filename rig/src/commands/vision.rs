@@ -8,6 +8,7 @@ use calibration::aniposelib::{self, Metadata};
 use calibration::board::{Board, Dictionary};
 use calibration::camera::Camera;
 use calibration::images::{self, ImageSet};
+use calibration::interop::{self, CameraExport};
 use calibration::intrinsics::{self, IntrinsicsOptions};
 use calibration::markers::{BoardPoints, CornerRefinement, DetectorConfig, detector};
 use calibration::multicam::{self, IntrinsicsRefinement};
@@ -179,13 +180,22 @@ pub fn calibrate_intrinsics(args: &IntrinsicsArgs, out: &mut dyn Write) -> anyho
     };
     aniposelib::save(
         &args.out,
-        &[camera],
+        std::slice::from_ref(&camera),
         &Metadata {
             adjusted: false,
             error: report.rms,
         },
     )?;
     writeln!(out, "wrote {}", args.out.display())?;
+    // Calibrated alone, the camera is its own world frame: no pose in the OpenCV file.
+    let exports = [CameraExport {
+        camera: &camera,
+        rms_px: Some(report.rms),
+        with_pose: false,
+    }];
+    for path in interop::write_beside(&args.out, &exports)? {
+        writeln!(out, "wrote {}", path.display())?;
+    }
     Ok(())
 }
 
@@ -261,6 +271,43 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
         plot.display(),
         text.display(),
         started.elapsed().as_secs_f64()
+    )?;
+    export_for_other_tools(&args.out, &result, out)?;
+    Ok(())
+}
+
+/// Writes every camera of `result` for OpenCV and ROS beside `calibration_file`
+/// (`opencv/NAME.yml`, `ros/NAME.yaml`) and says where.
+fn export_for_other_tools(
+    calibration_file: &Path,
+    result: &multicam::Calibration,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    let exports: Vec<CameraExport<'_>> = result
+        .cameras
+        .iter()
+        .map(|camera| CameraExport {
+            camera,
+            rms_px: result
+                .stats
+                .iter()
+                .find(|s| s.name == camera.name)
+                .map(|s| s.rms),
+            with_pose: true,
+        })
+        .collect();
+    let written = interop::write_beside(calibration_file, &exports)?;
+    // OpenCV's files come first, then ROS's, one of each per camera.
+    let folder = |p: Option<&std::path::PathBuf>| {
+        p.and_then(|p| p.parent())
+            .map_or_else(String::new, |d| d.display().to_string())
+    };
+    writeln!(
+        out,
+        "for other tools: {n} OpenCV FileStorage files in {}/, {n} ROS camera_info files in {}/",
+        folder(written.first()),
+        folder(written.last()),
+        n = written.len() / 2,
     )?;
     Ok(())
 }

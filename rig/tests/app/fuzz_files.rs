@@ -1091,6 +1091,8 @@ fn child_a_log_with_a_record_of_a_million_terabytes() {
 /// A log reader with the options the loader uses (`episode::read_log`): mcap's sans-io reader
 /// with a record length limit and chunk CRCs checked. Returns the messages' data and the error
 /// that stopped it.
+/// The messages of a log (the `rig.*` ones: the Foxglove copies beside them are left out) and
+/// the reader's error, if any.
 fn read_limited(log: &[u8]) -> (Vec<Vec<u8>>, Option<String>) {
     use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
     let mut reader = MessageReader::new_with_options(
@@ -1109,7 +1111,16 @@ fn read_limited(log: &[u8]) -> (Vec<Vec<u8>>, Option<String>) {
                 reader.notify_read(n);
                 rest = &rest[n..];
             }
-            Ok(MessageReadEvent::Message(m)) => messages.push(m.data.into_owned()),
+            Ok(MessageReadEvent::Message(m)) => {
+                let foxglove = m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .is_some_and(|s| s.name.starts_with("foxglove."));
+                if !foxglove {
+                    messages.push(m.data.into_owned());
+                }
+            }
             Err(e) => return (messages, Some(e.to_string())),
         }
     }

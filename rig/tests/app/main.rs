@@ -5,6 +5,7 @@
 
 mod cli;
 mod fuzz_files;
+mod habits;
 mod liveview;
 mod record_cli;
 mod recording_integrity;

@@ -1,12 +1,16 @@
 //! A calibration written by the rig loads in aniposelib (`pip install aniposelib` in a virtualenv
-//! under the target folder, once) and projects points exactly as the rig's camera model does.
+//! under the target folder, once) and projects points exactly as the rig's camera model does; its
+//! OpenCV FileStorage and ROS camera_info files (`opencv/`, `ros/` beside it) load in OpenCV
+//! (`opencv-python-headless`) and PyYAML, and project the same points to the same pixels through
+//! `cv2.projectPoints`.
 
 use std::process::Command;
 
 use calibration::aniposelib::{Metadata, save};
 use calibration::camera::{Camera, Distortion, Intrinsics};
+use calibration::interop::{self, CameraExport};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rig_tests::{python_venv, workspace_root};
+use rig_tests::{python_venv, run, workspace_root};
 
 /// Four cameras on a ring around the origin, looking at it, with distortion.
 fn ring() -> Vec<Camera> {
@@ -115,6 +119,99 @@ fn a_rig_calibrated_from_images_loads_in_aniposelib() {
         assert!(error < 3e-3, "{}: centre off by {error} m", c.name);
     }
     loads_and_projects(&cameras, &out, dir.path());
+    // `rig calibrate cameras` wrote them beside calibration.toml.
+    opencv_and_ros_read(&cameras, &out, dir.path());
+}
+
+#[test]
+fn opencv_and_ros_read_our_calibration_files_and_project_like_we_do() {
+    let cameras = ring();
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let toml = dir.path().join("calibration.toml");
+    let exports: Vec<CameraExport<'_>> = cameras
+        .iter()
+        .map(|camera| CameraExport {
+            camera,
+            rms_px: Some(0.25),
+            with_pose: true,
+        })
+        .collect();
+    let written = interop::write_beside(&toml, &exports).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(written.len(), 2 * cameras.len(), "{written:?}");
+    opencv_and_ros_read(&cameras, &toml, dir.path());
+}
+
+/// The Python of a virtualenv with opencv-python-headless and PyYAML.
+fn opencv_python() -> std::path::PathBuf {
+    static PYYAML: std::sync::OnceLock<()> = std::sync::OnceLock::new();
+    let python = python_venv("opencv-headless", "opencv-python-headless");
+    PYYAML.get_or_init(|| {
+        run(
+            Command::new(&python).args(["-m", "pip", "install", "--quiet", "pyyaml"]),
+            "pip install pyyaml",
+        );
+    });
+    python
+}
+
+/// OpenCV reads `opencv/NAME.yml` and PyYAML `ros/NAME.yaml` beside `calibration_file` for every
+/// camera, and `cv2.projectPoints` with either file's intrinsics projects points around the table
+/// as `cameras` do (`tests/python/opencv_ros_read_calibration.py`).
+fn opencv_and_ros_read(
+    cameras: &[Camera],
+    calibration_file: &std::path::Path,
+    dir: &std::path::Path,
+) {
+    let folder = calibration_file.parent().unwrap_or(dir);
+    let points = [
+        Point3::new(0.0, 0.0, 0.3),
+        Point3::new(0.1, -0.05, 0.4),
+        Point3::new(-0.12, 0.08, 0.25),
+        Point3::new(0.2, 0.15, 0.0),
+    ];
+    let entries: Vec<serde_json::Value> = cameras
+        .iter()
+        .map(|cam| {
+            let stem = interop::file_stem(&cam.name).unwrap_or_else(|e| panic!("{e}"));
+            let pixels: Vec<[f64; 2]> = points
+                .iter()
+                .map(|p| {
+                    let px = cam
+                        .project_world(p)
+                        .unwrap_or_else(|e| panic!("{}: {e}", cam.name));
+                    [px.x, px.y]
+                })
+                .collect();
+            serde_json::json!({
+                "name": cam.name,
+                "opencv": folder.join("opencv").join(format!("{stem}.yml")),
+                "ros": folder.join("ros").join(format!("{stem}.yaml")),
+                "width": cam.intrinsics.width,
+                "height": cam.intrinsics.height,
+                "pixels": pixels,
+            })
+        })
+        .collect();
+    let expected = dir.join("expected_opencv_ros.json");
+    let json = serde_json::json!({
+        "points": points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+        "cameras": entries,
+    });
+    std::fs::write(&expected, json.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let output = Command::new(opencv_python())
+        .arg(workspace_root().join("tests/python/opencv_ros_read_calibration.py"))
+        .arg(&expected)
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    println!("{stdout}");
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary = format!("{} passed, 0 failed", 2 * cameras.len());
+    assert!(stdout.contains(&summary), "{stdout}");
 }
 
 /// aniposelib loads `toml` and projects points around the table as `cameras` do.

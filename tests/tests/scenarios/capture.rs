@@ -304,6 +304,8 @@ fn a_stepped_task_capture_is_byte_identical_when_recorded_twice() {
                 name: "bottle-mocap-0005".into(),
                 min_free_bytes: 0,
                 outcome: None,
+                video_codec: Default::default(),
+                log_images: None,
             };
             let report = simrig::pipeline::run_sim(&config, Some(&settings), &mut |_| {
                 capture::pipeline::Control::Continue

@@ -1,6 +1,7 @@
 //! Recorded episodes exported as a LeRobot v3 dataset (validated with pyarrow against the v3
-//! layout) and as the O / H arrays the learned retargeter trains on (read back and compared with
-//! the simulated truth).
+//! layout, its statistics against LeRobot 0.7's quantiles, its videos' keyframes with ffprobe)
+//! and as the O / H arrays the learned retargeter trains on (read back and compared with the
+//! simulated truth).
 
 use std::path::Path;
 
@@ -9,7 +10,7 @@ use capture::{Control, RecordSettings};
 use episode::{Episode, Outcome};
 use opencv::prelude::*;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use rig_tests::check_lerobot_dataset;
+use rig_tests::{check_lerobot_dataset, python_venv, workspace_root};
 use simrig::pipeline::{SimCaptureConfig, run_sim};
 
 fn record(root: &Path, name: &str, object: &str, outcome: Option<Outcome>) {
@@ -24,6 +25,8 @@ fn record(root: &Path, name: &str, object: &str, outcome: Option<Outcome>) {
         name: name.into(),
         min_free_bytes: 0,
         outcome,
+        video_codec: Default::default(),
+        log_images: None,
     };
     let report = run_sim(&config, Some(&settings), &mut |_| Control::Continue)
         .unwrap_or_else(|e| panic!("{e:#}"));
@@ -75,6 +78,16 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
         }
         assert_eq!(frames, 90, "{}", path.display());
     }
+    // LeRobot's encoding by default: AV1, yuv420p, a keyframe every 2 frames.
+    let video = dataset.join("videos/observation.images.cam00/chunk-000/file-000.mp4");
+    assert_eq!(ffprobe_stream(&video), "av1,yuv420p,640,480");
+    let keys = key_frames(&video);
+    assert_eq!(keys.len(), 90);
+    assert!(
+        keys.iter().enumerate().all(|(k, &key)| key == (k % 2 == 0)),
+        "{keys:?}"
+    );
+    check_stats(&dataset);
     // A second export into the same directory is refused.
     assert!(dataset::export::lerobot(&loaded, &[], &dataset, &mut log).is_err());
 
@@ -91,6 +104,137 @@ fn episodes_export_as_a_lerobot_dataset_and_as_training_arrays() {
             episode,
         );
     }
+}
+
+/// `codec_name,pix_fmt,width,height` of the video's stream, as ffprobe reads it.
+fn ffprobe_stream(video: &Path) -> String {
+    let output = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .args(["stream=codec_name,pix_fmt,width,height", "-of", "csv=p=0"])
+        .arg(video)
+        .output()
+        .unwrap_or_else(|e| panic!("ffprobe (scripts/setup.sh installs ffmpeg): {e}"));
+    assert!(output.status.success(), "{output:?}");
+    let text = String::from_utf8_lossy(&output.stdout);
+    // ffprobe prints the entries in its own order: codec_name,width,height,pix_fmt.
+    let fields: Vec<&str> = text.trim().split(',').collect();
+    assert_eq!(fields.len(), 4, "{text}");
+    format!("{},{},{},{}", fields[0], fields[3], fields[1], fields[2])
+}
+
+/// Per decoded frame of the video, whether it is a keyframe (ffprobe's `key_frame`).
+fn key_frames(video: &Path) -> Vec<bool> {
+    let output = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v", "-show_frames"])
+        .args([
+            "-show_entries",
+            "frame=key_frame,pict_type",
+            "-of",
+            "csv=p=0",
+        ])
+        .arg(video)
+        .output()
+        .unwrap_or_else(|e| panic!("ffprobe (scripts/setup.sh installs ffmpeg): {e}"));
+    assert!(output.status.success(), "{output:?}");
+    String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let key = l.split(',').next() == Some("1");
+            // A keyframe is an intra frame.
+            assert!(!key || l.ends_with(",I"), "{l}");
+            key
+        })
+        .collect()
+}
+
+/// Checks meta/stats.json against the data with scripts/lerobot/check_stats.py (pyarrow) and
+/// returns its summary.
+fn check_stats(dataset: &Path) -> serde_json::Value {
+    let python = python_venv("pyarrow", "pyarrow");
+    let output = std::process::Command::new(python)
+        .arg(workspace_root().join("scripts/lerobot/check_stats.py"))
+        .arg(dataset)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python: {e}"));
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
+
+/// A keyframe interval other than LeRobot's is the one the video has, so that a reader decodes
+/// at most `g` − 1 frames to reach any frame; the statistics carry LeRobot's quantiles and the
+/// mocap dataset its state and action, named per channel.
+#[test]
+fn a_lerobot_export_has_the_keyframe_interval_asked_for_and_the_quantile_stats() {
+    let root = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let episodes = root.path().join("episodes");
+    record(&episodes, "bottle", "bottle", None);
+    record(&episodes, "bowl", "bowl", None);
+    let loaded = dataset::export::collect_episodes(std::slice::from_ref(&episodes), false)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let out = root.path().join("dataset");
+    let options = dataset::export::LerobotOptions {
+        cameras: vec!["cam01".into()],
+        video: dataset::export::VideoEncoding {
+            g: Some(5),
+            ..dataset::export::VideoEncoding::default()
+        },
+    };
+    let mut frames = 0;
+    let mut total = 0;
+    let info = dataset::export::lerobot_with(&loaded, &options, &out, &mut |p| match p {
+        dataset::export::LerobotProgress::Videos { frames, .. } => total = frames,
+        dataset::export::LerobotProgress::Frame => frames += 1,
+        dataset::export::LerobotProgress::VideoDone { .. } => {}
+    })
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!((frames, total), (90, 90));
+    let video = out.join("videos/observation.images.cam01/chunk-000/file-000.mp4");
+    let keys = key_frames(&video);
+    assert_eq!(keys.len(), 90);
+    let at: Vec<usize> = (0..keys.len()).filter(|&k| keys[k]).collect();
+    assert_eq!(at, (0..90).step_by(5).collect::<Vec<_>>());
+    // The frames decoded to reach any frame: those since its keyframe.
+    let worst = (0..keys.len())
+        .map(|k| k - at.iter().rev().find(|&&a| a <= k).copied().unwrap_or(0))
+        .max();
+    assert_eq!(worst, Some(4));
+    let cam = &info.features["observation.images.cam01"];
+    let video_info = serde_json::to_value(cam.info.as_ref()).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(video_info["video.g"], 5);
+    assert_eq!(video_info["video.codec"], "av1");
+    assert_eq!(video_info["video.crf"], 30);
+    // Mocap: the hand and the object as the state, the next frame's as the action.
+    let state = &info.features["observation.state"];
+    assert_eq!(state.shape, vec![90]);
+    let names = state.names.clone().unwrap_or_default();
+    assert_eq!(names[0], "hand.wrist.x");
+    assert_eq!(names[81], "object.x");
+    assert_eq!(info.features["action"].shape, vec![90]);
+    let summary = check_stats(&out);
+    // State and action (90 each), H (81), O (9) and 7 one-channel features, 5 quantiles each.
+    assert_eq!(summary["quantiles_checked"], 5 * (180 + 81 + 9 + 7));
+    check_lerobot_dataset(&out);
+
+    // A missing ffmpeg is an error naming it, before anything is written.
+    let options = dataset::export::LerobotOptions {
+        video: dataset::export::VideoEncoding {
+            ffmpeg: root.path().join("no-ffmpeg"),
+            ..dataset::export::VideoEncoding::default()
+        },
+        ..dataset::export::LerobotOptions::default()
+    };
+    let missing = root.path().join("missing");
+    let Err(e) = dataset::export::lerobot_with(&loaded, &options, &missing, &mut |_| {}) else {
+        panic!("exported without ffmpeg");
+    };
+    assert!(format!("{e:#}").contains("no-ffmpeg"), "{e:#}");
+    assert!(!missing.join("meta/info.json").exists());
 }
 
 fn check_arrays(path: &Path, episode: &Episode) {
@@ -171,6 +315,8 @@ fn the_book_is_carried_with_the_hand_where_the_cameras_lose_it() {
         name: "book-mocap-0100".into(),
         min_free_bytes: 0,
         outcome: None,
+        video_codec: Default::default(),
+        log_images: None,
     };
     run_sim(&config, Some(&settings), &mut |_| Control::Continue)
         .unwrap_or_else(|e| panic!("{e:#}"));

@@ -1,7 +1,9 @@
 //! The learned retargeter end to end on the simulated rig's episodes, with networks small enough
 //! for a test: robot demos recorded by the scripted robot demonstrator, Ω and ψ trained on their
 //! (H, R_IK) pairs and (O, H) windows, E's triplets written and read back, Ψ trained on them, and
-//! F retargeting a demo into a trajectory `rig replay` reads.
+//! F retargeting a demo into a trajectory `rig replay` reads. And a saved manifold's
+//! `model.safetensors` read by Hugging Face's `safetensors` with numpy, which runs the network
+//! and gets our output.
 
 use dataset::export::EpisodeFrames;
 use experiments::eval::{self, Method};
@@ -261,4 +263,203 @@ fn the_decoded_wrist_keeps_its_slow_correction_and_loses_its_jitter() {
     }
     // σ 0: the decoded wrist as it is.
     assert_eq!(rl::smoothed_wrists(&init, &noisy, 0.0), noisy);
+}
+
+/// Runs `tests/python/check_safetensors_model.py` (PyPI's `safetensors` with numpy, in a
+/// virtualenv under the target folder, made once) on a model directory, with `probe` and our
+/// output for it written beside as raw f32; returns its JSON report.
+fn numpy_check(
+    dir: &std::path::Path,
+    model: &std::path::Path,
+    probe: &[f32],
+    ours: &[f32],
+    shape: &[usize],
+) -> Result<serde_json::Value, Error> {
+    let raw = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let (probe_file, ours_file) = (dir.join("probe.f32"), dir.join("ours.f32"));
+    std::fs::write(&probe_file, raw(probe))?;
+    std::fs::write(&ours_file, raw(ours))?;
+    let python = rig_tests::python_venv("safetensors", "safetensors[numpy]");
+    let output = std::process::Command::new(python)
+        .arg(rig_tests::workspace_root().join("tests/python/check_safetensors_model.py"))
+        .arg(model)
+        .arg(probe_file)
+        .arg(ours_file)
+        .args(shape.iter().map(|v| v.to_string()))
+        .output()?;
+    let stdout = String::from_utf8(output.stdout)?;
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_str(&stdout)?;
+    let difference = report["max_abs_difference"]
+        .as_f64()
+        .ok_or("no difference")?;
+    let scale = report["output_max_abs"].as_f64().ok_or("no output")?;
+    eprintln!(
+        "{}: numpy and burn differ by {difference:e} at most (outputs up to {scale})",
+        model.display()
+    );
+    assert!(scale > 0.01, "a trivial output: {stdout}");
+    assert!(
+        difference < 1e-5,
+        "numpy and burn differ by {difference}: {stdout}"
+    );
+    Ok(report)
+}
+
+/// Python writes `psi`'s weights back (`safetensors.numpy.save_file`, as PyTorch would, with a
+/// BatchNorm `num_batches_tracked` counter beside each norm): that file alone loads and gives
+/// the same output to the bit; with a tensor ψ does not have, it is refused, naming the file
+/// and the tensor.
+fn written_by_python_loads(
+    dir: &std::path::Path,
+    psi_dir: &std::path::Path,
+    psi: &ManifoldModel,
+    probe: &[f32],
+) -> Result<(), Error> {
+    const REWRITE: &str = "import sys, numpy as np\n\
+        from safetensors.numpy import load_file, save_file\n\
+        t = load_file(sys.argv[1])\n\
+        for k in [k for k in t if k.endswith('.running_var')]:\n\
+        \x20   t[k[: -len('running_var')] + 'num_batches_tracked'] = np.array(7, dtype=np.int64)\n\
+        if sys.argv[3] == 'extra':\n\
+        \x20   t['bogus.weight'] = np.zeros(3, dtype=np.float32)\n\
+        save_file(t, sys.argv[2])\n";
+    let python = rig_tests::python_venv("safetensors", "safetensors[numpy]");
+    let expected: Vec<u32> = psi
+        .reconstruct(probe)?
+        .iter()
+        .map(|v| v.to_bits())
+        .collect();
+    for extra in [false, true] {
+        let copy = dir.join(if extra { "psi-extra" } else { "psi-python" });
+        std::fs::create_dir_all(&copy)?;
+        std::fs::copy(psi_dir.join("card.json"), copy.join("card.json"))?;
+        let written = copy.join("model.safetensors");
+        let status = std::process::Command::new(&python)
+            .args(["-c", REWRITE])
+            .arg(psi_dir.join("model.safetensors"))
+            .arg(&written)
+            .arg(if extra { "extra" } else { "plain" })
+            .status()?;
+        assert!(status.success(), "the rewrite failed: {status}");
+        match (ManifoldModel::load(&copy), extra) {
+            (Ok(loaded), false) => {
+                let got: Vec<u32> = loaded
+                    .reconstruct(probe)?
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect();
+                assert_eq!(got, expected, "weights written by Python");
+            }
+            (Err(e), false) => return Err(format!("weights written by Python: {e}").into()),
+            (Ok(_), true) => return Err("a file with a tensor ψ lacks loaded".into()),
+            (Err(e), true) => {
+                let e = e.to_string();
+                assert!(e.contains(&written.display().to_string()), "{e}");
+                assert!(e.contains("bogus.weight"), "{e}");
+                assert!(!e.contains("num_batches_tracked"), "{e}");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// ψ's and Ω's weights as a researcher reads them: `safetensors.numpy.load_file` lists every
+/// tensor as f32 with PyTorch's names and shapes, and a numpy forward pass from those tensors
+/// (and the card's normalisation) alone gives our output: ψ's reconstruction of two fixed
+/// windows, Ω's finger points for a few robot hands.
+#[test]
+fn numpy_reads_saved_models_and_computes_what_we_compute() -> Result<(), Error> {
+    use retarget::learned::regressor::{HUMAN_FINGER_CHANNELS, ROBOT_FEATURES};
+    use retarget::repr::ChannelMatrix;
+    let dir = tempfile::tempdir()?;
+    let psi_dir = dir.path().join("psi");
+    let episodes = (0..4)
+        .map(|e| {
+            let data = (0..48 * 90)
+                .map(|i| ((i % 90) as f32 * 0.31 + (i / 90) as f32 * 0.05 + e as f32).sin())
+                .collect();
+            Ok((format!("demo{e}"), ChannelMatrix::new(48, 90, data)?))
+        })
+        .collect::<Result<Vec<_>, Error>>()?;
+    let config = tiny_manifold(Layout::object_human());
+    let psi = ManifoldModel::fit(
+        None,
+        &episodes,
+        &config,
+        &tiny_training(2),
+        8,
+        &psi_dir,
+        &mut |_| {},
+    )?;
+    let (n, c, w) = (2, 90, config.window);
+    let probe: Vec<f32> = (0..n * c * w)
+        .map(|i| (i as f32 * 0.017).cos() * 1.2)
+        .collect();
+    let report = numpy_check(
+        dir.path(),
+        &psi_dir,
+        &probe,
+        &psi.reconstruct(&probe)?,
+        &[n, c, w],
+    )?;
+    assert_eq!(report["metadata"]["kind"], "manifold", "{report}");
+    let tensors = report["tensors"].as_object().ok_or("no tensors")?;
+    // Two encoder levels (conv + norm: 6 tensors each), one decoder level (6), the output (2).
+    assert_eq!(tensors.len(), 20, "{report}");
+    for (name, expected) in [
+        ("encoder.0.conv.weight", "float32[16, 90, 5]"),
+        ("encoder.1.norm.running_var", "float32[16]"),
+        ("decoder.0.conv.weight", "float32[16, 16, 5]"),
+        ("output.weight", "float32[16, 90, 5]"),
+    ] {
+        assert_eq!(tensors[name], expected, "{name}: {report}");
+    }
+    written_by_python_loads(dir.path(), &psi_dir, &psi, &probe)?;
+
+    let omega_dir = dir.path().join("omega");
+    let pairs: Vec<PairEpisode> = (0..4)
+        .map(|e| PairEpisode {
+            name: format!("demo{e}"),
+            robot: (0..12)
+                .map(|t| std::array::from_fn(|k| ((e * 12 + t + 3 * k) as f32 * 0.3).sin() * 0.05))
+                .collect(),
+            human: (0..12)
+                .map(|t| {
+                    std::array::from_fn(|k| ((e * 12 + t) as f32 * 0.2 + k as f32).cos() * 0.1)
+                })
+                .collect(),
+        })
+        .collect();
+    let config = RegressorConfig {
+        width: 16,
+        heads: 4,
+        layers: 2,
+        feed_forward: 32,
+        dropout: 0.0,
+    };
+    let omega = RegressorModel::fit(&pairs, &config, &tiny_training(2), &omega_dir, &mut |_| {})?;
+    let robot = &pairs[1].robot[..5];
+    let probe: Vec<f32> = robot.iter().flatten().copied().collect();
+    let ours: Vec<f32> = omega.predict(robot)?.iter().flatten().copied().collect();
+    assert_eq!(ours.len(), 5 * HUMAN_FINGER_CHANNELS);
+    assert_eq!(probe.len(), 5 * ROBOT_FEATURES);
+    let report = numpy_check(dir.path(), &omega_dir, &probe, &ours, &[5])?;
+    assert_eq!(report["metadata"]["kind"], "regressor", "{report}");
+    for (name, expected) in [
+        ("wrist.weight", "float32[16, 9]"),
+        ("encoder.layers.1.mha.query.weight", "float32[16, 16]"),
+        (
+            "encoder.layers.0.pwff.linear_inner.weight",
+            "float32[32, 16]",
+        ),
+        ("head.weight", "float32[72, 80]"),
+    ] {
+        assert_eq!(report["tensors"][name], expected, "{name}: {report}");
+    }
+    Ok(())
 }

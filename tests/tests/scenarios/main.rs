@@ -7,6 +7,7 @@ mod allegro;
 mod aniposelib;
 mod capture;
 mod export;
+mod foxglove;
 mod glove;
 mod learned;
 mod misbehaving_arm;

@@ -92,6 +92,8 @@ fn record_replay(extra: &str, mode: &str) -> capture::pipeline::CaptureReport {
         name: "replayed".into(),
         min_free_bytes: 0,
         outcome: None,
+        video_codec: Default::default(),
+        log_images: None,
     };
     let report = capture::pipeline::run(pipeline, Some(&settings), &mut |_| Control::Continue)
         .unwrap_or_else(|e| panic!("{e:#}"));

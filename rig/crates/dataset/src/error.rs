@@ -156,9 +156,51 @@ pub enum Error {
         #[source]
         source: parquet::errors::ParquetError,
     },
-    /// OpenCV's FFmpeg backend has no encoder for the video.
-    #[error("{}: OpenCV's FFmpeg backend has neither an H.264 nor an MPEG-4 encoder", .path.display())]
-    NoEncoder { path: PathBuf },
+    /// A video encoding option out of its range.
+    #[error("video {option} {value:?}: expected {expected}")]
+    BadVideoOption {
+        option: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+    /// The `ffmpeg` program could not be started.
+    #[error(
+        "cannot run ffmpeg ({}): the LeRobot export encodes its videos with it (Debian: apt-get install ffmpeg; or --ffmpeg PATH)",
+        .program.display()
+    )]
+    FfmpegMissing {
+        program: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// `ffmpeg` lacks the encoder asked for.
+    #[error("ffmpeg ({}) has no {encoder} encoder (see `ffmpeg -encoders`; choose another with --vcodec)", .program.display())]
+    FfmpegNoEncoder {
+        program: PathBuf,
+        encoder: &'static str,
+    },
+    /// `ffmpeg` failed while encoding a video.
+    #[error("ffmpeg failed writing {}: {what}: {stderr}", .path.display())]
+    FfmpegFailed {
+        path: PathBuf,
+        what: String,
+        /// The tail of what ffmpeg printed.
+        stderr: String,
+    },
+    /// Waiting for `ffmpeg` failed.
+    #[error("waiting for ffmpeg writing {}", .path.display())]
+    FfmpegWait {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A frame of another size than the video's.
+    #[error("{}: a frame of {bytes} bytes, the video's frames have {expected}", .path.display())]
+    FrameSize {
+        path: PathBuf,
+        bytes: usize,
+        expected: usize,
+    },
     /// An episode's video could not be opened.
     #[error("{}: OpenCV could not open the video", .path.display())]
     VideoOpen { path: PathBuf },
@@ -169,6 +211,15 @@ pub enum Error {
         /// Frames the video has.
         frames: u64,
         wanted: u64,
+    },
+    /// A feature's statistics are not finite (a NaN or infinite value in the data).
+    #[error(
+        "the statistics of {feature} channel {channel} are {value}: the data holds a non-finite value"
+    )]
+    NotFinite {
+        feature: String,
+        channel: usize,
+        value: f64,
     },
     /// The progress log could not be written.
     #[error(transparent)]

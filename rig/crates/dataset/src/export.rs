@@ -18,16 +18,23 @@ use episode::{self, Damaged, Episode, Outcome};
 
 use crate::{Error, Result};
 
+mod encode;
 mod frames;
 mod lerobot;
 mod lerobot_meta;
+mod stats;
 mod table;
 mod trajectories;
 mod video;
 
-pub use frames::{EpisodeFrames, RobotFrames, STATE_CHANNELS, state_channel_names};
-pub use lerobot::lerobot;
-pub use lerobot_meta::{Feature, FeatureStats, LerobotInfo, Splits, VideoInfo};
+pub use encode::{FfmpegEncoder, UnknownCodec, VideoCodec, VideoEncoding};
+pub use frames::{
+    EpisodeFrames, MOCAP_STATE_CHANNELS, RobotFrames, STATE_CHANNELS, mocap_state_channel_names,
+    state_channel_names,
+};
+pub use lerobot::{LerobotOptions, LerobotProgress, lerobot, lerobot_with};
+pub use lerobot_meta::{Feature, LerobotInfo, Splits, VideoInfo};
+pub use stats::{FeatureStats, ImageStats, QUANTILES, StatsEntry};
 pub use trajectories::{
     ErrorSummary, ObjectErrors, TrajectoryEntry, TrajectoryIndex, trajectories,
 };

@@ -5,8 +5,8 @@
 //! | file | what |
 //! |---|---|
 //! | `episode.json` | [`EpisodeMeta`]: task, cameras, rate, status, outcome; rewritten atomically |
-//! | `log.mcap` | the MCAP log (JSON messages, zstd chunks): frame-sets with each camera's video frame index and detections, object poses, glove samples, the hand at each frame-set, and on the simulated rig the true object poses |
-//! | `camNN.avi` | one Motion-JPEG video per camera (OpenCV `VideoWriter`) |
+//! | `log.mcap` | the MCAP log (JSON messages, zstd chunks): frame-sets with each camera's video frame index and detections, object poses, glove samples, the hand at each frame-set, and on the simulated rig the true object poses; beside them the same in Foxglove's own schemas ([`foxglove`]) |
+//! | `camNN.avi` | one video per camera (OpenCV `VideoWriter`): Motion-JPEG, or FFV1 / H.264 by choice ([`VideoCodec`]) |
 //!
 //! While recording, `episode.json` says `recording`. The MCAP chunk is closed and handed to the
 //! operating system every [`FLUSH_EVERY`] with a provisional end after it (`LogFile`), so the
@@ -21,8 +21,12 @@
 //! [`Episode::load`] refuses a log that is not whole (cut, damaged, unfinished, fewer frame-sets
 //! than `episode.json` counts) unless the caller accepts it ([`Damaged::Accept`]).
 
+mod codec;
+pub mod foxglove;
 mod robot;
 
+pub use codec::VideoCodec;
+pub use foxglove::{ImageOptions, ImageSink};
 pub use robot::RobotRecord;
 
 use std::collections::BTreeMap;
@@ -33,7 +37,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use opencv::core::{Mat, Size};
 use opencv::prelude::*;
-use opencv::videoio::{CAP_FFMPEG, CAP_OPENCV_MJPEG, VideoCapture, VideoWriter};
+use opencv::videoio::{CAP_FFMPEG, VideoCapture, VideoWriter};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -622,6 +626,8 @@ pub struct EpisodeWriter {
     last_t: f64,
     /// Offline: the episode's own timeline closes the chunks (see [`EpisodeWriter::create_offline`]).
     offline: Option<OfflineClock>,
+    /// The Foxglove messages' channels, rates and images.
+    foxglove: foxglove::FoxgloveState,
     _lock: nix::fcntl::Flock<File>,
 }
 
@@ -735,6 +741,7 @@ impl EpisodeWriter {
             min_free_bytes,
             last_t: 0.0,
             offline,
+            foxglove: foxglove::FoxgloveState::default(),
             _lock: lock,
         };
         Ok(writer)
@@ -787,6 +794,7 @@ impl EpisodeWriter {
         self.log
             .write_to_known_channel(&header, &data)
             .map_err(log_error(&path))?;
+        self.derive_foxglove(topic, t, &data, time)?;
         if topic == Topic::FrameSet {
             self.meta.frame_sets += 1;
             self.last_t = t;
@@ -856,6 +864,15 @@ impl EpisodeWriter {
         self.started.elapsed()
     }
 
+    /// What the log's times are, as its `episode` metadata record says.
+    fn clock(&self) -> &'static str {
+        if self.offline.is_some() {
+            "simulated: the episode's own timeline from started_unix_ms (0 is 1970-01-01), not the wall clock"
+        } else {
+            "wall: UNIX time (the host's clock at the episode's start, then its monotonic clock)"
+        }
+    }
+
     /// Finishes the log (summary, index) and the metadata with `status`.
     pub fn finish(
         mut self,
@@ -873,6 +890,11 @@ impl EpisodeWriter {
             (
                 "status".to_owned(),
                 serde_json::to_string(&status).unwrap_or_default(),
+            ),
+            ("clock".to_owned(), self.clock().to_owned()),
+            (
+                "started_unix_ms".to_owned(),
+                self.meta.started_unix_ms.to_string(),
             ),
         ]);
         self.log
@@ -895,6 +917,8 @@ pub struct VideoRecorder {
     writer: VideoWriter,
     size: Size,
     frames: u64,
+    /// Some frames also go to the log as images, under this camera's name.
+    images: Option<(ImageSink, String)>,
 }
 
 impl std::fmt::Debug for VideoRecorder {
@@ -917,11 +941,22 @@ impl VideoRecorder {
     /// A Motion-JPEG AVI through OpenCV's own writer (no codec library needed; every frame
     /// reaches the operating system as it is written).
     pub fn create(path: &Path, fps: f64, width: u32, height: u32) -> Result<Self, EpisodeError> {
+        Self::create_with(path, fps, width, height, VideoCodec::Mjpeg)
+    }
+
+    /// An AVI in `codec` ([`VideoCodec`]: what a crash costs with each).
+    pub fn create_with(
+        path: &Path,
+        fps: f64,
+        width: u32,
+        height: u32,
+        codec: VideoCodec,
+    ) -> Result<Self, EpisodeError> {
         let size = Size::new(width as i32, height as i32);
-        let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G').map_err(video_error(path))?;
+        let fourcc = codec.fourcc().map_err(video_error(path))?;
         let writer = VideoWriter::new_with_backend(
             path.to_string_lossy().as_ref(),
-            CAP_OPENCV_MJPEG,
+            codec.backend(),
             fourcc,
             fps,
             size,
@@ -931,7 +966,14 @@ impl VideoRecorder {
         if !writer.is_opened().map_err(video_error(path))? {
             return Err(EpisodeError::Video {
                 path: path.to_owned(),
-                detail: "OpenCV could not open it for writing (does the directory exist, is it writable?)".into(),
+                detail: format!(
+                    "OpenCV could not open it for writing {codec} (does the directory exist, is it writable{}?)",
+                    if codec == VideoCodec::Mjpeg {
+                        ""
+                    } else {
+                        "; has OpenCV's FFmpeg back-end this encoder"
+                    }
+                ),
             });
         }
         Ok(Self {
@@ -939,7 +981,15 @@ impl VideoRecorder {
             writer,
             size,
             frames: 0,
+            images: None,
         })
+    }
+
+    /// Also hands frames to the log as `camera`'s images, at the sink's rate
+    /// ([`EpisodeWriter::image_sink`]).
+    pub fn with_images(mut self, sink: ImageSink, camera: &str) -> Self {
+        self.images = Some((sink, camera.to_owned()));
+        self
     }
 
     /// Writes a frame (grey or BGR, of the video's size); returns its index.
@@ -966,6 +1016,10 @@ impl VideoRecorder {
             image
         };
         self.writer.write(frame).map_err(video_error(&path))?;
+        if let Some((sink, camera)) = &self.images {
+            sink.offer(camera, self.frames, frame)
+                .map_err(video_error(&path))?;
+        }
         self.frames += 1;
         Ok(self.frames - 1)
     }
@@ -1094,6 +1148,8 @@ impl std::fmt::Display for LogDamage {
 #[derive(Debug, Default)]
 struct LogContents {
     messages: Vec<(Topic, u64, Vec<u8>)>,
+    /// The Foxglove messages, each placed after so many of `messages`.
+    foxglove: Vec<foxglove::Kept>,
     /// The reason reading stopped before the end (a crash's cut).
     cut: Option<String>,
     /// The log ends with its summary and footer (the writer finished it).
@@ -1139,6 +1195,19 @@ fn read_log(path: &Path) -> Result<LogContents, EpisodeError> {
             Ok(MessageReadEvent::Message(m)) => {
                 if let Some(topic) = Topic::from_name(&m.channel.topic) {
                     out.messages.push((topic, m.log_time, m.data.into_owned()));
+                } else if let Some(schema) = m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .and_then(|s| foxglove::schema_named(&s.name))
+                {
+                    out.foxglove.push(foxglove::Kept {
+                        after: out.messages.len(),
+                        topic: m.channel.topic.clone(),
+                        schema,
+                        time: m.log_time,
+                        data: m.data.into_owned(),
+                    });
                 }
             }
             Err(e) => {
@@ -1354,6 +1423,17 @@ impl std::fmt::Display for Recovery {
 }
 
 /// Frames of a video that decode (0 when it does not open).
+/// The codec of a camera video, as its FourCC says (none if it does not open or is not one of
+/// ours).
+pub fn video_codec(path: &Path) -> Option<VideoCodec> {
+    let capture = VideoCapture::from_file(path.to_string_lossy().as_ref(), CAP_FFMPEG).ok()?;
+    if !capture.is_opened().ok()? {
+        return None;
+    }
+    let code = capture.get(opencv::videoio::CAP_PROP_FOURCC).ok()?;
+    VideoCodec::of_fourcc(code as u32 as i32)
+}
+
 fn count_frames(path: &Path) -> u64 {
     let mut n = 0u64;
     let _ = for_each_frame(path, |_| {
@@ -1387,7 +1467,10 @@ fn remux_video(
         ));
     }
     let written = (|| {
-        let mut writer = VideoRecorder::create(temporary, meta.fps, meta.width, meta.height)?;
+        // The copy keeps the original's codec (its FourCC says which).
+        let codec = video_codec(video).unwrap_or_default();
+        let mut writer =
+            VideoRecorder::create_with(temporary, meta.fps, meta.width, meta.height, codec)?;
         if readable > 0 {
             // Frame by frame: a long episode's video does not fit in memory decoded.
             for_each_frame(video, |frame| writer.write(frame).map(|_| ()))?;
@@ -1507,7 +1590,15 @@ fn rewrite_log(
         concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"),
     )?;
     let (mut frame_sets, mut last_t) = (0u64, 0.0f64);
-    for (sequence, (topic, time, data)) in contents.messages.iter().enumerate() {
+    let mut kept = contents.foxglove.iter().peekable();
+    let mut foxglove_channels = BTreeMap::new();
+    let mut sequence = 0u32;
+    for (index, (topic, time, data)) in contents.messages.iter().enumerate() {
+        while let Some(k) = kept.next_if(|k| k.after <= index) {
+            sequence += 1;
+            foxglove::write_kept(&mut log, temporary, &mut foxglove_channels, k, sequence)?;
+        }
+        sequence += 1;
         let mut data = data.clone();
         if *topic == Topic::FrameSet {
             let mut set: FrameSetRecord =
@@ -1536,7 +1627,7 @@ fn rewrite_log(
         log.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: channels[topic],
-                sequence: sequence as u32 + 1,
+                sequence,
                 log_time: *time,
                 publish_time: *time,
             },
@@ -1544,17 +1635,23 @@ fn rewrite_log(
         )
         .map_err(log_error(temporary))?;
     }
+    for k in kept {
+        sequence += 1;
+        foxglove::write_kept(&mut log, temporary, &mut foxglove_channels, k, sequence)?;
+    }
     log.finish().map_err(log_error(temporary))?;
     log.into_inner().flush().map_err(io_error(temporary))?;
     sync_handle.sync_all().map_err(io_error(temporary))?;
     let copy = read_log(temporary)?;
-    if copy.cut.is_some() || !copy.finished || copy.messages.len() != contents.messages.len() {
+    let (read, written) = (
+        copy.messages.len() + copy.foxglove.len(),
+        contents.messages.len() + contents.foxglove.len(),
+    );
+    if copy.cut.is_some() || !copy.finished || read != written {
         return Err(EpisodeError::Log {
             path: temporary.to_owned(),
             detail: format!(
-                "the rewritten log reads back {} of {} messages{}{} (is the disk full?)",
-                copy.messages.len(),
-                contents.messages.len(),
+                "the rewritten log reads back {read} of {written} messages{}{} (is the disk full?)",
                 copy.cut
                     .as_ref()
                     .map(|c| format!(", cut ({c})"))
@@ -1697,11 +1794,15 @@ mod tests {
             .unwrap_or_else(|e| panic!("finish: {e}"));
         let bytes = std::fs::read(root.path().join("schemas").join(LOG))
             .unwrap_or_else(|e| panic!("read: {e}"));
-        let mut seen = Vec::new();
+        let (mut seen, mut foxglove) = (Vec::new(), Vec::new());
         for message in mcap::MessageStream::new(&bytes).unwrap_or_else(|e| panic!("{e}")) {
             let m = message.unwrap_or_else(|e| panic!("{e}"));
-            let topic = Topic::from_name(&m.channel.topic)
-                .unwrap_or_else(|| panic!("topic {}", m.channel.topic));
+            let Some(topic) = Topic::from_name(&m.channel.topic) else {
+                // Foxglove's own (tests/tests/scenarios/foxglove.rs checks them).
+                let schema = m.channel.schema.as_ref().map(|s| s.name.clone());
+                foxglove.push((m.channel.topic.clone(), schema.unwrap_or_default()));
+                continue;
+            };
             let declared = m
                 .channel
                 .schema
@@ -1736,6 +1837,7 @@ mod tests {
             seen.push(schema["title"].as_str().unwrap_or_default().to_owned());
         }
         assert_eq!(seen, ["FrameSetRecord", "EventRecord"]);
+        assert_eq!(foxglove, [("/log".to_owned(), "foxglove.Log".to_owned())]);
     }
 
     #[test]

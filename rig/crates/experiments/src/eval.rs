@@ -490,167 +490,13 @@ impl Tracking<'_> {
     }
 }
 
-/// One row of the paper-style table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TableRow {
-    pub task: String,
-    pub method: String,
-    pub noise: f64,
-    pub episodes: usize,
-    pub succeeded: usize,
-    /// Over succeeded episodes (NaN when none succeeded).
-    pub com_error: f64,
-    pub orientation_error: f64,
-    /// Over all episodes.
-    pub com_error_all: f64,
-    pub subtasks: f64,
-    pub success_rate: f64,
-    /// The share of episodes with both subtasks done, wherever the object was put down (the
-    /// paper's success).
-    pub paper_success_rate: f64,
-    pub tcdm_success: f64,
-    pub tcdm_frobenius: f64,
-}
-
-fn mean(values: impl Iterator<Item = f64>) -> f64 {
-    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    if n == 0 { f64::NAN } else { sum / n as f64 }
-}
-
-/// The table row of `results`.
-pub fn summarize(task: &str, method: &str, noise: f64, results: &[EpisodeResult]) -> TableRow {
-    let succeeded: Vec<&EpisodeResult> = results.iter().filter(|r| r.success).collect();
-    TableRow {
-        task: task.into(),
-        method: method.into(),
-        noise,
-        episodes: results.len(),
-        succeeded: succeeded.len(),
-        com_error: mean(succeeded.iter().map(|r| r.com_error)),
-        orientation_error: mean(succeeded.iter().map(|r| r.orientation_error)),
-        com_error_all: mean(
-            results
-                .iter()
-                .map(|r| r.com_error)
-                .filter(|v| v.is_finite()),
-        ),
-        subtasks: mean(
-            results
-                .iter()
-                .map(|r| r.outcome.as_ref().map_or(0.0, |o| f64::from(o.subtasks()))),
-        ),
-        success_rate: mean(results.iter().map(|r| f64::from(u8::from(r.success)))),
-        paper_success_rate: mean(results.iter().map(|r| f64::from(u8::from(r.paper_success)))),
-        tcdm_success: mean(results.iter().map(|r| r.tcdm_success)),
-        tcdm_frobenius: mean(
-            results
-                .iter()
-                .map(|r| r.tcdm_frobenius)
-                .filter(|v| v.is_finite()),
-        ),
-    }
-}
-
-/// The total row over several tasks' rows of one method.
-pub fn total(rows: &[&TableRow]) -> Option<TableRow> {
-    let first = rows.first()?;
-    let episodes: usize = rows.iter().map(|r| r.episodes).sum();
-    let succeeded: usize = rows.iter().map(|r| r.succeeded).sum();
-    let weighted = |f: fn(&TableRow) -> f64, by: fn(&TableRow) -> usize| {
-        let n: usize = rows
-            .iter()
-            .filter(|r| f(r).is_finite())
-            .map(|r| by(r))
-            .sum();
-        if n == 0 {
-            f64::NAN
-        } else {
-            rows.iter()
-                .filter(|r| f(r).is_finite())
-                .map(|r| f(r) * by(r) as f64)
-                .sum::<f64>()
-                / n as f64
-        }
-    };
-    Some(TableRow {
-        task: "total".into(),
-        method: first.method.clone(),
-        noise: first.noise,
-        episodes,
-        succeeded,
-        com_error: weighted(|r| r.com_error, |r| r.succeeded),
-        orientation_error: weighted(|r| r.orientation_error, |r| r.succeeded),
-        com_error_all: weighted(|r| r.com_error_all, |r| r.episodes),
-        subtasks: weighted(|r| r.subtasks, |r| r.episodes),
-        success_rate: weighted(|r| r.success_rate, |r| r.episodes),
-        paper_success_rate: weighted(|r| r.paper_success_rate, |r| r.episodes),
-        tcdm_success: weighted(|r| r.tcdm_success, |r| r.episodes),
-        tcdm_frobenius: weighted(|r| r.tcdm_frobenius, |r| r.episodes),
-    })
-}
-
-fn cell(v: f64, digits: usize) -> String {
+/// A number with `digits` decimals, `–` for none.
+pub(crate) fn cell(v: f64, digits: usize) -> String {
     if v.is_finite() {
         format!("{v:.digits$}")
     } else {
         "–".into()
     }
-}
-
-pub const TABLE_HEADER: [&str; 13] = [
-    "task",
-    "method",
-    "noise (m)",
-    "episodes",
-    "succeeded",
-    "COM error (m)",
-    "orientation error (rad)",
-    "COM error, all (m)",
-    "subtasks (of 2)",
-    "success rate",
-    "pick and place (paper's success)",
-    "TCDM 1 cm frames",
-    "TCDM ‖·‖F/N",
-];
-
-fn row_cells(r: &TableRow) -> Vec<String> {
-    vec![
-        r.task.clone(),
-        r.method.clone(),
-        cell(r.noise, 3),
-        r.episodes.to_string(),
-        r.succeeded.to_string(),
-        cell(r.com_error, 4),
-        cell(r.orientation_error, 4),
-        cell(r.com_error_all, 4),
-        cell(r.subtasks, 2),
-        cell(r.success_rate, 2),
-        cell(r.paper_success_rate, 2),
-        cell(r.tcdm_success, 3),
-        cell(r.tcdm_frobenius, 5),
-    ]
-}
-
-/// The table as Markdown.
-pub fn markdown(rows: &[TableRow]) -> String {
-    let mut out = format!("| {} |\n|", TABLE_HEADER.join(" | "));
-    out.push_str(&"---|".repeat(TABLE_HEADER.len()));
-    out.push('\n');
-    for r in rows {
-        out.push_str(&format!("| {} |\n", row_cells(r).join(" | ")));
-    }
-    out
-}
-
-/// The table as CSV.
-pub fn csv(rows: &[TableRow]) -> String {
-    let mut out = TABLE_HEADER.join(",");
-    out.push('\n');
-    for r in rows {
-        out.push_str(&row_cells(r).join(","));
-        out.push('\n');
-    }
-    out
 }
 
 /// Target (dashed) and measured (solid) object positions over time, x, y, z, for up to six
@@ -694,7 +540,10 @@ pub fn plot(results: &[EpisodeResult], title: &str, path: &Path) -> Result<()> {
         chart
             .configure_mesh()
             .x_desc("t, s")
-            .y_desc(format!("object {name}, m"))
+            // Not "object": plotters' TrueType rasteriser draws each glyph from its pen position
+            // and drops what lies left of it, so a 'j' (whose hook does) lost its descender
+            // whatever the label area's size.
+            .y_desc(format!("position {name}, m"))
             .draw()
             .map_err(|e| fail(e.to_string()))?;
         for (r, colour) in shown.iter().zip(colours) {
@@ -869,64 +718,6 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn result(success: bool, com: f64) -> EpisodeResult {
-        EpisodeResult {
-            episode: "e".into(),
-            frames: 10,
-            failure: None,
-            outcome: None,
-            success,
-            paper_success: success,
-            com_error: com,
-            orientation_error: 0.1,
-            tcdm_success: 0.5,
-            tcdm_frobenius: 0.01,
-            target: Vec::new(),
-            measured: Vec::new(),
-            fps: 30.0,
-            speed: 1.0,
-            world_rate: 1.0,
-            palm_error: 0.0,
-            place_error: 0.0,
-        }
-    }
-
-    #[test]
-    fn the_table_averages_errors_over_successes_and_totals_weigh_by_episodes() {
-        let a = summarize(
-            "bottle",
-            "fingertip",
-            0.0,
-            &[result(true, 0.02), result(false, 0.3)],
-        );
-        assert_eq!((a.episodes, a.succeeded), (2, 1));
-        assert!((a.com_error - 0.02).abs() < 1e-12);
-        assert!((a.com_error_all - 0.16).abs() < 1e-12);
-        assert!((a.success_rate - 0.5).abs() < 1e-12);
-        assert!((a.paper_success_rate - 0.5).abs() < 1e-12);
-        // Picked and put down balanced, but 8 cm from the demo's place: the paper's success,
-        // not ours.
-        let far = EpisodeResult {
-            paper_success: true,
-            place_error: 0.08,
-            ..result(false, 0.05)
-        };
-        let f = summarize("bottle", "learned", 0.0, &[far]);
-        assert_eq!((f.success_rate, f.paper_success_rate), (0.0, 1.0));
-        let b = summarize("bowl", "fingertip", 0.0, &[result(false, 0.4)]);
-        assert!(b.com_error.is_nan());
-        let t = total(&[&a, &b]).unwrap_or_else(|| panic!("no total"));
-        assert_eq!((t.episodes, t.succeeded), (3, 1));
-        assert!((t.com_error - 0.02).abs() < 1e-12);
-        assert!((t.success_rate - 1.0 / 3.0).abs() < 1e-12);
-        let md = markdown(&[a, b, t]);
-        assert!(
-            md.contains("| bowl | fingertip | 0.000 | 1 | 0 | – |"),
-            "{md}"
-        );
-        assert_eq!(csv(&[]).lines().count(), 1);
-    }
 
     /// The physics validation of the bottle's grasp on a whole demo: the Allegro, on the demo's
     /// palm path with the scripted grasp under the driver's PD and the V4 hand's joint limits,

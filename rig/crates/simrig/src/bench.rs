@@ -62,6 +62,8 @@ pub fn loaded(
         name: format!("bench-{}", pipeline.cameras.len()),
         min_free_bytes: 100_000_000,
         outcome: None,
+        video_codec: Default::default(),
+        log_images: None,
     };
     let duration = Duration::from_secs_f64(sim.teleop_s());
     let recording = Recording {

@@ -19,6 +19,12 @@ pub enum Error {
     },
     #[error("offline cameras: no camera given")]
     NoCameras,
+    #[error("{}: cannot read the benchmark's video", .path.display())]
+    BenchVideo {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("cannot start a camera thread")]
     CameraThread {
         camera: String,

@@ -10,6 +10,7 @@ pub mod robot_demo;
 pub mod scene;
 pub mod teleop_capture;
 pub mod tour;
+pub mod video_bench;
 
 pub use error::{Error, Result};
 pub use rig::{PhysicalWorld, SimRig};

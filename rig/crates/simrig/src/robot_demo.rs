@@ -280,7 +280,8 @@ impl<'a> Recording<'a> {
         let joints = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
         let meta = episode_meta(demo, name, kind, fps, &cameras);
         // Computed, not captured: the episode's bytes depend on the demo alone.
-        let log = EpisodeWriter::create_offline(root, meta, min_free_bytes)?;
+        let mut log = EpisodeWriter::create_offline(root, meta, min_free_bytes)?;
+        log.write_robot_base(&base_from_world.inverse())?;
         let object = &demo.scene.objects[demo.object];
         let filming = start_filming(cameras, object, log.dir(), fps)?;
         Ok(Self {

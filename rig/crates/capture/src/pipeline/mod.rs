@@ -65,11 +65,16 @@ pub fn run(
     }
     let pulses_total = pipeline.clock.pulses_total();
     let started = Instant::now();
-    let writer = match record {
+    let mut writer = match record {
         Some(r) => Some(create_episode(&pipeline, &cameras, r)?),
         None => None,
     };
-    let videos = create_videos(writer.as_ref(), &cameras, pipeline.fps)?;
+    let codec = record.map(|r| r.video_codec).unwrap_or_default();
+    let images = match (writer.as_mut(), record.and_then(|r| r.log_images)) {
+        (Some(w), Some(options)) => Some(w.image_sink(options)?),
+        _ => None,
+    };
+    let videos = create_videos(writer.as_ref(), &cameras, pipeline.fps, codec, images)?;
     let Pipeline {
         cameras: inputs,
         objects,
@@ -190,7 +195,7 @@ fn create_episode(
     } else {
         EpisodeWriter::create
     };
-    Ok(create(
+    let mut writer = create(
         &record.root,
         EpisodeMeta {
             name: record.name.clone(),
@@ -214,7 +219,10 @@ fn create_episode(
             notes: Vec::new(),
         },
         record.min_free_bytes,
-    )?)
+    )?;
+    // The cameras' calibrations and poses for Foxglove's image and 3D panels.
+    writer.write_cameras(cameras)?;
+    Ok(writer)
 }
 
 /// One video per camera in the episode's directory (none without an episode).
@@ -222,16 +230,25 @@ fn create_videos(
     writer: Option<&EpisodeWriter>,
     cameras: &[Camera],
     fps: f64,
+    codec: episode::VideoCodec,
+    images: Option<episode::ImageSink>,
 ) -> Result<Vec<Option<VideoRecorder>>> {
     let mut videos: Vec<Option<VideoRecorder>> = Vec::new();
     for camera in cameras {
         videos.push(match writer {
-            Some(w) => Some(VideoRecorder::create(
-                &episode::video_path(w.dir(), &camera.name),
-                fps,
-                camera.intrinsics.width,
-                camera.intrinsics.height,
-            )?),
+            Some(w) => {
+                let video = VideoRecorder::create_with(
+                    &episode::video_path(w.dir(), &camera.name),
+                    fps,
+                    camera.intrinsics.width,
+                    camera.intrinsics.height,
+                    codec,
+                )?;
+                Some(match &images {
+                    Some(sink) => video.with_images(sink.clone(), &camera.name),
+                    None => video,
+                })
+            }
             None => None,
         });
     }

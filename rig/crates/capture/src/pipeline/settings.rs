@@ -23,6 +23,12 @@ pub struct RecordSettings {
     /// Stop cleanly when the disk has less than this free, bytes.
     pub min_free_bytes: u64,
     pub outcome: Option<Outcome>,
+    /// How the cameras' videos are encoded (Motion-JPEG unless asked: what a crash costs with
+    /// each is in [`episode::VideoCodec`]).
+    pub video_codec: episode::VideoCodec,
+    /// Camera images in the log too (JPEG, for Foxglove's Image panel), at this rate; none by
+    /// default (the videos hold every frame).
+    pub log_images: Option<episode::ImageOptions>,
 }
 
 /// One camera of a capture: its calibration and where its frames come from.

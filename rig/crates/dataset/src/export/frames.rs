@@ -67,6 +67,20 @@ pub fn state_channel_names() -> Vec<String> {
 
 pub const STATE_CHANNELS: usize = 22;
 
+/// A mocap dataset's `observation.state` (and `action`): H, then O.
+pub const MOCAP_STATE_CHANNELS: usize = HumanHandFrame::CHANNELS + ObjectFrame::CHANNELS;
+
+/// A mocap dataset's state channel names: H's prefixed `hand.` (`hand.wrist.x`,
+/// `hand.<point>.x`, …), then O's (`object.x`, …, `object.rot6d.5`).
+pub fn mocap_state_channel_names() -> Vec<String> {
+    let mut names: Vec<String> = HumanHandFrame::channel_names()
+        .into_iter()
+        .map(|n| format!("hand.{n}"))
+        .collect();
+    names.extend(ObjectFrame::channel_names());
+    names
+}
+
 /// The last element of a time-sorted series at or before `t`, else the first.
 fn at_or_before<T>(series: &[T], time: impl Fn(&T) -> f64, t: f64) -> Option<(&T, bool)> {
     let n = series.partition_point(|x| time(x) <= t);
@@ -350,6 +364,23 @@ impl EpisodeFrames {
             dir: episode.dir.clone(),
             robot,
         })
+    }
+
+    /// A mocap episode's state per frame: H then O ([`MOCAP_STATE_CHANNELS`]).
+    pub fn mocap_state(&self) -> Vec<Vec<f32>> {
+        self.hand
+            .iter()
+            .zip(&self.object)
+            .map(|(h, o)| h.iter().chain(o).copied().collect())
+            .collect()
+    }
+
+    /// A mocap episode's action per frame: the next frame's state (the last frame's own).
+    pub fn mocap_action(&self) -> Vec<Vec<f32>> {
+        let state = self.mocap_state();
+        (0..state.len())
+            .map(|k| state[(k + 1).min(state.len() - 1)].clone())
+            .collect()
     }
 
     pub fn len(&self) -> usize {

@@ -1,6 +1,12 @@
 //! `lerobot`: a LeRobot v3 dataset of episodes of one kind, rate and size: the data table (all
 //! frames in one parquet file), one MP4 per selected camera, the episodes and tasks tables, the
-//! statistics of the vector features and `meta/info.json`.
+//! statistics of every feature (with LeRobot 0.7's quantiles, [`super::stats`]) and
+//! `meta/info.json`.
+//!
+//! A mocap dataset's `observation.state` is the demonstrator's hand and the object at the
+//! frame (H then O, 90 channels) and its `action` the next frame's state (the last frame's own):
+//! what a policy imitating the demonstrator would predict. A teleop dataset's are the measured
+//! robot (22 joints) and the action sent (R, 25 channels).
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -16,48 +22,181 @@ use episode::{Episode, EpisodeKind};
 use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame};
 use serde_json::json;
 
-use super::frames::{EpisodeFrames, STATE_CHANNELS};
-use super::lerobot_meta::{FeatureStats, LerobotInfo};
+pub use super::encode::LerobotProgress;
+use super::encode::VideoEncoding;
+use super::frames::{EpisodeFrames, MOCAP_STATE_CHANNELS, STATE_CHANNELS};
+use super::lerobot_meta::LerobotInfo;
+use super::stats::{FeatureStats, ImageStats, StatsEntry};
 use super::table::{fixed_list, fixed_list_type, write_json, write_parquet};
 use super::video::write_videos;
 use crate::{Error, Result};
 
-/// Writes a LeRobot v3 dataset of `episodes` into `out`; `cameras` selects cameras by name.
+/// The LeRobot export's choices; [`Default`]: all cameras, LeRobot's video encoding.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct LerobotOptions {
+    /// The cameras to export, by name (empty: all).
+    pub cameras: Vec<String>,
+    pub video: VideoEncoding,
+}
+
+/// Writes a LeRobot v3 dataset of `episodes` into `out`; `cameras` selects cameras by name; the
+/// videos are encoded with LeRobot's defaults ([`VideoEncoding::default`]), a line per video
+/// on `log`.
 pub fn lerobot(
     episodes: &[Episode],
     cameras: &[String],
     out: &Path,
     log: &mut dyn Write,
 ) -> Result<LerobotInfo> {
+    let options = LerobotOptions {
+        cameras: cameras.to_vec(),
+        ..LerobotOptions::default()
+    };
+    let codec = options.video.codec;
+    let mut failed = None;
+    let info = lerobot_with(episodes, &options, out, &mut |p| {
+        if let LerobotProgress::VideoDone { key, frames, .. } = p
+            && let Err(e) = writeln!(log, "  video {key}: {frames} frames ({codec})")
+        {
+            failed.get_or_insert(e);
+        }
+    })?;
+    match failed {
+        Some(e) => Err(Error::Log(e)),
+        None => Ok(info),
+    }
+}
+
+/// Writes a LeRobot v3 dataset of `episodes` into `out` as `options` say, reporting its
+/// progress to `progress`.
+pub fn lerobot_with(
+    episodes: &[Episode],
+    options: &LerobotOptions,
+    out: &Path,
+    progress: &mut dyn FnMut(LerobotProgress<'_>),
+) -> Result<LerobotInfo> {
+    options.video.validate()?;
     let frames: Vec<EpisodeFrames> = episodes
         .iter()
         .map(EpisodeFrames::from_episode)
         .collect::<Result<_>>()?;
     let first = frames.first().ok_or(Error::NoEpisodes)?;
     check_one_kind_rate_and_size(&frames, first)?;
-    let selected: Vec<String> = if cameras.is_empty() {
+    let selected: Vec<String> = if options.cameras.is_empty() {
         first.cameras.clone()
     } else {
-        cameras.to_vec()
+        options.cameras.clone()
     };
     let camera_index = camera_indices(&frames, &selected)?;
+    if !selected.is_empty() {
+        options.video.check_ffmpeg()?;
+    }
     create_dataset_dir(out)?;
     let tasks = distinct_tasks(&frames);
     let teleop = first.kind == EpisodeKind::Teleop;
     let (rows, features) = gather_rows(&frames, &tasks, first.fps);
     let batch = data_batch(rows, &features, teleop)?;
     write_parquet(&out.join("data/chunk-000/file-000.parquet"), &batch)?;
-    let videos = write_videos(&frames, &selected, &camera_index, out, log)?;
+    let total: usize = frames.iter().map(EpisodeFrames::len).sum();
+    progress(LerobotProgress::Videos {
+        frames: (total * selected.len()) as u64,
+        cameras: selected.len(),
+    });
+    let videos = write_videos(
+        &frames,
+        &selected,
+        &camera_index,
+        out,
+        &options.video,
+        progress,
+    )?;
     let batch = episodes_batch(&frames, &selected, &videos.spans)?;
     write_parquet(
         &out.join("meta/episodes/chunk-000/file-000.parquet"),
         &batch,
     )?;
     write_parquet(&out.join("meta/tasks.parquet"), &tasks_batch(&tasks)?)?;
-    write_json(&out.join("meta/stats.json"), &features.stats(teleop))?;
-    let info = LerobotInfo::new(&frames, first, tasks.len(), &selected, videos.codec);
+    let mut stats = episode_stats(&frames, &tasks)?;
+    for (name, s) in selected.iter().zip(&videos.stats) {
+        stats.insert(
+            format!("observation.images.{name}"),
+            StatsEntry::Image(ImageStats::from(s)),
+        );
+    }
+    write_json(&out.join("meta/stats.json"), &stats)?;
+    let info = LerobotInfo::new(&frames, first, tasks.len(), &selected, &options.video);
     write_json(&out.join("meta/info.json"), &info)?;
     Ok(info)
+}
+
+/// The statistics of every non-camera feature: per episode, then aggregated as LeRobot does.
+fn episode_stats(
+    frames: &[EpisodeFrames],
+    tasks: &[String],
+) -> Result<BTreeMap<String, StatsEntry>> {
+    let mut per_feature: BTreeMap<&'static str, Vec<FeatureStats>> = BTreeMap::new();
+    let mut global = 0usize;
+    for (e, f) in frames.iter().enumerate() {
+        let n = f.len();
+        let task = tasks.iter().position(|t| *t == f.task).unwrap_or(0) as f64;
+        let flags =
+            |v: &[bool]| -> Vec<f64> { v.iter().map(|&b| f64::from(u8::from(b))).collect() };
+        let mut add =
+            |key: &'static str, s: FeatureStats| per_feature.entry(key).or_default().push(s);
+        add("observation.object", FeatureStats::of(&f.object));
+        add("observation.hand", FeatureStats::of(&f.hand));
+        add(
+            "observation.object_tracked",
+            FeatureStats::of_scalars(&flags(&f.object_tracked)),
+        );
+        add(
+            "observation.hand_valid",
+            FeatureStats::of_scalars(&flags(&f.hand_valid)),
+        );
+        match &f.robot {
+            Some(r) => {
+                add("action", FeatureStats::of(&r.action));
+                add(
+                    "action_valid",
+                    FeatureStats::of_scalars(&flags(&r.action_valid)),
+                );
+                add("observation.state", FeatureStats::of(&r.state));
+            }
+            None => {
+                add("action", FeatureStats::of(&f.mocap_action()));
+                add("observation.state", FeatureStats::of(&f.mocap_state()));
+            }
+        }
+        let ks: Vec<f64> = (0..n).map(|k| k as f64).collect();
+        let timestamps: Vec<f64> = (0..n)
+            .map(|k| f64::from((k as f64 / f.fps) as f32))
+            .collect();
+        add("timestamp", FeatureStats::of_scalars(&timestamps));
+        add("frame_index", FeatureStats::of_scalars(&ks));
+        add(
+            "episode_index",
+            FeatureStats::of_scalars(&vec![e as f64; n]),
+        );
+        add(
+            "index",
+            FeatureStats::of_scalars(&ks.iter().map(|k| k + global as f64).collect::<Vec<_>>()),
+        );
+        add("task_index", FeatureStats::of_scalars(&vec![task; n]));
+        global += n;
+    }
+    let mut out = BTreeMap::new();
+    for (key, list) in per_feature {
+        let s = FeatureStats::aggregate(&list);
+        if let Some((channel, value)) = s.non_finite() {
+            return Err(Error::NotFinite {
+                feature: key.to_owned(),
+                channel,
+                value,
+            });
+        }
+        out.insert(key.to_owned(), StatsEntry::Vector(s));
+    }
+    Ok(out)
 }
 
 /// Refuses episodes of another kind, rate or size than `first`.
@@ -153,25 +292,10 @@ struct FrameRows {
 struct FeatureRows {
     object: Vec<Vec<f32>>,
     hand: Vec<Vec<f32>>,
-    /// Teleop episodes only.
+    /// R (teleop), the next frame's state (mocap).
     action: Vec<Vec<f32>>,
-    /// Teleop episodes only.
+    /// The measured robot (teleop), H then O (mocap).
     state: Vec<Vec<f32>>,
-}
-
-impl FeatureRows {
-    /// `meta/stats.json`: the statistics of each vector feature.
-    fn stats(&self, teleop: bool) -> BTreeMap<&'static str, FeatureStats> {
-        let mut stats = BTreeMap::from([
-            ("observation.object", FeatureStats::of(&self.object)),
-            ("observation.hand", FeatureStats::of(&self.hand)),
-        ]);
-        if teleop {
-            stats.insert("action", FeatureStats::of(&self.action));
-            stats.insert("observation.state", FeatureStats::of(&self.state));
-        }
-        stats
-    }
 }
 
 /// All episodes' frames one after the other, at `fps`; `tasks` numbers the tasks.
@@ -201,13 +325,16 @@ fn gather_rows(frames: &[EpisodeFrames], tasks: &[String], fps: f64) -> (FrameRo
             features.action.extend(r.action.iter().cloned());
             rows.action_valid.extend(r.action_valid.iter().copied());
             features.state.extend(r.state.iter().cloned());
+        } else {
+            features.action.extend(f.mocap_action());
+            features.state.extend(f.mocap_state());
         }
     }
     (rows, features)
 }
 
-/// The data table: the observations, the indices and, for `teleop` episodes, the actions and
-/// the measured state.
+/// The data table: the observations, the indices, the state and the action (and for `teleop`
+/// episodes whether an action had been sent).
 fn data_batch(rows: FrameRows, features: &FeatureRows, teleop: bool) -> Result<RecordBatch> {
     let mut fields = vec![
         Field::new(
@@ -249,6 +376,19 @@ fn data_batch(rows: FrameRows, features: &FeatureRows, teleop: bool) -> Result<R
             fixed_list(&features.action, RobotActionFrame::CHANNELS)?,
             Arc::new(BooleanArray::from(rows.action_valid)) as ArrayRef,
             fixed_list(&features.state, STATE_CHANNELS)?,
+        ]);
+    } else {
+        fields.extend([
+            Field::new("action", fixed_list_type(MOCAP_STATE_CHANNELS), false),
+            Field::new(
+                "observation.state",
+                fixed_list_type(MOCAP_STATE_CHANNELS),
+                false,
+            ),
+        ]);
+        columns.extend([
+            fixed_list(&features.action, MOCAP_STATE_CHANNELS)?,
+            fixed_list(&features.state, MOCAP_STATE_CHANNELS)?,
         ]);
     }
     Ok(RecordBatch::try_new(

@@ -1,5 +1,5 @@
 //! The LeRobot dataset's `meta/info.json` ([`LerobotInfo`]: its features, rate, sizes and file
-//! layout) and `meta/stats.json` ([`FeatureStats`] of the vector features).
+//! layout); `meta/stats.json` is [`super::stats`]'s.
 //!
 //! The records' fields are in alphabetical order: these files were written from a
 //! `serde_json::Value` (whose keys are sorted) before these types, and stay byte-identical. A test
@@ -10,7 +10,13 @@ use std::collections::BTreeMap;
 use retarget::repr::{FrameRecord, HumanHandFrame, ObjectFrame, RobotActionFrame};
 use serde::Serialize;
 
-use super::frames::{EpisodeFrames, STATE_CHANNELS, state_channel_names};
+use super::encode::VideoEncoding;
+use super::frames::{
+    EpisodeFrames, MOCAP_STATE_CHANNELS, STATE_CHANNELS, mocap_state_channel_names,
+    state_channel_names,
+};
+#[cfg(test)]
+use super::stats::FeatureStats;
 
 /// What [`lerobot`](fn@crate::export::lerobot) wrote: `meta/info.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -50,85 +56,60 @@ pub struct Feature {
     pub shape: Vec<usize>,
 }
 
-/// A video feature's encoding.
+/// A video feature's encoding, as LeRobot 0.7's `get_video_info` records it: the stream's
+/// properties and the encoder's settings (`video.g`, `video.crf`, …).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct VideoInfo {
     pub has_audio: bool,
+    /// LeRobot 0.7's depth flag (`is_depth_map`); `video.is_depth_map` is its older name.
+    pub is_depth_map: bool,
     #[serde(rename = "video.channels")]
     pub channels: u32,
+    /// The stream's codec (`av1`, `h264`, `hevc`).
     #[serde(rename = "video.codec")]
     pub codec: &'static str,
+    #[serde(rename = "video.crf")]
+    pub crf: Option<u32>,
+    #[serde(rename = "video.extra_options")]
+    pub extra_options: BTreeMap<String, String>,
+    #[serde(rename = "video.fast_decode")]
+    pub fast_decode: u8,
     #[serde(rename = "video.fps")]
     pub fps: f64,
+    /// The keyframe interval, frames.
+    #[serde(rename = "video.g")]
+    pub g: Option<u32>,
     #[serde(rename = "video.height")]
     pub height: u32,
     #[serde(rename = "video.is_depth_map")]
-    pub is_depth_map: bool,
+    pub is_depth_map_legacy: bool,
     #[serde(rename = "video.pix_fmt")]
-    pub pix_fmt: &'static str,
+    pub pix_fmt: String,
+    #[serde(rename = "video.preset")]
+    pub preset: Option<String>,
     #[serde(rename = "video.width")]
     pub width: u32,
 }
 
-/// Per-channel statistics of a vector feature over all frames (`meta/stats.json`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct FeatureStats {
-    /// The frames, as a one-element list.
-    pub count: [usize; 1],
-    pub max: Vec<f64>,
-    pub mean: Vec<f64>,
-    pub min: Vec<f64>,
-    pub std: Vec<f64>,
-}
-
-impl FeatureStats {
-    /// The statistics of `rows` (one row per frame, as wide as the first).
-    pub fn of(rows: &[Vec<f32>]) -> Self {
-        let width = rows.first().map(Vec::len).unwrap_or(0);
-        let count = rows.len() as f64;
-        let (mut min, mut max, mut mean, mut sq) = (
-            vec![f64::INFINITY; width],
-            vec![f64::NEG_INFINITY; width],
-            vec![0.0; width],
-            vec![0.0; width],
-        );
-        for r in rows {
-            for (i, &v) in r.iter().enumerate() {
-                let v = f64::from(v);
-                min[i] = min[i].min(v);
-                max[i] = max[i].max(v);
-                mean[i] += v / count;
-                sq[i] += v * v / count;
-            }
-        }
-        let std: Vec<f64> = mean
-            .iter()
-            .zip(&sq)
-            .map(|(m, s)| (s - m * m).max(0.0).sqrt())
-            .collect();
-        Self {
-            count: [rows.len()],
-            max,
-            mean,
-            min,
-            std,
-        }
-    }
-}
-
 impl Feature {
-    /// A camera's `width` × `height` video at `fps`, encoded with `codec`.
-    fn video(width: u32, height: u32, fps: f64, codec: &'static str) -> Self {
+    /// A camera's `width` × `height` video at `fps`, encoded as `encoding` says.
+    fn video(width: u32, height: u32, fps: f64, encoding: &VideoEncoding) -> Self {
         Self {
             dtype: "video",
             info: Some(VideoInfo {
                 has_audio: false,
-                channels: 3,
-                codec,
-                fps,
-                height,
                 is_depth_map: false,
-                pix_fmt: "yuv420p",
+                channels: 3,
+                codec: encoding.codec.stream_name(),
+                crf: encoding.crf,
+                extra_options: BTreeMap::new(),
+                fast_decode: encoding.fast_decode,
+                fps,
+                g: encoding.g,
+                height,
+                is_depth_map_legacy: false,
+                pix_fmt: encoding.pix_fmt.clone(),
+                preset: encoding.effective_preset().map(str::to_owned),
                 width,
             }),
             names: Some(vec!["height".into(), "width".into(), "channels".into()]),
@@ -161,14 +142,14 @@ impl Feature {
 fn features(
     first: &EpisodeFrames,
     selected: &[String],
-    codec: &'static str,
+    encoding: &VideoEncoding,
     teleop: bool,
 ) -> BTreeMap<String, Feature> {
     let mut features = BTreeMap::new();
     for name in selected {
         features.insert(
             format!("observation.images.{name}"),
-            Feature::video(first.width, first.height, first.fps, codec),
+            Feature::video(first.width, first.height, first.fps, encoding),
         );
     }
     let mut insert = |key: &str, feature| {
@@ -197,6 +178,17 @@ fn features(
             "observation.state",
             Feature::vector(STATE_CHANNELS, state_channel_names()),
         );
+    } else {
+        // The demonstrator's hand and the object as the state, the next frame's as the action
+        // (named per channel, so that LeRobot's tools plot them).
+        insert(
+            "observation.state",
+            Feature::vector(MOCAP_STATE_CHANNELS, mocap_state_channel_names()),
+        );
+        insert(
+            "action",
+            Feature::vector(MOCAP_STATE_CHANNELS, mocap_state_channel_names()),
+        );
     }
     for (key, dtype) in [
         ("timestamp", "float32"),
@@ -212,13 +204,13 @@ fn features(
 
 impl LerobotInfo {
     /// The info of a dataset of `frames` (`first` among them) with `tasks` tasks, filmed by
-    /// `selected` cameras whose videos are in `codec`.
+    /// `selected` cameras whose videos are encoded as `encoding` says.
     pub(super) fn new(
         frames: &[EpisodeFrames],
         first: &EpisodeFrames,
         tasks: usize,
         selected: &[String],
-        codec: &'static str,
+        encoding: &VideoEncoding,
     ) -> Self {
         let teleop = first.kind == episode::EpisodeKind::Teleop;
         Self {
@@ -240,7 +232,7 @@ impl LerobotInfo {
             },
             data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
             video_path: "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
-            features: features(first, selected, codec, teleop),
+            features: features(first, selected, encoding, teleop),
         }
     }
 }
@@ -262,7 +254,7 @@ mod tests {
         let mut features = BTreeMap::new();
         features.insert(
             "observation.images.cam00".to_owned(),
-            Feature::video(640, 480, 30.0, "h264"),
+            Feature::video(640, 480, 30.0, &VideoEncoding::default()),
         );
         features.insert(
             "observation.state".to_owned(),
