@@ -951,6 +951,8 @@ pub struct ExportArgs {
         help_heading = "LeRobot video"
     )]
     pub ffmpeg: PathBuf,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 /// The live view.
@@ -1046,6 +1048,8 @@ pub struct CaptureArgs {
         allow_hyphen_values = true,
     )]
     pub seconds: f64,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 #[derive(Debug, Args)]
@@ -1116,6 +1120,8 @@ pub struct RegisterArgs {
     /// The registration file to write (TOML).
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -1140,6 +1146,8 @@ pub struct IntrinsicsArgs {
     /// The camera's name in the output (default: the folder's name).
     #[arg(long)]
     pub name: Option<String>,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 #[derive(Debug, Args)]
@@ -1176,6 +1184,8 @@ pub struct CamerasArgs {
         allow_hyphen_values = true,
     )]
     pub intrinsics_views: usize,
+    #[command(flatten)]
+    pub output: JsonArgs,
 }
 
 #[derive(Debug, Args)]

@@ -7,4 +7,5 @@ pub mod commands;
 pub mod console;
 pub mod logging;
 pub mod signals;
+pub mod summary;
 pub mod usage;

@@ -19,16 +19,22 @@ fn main() -> ExitCode {
         Command::Emulate(EmulateCommand::Trigger(args)) => commands::emulate::trigger(&args),
         Command::Replay(args) => commands::replay::replay(&args, &mut std::io::stdout().lock()),
         Command::Teleop(args) => commands::teleop::teleop(&args, &mut std::io::stdout().lock()),
-        Command::Capture(args) => commands::capture::capture(&args, &mut std::io::stdout().lock()),
+        Command::Capture(args) => commands::capture::command(&args, &mut std::io::stdout().lock()),
         Command::Detect(args) => commands::vision::detect(&args, &mut std::io::stdout().lock()),
         Command::Calibrate(CalibrateCommand::Intrinsics(args)) => {
-            commands::vision::calibrate_intrinsics(&args, &mut std::io::stdout().lock())
+            rig::summary::text_or_json(args.output.json, &mut std::io::stdout().lock(), |out| {
+                commands::vision::calibrate_intrinsics(&args, out)
+            })
         }
         Command::Calibrate(CalibrateCommand::Cameras(args)) => {
-            commands::vision::calibrate_cameras(&args, &mut std::io::stdout().lock())
+            rig::summary::text_or_json(args.output.json, &mut std::io::stdout().lock(), |out| {
+                commands::vision::calibrate_cameras(&args, out)
+            })
         }
         Command::Calibrate(CalibrateCommand::Register(args)) => {
-            commands::teleop::register(&args, &mut std::io::stdout().lock())
+            rig::summary::text_or_json(args.output.json, &mut std::io::stdout().lock(), |out| {
+                commands::teleop::register(&args, out)
+            })
         }
         Command::Track(args) => commands::vision::track(&args, &mut std::io::stdout().lock()),
         Command::Board(BoardCommand::Render(args)) => {
@@ -41,7 +47,9 @@ fn main() -> ExitCode {
             commands::record::teleop(&args, &mut std::io::stdout().lock())
         }
         Command::Export(ExportCommand::Lerobot(args)) => {
-            commands::export::lerobot(&args, &mut std::io::stdout().lock())
+            rig::summary::text_or_json(args.output.json, &mut std::io::stdout().lock(), |out| {
+                commands::export::lerobot(&args, out)
+            })
         }
         Command::Simulate(SimulateCommand::Demos(args)) => {
             commands::simulate::demos(&args, &mut std::io::stdout().lock())
@@ -61,7 +69,9 @@ fn main() -> ExitCode {
         }
         Command::Retarget(args) => commands::learn::retarget(&args, &mut std::io::stdout().lock()),
         Command::Export(ExportCommand::Trajectories(args)) => {
-            commands::export::trajectories(&args, &mut std::io::stdout().lock())
+            rig::summary::text_or_json(args.output.json, &mut std::io::stdout().lock(), |out| {
+                commands::export::trajectories(&args, out)
+            })
         }
         Command::Bench(BenchCommand::Teleop(args)) => {
             commands::bench::teleop(&args, &mut std::io::stdout().lock())

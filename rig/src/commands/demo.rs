@@ -120,6 +120,7 @@ fn vision(out: &mut dyn Write) -> anyhow::Result<()> {
             board_pose: Some(format!("{},{},{},{},{},{}", t.x, t.y, t.z, r.x, r.y, r.z)),
             fix_intrinsics: false,
             intrinsics_views: 25,
+            output: Default::default(),
         };
         let mut printed = Vec::new();
         crate::commands::vision::calibrate_cameras(&args, &mut printed)?;

@@ -53,7 +53,11 @@ fn video_progress(out: &mut dyn Write) -> (ProgressBar, impl FnMut(LerobotProgre
 }
 
 /// `rig export lerobot`.
-pub fn lerobot(args: &crate::cli::ExportArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+/// `rig export lerobot`: the human text on `out`; what `meta/info.json` says, for `--json`.
+pub fn lerobot(
+    args: &crate::cli::ExportArgs,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     let episodes = collect_episodes_with(
         &args.episodes,
         args.include_failures,
@@ -87,11 +91,14 @@ pub fn lerobot(args: &crate::cli::ExportArgs, out: &mut dyn Write) -> anyhow::Re
         "wrote {} episodes, {} frames at {:?} Hz, {} tasks",
         info.total_episodes, info.total_frames, info.fps, info.total_tasks
     )?;
-    Ok(())
+    Ok(serde_json::json!({ "dataset": args.out, "info": info }))
 }
 
 /// `rig export trajectories`.
-pub fn trajectories(args: &crate::cli::ExportArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+pub fn trajectories(
+    args: &crate::cli::ExportArgs,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     let episodes = collect_episodes_with(
         &args.episodes,
         args.include_failures,
@@ -109,5 +116,5 @@ pub fn trajectories(args: &crate::cli::ExportArgs, out: &mut dyn Write) -> anyho
             e.hand_valid
         )?;
     }
-    Ok(())
+    Ok(serde_json::json!({ "out": args.out, "index": index }))
 }

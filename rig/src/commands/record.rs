@@ -219,21 +219,16 @@ pub(crate) fn summary_json(
     settings: &RecordSettings,
     signalled: bool,
 ) -> serde_json::Value {
-    serde_json::json!({
-        "episode": settings.root.join(&settings.name),
-        "name": settings.name,
-        "frame_sets": report.sets,
-        "pulses": report.pulses,
-        "partial_sets": report.partial_sets,
-        "frames_dropped": report.worker_drops.iter().sum::<u64>(),
-        "detections_dropped": report.result_drops,
-        "glove_samples": report.glove_samples,
-        "sets_with_hand": report.hands,
-        "wall_s": report.wall.as_secs_f64(),
-        "stopped_early": report.stopped,
-        "stopped_by_signal": signalled,
-        "meta": report.episode,
-    })
+    let mut summary = crate::commands::capture::counts_json(report, signalled);
+    if let Some(map) = summary.as_object_mut() {
+        map.insert(
+            "episode".into(),
+            serde_json::json!(settings.root.join(&settings.name)),
+        );
+        map.insert("name".into(), serde_json::json!(settings.name));
+        map.insert("meta".into(), serde_json::json!(report.episode));
+    }
+    summary
 }
 
 /// `rig record mocap` (with `--json`: the human text on stderr, the summary on `out`).

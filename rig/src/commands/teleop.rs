@@ -250,7 +250,11 @@ pub fn teleop(args: &TeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
 }
 
 /// `rig calibrate register`.
-pub fn register(args: &crate::cli::RegisterArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+/// `rig calibrate register`: the human text on `out`; the registration for `--json`.
+pub fn register(
+    args: &crate::cli::RegisterArgs,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     use crate::cli::DeviceArg;
     use teleop::wrist::RegisteredDevice;
     let device = match args.device {
@@ -280,5 +284,5 @@ pub fn register(args: &crate::cli::RegisterArgs, out: &mut dyn Write) -> anyhow:
         registration.rotation_rms_rad.to_degrees(),
         args.out.display()
     )?;
-    Ok(())
+    Ok(serde_json::json!({ "registration": registration, "file": args.out }))
 }

@@ -115,7 +115,26 @@ fn detect_folder(
     Ok(found)
 }
 
-pub fn calibrate_intrinsics(args: &IntrinsicsArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+/// A calibrated camera for scripts: its name, intrinsics and T_cam_world (translation, m;
+/// rotation as a unit quaternion w, x, y, z).
+fn camera_json(camera: &Camera) -> serde_json::Value {
+    let t = &camera.t_cam_world;
+    let q = t.rotation.quaternion();
+    serde_json::json!({
+        "name": camera.name,
+        "intrinsics": camera.intrinsics,
+        "t_cam_world": {
+            "translation": [t.translation.x, t.translation.y, t.translation.z],
+            "rotation_wxyz": [q.w, q.i, q.j, q.k],
+        },
+    })
+}
+
+/// `rig calibrate intrinsics`: the human text on `out`; the summary for `--json`.
+pub fn calibrate_intrinsics(
+    args: &IntrinsicsArgs,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     let board = load_board(&args.board)?;
     let files = images::list_images(&args.images)?;
     let name = args.name.clone().unwrap_or_else(|| {
@@ -193,13 +212,23 @@ pub fn calibrate_intrinsics(args: &IntrinsicsArgs, out: &mut dyn Write) -> anyho
         rms_px: Some(report.rms),
         with_pose: false,
     }];
-    for path in interop::write_beside(&args.out, &exports)? {
+    let written = interop::write_beside(&args.out, &exports)?;
+    for path in &written {
         writeln!(out, "wrote {}", path.display())?;
     }
-    Ok(())
+    Ok(serde_json::json!({
+        "camera": camera_json(&camera),
+        "rms_px": report.rms,
+        "views_used": report.views.iter().filter(|v| v.used).count(),
+        "files": std::iter::once(&args.out).chain(&written).collect::<Vec<_>>(),
+    }))
 }
 
-pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+/// `rig calibrate cameras`: the human text on `out`; the summary for `--json`.
+pub fn calibrate_cameras(
+    args: &CamerasArgs,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     let started = std::time::Instant::now();
     let board = load_board(&args.board)?;
     let set = ImageSet::open(&args.images)?;
@@ -272,17 +301,37 @@ pub fn calibrate_cameras(args: &CamerasArgs, out: &mut dyn Write) -> anyhow::Res
         text.display(),
         started.elapsed().as_secs_f64()
     )?;
-    export_for_other_tools(&args.out, &result, out)?;
-    Ok(())
+    let written = export_for_other_tools(&args.out, &result, out)?;
+    let files: Vec<&std::path::PathBuf> = [&args.out, &plot, &text]
+        .into_iter()
+        .chain(&written)
+        .collect();
+    Ok(serde_json::json!({
+        "rms_px": result.rms,
+        "initial_rms_px": result.initial_rms,
+        "iterations": result.iterations,
+        "world_frame": set.frames[world_frame],
+        "cameras": result.cameras.iter().map(|camera| {
+            let stats = result.stats.iter().find(|s| s.name == camera.name);
+            serde_json::json!({
+                "camera": camera_json(camera),
+                "rms_px": stats.map(|s| s.rms),
+                "views": stats.map(|s| s.views),
+                "outliers": stats.map(|s| s.outliers),
+            })
+        }).collect::<Vec<_>>(),
+        "files": files,
+        "seconds": started.elapsed().as_secs_f64(),
+    }))
 }
 
 /// Writes every camera of `result` for OpenCV and ROS beside `calibration_file`
-/// (`opencv/NAME.yml`, `ros/NAME.yaml`) and says where.
+/// (`opencv/NAME.yml`, `ros/NAME.yaml`), says where and gives the files.
 fn export_for_other_tools(
     calibration_file: &Path,
     result: &multicam::Calibration,
     out: &mut dyn Write,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
     let exports: Vec<CameraExport<'_>> = result
         .cameras
         .iter()
@@ -309,7 +358,7 @@ fn export_for_other_tools(
         folder(written.last()),
         n = written.len() / 2,
     )?;
-    Ok(())
+    Ok(written)
 }
 
 /// `x,y,z,rx,ry,rz` → a pose (translation in metres, Rodrigues rotation in radians).

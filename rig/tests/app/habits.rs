@@ -447,6 +447,44 @@ fn record_json_prints_a_summary_on_stdout_and_the_rest_on_stderr() {
         human.contains("recording scripted into") && human.contains("frame-set 30 / 30"),
         "{human}"
     );
+    // The export and a capture say what they did in JSON too.
+    let exported = dir.path().join("trajectories");
+    let export = rig(
+        &[
+            "export",
+            "trajectories",
+            &out.to_string_lossy(),
+            "--out",
+            &exported.to_string_lossy(),
+            "--json",
+        ],
+        &[],
+    );
+    assert!(export.status.success(), "{}", text(&export.stderr));
+    let index: serde_json::Value = serde_json::from_slice(&export.stdout)
+        .unwrap_or_else(|e| panic!("export: stdout is not JSON ({e}): {}", text(&export.stdout)));
+    assert_eq!(index["index"]["episodes"][0]["frames"], 30, "{index}");
+    let capture = rig(
+        &[
+            "capture",
+            "--sim",
+            "--cameras",
+            "2",
+            "--seconds",
+            "1",
+            "--json",
+        ],
+        &[],
+    );
+    assert!(capture.status.success(), "{}", text(&capture.stderr));
+    let captured: serde_json::Value = serde_json::from_slice(&capture.stdout).unwrap_or_else(|e| {
+        panic!(
+            "capture: stdout is not JSON ({e}): {}",
+            text(&capture.stdout)
+        )
+    });
+    assert_eq!(captured["frame_sets"], 30, "{captured}");
+    assert_eq!(captured["objects"][0]["name"], "bottle", "{captured}");
     // --console and --json do not go together.
     let both = rig(
         &[

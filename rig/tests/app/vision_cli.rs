@@ -169,7 +169,7 @@ fn intrinsics_are_calibrated_from_a_folder() {
     let board_file = dir.path().join("board.toml");
     std::fs::write(&board_file, BOARD).unwrap_or_else(|e| panic!("{e}"));
     let out = dir.path().join("left.toml");
-    let printed = ok(&rig(&[
+    let calibrate = [
         "calibrate",
         "intrinsics",
         "--board",
@@ -178,7 +178,8 @@ fn intrinsics_are_calibrated_from_a_folder() {
         s(&images),
         "--out",
         s(&out),
-    ]));
+    ];
+    let printed = ok(&rig(&calibrate));
     assert!(printed.contains("left: fx"), "{printed}");
     let (cams, _) = calibration::aniposelib::load(&out).unwrap_or_else(|e| panic!("{e}"));
     let k = cams[0].intrinsics;
@@ -190,6 +191,18 @@ fn intrinsics_are_calibrated_from_a_folder() {
         (k.fx / 700.0 - 1.0).abs() < 0.005 && (k.cx - 481.0).abs() < 2.0,
         "{k:?}"
     );
+    // With --json: the same calibration as JSON on stdout, the files it wrote listed.
+    let output = rig(&[&calibrate[..], &["--json"]].concat());
+    let summary: serde_json::Value = serde_json::from_slice(&output.stdout)
+        .unwrap_or_else(|e| panic!("stdout is not JSON ({e}): {}", ok(&output)));
+    assert_eq!(summary["camera"]["name"], "left", "{summary}");
+    assert_eq!(summary["camera"]["intrinsics"]["fx"].as_f64(), Some(k.fx));
+    assert_eq!(
+        summary["files"].as_array().map(Vec::len),
+        Some(3),
+        "{summary}"
+    );
+    assert!(String::from_utf8_lossy(&output.stderr).contains("left: fx"));
     // An empty folder and a folder of blank images are named.
     let empty = dir.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap_or_else(|e| panic!("{e}"));

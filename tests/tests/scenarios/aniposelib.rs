@@ -103,6 +103,7 @@ fn a_rig_calibrated_from_images_loads_in_aniposelib() {
         }),
         fix_intrinsics: false,
         intrinsics_views: 25,
+        output: Default::default(),
     };
     let mut printed = Vec::new();
     rig::commands::vision::calibrate_cameras(&args, &mut printed)
