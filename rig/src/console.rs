@@ -263,12 +263,12 @@ mod tests {
     use super::*;
     use ratatui::backend::TestBackend;
 
-    #[test]
-    fn the_console_shows_the_episode_the_devices_and_the_keys() {
+    /// The console of a recording called `name` on the default simulated rig.
+    fn console_of(name: &str) -> ConsoleState {
         let config = simrig::pipeline::SimCaptureConfig::default();
         let settings = RecordSettings {
             root: "episodes".into(),
-            name: "mocap-7".into(),
+            name: name.into(),
             min_free_bytes: 0,
             outcome: None,
             video_codec: Default::default(),
@@ -276,7 +276,12 @@ mod tests {
         };
         let (pipeline, _) =
             simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
-        let mut state = ConsoleState::new(&pipeline, &settings);
+        ConsoleState::new(&pipeline, &settings)
+    }
+
+    #[test]
+    fn the_console_shows_the_episode_the_devices_and_the_keys() {
+        let mut state = console_of("mocap-7");
         state.progress = Some(Progress {
             sets: 45,
             pulses: 90,
@@ -320,18 +325,7 @@ mod tests {
 
     #[test]
     fn without_colour_no_cell_is_coloured() {
-        let config = simrig::pipeline::SimCaptureConfig::default();
-        let settings = RecordSettings {
-            root: "episodes".into(),
-            name: "mocap-8".into(),
-            min_free_bytes: 0,
-            outcome: None,
-            video_codec: Default::default(),
-            log_images: None,
-        };
-        let (pipeline, _) =
-            simrig::pipeline::sim_pipeline(&config).unwrap_or_else(|e| panic!("{e:#}"));
-        let mut state = ConsoleState::new(&pipeline, &settings);
+        let mut state = console_of("mocap-8");
         state.progress = Some(Progress {
             sets: 10,
             pulses: 20,

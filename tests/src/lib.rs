@@ -89,9 +89,15 @@ pub fn python_venv(name: &str, requirement: &str) -> PathBuf {
 /// Validates a LeRobot dataset with `tests/python/check_lerobot_dataset.py` (pyarrow) and returns
 /// the summary it prints (JSON); fails the test with the checker's message otherwise.
 pub fn check_lerobot_dataset(dataset: &std::path::Path) -> String {
+    check_with_pyarrow("tests/python/check_lerobot_dataset.py", dataset)
+}
+
+/// Runs the Python checker `script` (relative to the workspace) on `dataset` in the pyarrow venv
+/// and returns what it prints; fails the test with the checker's message if it fails.
+pub fn check_with_pyarrow(script: &str, dataset: &std::path::Path) -> String {
     let python = python_venv("pyarrow", "pyarrow");
     let output = std::process::Command::new(python)
-        .arg(workspace_root().join("tests/python/check_lerobot_dataset.py"))
+        .arg(workspace_root().join(script))
         .arg(dataset)
         .output()
         .unwrap_or_else(|e| panic!("cannot run python: {e}"));

@@ -390,11 +390,11 @@ fn plotted_episode(name: &str, phase: f64) -> experiments::eval::EpisodeResult {
     }
 }
 
-/// The plot's y-axis labels ("object y, m", rotated) have room for their descenders: no ink in
-/// the image's first columns (where a label pushed out of its area is cut off), and the label's
-/// ink ends before the tick labels start.
+/// The eval plot, with its relabelled y axes ("position x, m": plotters' TrueType renderer cut
+/// the hook of the "j" in "object"), renders to a PNG. Whether a label is clipped was checked by
+/// eye (`RIG_KEEP_PLOT=FILE` keeps the image); this test does not look at the pixels.
 #[test]
-fn the_eval_plot_labels_are_not_clipped() {
+fn the_eval_plot_renders() {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
     let path = dir.path().join("bottle-fingertip.png");
     let results = [

@@ -10,7 +10,7 @@ use capture::{Control, RecordSettings};
 use episode::{Episode, Outcome};
 use opencv::prelude::*;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use rig_tests::{check_lerobot_dataset, python_venv, workspace_root};
+use rig_tests::{check_lerobot_dataset, check_with_pyarrow};
 use simrig::pipeline::{SimCaptureConfig, run_sim};
 
 fn record(root: &Path, name: &str, object: &str, outcome: Option<Outcome>) {
@@ -151,18 +151,7 @@ fn key_frames(video: &Path) -> Vec<bool> {
 /// Checks meta/stats.json against the data with scripts/lerobot/check_stats.py (pyarrow) and
 /// returns its summary.
 fn check_stats(dataset: &Path) -> serde_json::Value {
-    let python = python_venv("pyarrow", "pyarrow");
-    let output = std::process::Command::new(python)
-        .arg(workspace_root().join("scripts/lerobot/check_stats.py"))
-        .arg(dataset)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run python: {e}"));
-    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
-    assert!(
-        output.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let stdout = check_with_pyarrow("scripts/lerobot/check_stats.py", dataset);
     serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
 }
 
