@@ -259,9 +259,17 @@ pub trait Arm: Send + Sync {
     /// The newest real-time state sample, if one has arrived.
     fn latest_state(&self) -> Option<ArmStateSample>;
 
+    /// The clock the arm's reports are stamped on (the machine's, unless the arm runs on a
+    /// simulated rig's lockstep).
+    fn clock(&self) -> crate::lockstep::DeviceClock {
+        crate::lockstep::DeviceClock::Wall
+    }
+
     /// How old the newest real-time report is (`None` before the first one).
     fn report_age(&self) -> Option<Duration> {
-        self.latest_state().map(|s| s.received.elapsed())
+        let now = self.clock().now();
+        self.latest_state()
+            .map(|s| now.saturating_duration_since(s.received))
     }
 
     /// Why the real-time reports went quiet, if the implementation knows: the stream closed, a

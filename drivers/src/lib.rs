@@ -7,6 +7,7 @@ pub mod capture;
 pub mod deadman;
 pub mod glove;
 pub mod hand;
+pub mod lockstep;
 pub mod pacer;
 pub mod realtime;
 pub mod safety;

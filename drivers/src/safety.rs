@@ -330,7 +330,7 @@ impl<A: Arm + 'static> SafeArm<A> {
         self.inner.set_state(ArmStateCommand::Run).await?;
         {
             let mut s = lock(&self.stream);
-            let now = Instant::now();
+            let now = self.inner.clock().now();
             let own = Ownership {
                 session: true,
                 ..Ownership::default()
@@ -399,11 +399,12 @@ impl<A: Arm + 'static> SafeArm<A> {
 
     /// The newest report once it is fresh; a missing one is waited for (five `max_state_age`).
     async fn wait_fresh(&self) -> Result<ArmStateSample, SafetyViolation> {
-        let deadline = Instant::now() + 5 * self.config.max_state_age;
+        let clock = self.inner.clock();
+        let deadline = clock.now() + 5 * self.config.max_state_age;
         loop {
             match fresh_state(&*self.inner, self.config.max_state_age) {
-                Err(SafetyViolation::NoState) if Instant::now() < deadline => {
-                    tokio::time::sleep(Duration::from_millis(2)).await;
+                Err(SafetyViolation::NoState) if clock.now() < deadline => {
+                    clock.sleep(Duration::from_millis(2)).await;
                 }
                 other => return other,
             }
@@ -499,7 +500,10 @@ fn fresh_state<A: Arm + ?Sized>(
     limit: Duration,
 ) -> Result<ArmStateSample, SafetyViolation> {
     let sample = inner.latest_state().ok_or(SafetyViolation::NoState)?;
-    let age = sample.received.elapsed();
+    let age = inner
+        .clock()
+        .now()
+        .saturating_duration_since(sample.received);
     if age > limit {
         return Err(SafetyViolation::StaleState {
             age_ms: age.as_secs_f64() * 1000.0,
@@ -527,10 +531,11 @@ fn watch_once<A: Arm + ?Sized>(
         return None;
     }
     let timeout = config.watchdog_timeout;
+    let now = inner.clock().now();
     if let Some(t) = s.last_sent
-        && t.elapsed() > timeout
+        && now.saturating_duration_since(t) > timeout
     {
-        let silent = t.elapsed();
+        let silent = now.saturating_duration_since(t);
         s.own.paused = true;
         return Some((
             SafetyViolation::WatchdogTripped {
@@ -544,7 +549,7 @@ fn watch_once<A: Arm + ?Sized>(
         Ok(sample) => sample,
         Err(SafetyViolation::NoState)
             if s.armed_at
-                .is_some_and(|t| t.elapsed() <= config.max_state_age) =>
+                .is_some_and(|t| now.saturating_duration_since(t) <= config.max_state_age) =>
         {
             return None;
         }
@@ -584,7 +589,8 @@ async fn run_watchdog<A: Arm + 'static>(
     let check =
         (config.watchdog_timeout.min(config.max_state_age) / 10).max(Duration::from_millis(1));
     loop {
-        tokio::time::sleep(check).await;
+        // On a lockstep: a sleeper outside it, on simulated time.
+        inner.clock().sleep(check).await;
         let verdict = {
             let mut s = lock(&stream);
             let verdict = watch_once(&*inner, &mut s, &config);
@@ -730,7 +736,7 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
         let mut s = lock(&self.stream);
         s.joints = Some(*target);
         s.tcp = Some(tcp);
-        s.last_sent = Some(Instant::now());
+        s.last_sent = Some(self.inner.clock().now());
         Ok(())
     }
 
@@ -748,7 +754,7 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
         // The controller solves the IK: the joints of this target are not known here.
         s.joints = None;
         s.tcp = Some(tcp);
-        s.last_sent = Some(Instant::now());
+        s.last_sent = Some(self.inner.clock().now());
         Ok(())
     }
 
@@ -805,6 +811,10 @@ impl<A: Arm + 'static> Arm for SafeArm<A> {
 
     fn latest_state(&self) -> Option<ArmStateSample> {
         self.inner.latest_state()
+    }
+
+    fn clock(&self) -> crate::lockstep::DeviceClock {
+        self.inner.clock()
     }
 
     fn report_problem(&self) -> Option<String> {

@@ -614,6 +614,16 @@ pub struct EvalArgs {
     /// warning giving the frame-sets lost; without it such an episode is an error.
     #[arg(long)]
     pub accept_damaged: bool,
+    /// Replay on the machine's clock, as the robot would run it (about 1.2 s per second of
+    /// demo). Without it the world, the emulators, their drivers and the streaming advance in
+    /// lockstep on a simulated clock: as fast as the CPU allows, and the same results from the
+    /// same seed on any machine and any --jobs.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Episodes replayed at once (default: the machine's cores). The results are the same
+    /// whatever the number (on the simulated clock).
+    #[arg(long, value_parser = cli_values::jobs)]
+    pub jobs: Option<usize>,
 }
 
 #[derive(Debug, Subcommand)]

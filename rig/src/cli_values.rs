@@ -297,6 +297,11 @@ pub fn limit(text: &str) -> Result<usize, String> {
     whole(text, "the limit", 1, 1_000_000, "")
 }
 
+/// Episodes run at once (`--jobs`): 1 to 256.
+pub fn jobs(text: &str) -> Result<usize, String> {
+    whole(text, "the number of jobs", 1, 256, "")
+}
+
 /// The deadman pendant's silence that counts as released (`--deadman-timeout-ms`): 10 to 1000 ms.
 pub fn deadman_timeout_ms(text: &str) -> Result<u64, String> {
     whole(

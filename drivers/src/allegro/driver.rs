@@ -26,6 +26,7 @@ use crate::allegro::codec::{AllegroMessage, HandInfo, HandProfile, msg};
 use crate::allegro::gains::{self, GainPreset};
 use crate::can::{CanBus, CanFrame};
 use crate::hand::{Hand, HandError, HandFault, HandState, HandStatus};
+use crate::lockstep::{DeviceClock, Role};
 use crate::pacer::EventRate;
 
 /// Settings of the driver. Gains are normalised (duty per rad, duty per rad/s).
@@ -60,6 +61,9 @@ pub struct HandConfig {
     pub max_temperature: u8,
     /// For each start-up reply.
     pub reply_timeout: Duration,
+    /// What the PD loop and the watchdogs take their time from: the machine's clock, or a
+    /// simulated rig's lockstep (where the PD loop is an actor: [`crate::lockstep`]).
+    pub clock: DeviceClock,
 }
 
 impl HandConfig {
@@ -81,6 +85,7 @@ impl HandConfig {
             missing_periods: 3.0,
             max_temperature: 65,
             reply_timeout: Duration::from_millis(500),
+            clock: DeviceClock::Wall,
         }
     }
 }
@@ -304,7 +309,7 @@ impl AllegroDriver {
         while bus.recv(Duration::ZERO).map_err(bus_error)?.is_some() {}
         bus.send(&AllegroMessage::SystemOff.encode(id))
             .map_err(bus_error)?;
-        let info = match request(&mut bus, id, msg::HAND_INFO, config.reply_timeout, &device)? {
+        let info = match request(&mut bus, &config, msg::HAND_INFO, &device)? {
             AllegroMessage::HandInfo(info) => info,
             _ => unreachable_reply(&device)?,
         };
@@ -321,8 +326,7 @@ impl AllegroDriver {
                 found: side_name(info.side),
             });
         }
-        let serial_chars = match request(&mut bus, id, msg::SERIAL, config.reply_timeout, &device)?
-        {
+        let serial_chars = match request(&mut bus, &config, msg::SERIAL, &device)? {
             AllegroMessage::Serial(chars) => chars,
             _ => unreachable_reply(&device)?,
         };
@@ -362,6 +366,11 @@ impl AllegroDriver {
             timing: EventRate::new(period),
         }));
         let stop = Arc::new(AtomicBool::new(false));
+        // On a lockstep the PD loop is an actor from now on.
+        let actor = match &config.clock {
+            DeviceClock::Lockstep(clock) => Some(clock.actor(Role::Driver)),
+            DeviceClock::Wall => None,
+        };
         let thread = {
             let shared = shared.clone();
             let stop = stop.clone();
@@ -371,6 +380,7 @@ impl AllegroDriver {
                 .name("allegro-pd".into())
                 .spawn(move || {
                     crate::realtime::promote(crate::realtime::Role::HandPd);
+                    let _actor = actor.map(|a| a.on_this_thread());
                     control_loop(&mut bus, &config, profile, &shared, &stop, &name)
                 })
                 .map_err(|e| HandError::Config {
@@ -443,14 +453,17 @@ fn unreachable_reply<T>(device: &str) -> Result<T, HandError> {
     })
 }
 
+/// The hand's tick on a lockstep (the emulator's), the PD loop's turn when nothing has arrived.
+const LOCKSTEP_TICK: Duration = Duration::from_millis(1);
+
 /// Sends a remote request and waits for the data frame of the same id.
 fn request(
     bus: &mut impl CanBus,
-    device_id: u8,
+    config: &HandConfig,
     message: u16,
-    timeout: Duration,
     device: &str,
 ) -> Result<AllegroMessage, HandError> {
+    let (device_id, timeout, clock) = (config.device_id, config.reply_timeout, &config.clock);
     let what = if message == msg::HAND_INFO {
         "HAND_INFO"
     } else {
@@ -461,9 +474,9 @@ fn request(
             device: device.to_owned(),
             source,
         })?;
-    let deadline = Instant::now() + timeout;
+    let deadline = clock.now() + timeout;
     loop {
-        let left = deadline.saturating_duration_since(Instant::now());
+        let left = deadline.saturating_duration_since(clock.now());
         if left.is_zero() {
             return Err(HandError::NoReply {
                 device: device.to_owned(),
@@ -471,11 +484,20 @@ fn request(
                 waited_ms: timeout.as_millis() as u64,
             });
         }
-        let Some(frame) = bus.recv(left).map_err(|source| HandError::Bus {
+        // On a lockstep the hand answers on its next tick: the caller's actor waits for it.
+        let wait = if clock.is_lockstep() {
+            Duration::ZERO
+        } else {
+            left
+        };
+        let Some(frame) = bus.recv(wait).map_err(|source| HandError::Bus {
             device: device.to_owned(),
             source,
         })?
         else {
+            if clock.is_lockstep() {
+                clock.sleep_until_blocking(clock.now() + LOCKSTEP_TICK);
+            }
             continue;
         };
         if frame.is_remote() || frame.id() >> 2 != message || (frame.id() & 3) as u8 != device_id {
@@ -547,8 +569,8 @@ impl<'a> ControlLoop<'a> {
             pd: PdController::new(config.clone(), profile),
             counts: [0i16; 16],
             mask: 0u8,
-            last_set: Instant::now(),
-            last_info: Instant::now(),
+            last_set: config.clock.now(),
+            last_info: config.clock.now(),
             cycle: 0u64,
             targets_initialised: false,
             bus,
@@ -572,9 +594,20 @@ impl<'a> ControlLoop<'a> {
 
     /// One wait for a frame, then the PD cycle or early targets it allows, then the watchdogs.
     fn tick(&mut self) -> Result<(), HandFault> {
-        // Short waits, so that a silent stream is noticed within a fraction of a period.
-        let frame = self.bus.recv(self.period / 4).map_err(bus_fault)?;
-        let now = Instant::now();
+        let clock = &self.config.clock;
+        let frame = if let DeviceClock::Lockstep(lockstep) = clock {
+            // An actor: what has arrived, else a sleep to the hand's next tick (the same grid:
+            // the hand's frames of a tick are handled in that tick).
+            let frame = self.bus.recv(Duration::ZERO).map_err(bus_fault)?;
+            if frame.is_none() {
+                clock.sleep_until_blocking(lockstep.next_on_grid(clock.now(), LOCKSTEP_TICK));
+            }
+            frame
+        } else {
+            // Short waits, so that a silent stream is noticed within a fraction of a period.
+            self.bus.recv(self.period / 4).map_err(bus_fault)?
+        };
+        let now = clock.now();
         if let Some(frame) = frame {
             self.take_frame(&frame)?;
         }
@@ -616,16 +649,18 @@ impl<'a> ControlLoop<'a> {
     /// A complete position set: the PD cycle, its torques out, and the new state published.
     fn run_cycle(&mut self, now: Instant) -> Result<(), HandFault> {
         self.mask = 0;
-        let started = Instant::now();
+        let clock = &self.config.clock;
+        let started = clock.now();
         let targets = self.take_targets();
         let out = self.pd.update(&self.counts, &targets.0);
         send_torques(self.bus, self.id, &out.pwm).map_err(bus_fault)?;
-        let torques_sent = Instant::now();
+        let torques_sent = clock.now();
         self.cycle += 1;
         self.last_set = now;
         let mut s = lock(self.shared);
         s.timing.tick(now);
-        s.timing.work(started.elapsed());
+        s.timing
+            .work(clock.now().saturating_duration_since(started));
         s.bus = self.bus.counters();
         s.state = Some(HandState {
             positions: AllegroJoints(out.positions),
@@ -667,7 +702,7 @@ impl<'a> ControlLoop<'a> {
             && let Some(out) = self.pd.retarget(&targets.0)
         {
             send_torques(self.bus, self.id, &out.pwm).map_err(bus_fault)?;
-            let torques_sent = Instant::now();
+            let torques_sent = self.config.clock.now();
             let mut s = lock(self.shared);
             if let Some(state) = s.state.as_mut() {
                 state.targets = targets;

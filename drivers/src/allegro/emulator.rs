@@ -23,6 +23,7 @@ use retarget::robots::{AllegroHand, AllegroJoints, HandSide};
 
 use crate::allegro::codec::{AllegroMessage, HandInfo, HandProfile, HandStatusBits, msg};
 use crate::can::{CanBus, CanFrame};
+use crate::lockstep::{Actor, DeviceClock, Role};
 use crate::pacer::{LoopPacer, SystemClock};
 
 /// Joint dynamics driven by the motors' commands.
@@ -159,6 +160,9 @@ pub struct EmulatorConfig {
     pub serial: [u8; 8],
     /// Joint temperatures at start, °C.
     pub temperature: u8,
+    /// What the 1 ms tick waits on: the machine's clock, or a simulated rig's lockstep (where
+    /// the hand is an actor: [`crate::lockstep`]).
+    pub clock: DeviceClock,
 }
 
 impl Default for EmulatorConfig {
@@ -170,6 +174,7 @@ impl Default for EmulatorConfig {
             firmware_version: 0x0010,
             serial: *b"SAH040RE",
             temperature: 32,
+            clock: DeviceClock::Wall,
         }
     }
 }
@@ -234,6 +239,12 @@ impl AllegroEmulator {
             servo_off_at: None,
         }));
         let stop = Arc::new(AtomicBool::new(false));
+        // On a lockstep the hand is an actor from now on (its first turn comes after whoever
+        // runs now).
+        let actor = match &config.clock {
+            DeviceClock::Lockstep(clock) => Some(clock.actor(Role::Device)),
+            DeviceClock::Wall => None,
+        };
         let thread = {
             let shared = shared.clone();
             let stop = stop.clone();
@@ -243,7 +254,15 @@ impl AllegroEmulator {
                     // The hand's firmware has hardware of its own; here it runs real-time too,
                     // below the control loops (it may step a physics world each tick).
                     crate::realtime::promote(crate::realtime::Role::HandFirmware);
-                    run(&mut bus, &config, dynamics.as_mut(), &shared, &stop)
+                    let mut ticks = Ticks::new(actor);
+                    run(
+                        &mut bus,
+                        &config,
+                        dynamics.as_mut(),
+                        &shared,
+                        &stop,
+                        &mut ticks,
+                    )
                 })
                 .ok()
         };
@@ -319,26 +338,59 @@ impl Drop for AllegroEmulator {
 /// The emulator's tick; position frames go out every `position_ms` of these.
 const TICK: Duration = Duration::from_millis(1);
 
+/// The emulator's 1 ms ticks: paced on the machine's clock, or its turns as an actor of a
+/// lockstep on the clock's 1 ms grid.
+enum Ticks {
+    Wall(Box<LoopPacer<SystemClock>>),
+    Lockstep(Actor),
+}
+
+impl Ticks {
+    fn new(actor: Option<Actor>) -> Self {
+        match actor {
+            Some(actor) => Self::Lockstep(actor),
+            // No spinning: the emulated hand needs its 1 ms tick, not microsecond precision,
+            // and a spinning thread would starve the rest of a small machine.
+            None => Self::Wall(Box::new(
+                LoopPacer::new(
+                    1.0 / TICK.as_secs_f64(),
+                    SystemClock {
+                        spin: Duration::ZERO,
+                    },
+                )
+                .unwrap_or_else(|_| unreachable!("the tick's rate is a positive constant")),
+            )),
+        }
+    }
+
+    /// Waits for the next tick; returns the clock it is on.
+    fn wait(&mut self) {
+        match self {
+            Self::Wall(pacer) => {
+                pacer.wait();
+            }
+            Self::Lockstep(actor) => {
+                let clock = actor.clock();
+                actor.sleep_until_blocking(clock.next_on_grid(clock.now(), TICK));
+            }
+        }
+    }
+}
+
 fn run(
     bus: &mut dyn CanBus,
     config: &EmulatorConfig,
     dynamics: &mut dyn JointDynamics,
     shared: &Mutex<Shared>,
     stop: &AtomicBool,
+    ticks: &mut Ticks,
 ) {
     let profile =
         HandProfile::for_hardware(config.hardware_version).unwrap_or_else(|_| HandProfile::v4());
-    // No spinning: the emulated hand needs its 1 ms tick, not microsecond precision, and a
-    // spinning thread would starve the rest of a small machine.
-    let clock = SystemClock {
-        spin: Duration::ZERO,
-    };
-    let Ok(mut pacer) = LoopPacer::new(1.0 / TICK.as_secs_f64(), clock) else {
-        return;
-    };
+    let clock = &config.clock;
     let mut ms: u64 = 0;
     while !stop.load(Ordering::SeqCst) {
-        pacer.wait();
+        ticks.wait();
         ms += 1;
         // Every pending frame.
         while let Ok(Some(frame)) = bus.recv(Duration::ZERO) {
@@ -373,7 +425,7 @@ fn run(
         let temperatures = s.temperatures;
         if position_ms > 0 && !paused && ms.is_multiple_of(u64::from(position_ms)) {
             s.position_sets_sent += 1;
-            s.last_position_set = Some(std::time::Instant::now());
+            s.last_position_set = Some(clock.now());
             drop(s);
             for f in 0..4 {
                 let _ = bus.send(&pose_frame(f, &positions, &profile).encode(config.device_id));
@@ -415,7 +467,7 @@ fn take_frame(
         }
         AllegroMessage::SystemOff => {
             if s.servo_on {
-                s.servo_off_at = Some(std::time::Instant::now());
+                s.servo_off_at = Some(config.clock.now());
             }
             s.servo_on = false;
             None

@@ -24,6 +24,7 @@ use tokio::sync::{Mutex, watch};
 use tokio::task::JoinSet;
 
 use crate::arm::{Arm, ArmError, ArmMode, ArmStateCommand, ArmStateSample, ArmStatus};
+use crate::lockstep::DeviceClock;
 use crate::xarm::codec::{
     CartesianPose, MoveLineOptions, ProtocolId, Register, ReplyFrame, Request, VersionInfo, f32s,
 };
@@ -45,6 +46,9 @@ pub struct DriverConfig {
     pub keepalive_after: Duration,
     /// Polling period of [`Arm::wait_until_idle`].
     pub poll_period: Duration,
+    /// What the reports are stamped on and the waits wait on (a simulated rig's lockstep, or
+    /// the machine's clock).
+    pub clock: DeviceClock,
 }
 
 impl Default for DriverConfig {
@@ -58,6 +62,7 @@ impl Default for DriverConfig {
             connect_timeout: Duration::from_secs(3),
             keepalive_after: Duration::from_secs(30),
             poll_period: Duration::from_millis(20),
+            clock: DeviceClock::Wall,
         }
     }
 }
@@ -430,23 +435,37 @@ async fn real_time_reader(
     inner: Arc<Inner>,
 ) -> Result<impl Future<Output = ()> + Send + 'static, ArmError> {
     let address = SocketAddr::new(inner.config.host, inner.config.real_time_port);
-    let mut stream =
-        tokio::time::timeout(inner.config.connect_timeout, TcpStream::connect(address))
-            .await
-            .map_err(|_| ArmError::Io {
-                device: inner.device.clone(),
-                source: std::io::Error::new(
-                    std::io::ErrorKind::TimedOut,
-                    format!("no answer from the real-time report port {address}"),
-                ),
-            })?
-            .map_err(|e| ArmError::Io {
+    let clock = inner.config.clock.clone();
+    // On a lockstep, the emulator's report stream becomes an actor when it accepts us: time
+    // waits for that (it counts the connection as handled).
+    clock.sent();
+    let connected = tokio::time::timeout(inner.config.connect_timeout, TcpStream::connect(address))
+        .await
+        .map_err(|_| ArmError::Io {
+            device: inner.device.clone(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!("no answer from the real-time report port {address}"),
+            ),
+        })
+        .map(|r| {
+            r.map_err(|e| ArmError::Io {
                 device: inner.device.clone(),
                 source: std::io::Error::new(
                     e.kind(),
                     format!("cannot connect to the real-time report port {address}: {e}"),
                 ),
-            })?;
+            })
+        })
+        .and_then(|r| r);
+    let mut stream = match connected {
+        Ok(stream) => stream,
+        Err(e) => {
+            // Nobody accepted: nothing will be handled.
+            clock.handled();
+            return Err(e);
+        }
+    };
     Ok(async move {
         let mut reports = ReportStream::new(ReportKind::RealTime);
         let mut chunk = [0u8; 4096];
@@ -467,11 +486,13 @@ async fn real_time_reader(
                 }
                 Ok(n) => n,
             };
-            let received = Instant::now();
+            let received = clock.now();
             reports.push(&chunk[..n]);
             loop {
                 match reports.next_report() {
                     Ok(Some(report)) => {
+                        // Taken in (a lockstep's time waits for each report sent).
+                        let _handled = Handled(&clock);
                         let c = report.common;
                         if let Some(field) = c.first_non_finite() {
                             let mut health = sync_lock(&inner.reports);
@@ -511,6 +532,15 @@ async fn real_time_reader(
             }
         }
     })
+}
+
+/// Marks a report as handled when dropped (see [`DeviceClock::handled`]).
+struct Handled<'a>(&'a DeviceClock);
+
+impl Drop for Handled<'_> {
+    fn drop(&mut self) {
+        self.0.handled();
+    }
 }
 
 async fn keep_alive(inner: Arc<Inner>) {
@@ -648,7 +678,8 @@ impl Arm for XArmDriver {
     }
 
     async fn wait_until_idle(&self, timeout: Duration) -> Result<(), ArmError> {
-        let deadline = Instant::now() + timeout;
+        let clock = &self.inner.config.clock;
+        let deadline = clock.now() + timeout;
         loop {
             let state = self.inner.state().await?;
             let (error, warning) = self.inner.error_codes().await?;
@@ -669,14 +700,14 @@ impl Arm for XArmDriver {
                     });
                 }
             }
-            if Instant::now() >= deadline {
+            if clock.now() >= deadline {
                 return Err(ArmError::Timeout {
                     device: self.inner.device.clone(),
                     register: Register::GET_STATE,
                     after: timeout,
                 });
             }
-            tokio::time::sleep(self.inner.config.poll_period).await;
+            clock.sleep(self.inner.config.poll_period).await;
         }
     }
 
@@ -765,6 +796,10 @@ impl Arm for XArmDriver {
 
     fn latest_state(&self) -> Option<ArmStateSample> {
         *self.latest.borrow()
+    }
+
+    fn clock(&self) -> DeviceClock {
+        self.inner.config.clock.clone()
     }
 
     fn report_problem(&self) -> Option<String> {

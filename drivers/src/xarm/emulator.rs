@@ -38,6 +38,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::task::JoinSet;
 
+use crate::lockstep::{Actor, DeviceClock, Role};
 use crate::xarm::codec::{
     CartesianPose, ProtocolId, ReplyFrame, Request, RequestFrame, Status, VersionInfo, f32_bytes,
 };
@@ -78,6 +79,9 @@ pub struct EmulatorConfig {
     pub initial_joints: XArm6Joints,
     /// Point masses (kg) at the origins of link1 … link6, for the torque estimate.
     pub link_masses: [f64; 6],
+    /// What the tick and the report streams wait on: the machine's clock, or a simulated rig's
+    /// lockstep (where they are actors: [`crate::lockstep`]).
+    pub clock: DeviceClock,
 }
 
 impl Default for EmulatorConfig {
@@ -107,6 +111,7 @@ impl Default for EmulatorConfig {
             initial_joints: XArm6Joints([0.0, -0.3, -1.2, 0.0, 1.5, 0.0]),
             // Roughly the xArm6 link masses (12.2 kg arm in all).
             link_masses: [2.2, 2.3, 2.0, 1.3, 1.1, 0.4],
+            clock: DeviceClock::Wall,
         }
     }
 }
@@ -938,9 +943,22 @@ impl XArmEmulator {
             (rich, ReportKind::Rich, config.rich_report_hz),
             (real_time, ReportKind::RealTime, config.real_time_report_hz),
         ] {
-            tasks.spawn(serve_reports(listener, controller.clone(), kind, hz));
+            tasks.spawn(serve_reports(
+                listener,
+                controller.clone(),
+                kind,
+                hz,
+                config.clock.clone(),
+            ));
         }
-        tasks.spawn(run_ticks(controller.clone(), config.tick_hz));
+        match &config.clock {
+            DeviceClock::Wall => tasks.spawn(run_ticks(controller.clone(), config.tick_hz)),
+            DeviceClock::Lockstep(clock) => tasks.spawn(run_ticks_on(
+                controller.clone(),
+                config.tick_hz,
+                clock.actor(Role::Device),
+            )),
+        };
         tracing::info!(
             target: "xarm_emulator",
             "xArm emulator listening: command {}, reports {} / {} / {}",
@@ -1004,6 +1022,17 @@ async fn run_ticks(controller: Arc<Mutex<Controller>>, hz: f64) {
         let dt = (now - last).as_secs_f64();
         last = now;
         lock(&controller).step(dt);
+    }
+}
+
+/// The tick as an actor of a lockstep: every period of simulated time, by the period.
+async fn run_ticks_on(controller: Arc<Mutex<Controller>>, hz: f64, actor: Actor) {
+    let period = Duration::from_secs_f64(1.0 / hz.max(1.0));
+    let mut next = actor.clock().now();
+    loop {
+        actor.sleep_until(next).await;
+        lock(&controller).step(period.as_secs_f64());
+        next += period;
     }
 }
 
@@ -1076,12 +1105,55 @@ async fn serve_reports(
     controller: Arc<Mutex<Controller>>,
     kind: ReportKind,
     hz: f64,
+    clock: DeviceClock,
 ) {
     let mut clients = JoinSet::new();
     loop {
         if let Ok((stream, _)) = listener.accept().await {
-            clients.spawn(report_client(stream, controller.clone(), kind, hz));
+            match &clock {
+                DeviceClock::Wall => {
+                    clients.spawn(report_client(stream, controller.clone(), kind, hz));
+                }
+                DeviceClock::Lockstep(lockstep) => {
+                    // The stream is an actor before the connection counts as handled: time
+                    // cannot move between the driver's connect and the first report.
+                    let actor = lockstep.actor(Role::Device);
+                    clients.spawn(report_client_on(
+                        stream,
+                        controller.clone(),
+                        kind,
+                        hz,
+                        actor,
+                    ));
+                    clock.handled();
+                }
+            }
         }
+    }
+}
+
+/// A report stream as an actor of a lockstep: each report is counted in flight until the
+/// driver has read it.
+async fn report_client_on(
+    mut stream: TcpStream,
+    controller: Arc<Mutex<Controller>>,
+    kind: ReportKind,
+    hz: f64,
+    actor: Actor,
+) {
+    let _ = stream.set_nodelay(true);
+    let period = Duration::from_secs_f64(1.0 / hz.max(0.2));
+    let clock = DeviceClock::Lockstep(actor.clock().clone());
+    let mut next = clock.now();
+    loop {
+        actor.sleep_until(next).await;
+        let packet = lock(&controller).report().encode(kind);
+        clock.sent();
+        if stream.write_all(&packet).await.is_err() {
+            clock.handled();
+            return;
+        }
+        next += period;
     }
 }
 

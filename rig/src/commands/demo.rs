@@ -350,6 +350,8 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 out: root.join("eval"),
                 latent: Default::default(),
                 accept_damaged: false,
+                realtime: false,
+                jobs: None,
             },
             out,
         )

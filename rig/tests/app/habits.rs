@@ -387,6 +387,7 @@ fn plotted_episode(name: &str, phase: f64) -> experiments::eval::EpisodeResult {
         world_rate: 1.0,
         palm_error: 0.01,
         place_error: 0.01,
+        lost_messages: 0,
     }
 }
 

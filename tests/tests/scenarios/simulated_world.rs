@@ -129,12 +129,13 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             task: sim::objects::ObjectKind::Bottle,
             kind: DemoKind::Mocap,
             count: 1,
-            first_seed: 9,
+            first_seed: 0,
             out: demos.clone(),
             cameras: 4,
             width: 640,
             height: 480,
-            fps: 15.0,
+            // At 30 Hz the scripted grasp (the oracle below) holds the bottle on either clock.
+            fps: 30.0,
             seconds: 10.0,
             // The rehearsal has its own test (rig's eval module).
             no_rehearsal: true,
@@ -143,29 +144,35 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&out).to_string();
-    assert!(text.contains("bottle-mocap-0009: 150 frame-sets"), "{text}");
-    assert!(demos.join("bottle-mocap-0009/episode.json").exists());
+    assert!(text.contains("bottle-mocap-0000: 300 frame-sets"), "{text}");
+    assert!(demos.join("bottle-mocap-0000/episode.json").exists());
 
+    let eval_args = |methods: &str, jobs: Option<usize>, realtime: bool, out: &str| EvalArgs {
+        task: vec![sim::objects::ObjectKind::Bottle],
+        method: methods
+            .split(',')
+            .map(|m| rig::cli_values::method(m).unwrap_or_else(|e| panic!("{e}")))
+            .collect(),
+        episodes: vec![demos.clone()],
+        noise: 0.0,
+        models: None,
+        limit: None,
+        seed: 0,
+        out: dir.path().join(out),
+        latent: Default::default(),
+        accept_damaged: false,
+        realtime,
+        jobs,
+    };
     let results = dir.path().join("eval");
     let mut out = Vec::new();
-    rig::commands::eval::eval(
-        &EvalArgs {
-            task: vec![sim::objects::ObjectKind::Bottle],
-            method: vec![rig::cli_values::method("fingertip").unwrap_or_else(|e| panic!("{e}"))],
-            episodes: vec![demos],
-            noise: 0.0,
-            models: None,
-            limit: None,
-            seed: 0,
-            out: results.clone(),
-            latent: Default::default(),
-            accept_damaged: false,
-        },
-        &mut out,
-    )
-    .unwrap_or_else(|e| panic!("{e:#}"));
+    rig::commands::eval::eval(&eval_args("fingertip", None, false, "eval"), &mut out)
+        .unwrap_or_else(|e| panic!("{e:#}"));
     let text = String::from_utf8_lossy(&out).to_string();
-    assert!(text.contains("[1/1] fingertip bottle-mocap-0009"), "{text}");
+    assert!(
+        text.contains("[1/1] bottle fingertip bottle-mocap-0000"),
+        "{text}"
+    );
     for file in [
         "table.md",
         "table.csv",
@@ -191,4 +198,69 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             .is_some_and(|l| l.starts_with("bottle,fingertip,")),
         "{csv}"
     );
+
+    // On the simulated clock the results do not depend on how many episodes run at once: the
+    // same bytes with one and with two.
+    let read = |dir: &str, file: &str| {
+        std::fs::read(results.with_file_name(dir).join(file))
+            .unwrap_or_else(|e| panic!("{dir}/{file}: {e}"))
+    };
+    for (jobs, name) in [(1, "jobs-1"), (2, "jobs-2")] {
+        rig::commands::eval::eval(
+            &eval_args("fingertip,oracle", Some(jobs), false, name),
+            &mut Vec::new(),
+        )
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    }
+    for file in ["episodes.json", "table.csv"] {
+        assert!(
+            read("jobs-1", file) == read("jobs-2", file),
+            "{file} differs between --jobs 1 and --jobs 2"
+        );
+    }
+    // The machine's clock, as the robot runs it, gives the same outcome and nearly the same
+    // COM error as the simulated clock.
+    rig::commands::eval::eval(
+        &eval_args("fingertip,oracle", Some(1), true, "realtime"),
+        &mut Vec::new(),
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let json = |dir: &str, file: &str| -> Vec<serde_json::Value> {
+        serde_json::from_slice(&read(dir, file)).unwrap_or_else(|e| panic!("{e}"))
+    };
+    let timing = json("realtime", "timing.json");
+    for ((simulated, wall), pace) in json("jobs-1", "episodes.json")
+        .iter()
+        .zip(json("realtime", "episodes.json"))
+        .zip(&timing)
+    {
+        let what = format!("{simulated}\n{wall}\n{pace}");
+        // The machine's clock is only the robot's when the physics keeps up with it: on a
+        // machine too loaded for that (the other tests), the two runs are not comparable.
+        let rate = pace["world_rate"].as_f64().unwrap_or(0.0);
+        if rate < MIN_WORLD_RATE {
+            eprintln!("the world ran at {rate:.2}× real time: not compared ({what})");
+            continue;
+        }
+        // Not our success rule's 5 cm about the demo's place: where a held bottle is put down
+        // moves by centimetres between two runs on the machine's clock (3.5 and 9.5 cm seen).
+        for key in ["method", "paper_success", "subtasks"] {
+            assert_eq!(simulated[key], wall[key], "{key}: {what}");
+        }
+        let com = |v: &serde_json::Value| v["com_error_m"].as_f64().unwrap_or(f64::NAN);
+        let (a, b) = (com(simulated), com(&wall));
+        assert!(
+            (a - b).abs() <= COM_TOLERANCE_M + 0.1 * a.abs().max(b.abs()),
+            "COM error {a} m on the simulated clock, {b} m on the machine's: {what}"
+        );
+    }
 }
+
+/// The pace of the physics on the machine's clock below which it fell behind the arm.
+const MIN_WORLD_RATE: f64 = 0.97;
+
+/// How far the COM errors of the two clocks may differ (beyond 10 % of the larger): on the
+/// machine's clock the physics and the arm drift apart by a tick now and then, and a held bottle
+/// slips by that much more or less (2.0 and 4.7 cm mean errors seen on one demo, in a debug
+/// build; within 0.5 cm in a release build).
+const COM_TOLERANCE_M: f64 = 0.03;

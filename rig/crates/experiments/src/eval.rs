@@ -35,6 +35,7 @@ use sim::{World, WorldConfig};
 use crate::error::{Error, Result, chain};
 pub use crate::method::{Method, retarget_demo};
 use dataset::export::EpisodeFrames;
+use drivers::lockstep::{DeviceClock, Lockstep, Role};
 use episode::RobotRecord;
 use episode::{Damaged, EpisodeKind};
 use simrig::rig::{PhysicalWorld, SimRig};
@@ -54,6 +55,11 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Seconds the world runs on after the replay's last frame (the object settles).
     pub settle: f64,
+    /// Whether the replay runs on the machine's clock (as the robot sees it) instead of the
+    /// simulated clock on which the world, the emulators, their drivers and the streaming
+    /// advance in lockstep ([`drivers::lockstep`]): as fast as the CPU allows, the same result
+    /// from the same seed on any machine.
+    pub realtime: bool,
 }
 
 /// One episode's result.
@@ -87,6 +93,9 @@ pub struct EpisodeResult {
     pub palm_error: f64,
     /// How far (horizontally) from the demo's place the object ended, m (NaN if not replayed).
     pub place_error: f64,
+    /// On the simulated clock: messages between the devices that never arrived (see
+    /// [`drivers::lockstep::Lockstep::lost`]); a replay with any is not reproducible.
+    pub lost_messages: u64,
 }
 
 /// The object's target trajectory of a demo (world).
@@ -134,7 +143,12 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> Result<Episod
             return Ok(result);
         }
     };
-    let stage = Stage::build(frames, &spec, &targets, &robot)?;
+    // On the simulated clock this thread is its application actor from before the rig starts:
+    // nothing moves until the replay waits.
+    let clock = (!config.realtime).then(Lockstep::new);
+    let _entered = clock.as_ref().map(|c| c.enter(Role::Application));
+    let device_clock = clock.map_or(DeviceClock::Wall, DeviceClock::Lockstep);
+    let stage = Stage::build(frames, &spec, &targets, &robot, device_clock)?;
     let (plan, replay_config) = match plan_replay(&robot, &stage.initial) {
         Ok(planned) => planned,
         Err(refusals) => {
@@ -154,6 +168,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> Result<Episod
             .get_or_insert("no command was streamed".into());
         return Ok(result);
     };
+    result.lost_messages = replayed.lost_messages;
     let streamed = streamed_since(&replayed.samples, t0);
     let trajectory: Vec<(f64, Isometry3<f64>)> = streamed
         .iter()
@@ -199,6 +214,7 @@ impl EpisodeResult {
             world_rate: f64::NAN,
             palm_error: f64::NAN,
             place_error: f64::NAN,
+            lost_messages: 0,
         }
     }
 
@@ -263,6 +279,17 @@ struct Stage {
     physics: PhysicalWorld,
     /// The arm's joints at R's first wrist pose.
     initial: XArm6Joints,
+    /// What the rig runs on.
+    clock: DeviceClock,
+}
+
+impl Drop for Stage {
+    /// Ends the lockstep first, so that the devices' loops see their stop signals.
+    fn drop(&mut self) {
+        if let DeviceClock::Lockstep(clock) = &self.clock {
+            clock.release();
+        }
+    }
 }
 
 impl Stage {
@@ -273,6 +300,7 @@ impl Stage {
         spec: &ObjectSpec,
         targets: &[Isometry3<f64>],
         robot: &Trajectory<RobotActionFrame>,
+        clock: DeviceClock,
     ) -> Result<Self> {
         let start = simrig::scene::settle(&targets[0], spec.size()[2] / 2.0);
         let world = World::new(WorldConfig::default(), &[(spec.clone(), start)])?;
@@ -284,18 +312,19 @@ impl Stage {
             Scene::allegro_mount(),
             &initial,
         )?;
-        let rig = SimRig::start_physical(Default::default(), &physics)?;
+        let rig = SimRig::start_physical_on(Default::default(), &physics, clock.clone())?;
         Ok(Self {
             rig,
             physics,
             initial,
+            clock,
         })
     }
 
     /// Streams the plan to the rig with the object and the palm sampled meanwhile, lets the
     /// world run on `settle` s, and collects what happened.
     fn replay(&self, plan: &Plan, replay_config: &ReplayConfig, settle: f64) -> Replayed {
-        let sampler = Sampler::start(self.physics.world.clone());
+        let sampler = Sampler::start(self.physics.world.clone(), self.clock.clone());
         let (sender, receiver) = std::sync::mpsc::channel();
         let world_time = || {
             self.physics
@@ -315,10 +344,15 @@ impl Stage {
             &teleop::session::EStop::default(),
         )
         .map_err(Error::from);
-        std::thread::sleep(Duration::from_secs_f64(settle));
+        let clock = &self.clock;
+        clock.sleep_until_blocking(clock.now() + Duration::from_secs_f64(settle));
         let world_rate =
             (world_time() - world_start) / wall_start.elapsed().as_secs_f64().max(1e-9);
         let samples = sampler.stop();
+        let lost_messages = match clock {
+            DeviceClock::Lockstep(c) => c.lost(),
+            DeviceClock::Wall => 0,
+        };
         drop(sender);
         let streaming = receiver.try_iter().find_map(|r| match r {
             RobotRecord::Action { at, .. } => Some(at),
@@ -329,6 +363,7 @@ impl Stage {
             world_rate,
             streaming,
             samples,
+            lost_messages,
         }
     }
 }
@@ -380,22 +415,37 @@ fn plan_replay(
     Err(refusals)
 }
 
-/// The object and the palm, read every 5 ms on a thread of their own while the robot moves.
+/// The object and the palm, read every 5 ms on a thread of their own while the robot moves (on
+/// the simulated clock, an actor on its 5 ms grid).
 struct Sampler {
     samples: Arc<Mutex<Samples>>,
     stop: Arc<AtomicBool>,
     thread: std::thread::JoinHandle<()>,
+    clock: DeviceClock,
 }
 
+/// The sampling period.
+const SAMPLE_PERIOD: Duration = Duration::from_millis(5);
+
 impl Sampler {
-    /// Starts sampling `world`.
-    fn start(world: Arc<Mutex<World>>) -> Self {
+    /// Starts sampling `world` on `clock`.
+    fn start(world: Arc<Mutex<World>>, clock: DeviceClock) -> Self {
         let samples: Arc<Mutex<Samples>> = Arc::default();
         let stop = Arc::new(AtomicBool::new(false));
+        let actor = match &clock {
+            DeviceClock::Lockstep(c) => Some(c.actor(Role::Application)),
+            DeviceClock::Wall => None,
+        };
         let thread = {
-            let (samples, stop) = (samples.clone(), stop.clone());
+            let (samples, stop, clock) = (samples.clone(), stop.clone(), clock.clone());
             std::thread::spawn(move || {
-                while !stop.load(Ordering::SeqCst) {
+                let _actor = actor.map(|a| a.on_this_thread());
+                let mut next = clock.now();
+                loop {
+                    clock.sleep_until_blocking(next);
+                    if stop.load(Ordering::SeqCst) {
+                        break;
+                    }
                     let poses = {
                         let world = world.lock().unwrap_or_else(|p| p.into_inner());
                         world
@@ -404,12 +454,15 @@ impl Sampler {
                     };
                     if let Ok((object, palm)) = poses {
                         samples.lock().unwrap_or_else(|p| p.into_inner()).push((
-                            Instant::now(),
+                            clock.now(),
                             object,
                             palm,
                         ));
                     }
-                    std::thread::sleep(Duration::from_millis(5));
+                    next = match &clock {
+                        DeviceClock::Lockstep(c) => c.next_on_grid(clock.now(), SAMPLE_PERIOD),
+                        DeviceClock::Wall => Instant::now() + SAMPLE_PERIOD,
+                    };
                 }
             })
         };
@@ -417,12 +470,18 @@ impl Sampler {
             samples,
             stop,
             thread,
+            clock,
         }
     }
 
-    /// Stops the sampling, waits for its thread and gives what it read.
+    /// Stops the sampling, waits for its thread and gives what it read. On the simulated clock
+    /// the caller (an actor) waits a period, for the sampler's turn to see the stop.
     fn stop(self) -> Samples {
         self.stop.store(true, Ordering::SeqCst);
+        if self.clock.is_lockstep() {
+            self.clock
+                .sleep_until_blocking(self.clock.now() + SAMPLE_PERIOD + Duration::from_micros(1));
+        }
         let _ = self.thread.join();
         std::mem::take(&mut *self.samples.lock().unwrap_or_else(|p| p.into_inner()))
     }
@@ -437,6 +496,7 @@ struct Replayed {
     world_rate: f64,
     streaming: Option<Instant>,
     samples: Samples,
+    lost_messages: u64,
 }
 
 /// The samples from `t0` (the first streamed command) on, timed from it.
@@ -667,52 +727,149 @@ fn load_demos(
     Ok(frames)
 }
 
-/// Evaluates every demo, printing a line per episode.
+/// One episode to evaluate: a demo under a configuration.
+#[derive(Debug, Clone, Copy)]
+pub struct Job<'a> {
+    pub demo: &'a EpisodeFrames,
+    pub config: &'a EvalConfig,
+}
+
+/// An episode evaluated: its job's index, its result and the wall time it took.
+#[derive(Debug)]
+pub struct Done<'a> {
+    pub index: usize,
+    pub result: &'a EpisodeResult,
+    pub wall: Duration,
+}
+
+/// Evaluates `jobs` on `workers` threads at once, each episode in its own world and rig (on the
+/// simulated clock each has its own, so the results do not depend on the number of workers).
+/// `done` hears of each episode as it ends (in the order they end); the results come back in
+/// the jobs' order. The first error (of an episode or of `done`) stops the run once the
+/// episodes under way have ended.
+pub fn run_jobs(
+    jobs: &[Job<'_>],
+    workers: usize,
+    done: &mut dyn FnMut(&Done<'_>) -> Result<()>,
+) -> Result<Vec<EpisodeResult>> {
+    let n = jobs.len();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let (sender, receiver) = std::sync::mpsc::channel();
+    std::thread::scope(|scope| {
+        for w in 0..workers.clamp(1, n.max(1)) {
+            let (sender, next) = (sender.clone(), &next);
+            let spawned = std::thread::Builder::new()
+                .name(format!("eval-{w}"))
+                .spawn_scoped(scope, move || {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::SeqCst);
+                        let Some(job) = jobs.get(i) else {
+                            break;
+                        };
+                        let started = Instant::now();
+                        let result = run_episode(job.demo, job.config);
+                        if sender.send((i, result, started.elapsed())).is_err() {
+                            break;
+                        }
+                    }
+                });
+            if let Err(e) = spawned {
+                return Err(Error::Progress(e));
+            }
+        }
+        drop(sender);
+        let mut results: Vec<Option<EpisodeResult>> = (0..n).map(|_| None).collect();
+        let mut first_error = None;
+        for (index, result, wall) in receiver {
+            let outcome = result.and_then(|result| {
+                done(&Done {
+                    index,
+                    result: &result,
+                    wall,
+                })?;
+                results[index] = Some(result);
+                Ok(())
+            });
+            if let Err(e) = outcome {
+                // No new episode starts; those under way end.
+                next.store(n, Ordering::SeqCst);
+                first_error.get_or_insert(e);
+            }
+        }
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(results.into_iter().flatten().collect()),
+        }
+    })
+}
+
+/// The line of an evaluated episode: `[index/of] method episode: verdict, errors (wall time;
+/// the world's pace, the arm's tracking)`.
+pub fn episode_line(
+    index: usize,
+    of: usize,
+    method: &str,
+    r: &EpisodeResult,
+    wall: Duration,
+) -> String {
+    let subtasks = r.outcome.as_ref().map_or(0, TaskOutcome::subtasks);
+    format!(
+        "[{}/{}] {} {}{}: {} ({} subtasks), COM error {} m, orientation {} rad, TCDM {:.2}{} ({:.1} s; the world at {:.2}× real time, the palm at most {:.1} mm off R's wrist{})",
+        index,
+        of,
+        method,
+        r.episode,
+        if r.speed < 1.0 {
+            format!(" at {}× speed", r.speed)
+        } else {
+            String::new()
+        },
+        if r.success { "success" } else { "failure" },
+        subtasks,
+        cell(r.com_error, 4),
+        cell(r.orientation_error, 3),
+        r.tcdm_success,
+        match (&r.failure, &r.outcome) {
+            (Some(f), _) => format!(": {f}"),
+            (None, Some(o)) => o
+                .failure
+                .as_ref()
+                .map(|f| format!(": {f}"))
+                .unwrap_or_default(),
+            _ => String::new(),
+        },
+        wall.as_secs_f64(),
+        r.world_rate,
+        r.palm_error * 1e3,
+        if r.lost_messages > 0 {
+            format!(
+                "; {} device messages lost on the simulated clock: not reproducible",
+                r.lost_messages
+            )
+        } else {
+            String::new()
+        }
+    )
+}
+
+/// Evaluates every demo, one at a time, printing a line per episode.
 pub fn evaluate(
     demos: &[EpisodeFrames],
     config: &EvalConfig,
     out: &mut dyn Write,
 ) -> Result<Vec<EpisodeResult>> {
-    let mut results = Vec::with_capacity(demos.len());
-    for (i, demo) in demos.iter().enumerate() {
-        let started = Instant::now();
-        let r = run_episode(demo, config)?;
-        let subtasks = r.outcome.as_ref().map_or(0, TaskOutcome::subtasks);
-        writeln!(
-            out,
-            "[{}/{}] {} {}{}: {} ({} subtasks), COM error {} m, orientation {} rad, TCDM {:.2}{} ({:.1} s; the world at {:.2}× real time, the palm at most {:.1} mm off R's wrist)",
-            i + 1,
-            demos.len(),
+    let jobs: Vec<Job<'_>> = demos.iter().map(|demo| Job { demo, config }).collect();
+    run_jobs(&jobs, 1, &mut |d| {
+        let line = episode_line(
+            d.index + 1,
+            jobs.len(),
             config.method.name(),
-            r.episode,
-            if r.speed < 1.0 {
-                format!(" at {}× speed", r.speed)
-            } else {
-                String::new()
-            },
-            if r.success { "success" } else { "failure" },
-            subtasks,
-            cell(r.com_error, 4),
-            cell(r.orientation_error, 3),
-            r.tcdm_success,
-            match (&r.failure, &r.outcome) {
-                (Some(f), _) => format!(": {f}"),
-                (None, Some(o)) => o
-                    .failure
-                    .as_ref()
-                    .map(|f| format!(": {f}"))
-                    .unwrap_or_default(),
-                _ => String::new(),
-            },
-            started.elapsed().as_secs_f64(),
-            r.world_rate,
-            r.palm_error * 1e3
-        )
-        .map_err(Error::Progress)?;
-        out.flush().map_err(Error::Progress)?;
-        results.push(r);
-    }
-    Ok(results)
+            d.result,
+            d.wall,
+        );
+        writeln!(out, "{line}").map_err(Error::Progress)?;
+        out.flush().map_err(Error::Progress)
+    })
 }
 
 #[cfg(test)]

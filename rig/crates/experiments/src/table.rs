@@ -342,6 +342,7 @@ pub(crate) mod tests {
             world_rate: 1.0,
             palm_error: 0.0,
             place_error: 0.0,
+            lost_messages: 0,
         }
     }
 

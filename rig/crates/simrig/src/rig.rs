@@ -5,7 +5,7 @@ use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use drivers::allegro::driver::AllegroDriver;
+use drivers::allegro::driver::{AllegroDriver, HandConfig};
 use drivers::allegro::emulator::{AllegroEmulator, DynamicsConfig};
 use drivers::arm::{Arm, ArmMode, ArmStateCommand};
 use drivers::can::CanNetwork;
@@ -13,6 +13,7 @@ use drivers::glove::emulator::{GloveEmulator, GloveEmulatorConfig, HandModelSour
 use drivers::glove::hands::PositionUnits;
 use drivers::glove::{GloveReceiver, SourceFilter};
 use drivers::hand::Hand;
+use drivers::lockstep::DeviceClock;
 use drivers::safety::{SafeArm, SafetyConfig};
 use drivers::xarm::driver::{DriverConfig, XArmDriver};
 use drivers::xarm::emulator::{EmulatorConfig, XArmEmulator};
@@ -53,17 +54,33 @@ impl SimRig {
 
     /// As [`SimRig::start`], the glove streaming `hands`.
     pub fn start_with(hands: HandModelSource) -> Result<Self> {
-        Self::start_inner(hands, None)
+        Self::start_inner(hands, None, DeviceClock::Wall)
     }
 
     /// As [`SimRig::start_with`], with the physics world in place of the hand emulator's joint
     /// model: the arm (standing at `physics.t_world_base`) carries the world's Allegro hand,
     /// whose fingers move by the torques the emulator receives, against the world's objects.
     pub fn start_physical(hands: HandModelSource, physics: &PhysicalWorld) -> Result<Self> {
-        Self::start_inner(hands, Some(physics))
+        Self::start_inner(hands, Some(physics), DeviceClock::Wall)
     }
 
-    fn start_inner(hands: HandModelSource, physics: Option<&PhysicalWorld>) -> Result<Self> {
+    /// As [`SimRig::start_physical`], the arm, the hand and their drivers on `clock` (a
+    /// lockstep: they advance on simulated time, see [`drivers::lockstep`]; the calling thread
+    /// should have entered it, so that nothing moves while the rig starts). The glove stays on
+    /// the machine's clock: nothing on a lockstep listens to it.
+    pub fn start_physical_on(
+        hands: HandModelSource,
+        physics: &PhysicalWorld,
+        clock: DeviceClock,
+    ) -> Result<Self> {
+        Self::start_inner(hands, Some(physics), clock)
+    }
+
+    fn start_inner(
+        hands: HandModelSource,
+        physics: Option<&PhysicalWorld>,
+        clock: DeviceClock,
+    ) -> Result<Self> {
         // The runtime carries the servo stream's replies and the glove's datagrams: its
         // threads run real-time, just below the control loops.
         let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -78,6 +95,7 @@ impl SimRig {
         let arm_config = EmulatorConfig {
             initial_joints: physics
                 .map_or(EmulatorConfig::default().initial_joints, |p| p.arm_joints),
+            clock: clock.clone(),
             ..EmulatorConfig::default()
         };
         let tick_hz = arm_config.tick_hz;
@@ -85,7 +103,10 @@ impl SimRig {
             .block_on(XArmEmulator::start(arm_config))
             .map_err(Error::ArmEmulator)?;
         let a = arm_emulator.addresses();
-        let driver = runtime.block_on(XArmDriver::connect(DriverConfig::for_emulator(&a)))?;
+        let driver = runtime.block_on(XArmDriver::connect(DriverConfig {
+            clock: clock.clone(),
+            ..DriverConfig::for_emulator(&a)
+        }))?;
         let arm = SafeArm::new(Arc::new(driver), XArm6::builtin()?, SafetyConfig::default());
         runtime.block_on(async {
             arm.motion_enable(true).await?;
@@ -102,7 +123,14 @@ impl SimRig {
             Some(physics) => {
                 let dynamics =
                     physics.dynamics(Box::new(arm_emulator.joint_reader()), 1.0 / tick_hz)?;
-                EmulatedHand::start_with(HandSide::Right, "in-process CAN", Box::new(dynamics))?
+                EmulatedHand::start_configured(
+                    "in-process CAN",
+                    Box::new(dynamics),
+                    HandConfig {
+                        clock,
+                        ..HandConfig::default_for(HandSide::Right)
+                    },
+                )?
             }
         };
 

@@ -69,7 +69,15 @@ impl EmulatedHand {
         config: HandConfig,
     ) -> Result<Self, EmulatedHandError> {
         let can = CanNetwork::new(bus);
-        let emulator = AllegroEmulator::spawn(can.node(), HandEmulatorConfig::default(), dynamics);
+        // The firmware on the driver's clock (a simulated rig's lockstep, or the machine's).
+        let emulator = AllegroEmulator::spawn(
+            can.node(),
+            HandEmulatorConfig {
+                clock: config.clock.clone(),
+                ..HandEmulatorConfig::default()
+            },
+            dynamics,
+        );
         // The emulated hand shares this machine's cores with everything else, and a virtual
         // machine's vCPU can stall for tens of milliseconds (62 ms seen once, right after a
         // build): allow 50 missing periods (150 ms) before the cut-off instead of the 3 that

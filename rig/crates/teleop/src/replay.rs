@@ -22,11 +22,12 @@
 
 use std::path::Path;
 use std::sync::mpsc::Sender;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use drivers::arm::{Arm, ArmError, ArmMode, ArmStateCommand};
 use drivers::hand::Hand;
-use drivers::pacer::{LoopPacer, SystemClock};
+use drivers::lockstep::PacerClock;
+use drivers::pacer::LoopPacer;
 use drivers::safety::{SafeArm, SafetyConfig};
 use retarget::geometry::{ArmBase, Flange, Transform};
 use retarget::repr::{ChannelMatrix, FrameRecord, RobotActionFrame, Trajectory};
@@ -420,7 +421,7 @@ impl<'a, A: Arm + 'static> Replay<'a, A> {
     fn event(&self, text: String) {
         if let Some(r) = self.record {
             let _ = r.send(RobotRecord::Event {
-                at: Instant::now(),
+                at: self.arm.clock().now(),
                 text,
             });
         }
@@ -454,7 +455,9 @@ impl<'a, A: Arm + 'static> Replay<'a, A> {
     fn approach(&self) -> Result<Duration> {
         let (arm, config, estop) = (self.arm, self.config, self.estop);
         let first = self.plan.arm[0];
-        let started = Instant::now();
+        let clock = arm.clock();
+        let started = clock.now();
+        // On the machine's clock whatever the arm's: a flag polled, not a wait of the replay.
         let estop_pressed = async {
             while !estop.triggered() {
                 tokio::time::sleep(Duration::from_millis(10)).await;
@@ -487,7 +490,7 @@ impl<'a, A: Arm + 'static> Replay<'a, A> {
             return Err(self.stopped(Error::EStopDuringApproach));
         }
         self.hand.set_targets(&self.plan.hand[0])?;
-        let approach = started.elapsed();
+        let approach = clock.now().saturating_duration_since(started);
         self.event(format!(
             "approached the first pose in {:.2} s; streaming {} frames",
             approach.as_secs_f64(),
@@ -501,9 +504,10 @@ impl<'a, A: Arm + 'static> Replay<'a, A> {
     fn stream(&mut self, approach: Duration) -> Result<ReplayReport> {
         let (plan, config) = (self.plan, self.config);
         let frames = plan.arm.len();
-        let mut pacer = LoopPacer::new(config.stream_hz, SystemClock::default())?;
+        let clock = self.arm.clock();
+        let mut pacer = LoopPacer::new(config.stream_hz, PacerClock::new(clock.clone()))?;
         let total = (frames - 1) as f64 / (plan.rate_hz * config.speed);
-        let start = Instant::now();
+        let start = clock.now();
         let mut tracking = Tracking::default();
         let mut last_frame = 0usize;
         let mut previous_command: Option<XArm6Joints> = None;
@@ -543,7 +547,7 @@ impl<'a, A: Arm + 'static> Replay<'a, A> {
         Ok(ReplayReport {
             frames,
             approach,
-            duration: start.elapsed(),
+            duration: clock.now().saturating_duration_since(start),
             arm_rms: if tracking.count > 0 {
                 (tracking.squared / tracking.count as f64).sqrt()
             } else {
@@ -596,7 +600,7 @@ impl<'a, A: Arm + 'static> Replay<'a, A> {
         }
         if let Some(r) = self.record {
             let _ = r.send(RobotRecord::Action {
-                at: Instant::now(),
+                at: self.arm.clock().now(),
                 flange: *self.kinematics.flange_pose(command)?.isometry(),
                 hand: self.plan.hand[hand_frame],
                 clamped: false,
