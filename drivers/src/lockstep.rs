@@ -17,10 +17,13 @@
 //! from what ran before, so the whole schedule is a function of the inputs.
 //!
 //! A request and its reply (a servo command on the xArm's command port) need no accounting: the
-//! requesting actor is running until the reply is in. Sleepers outside the lockstep (a watchdog
+//! requesting actor is running until the reply is in. Nor do the hand's CAN frames: the Allegro
+//! emulator and the PD loop are both actors on the same 1 ms grid, each taking what its queue
+//! holds at its turn (the emulator first, so the PD loop handles a position set in the tick it
+//! was sent). Sleepers outside the lockstep (a watchdog
 //! on a runtime worker, which is no actor) are woken at their time without holding it up.
 //! A message that never arrives (a receiver that died) would stop the clock: a guard thread
-//! notices after two wall seconds without progress, counts the message as lost
+//! notices after ten wall seconds without progress (a loaded machine starves a reader for less), counts the message as lost
 //! ([`Lockstep::lost`]) and lets time go on, so a broken run ends instead of hanging.
 
 use std::cell::Cell;
@@ -156,6 +159,9 @@ impl crate::pacer::Clock for PacerClock {
         }
     }
 }
+
+/// How long the guard waits without progress before it counts the messages in flight as lost.
+const GUARD_PERIOD: Duration = Duration::from_secs(10);
 
 /// How long a sleep on a released clock takes, on the machine's clock.
 const RELEASED_WAIT: Duration = Duration::from_millis(1);
@@ -537,12 +543,12 @@ impl Drop for SleepGuard {
     }
 }
 
-/// The guard thread: counts messages as lost when nothing has moved for two wall seconds with
+/// The guard thread: counts messages as lost when nothing has moved for [`GUARD_PERIOD`] with
 /// every actor asleep and messages in flight; ends with the clock.
 fn guard(clock: Weak<Lockstep>) {
     let mut last = u64::MAX;
     loop {
-        std::thread::sleep(Duration::from_secs(2));
+        std::thread::sleep(GUARD_PERIOD);
         let Some(clock) = clock.upgrade() else {
             return;
         };
@@ -552,8 +558,9 @@ fn guard(clock: Weak<Lockstep>) {
         }
         if s.progress == last && s.running == 0 && s.in_flight > 0 {
             tracing::error!(
-                "simulated clock: {} message(s) in flight for 2 s with every loop waiting; counted as lost, time goes on (this run is not reproducible)",
-                s.in_flight
+                "simulated clock: {} message(s) in flight for {} s with every loop waiting; counted as lost, time goes on (this run is not reproducible)",
+                s.in_flight,
+                GUARD_PERIOD.as_secs()
             );
             s.lost += s.in_flight as u64;
             s.in_flight = 0;

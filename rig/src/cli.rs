@@ -556,6 +556,11 @@ pub struct SimulateDemosArgs {
     /// a robot hand can do it at all.
     #[arg(long)]
     pub no_rehearsal: bool,
+    /// Mocap demos recorded at once (default 1: one demo's capture already keeps two cores
+    /// busy, and two at once took 20 s a demo on two cores against 14 s alone). Teleop demos
+    /// run one at a time (their emulators are real-time).
+    #[arg(long, value_parser = cli_values::jobs)]
+    pub jobs: Option<usize>,
 }
 
 /// For scripts: a JSON summary on stdout, the human text on stderr.

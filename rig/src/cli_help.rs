@@ -112,7 +112,11 @@ Examples:
   # Two baselines on held-out bottle and bowl demos
   rig eval --task bottle,bowl --method fingertip,fingertip-midjoint --episodes held-out --out results
   # The learned method with 5 mm of input noise, 4 demos per task
-  rig eval --task bottle --method learned --models models --episodes held-out --noise 0.005 --limit 4 --out results";
+  rig eval --task bottle --method learned --models models --episodes held-out --noise 0.005 --limit 4 --out results
+  # One replay at a time on the machine's clock, as the robot runs it (about 11 s per 10-s demo)
+  rig eval --task bottle --method oracle --episodes held-out --realtime --out results-wall
+  # Every task, two episodes at once: 100 demos per task is scripts/eval-at-scale.sh
+  rig eval --task bottle,bowl,book --method fingertip,fingertip-midjoint,oracle --episodes held-out --jobs 2 --out results";
 
 /// `rig train regressor`.
 pub const TRAIN_REGRESSOR: &str = "\

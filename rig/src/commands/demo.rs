@@ -332,6 +332,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 fps: 30.0,
                 seconds: 10.0,
                 no_rehearsal: false,
+                jobs: None,
             },
             out,
         )?;

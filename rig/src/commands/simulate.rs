@@ -95,10 +95,46 @@ fn teleop_demos(
     Ok(())
 }
 
+/// Records one mocap demo (and its rehearsal unless `--no-rehearsal`).
+fn record_one(
+    args: &SimulateDemosArgs,
+    episode: &EpisodeArgs,
+    seed: u64,
+    name: &str,
+) -> anyhow::Result<(
+    simrig::demos::MocapDemo,
+    Option<experiments::eval::Rehearsal>,
+)> {
+    let episode = EpisodeArgs {
+        name: Some(name.to_owned()),
+        ..episode.clone()
+    };
+    let settings = crate::commands::record::record_settings(&episode, "mocap");
+    let demo = simrig::demos::record_mocap(
+        &MocapDemoOptions {
+            kind: args.task,
+            seed,
+            cameras: args.cameras,
+            width: args.width,
+            height: args.height,
+            fps: args.fps,
+            seconds: args.seconds,
+        },
+        &settings,
+    )?;
+    let rehearsal = if args.no_rehearsal {
+        None
+    } else {
+        let demo = simrig::scene::Demonstration::for_task(args.task, seed, args.seconds);
+        Some(experiments::eval::rehearse(&demo, REHEARSAL_SETTLE)?)
+    };
+    Ok((demo, rehearsal))
+}
+
 pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let kind = args.task;
     anyhow::ensure!(args.count > 0, "--count must be at least 1");
-    let mut episode = EpisodeArgs {
+    let episode = EpisodeArgs {
         out: args.out.clone(),
         name: None,
         min_free_mb: 500,
@@ -126,52 +162,82 @@ pub fn demos(args: &SimulateDemosArgs, out: &mut dyn Write) -> anyhow::Result<()
         args.first_seed + args.count - 1
     )?;
     let started = Instant::now();
-    let mut tracked_fraction = Vec::new();
-    let mut rehearsals = Vec::new();
+    let mut todo = Vec::new();
     for i in 0..args.count {
         let seed = args.first_seed + i;
         let name = simrig::demos::demo_name(kind, "mocap", seed);
-        if args.out.join(&name).join("episode.json").exists() {
-            writeln!(out, "  {name}: already recorded, kept")?;
+        let dir = args.out.join(&name);
+        if !dir.join("episode.json").exists() {
+            todo.push((i, seed, name));
             continue;
         }
-        episode.name = Some(name.clone());
-        let settings = crate::commands::record::record_settings(&episode, "mocap");
-        let demo = simrig::demos::record_mocap(
-            &MocapDemoOptions {
-                kind,
-                seed,
-                cameras: args.cameras,
-                width: args.width,
-                height: args.height,
-                fps: args.fps,
-                seconds: args.seconds,
-            },
-            &settings,
-        )?;
-        tracked_fraction.push(demo.tracked_share);
-        writeln!(
-            out,
-            "  [{}/{}] {name}: {} frame-sets, object tracked in {:.0} %, position error median {:.2} mm, {:.1} s wall",
-            i + 1,
-            args.count,
-            demo.sets,
-            demo.tracked_share * 100.0,
-            demo.position_error_median * 1e3,
-            demo.wall_s
-        )?;
-        if !args.no_rehearsal {
-            let demo = simrig::scene::Demonstration::for_task(kind, seed, args.seconds);
-            let r = experiments::eval::rehearse(&demo, REHEARSAL_SETTLE)?;
+        // Kept only when whole: a demo a crash cut short (recovered as far as it was written)
+        // would be evaluated as a shorter demo.
+        let meta = episode::EpisodeMeta::load(&dir)?;
+        anyhow::ensure!(
+            meta.status == episode::EpisodeStatus::Complete,
+            "{}: {:?}, not a whole demo ({} frame-sets, {:.1} s of {} s); move it out of {} to record seed {seed} again",
+            dir.display(),
+            meta.status,
+            meta.frame_sets,
+            meta.duration_s,
+            args.seconds,
+            args.out.display()
+        );
+        writeln!(out, "  {name}: already recorded, kept")?;
+    }
+    let workers = args.jobs.unwrap_or(1).clamp(1, todo.len().max(1));
+    let (sender, receiver) = std::sync::mpsc::channel();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut tracked_fraction = Vec::new();
+    let mut rehearsals = Vec::new();
+    std::thread::scope(|scope| -> anyhow::Result<()> {
+        for _ in 0..workers {
+            let (sender, next, todo, episode) = (sender.clone(), &next, &todo, &episode);
+            scope.spawn(move || {
+                while let Some((i, seed, name)) =
+                    todo.get(next.fetch_add(1, std::sync::atomic::Ordering::SeqCst))
+                {
+                    let recorded = record_one(args, episode, *seed, name);
+                    if sender.send((*i, name.clone(), recorded)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(sender);
+        for (i, name, recorded) in receiver {
+            let (demo, rehearsal) = match recorded {
+                Ok(done) => done,
+                Err(e) => {
+                    // No new demo starts; those under way end.
+                    next.store(todo.len(), std::sync::atomic::Ordering::SeqCst);
+                    return Err(e);
+                }
+            };
+            tracked_fraction.push(demo.tracked_share);
             writeln!(
                 out,
-                "        Allegro rehearsal: {}",
-                simrig::robot_demo::verdict(r.success, &r.outcome, r.place_error)
+                "  [{}/{}] {name}: {} frame-sets, object tracked in {:.0} %, position error median {:.2} mm, {:.1} s wall",
+                i + 1,
+                args.count,
+                demo.sets,
+                demo.tracked_share * 100.0,
+                demo.position_error_median * 1e3,
+                demo.wall_s
             )?;
-            rehearsals.push(r);
+            if let Some(r) = rehearsal {
+                writeln!(
+                    out,
+                    "        Allegro rehearsal: {}",
+                    simrig::robot_demo::verdict(r.success, &r.outcome, r.place_error)
+                )?;
+                rehearsals.push(r);
+            }
+            out.flush()?;
         }
-        out.flush()?;
-    }
+        Ok(())
+    })?;
     let wall = started.elapsed().as_secs_f64();
     writeln!(
         out,

@@ -60,6 +60,7 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
             fps: 30.0,
             seconds: 6.0,
             no_rehearsal: true,
+            jobs: None,
         },
         &mut log,
     )?;

@@ -6,12 +6,14 @@ use std::time::{Duration, Instant};
 
 use drivers::arm::Arm;
 use drivers::hand::Hand;
+use drivers::lockstep::{DeviceClock, Lockstep, Role};
 use retarget::robots::{AllegroJoints, XArm6, XArm6Joints};
 use rig::cli::{DemoKind, EvalArgs, SimulateDemosArgs};
 use sim::objects::ObjectSpec;
 use sim::{World, WorldConfig};
 use simrig::rig::{PhysicalWorld, SimRig};
 use simrig::scene::Scene;
+use teleop::replay::{self, ReplayConfig};
 
 /// Both tests run emulators in real time: one at a time on a small machine.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
@@ -118,6 +120,91 @@ fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
     );
 }
 
+/// What one replay on the simulated clock left: the simulated time it took, the streaming's
+/// length and tracking, and where the arm, the fingers and the palm ended.
+type Ending = (Duration, Duration, f64, XArm6Joints, [f64; 16], [f64; 7]);
+
+/// A 2-s replay of the demonstration trajectory (the arm sweeps, the hand closes and opens) on a
+/// simulated rig whose world, emulators and drivers run on one lockstep clock.
+fn replay_on_the_simulated_clock() -> Ending {
+    let clock = Lockstep::new();
+    // This thread is the application's actor: nothing moves while the rig starts.
+    let _main = clock.enter(Role::Application);
+    let scene = Scene::tabletop();
+    let bottle = ObjectSpec::bottle();
+    let world = World::new(
+        WorldConfig::default(),
+        &[(bottle.clone(), bottle.resting_at(0.1, 0.2, 0.0))],
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let initial = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
+    let physics = PhysicalWorld::new(
+        world,
+        scene.t_world_robot_base(),
+        Scene::allegro_mount(),
+        &initial,
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let rig = SimRig::start_physical_on(
+        Default::default(),
+        &physics,
+        DeviceClock::Lockstep(clock.clone()),
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let trajectory = replay::demo_trajectory(2.0).unwrap_or_else(|e| panic!("{e:#}"));
+    let config = ReplayConfig::default();
+    let plan =
+        replay::preflight(&trajectory, &initial, &config).unwrap_or_else(|e| panic!("{e:#}"));
+    let report = replay::execute(
+        rig.runtime.handle(),
+        &plan,
+        &config,
+        &rig.arm,
+        &rig.hand,
+        None,
+        &teleop::session::EStop::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
+    let palm = physics
+        .world
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .palm_pose()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let q = palm.rotation.quaternion().coords;
+    let t = palm.translation.vector;
+    let ending = (
+        clock.elapsed(),
+        report.duration,
+        report.arm_rms,
+        rig.arm_emulator.joint_reader()(),
+        rig.hand_emulator.positions(),
+        [t.x, t.y, t.z, q.x, q.y, q.z, q.w],
+    );
+    assert_eq!(clock.lost(), 0, "messages lost on the simulated clock");
+    // The devices' loops end with the clock released.
+    clock.release();
+    ending
+}
+
+/// On the simulated clock a replay is a function of its inputs: the same simulated time, the
+/// same tracking and the same final state of the arm, the fingers and the palm, to the bit, on
+/// two runs (on the machine's clock no two runs agree to the bit); and its streaming takes the
+/// trajectory's simulated length, however fast it ran.
+#[test]
+fn a_replay_on_the_simulated_clock_is_the_same_on_every_run() {
+    let _serial = one_at_a_time();
+    let first = replay_on_the_simulated_clock();
+    let second = replay_on_the_simulated_clock();
+    assert_eq!(first, second);
+    let streamed = first.1.as_secs_f64();
+    assert!(
+        (2.0..2.05).contains(&streamed),
+        "the streaming took {streamed} simulated s for a 2-s trajectory"
+    );
+    assert!(first.0 > first.1, "{first:?}");
+}
+
 #[test]
 fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
     let _serial = one_at_a_time();
@@ -139,6 +226,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
             seconds: 10.0,
             // The rehearsal has its own test (rig's eval module).
             no_rehearsal: true,
+            jobs: None,
         },
         &mut out,
     )
