@@ -557,8 +557,8 @@ pub struct SimulateDemosArgs {
     #[arg(long)]
     pub no_rehearsal: bool,
     /// Mocap demos recorded at once (default 1: one demo's capture already keeps two cores
-    /// busy, and two at once took 20 s a demo on two cores against 14 s alone). Teleop demos
-    /// run one at a time (their emulators are real-time).
+    /// busy; two side by side took 30 and 40 s, one at a time 13-17 s each). Teleop demos run
+    /// one at a time (their emulators are real-time).
     #[arg(long, value_parser = cli_values::jobs)]
     pub jobs: Option<usize>,
 }

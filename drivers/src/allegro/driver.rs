@@ -484,18 +484,16 @@ fn request(
                 waited_ms: timeout.as_millis() as u64,
             });
         }
-        // On a lockstep the hand answers on its next tick: the caller's actor waits for it.
-        let wait = if clock.is_lockstep() {
-            Duration::ZERO
-        } else {
-            left
-        };
+        // On a lockstep the hand answers on its next tick: the caller's actor waits for it
+        // instead of the bus.
+        let lockstep = clock.is_lockstep();
+        let wait = if lockstep { Duration::ZERO } else { left };
         let Some(frame) = bus.recv(wait).map_err(|source| HandError::Bus {
             device: device.to_owned(),
             source,
         })?
         else {
-            if clock.is_lockstep() {
+            if lockstep {
                 clock.sleep_until_blocking(clock.now() + LOCKSTEP_TICK);
             }
             continue;

@@ -21,9 +21,9 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-#[test]
-fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
-    let _serial = one_at_a_time();
+/// The tabletop with a bottle resting at (0.1, 0.2), and the Allegro where the xArm emulator's
+/// power-on joints carry it: the scene, those joints and the physical world.
+fn bottle_world() -> (Scene, XArm6Joints, PhysicalWorld) {
     let scene = Scene::tabletop();
     let bottle = ObjectSpec::bottle();
     let world = World::new(
@@ -39,6 +39,13 @@ fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
         &initial,
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
+    (scene, initial, physics)
+}
+
+#[test]
+fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
+    let _serial = one_at_a_time();
+    let (scene, _, physics) = bottle_world();
     let rig =
         SimRig::start_physical(Default::default(), &physics).unwrap_or_else(|e| panic!("{e:#}"));
 
@@ -130,21 +137,7 @@ fn replay_on_the_simulated_clock() -> Ending {
     let clock = Lockstep::new();
     // This thread is the application's actor: nothing moves while the rig starts.
     let _main = clock.enter(Role::Application);
-    let scene = Scene::tabletop();
-    let bottle = ObjectSpec::bottle();
-    let world = World::new(
-        WorldConfig::default(),
-        &[(bottle.clone(), bottle.resting_at(0.1, 0.2, 0.0))],
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let initial = drivers::xarm::emulator::EmulatorConfig::default().initial_joints;
-    let physics = PhysicalWorld::new(
-        world,
-        scene.t_world_robot_base(),
-        Scene::allegro_mount(),
-        &initial,
-    )
-    .unwrap_or_else(|e| panic!("{e:#}"));
+    let (_, initial, physics) = bottle_world();
     let rig = SimRig::start_physical_on(
         Default::default(),
         &physics,

@@ -18,7 +18,6 @@
 //! replay planned (slower if the arm cannot follow), executed with the object sampled, then
 //! scored and judged.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -850,26 +849,6 @@ pub fn episode_line(
             String::new()
         }
     )
-}
-
-/// Evaluates every demo, one at a time, printing a line per episode.
-pub fn evaluate(
-    demos: &[EpisodeFrames],
-    config: &EvalConfig,
-    out: &mut dyn Write,
-) -> Result<Vec<EpisodeResult>> {
-    let jobs: Vec<Job<'_>> = demos.iter().map(|demo| Job { demo, config }).collect();
-    run_jobs(&jobs, 1, &mut |d| {
-        let line = episode_line(
-            d.index + 1,
-            jobs.len(),
-            config.method.name(),
-            d.result,
-            d.wall,
-        );
-        writeln!(out, "{line}").map_err(Error::Progress)?;
-        out.flush().map_err(Error::Progress)
-    })
 }
 
 #[cfg(test)]
