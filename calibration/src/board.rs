@@ -154,6 +154,14 @@ impl Dictionary {
     }
 }
 
+impl std::str::FromStr for Dictionary {
+    type Err = String;
+
+    fn from_str(name: &str) -> Result<Self, String> {
+        Self::from_name(name)
+    }
+}
+
 /// Which library detects a dictionary's markers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DictionaryBackend {

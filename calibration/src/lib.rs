@@ -17,6 +17,7 @@ pub mod report;
 pub mod synthetic;
 pub mod tracking;
 pub mod views;
+pub mod workflow;
 
 use std::path::PathBuf;
 

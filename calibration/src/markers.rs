@@ -196,6 +196,26 @@ pub enum CornerRefinement {
     AprilTag,
 }
 
+impl std::str::FromStr for CornerRefinement {
+    type Err = String;
+
+    /// The refinement by the name `rig detect --refinement` takes.
+    fn from_str(name: &str) -> Result<Self, String> {
+        Ok(match name {
+            "edges" => Self::Edges,
+            "subpix" => Self::Subpix,
+            "contour" => Self::Contour,
+            "apriltag" => Self::AprilTag,
+            "none" => Self::None,
+            other => {
+                return Err(format!(
+                    "{other:?}: use edges, subpix, contour, apriltag or none"
+                ));
+            }
+        })
+    }
+}
+
 /// Detector settings (one table for both libraries; each uses its own part).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -1073,7 +1073,7 @@ pub struct DetectArgs {
     /// DICT_APRILTAG_36h11 …) or an AprilTag family (tag36h11, tag25h9, tag16h5,
     /// tagStandard41h12).
     #[arg(long)]
-    pub dictionary: String,
+    pub dictionary: calibration::board::Dictionary,
     /// Print JSON: [{"image": path, "markers": [{"id": n, "corners": [[x, y], ...]}]}].
     #[arg(long)]
     pub json: bool,
@@ -1095,7 +1095,7 @@ pub struct DetectArgs {
     pub threads: u8,
     /// ArUco corner refinement: edges (default), subpix, contour, apriltag or none.
     #[arg(long, default_value = "edges")]
-    pub refinement: String,
+    pub refinement: calibration::markers::CornerRefinement,
     /// The images.
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
@@ -1187,7 +1187,7 @@ pub struct CamerasArgs {
         allow_hyphen_values = true,
         value_parser = cli_values::board_pose
     )]
-    pub board_pose: Option<String>,
+    pub board_pose: Option<nalgebra::Isometry3<f64>>,
     /// Keep each camera's own intrinsics instead of refining them in the bundle adjustment.
     #[arg(long)]
     pub fix_intrinsics: bool,

@@ -339,8 +339,8 @@ pub fn outputs(text: &str) -> Result<u32, String> {
 }
 
 /// A board's pose in the world, `x,y,z,rx,ry,rz` (`--board-pose`): six finite numbers, the
-/// position within 100 m. The text is kept as given; the command reads it.
-pub fn board_pose(text: &str) -> Result<String, String> {
+/// position within 100 m (metres; a Rodrigues vector, radians).
+pub fn board_pose(text: &str) -> Result<nalgebra::Isometry3<f64>, String> {
     let values = text
         .split(',')
         .enumerate()
@@ -360,13 +360,16 @@ pub fn board_pose(text: &str) -> Result<String, String> {
             }
         })
         .collect::<Result<Vec<f64>, String>>()?;
-    if values.len() != 6 {
+    let [x, y, z, rx, ry, rz] = values[..] else {
         return Err(format!(
             "expected six comma-separated numbers x,y,z,rx,ry,rz, got {}",
             values.len()
         ));
-    }
-    Ok(text.to_owned())
+    };
+    Ok(nalgebra::Isometry3::new(
+        nalgebra::Vector3::new(x, y, z),
+        nalgebra::Vector3::new(rx, ry, rz),
+    ))
 }
 
 /// `seconds` as a [`Duration`], for code that takes seconds from a caller rather than from the

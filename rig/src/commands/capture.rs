@@ -3,6 +3,7 @@
 
 use std::io::Write;
 
+use capture::pipeline::summary::CaptureSummary;
 use capture::{Control, Pipeline, pipeline_title, print, run};
 use drivers::trigger::emulator::TriggerEmulator;
 use simrig::pipeline::{SimCaptureConfig, sim_pipeline};
@@ -74,54 +75,6 @@ pub fn command(args: &crate::cli::CaptureArgs, out: &mut dyn Write) -> anyhow::R
     crate::summary::text_or_json(args.output.json, out, |out| capture(args, out))
 }
 
-/// A capture's counts for scripts (`--json`), as `rig capture` and `rig record` give them.
-pub(crate) fn counts_json(report: &capture::CaptureReport, signalled: bool) -> serde_json::Value {
-    serde_json::json!({
-        "frame_sets": report.sets,
-        "pulses": report.pulses,
-        "partial_sets": report.partial_sets,
-        "frames_dropped": report.worker_drops.iter().sum::<u64>(),
-        "detections_dropped": report.result_drops,
-        "glove_samples": report.glove_samples,
-        "sets_with_hand": report.hands,
-        "wall_s": report.wall.as_secs_f64(),
-        "stopped_early": report.stopped,
-        "stopped_by_signal": signalled,
-    })
-}
-
-/// What a capture measured, for scripts: the counts, each object's tracking.
-fn summary_json(
-    title: &str,
-    report: &capture::CaptureReport,
-    signalled: bool,
-) -> serde_json::Value {
-    let median = |values: &[f64]| {
-        let mut sorted = values.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        sorted.get(sorted.len() / 2).copied()
-    };
-    let mut summary = counts_json(report, signalled);
-    if let Some(map) = summary.as_object_mut() {
-        map.insert("capture".into(), serde_json::json!(title));
-        let objects: Vec<serde_json::Value> = report
-            .objects
-            .iter()
-            .map(|o| {
-                serde_json::json!({
-                    "name": o.name,
-                    "tracked": o.tracked,
-                    "lost": o.lost,
-                    "median_position_error_m": median(&o.position_errors),
-                    "median_angle_error_rad": median(&o.angle_errors),
-                })
-            })
-            .collect();
-        map.insert("objects".into(), serde_json::json!(objects));
-    }
-    summary
-}
-
 /// `rig capture`: the human text on `out`; the summary for `--json`.
 pub fn capture(
     args: &crate::cli::CaptureArgs,
@@ -152,5 +105,9 @@ pub fn capture(
             report.sets
         )?;
     }
-    Ok(summary_json(&title, &report, signals.signalled()))
+    Ok(serde_json::to_value(CaptureSummary::of(
+        &title,
+        &report,
+        signals.signalled(),
+    ))?)
 }

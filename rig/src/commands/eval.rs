@@ -8,7 +8,8 @@ use crate::cli::{EvalArgs, EvalCommandArgs};
 use crate::cli_values::MethodArg;
 use dataset::export::EpisodeFrames;
 use experiments::eval::{self, EvalConfig, Method};
-use experiments::table::{self, TableRow};
+use experiments::report::{self, RowSummary, TimingEntry};
+use experiments::table::TableRow;
 use indicatif::{ProgressBar, ProgressStyle};
 use sim::objects::ObjectKind;
 
@@ -22,37 +23,10 @@ pub fn command(args: &EvalCommandArgs, out: &mut dyn Write) -> anyhow::Result<()
     let summary = serde_json::json!({
         "out": args.eval.out,
         "files": ["table.md", "table.csv", "table.png", "episodes.json", "timing.json"],
-        "rows": rows.iter().map(row_json).collect::<Vec<_>>(),
+        "rows": rows.iter().map(RowSummary::from).collect::<Vec<_>>(),
     });
     writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
     Ok(())
-}
-
-/// One row of the table for scripts (NaN, where a cell has no value, is null).
-fn row_json(row: &TableRow) -> serde_json::Value {
-    let interval = |i: experiments::intervals::Interval| serde_json::json!([i.lo, i.hi]);
-    serde_json::json!({
-        "task": row.task,
-        "method": row.method,
-        "noise_m": row.noise,
-        "episodes": row.episodes,
-        "succeeded": row.succeeded,
-        "success_rate": row.success_rate,
-        "paper_success_rate": row.paper_success_rate,
-        "subtasks": row.subtasks,
-        "com_error_m": row.com_error,
-        "com_error_all_m": row.com_error_all,
-        "orientation_error_rad": row.orientation_error,
-        "tcdm_success": row.tcdm_success,
-        "tcdm_frobenius": row.tcdm_frobenius,
-        "intervals_95": {
-            "success_rate": interval(row.intervals.success_rate),
-            "paper_success_rate": interval(row.intervals.paper_success_rate),
-            "subtasks": interval(row.intervals.subtasks),
-            "com_error_m": interval(row.intervals.com_error),
-            "orientation_error_rad": interval(row.intervals.orientation_error),
-        },
-    })
 }
 
 /// `rig eval`: the table, the per-episode results and the plots into `--out`, the progress and
@@ -106,21 +80,15 @@ fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Vec<TableRow
         args.noise
     )?;
     let results = run(args, &groups, out)?;
-    let (mut rows, per_episode) = tabulate(args, &groups, &results)?;
-    if demos_by_task.len() > 1 {
-        for method in &methods {
-            let strata: Vec<&[eval::EpisodeResult]> = groups
-                .iter()
-                .zip(&results)
-                .filter(|((config, _), _)| config.method.name() == method.name())
-                .map(|(_, r)| r.as_slice())
-                .collect();
-            if let Some(t) = table::total(method.name(), args.noise, &strata, args.seed) {
-                rows.push(t);
-            }
-        }
-    }
-    write_table(args, &rows, &per_episode, out)?;
+    let names: Vec<&'static str> = methods.iter().map(Method::name).collect();
+    let (rows, entries) = report::tabulate(&groups, &results, &names, args.seed, &args.out)?;
+    let markdown = report::write_table(&args.out, &rows, &entries, args.noise)?;
+    writeln!(out, "\n{markdown}")?;
+    writeln!(
+        out,
+        "wrote {}/table.md, table.csv, table.png, episodes.json, timing.json and a plot per task and method",
+        args.out.display()
+    )?;
     Ok(rows)
 }
 
@@ -183,7 +151,7 @@ fn run(
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_message("eval");
-    let mut timing = vec![serde_json::Value::Null; jobs.len()];
+    let mut timing = vec![None; jobs.len()];
     let mut all = eval::run_jobs(&jobs, workers, &mut |d| {
         let config = jobs[d.index].config;
         let name = format!("{} {}", config.task.name(), config.method.name());
@@ -191,107 +159,16 @@ fn run(
         bar.suspend(|| writeln!(out, "{line}").and_then(|()| out.flush()))
             .map_err(experiments::Error::Progress)?;
         bar.inc(1);
-        timing[d.index] = serde_json::json!({
-            "task": config.task.name(),
-            "method": config.method.name(),
-            "episode": d.result.episode,
-            "wall_s": d.wall.as_secs_f64(),
-            "world_rate": d.result.world_rate,
-        });
+        timing[d.index] = Some(TimingEntry::of(config, d.result, d.wall));
         Ok(())
     })?
     .into_iter();
     bar.finish_and_clear();
-    let path = args.out.join("timing.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&timing)?)
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    report::write_json(&args.out, "timing.json", &timing)?;
     Ok(groups
         .iter()
         .map(|(_, demos)| all.by_ref().take(demos.len()).collect())
         .collect())
-}
-
-/// Each group's plot, its row of the table, and every episode's entry of `episodes.json`.
-fn tabulate(
-    args: &EvalArgs,
-    groups: &[(EvalConfig, &[EpisodeFrames])],
-    results: &[Vec<eval::EpisodeResult>],
-) -> anyhow::Result<(Vec<TableRow>, Vec<serde_json::Value>)> {
-    let mut rows = Vec::new();
-    let mut per_episode = Vec::new();
-    for ((config, _), results) in groups.iter().zip(results) {
-        let (task, method) = (config.task, &config.method);
-        let plot = args
-            .out
-            .join(format!("{}-{}.png", task.name(), method.name()));
-        eval::plot(
-            results,
-            &format!(
-                "{}: {} (dashed: the demo's object, solid: the physics world's)",
-                task.name(),
-                method.name()
-            ),
-            &plot,
-        )?;
-        for r in results {
-            per_episode.push(serde_json::json!({
-                "task": task.name(),
-                "method": method.name(),
-                "noise": args.noise,
-                "episode": r.episode,
-                "success": r.success,
-                "paper_success": r.paper_success,
-                "replay_speed": r.speed,
-                "palm_error_m": r.palm_error,
-                "place_error_m": r.place_error,
-                "subtasks": r.outcome.as_ref().map_or(0, |o| o.subtasks()),
-                "com_error_m": r.com_error,
-                "orientation_error_rad": r.orientation_error,
-                "tcdm_success": r.tcdm_success,
-                "failure": r.failure.clone().or_else(|| r.outcome.as_ref().and_then(|o| o.failure.clone())),
-            }));
-        }
-        rows.push(table::summarize(
-            task.name(),
-            method.name(),
-            args.noise,
-            results,
-            args.seed,
-        ));
-    }
-    Ok((rows, per_episode))
-}
-
-/// The table (plot, Markdown, CSV) and the per-episode results into `--out`; the table on `out`.
-fn write_table(
-    args: &EvalArgs,
-    rows: &[TableRow],
-    per_episode: &[serde_json::Value],
-    out: &mut dyn Write,
-) -> anyhow::Result<()> {
-    experiments::table_plot::plot_table(
-        rows,
-        &format!(
-            "input noise σ = {} m: ours with 95 % intervals, the paper's numbers as crosses",
-            args.noise
-        ),
-        &args.out.join("table.png"),
-    )?;
-    let markdown = table::markdown(rows);
-    writeln!(out, "\n{markdown}")?;
-    let write = |name: &str, text: String| {
-        let path = args.out.join(name);
-        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
-    };
-    write("table.md", markdown)?;
-    write("table.csv", table::csv(rows))?;
-    write("episodes.json", serde_json::to_string_pretty(per_episode)?)?;
-    writeln!(
-        out,
-        "wrote {}/table.md, table.csv, table.png, episodes.json, timing.json and a plot per task and method",
-        args.out.display()
-    )?;
-    Ok(())
 }
 
 /// How many episodes run at once: `--jobs`, else the machine's cores (one on the machine's

@@ -9,6 +9,7 @@ use anyhow::Context;
 use drivers::arm::Arm;
 
 use crate::cli::{EpisodeArgs, MappingArg, OutcomeArg, RecordMocapArgs, RecordTeleopArgs};
+use capture::pipeline::summary::RecordingSummary;
 use capture::pipeline::{Control, GloveInput, RecordSettings};
 use episode::{self, EpisodeKind, Outcome};
 use teleop::recording::{Recorded, Recording};
@@ -154,7 +155,7 @@ fn capture_with_teleop(
     capture::pipeline::print(title, &report, out)?;
     write!(out, "{summary}")?;
     if json {
-        let summary = summary_json(&report, settings, false);
+        let summary = serde_json::to_value(RecordingSummary::of(&report, settings, false))?;
         writeln!(
             std::io::stdout().lock(),
             "{}",
@@ -188,47 +189,11 @@ pub(crate) fn record_settings(episode: &EpisodeArgs, prefix: &str) -> RecordSett
 /// One line of a recording's progress on stdout (on stderr with `--json`, whose stdout is the
 /// summary's).
 fn print_progress(p: &capture::pipeline::Progress, json: bool) {
-    let mut stdout: Box<dyn Write> = if json {
-        Box::new(std::io::stderr().lock())
+    let _ = if json {
+        writeln!(std::io::stderr().lock(), "{p}")
     } else {
-        Box::new(std::io::stdout().lock())
+        writeln!(std::io::stdout().lock(), "{p}")
     };
-    let _ = writeln!(
-        stdout,
-        "frame-set {} / {}  t {:.2} s  dropped {}  partial {}  object {}  hand {}",
-        p.sets,
-        p.pulses,
-        p.t,
-        p.dropped,
-        p.partial,
-        if p.task_object_tracked {
-            "tracked"
-        } else {
-            "lost"
-        },
-        p.hand_age
-            .map(|a| format!("{:.1} ms old", a * 1e3))
-            .unwrap_or_else(|| "none".into())
-    );
-    let _ = stdout.flush();
-}
-
-/// What a recording did, for scripts (`--json`): the episode, its counts, why it stopped early.
-pub(crate) fn summary_json(
-    report: &capture::pipeline::CaptureReport,
-    settings: &RecordSettings,
-    signalled: bool,
-) -> serde_json::Value {
-    let mut summary = crate::commands::capture::counts_json(report, signalled);
-    if let Some(map) = summary.as_object_mut() {
-        map.insert(
-            "episode".into(),
-            serde_json::json!(settings.root.join(&settings.name)),
-        );
-        map.insert("name".into(), serde_json::json!(settings.name));
-        map.insert("meta".into(), serde_json::json!(report.episode));
-    }
-    summary
 }
 
 /// `rig record mocap` (with `--json`: the human text on stderr, the summary on `out`).
@@ -300,7 +265,11 @@ fn mocap_to(
         )?;
     }
     if let Some(json) = json {
-        let summary = summary_json(&report, &settings, signals.signalled());
+        let summary = serde_json::to_value(RecordingSummary::of(
+            &report,
+            &settings,
+            signals.signalled(),
+        ))?;
         writeln!(json, "{}", serde_json::to_string_pretty(&summary)?)?;
     }
     if let Some(stopped) = report.stopped.take() {

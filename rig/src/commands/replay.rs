@@ -6,20 +6,15 @@
 
 use std::io::Write;
 
-use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, Sender};
-
-use anyhow::Context;
 use drivers::arm::Arm;
 use drivers::hand::Hand;
 use drivers::safety::SafeArm;
 use drivers::xarm::driver::XArmDriver;
 
 use crate::cli::ReplayArgs;
-use episode::RobotRecord;
-use episode::{EpisodeKind, EpisodeMeta, EpisodeStatus, EpisodeWriter, Outcome};
 use simrig::rig::SimRig;
 use teleop::replay::{self, ReplayConfig, TrajectoryFile};
+use teleop::replay_log::ReplayRecorder;
 
 pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let trajectory = TrajectoryFile::load(&args.trajectory)?;
@@ -94,7 +89,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         return Ok(());
     };
     let recorder = match &args.record {
-        Some(root) => Some(Recorder::start(
+        Some(root) => Some(ReplayRecorder::start(
             root,
             args.name
                 .clone()
@@ -120,7 +115,7 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )
     .map_err(anyhow::Error::from);
     if let Some(recorder) = recorder {
-        let meta = recorder.finish(result.as_ref().err())?;
+        let meta = recorder.finish(result.as_ref().err().map(|e| format!("{e:#}")))?;
         writeln!(
             out,
             "recorded the replay as episode {} ({:?}, {:?}, {:.2} s)",
@@ -140,87 +135,4 @@ pub fn replay(args: &ReplayArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     writeln!(out, "  stream: {}", report.loop_summary)?;
     Ok(())
-}
-
-/// Writes a replay's records into an episode as they arrive (a thread owns the writer, so what
-/// reached it is on disk within a second if the process dies).
-struct Recorder {
-    sender: Sender<RobotRecord>,
-    thread: std::thread::JoinHandle<anyhow::Result<EpisodeWriter>>,
-}
-
-impl Recorder {
-    fn start(
-        root: &Path,
-        name: String,
-        trajectory: &Path,
-        rate_hz: f64,
-        arm: String,
-        simulated: bool,
-    ) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(root)
-            .with_context(|| format!("cannot create the episode directory {}", root.display()))?;
-        let meta = EpisodeMeta {
-            name,
-            kind: EpisodeKind::Replay,
-            task: format!("replay of {}", trajectory.display()),
-            objects: Vec::new(),
-            cameras: Vec::new(),
-            fps: rate_hz,
-            width: 0,
-            height: 0,
-            started_unix_ms: 0,
-            status: EpisodeStatus::Recording,
-            outcome: None,
-            frame_sets: 0,
-            duration_s: 0.0,
-            simulated,
-            t_world_pelvis: None,
-            notes: vec![format!("on the {arm}")],
-        };
-        let mut writer = EpisodeWriter::create(root, meta, 100_000_000)?;
-        let (sender, receiver): (Sender<RobotRecord>, Receiver<RobotRecord>) =
-            std::sync::mpsc::channel();
-        let origin = std::time::Instant::now();
-        let thread = std::thread::Builder::new()
-            .name("replay-recorder".into())
-            .spawn(move || -> anyhow::Result<EpisodeWriter> {
-                // Every 50 ms: what has arrived into the log, then the flush / sync policy.
-                loop {
-                    match receiver.recv_timeout(std::time::Duration::from_millis(50)) {
-                        Ok(record) => {
-                            writer.write_record(record, origin)?;
-                            writer.write_robot(&receiver, origin)?;
-                        }
-                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
-                            return Ok(writer);
-                        }
-                    }
-                    writer.maybe_flush()?;
-                }
-            })?;
-        Ok(Self { sender, thread })
-    }
-
-    /// Finishes the episode: complete and a success when the replay ran to its end, stopped
-    /// and a failure with the reason otherwise.
-    fn finish(self, error: Option<&anyhow::Error>) -> anyhow::Result<EpisodeMeta> {
-        let Self { sender, thread } = self;
-        drop(sender);
-        let writer = thread
-            .join()
-            .map_err(|_| anyhow::anyhow!("the replay recorder panicked"))??;
-        let dir: PathBuf = writer.dir().to_owned();
-        let meta = match error {
-            None => writer.finish(EpisodeStatus::Complete, Some(Outcome::Success), Vec::new()),
-            Some(e) => writer.finish(
-                EpisodeStatus::Stopped,
-                Some(Outcome::Failure),
-                vec![format!("stopped: {e:#}")],
-            ),
-        }
-        .with_context(|| format!("finishing the replay episode {}", dir.display()))?;
-        Ok(meta)
-    }
 }

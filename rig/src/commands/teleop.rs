@@ -6,8 +6,9 @@ use std::time::Duration;
 use drivers::hand::Hand;
 
 use anyhow::Context;
-use drivers::deadman::{Deadman, PendantConfig, PendantEmulator, PendantKey, SourceFilter};
+use drivers::deadman::{Deadman, PendantEmulator, SourceFilter};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use teleop::deadman::DeadmanChoice;
 
 use crate::cli::{HandScaleArg, MappingArg, TeleopArgs, TeleopOptions};
 use crate::cli_values::DeadmanArg;
@@ -59,32 +60,14 @@ impl TeleopOptions {
     /// The deadman switch asked for. A pendant needs its key and its address, checked (key
     /// file read) before its listener opens; the simulated rig's pendant gets a fresh key.
     fn resolve_deadman(&self, sim: bool) -> anyhow::Result<(Deadman, Option<PendantEmulator>)> {
-        let timeout = Duration::from_millis(self.deadman_timeout_ms);
-        let loopback: std::net::IpAddr = [127, 0, 0, 1].into();
-        match self.deadman {
-            None if sim => {
-                let key = PendantKey::ephemeral()?;
-                let deadman = Deadman::pendant(
-                    (loopback, 0).into(),
-                    SourceFilter::Only(loopback),
-                    key.clone(),
-                    timeout,
-                )?;
-                let address = deadman
-                    .local_address()
-                    .context("the deadman pendant has no address")?;
-                let pendant =
-                    PendantEmulator::start(address, Duration::from_millis(10), true, key)?;
-                // Only the rig's own emulated pendant presses the switch.
-                deadman.set_source(SourceFilter::OnlyAddr(pendant.local_address()));
-                Ok((deadman, Some(pendant)))
-            }
+        let choice = match self.deadman {
+            None if sim => DeadmanChoice::Simulated,
             None => anyhow::bail!(
                 "choose the deadman switch: --deadman pendant:ADDRESS with --deadman-key FILE and --deadman-source IP (or the rig file's [deadman] listen, key_file and source; docs/teleop.md) or --deadman none (no switch: the robot moves whenever the glove streams)"
             ),
-            Some(DeadmanArg::None) => Ok((Deadman::absent(), None)),
-            Some(spec @ DeadmanArg::Pendant(address)) => {
-                let key_file = self.deadman_key.as_deref().with_context(|| {
+            Some(DeadmanArg::None) => DeadmanChoice::Absent,
+            Some(spec @ DeadmanArg::Pendant(listen)) => {
+                let key_file = self.deadman_key.clone().with_context(|| {
                     format!(
                         "--deadman {spec}: a pendant needs its key: --deadman-key FILE (or [deadman] key_file in the rig file; docs/teleop.md)"
                     )
@@ -97,21 +80,15 @@ impl TeleopOptions {
                 let source: SourceFilter = source
                     .parse()
                     .with_context(|| format!("--deadman-source {source:?}"))?;
-                let key = PendantKey::load(key_file)?;
-                // Beside the key: the highest sequence accepted, so that no datagram captured
-                // in an earlier run is accepted in this one.
-                let mut sequence_file = key_file.as_os_str().to_owned();
-                sequence_file.push(".sequence");
-                let deadman = Deadman::listen(PendantConfig {
-                    listen: address,
+                DeadmanChoice::Pendant {
+                    listen,
+                    key_file,
                     source,
-                    key,
-                    timeout,
-                    sequence_file: Some(sequence_file.into()),
-                })?;
-                Ok((deadman, None))
+                }
             }
-        }
+        };
+        let timeout = Duration::from_millis(self.deadman_timeout_ms);
+        Ok(teleop::deadman::open(&choice, timeout)?)
     }
 
     /// The settings: `sim_frames` (T_world_base, T_world_pelvis) are the simulated rig's own

@@ -92,23 +92,18 @@ fn a_rig_calibrated_from_images_loads_in_aniposelib() {
     )
     .unwrap_or_else(|e| panic!("{e}"));
     let out = dir.path().join("calibration.toml");
-    let args = rig::cli::CamerasArgs {
-        board: board_file,
-        images,
-        out: out.clone(),
-        world_frame: None,
-        board_pose: Some({
-            let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
-            format!("{},{},{},{},{},{}", t.x, t.y, t.z, r.x, r.y, r.z)
-        }),
-        fix_intrinsics: false,
+    let board = calibration::board::Board::load(&board_file).unwrap_or_else(|e| panic!("{e}"));
+    let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
+    let options = calibration::workflow::RigOptions {
         intrinsics_views: 25,
-        output: Default::default(),
+        world_frame: None,
+        t_world_board: Some(Isometry3::new(t, r)),
+        fix_intrinsics: false,
     };
-    let mut printed = Vec::new();
-    rig::commands::vision::calibrate_cameras(&args, &mut printed)
-        .unwrap_or_else(|e| panic!("{e:#}"));
-    let printed = String::from_utf8_lossy(&printed);
+    // What `rig calibrate cameras` runs and prints.
+    let run = calibration::workflow::calibrate_rig(&board, &images, &options, &out, &mut |_| {})
+        .unwrap_or_else(|e| panic!("{e}"));
+    let printed = run.to_string();
     println!("{printed}");
     assert!(printed.contains("reprojection RMS"), "{printed}");
     assert!(out.with_extension("report.png").is_file());

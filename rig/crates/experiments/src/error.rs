@@ -91,6 +91,12 @@ pub enum Error {
     /// A triplet cannot be encoded as JSON.
     #[error(transparent)]
     EncodeTriplet(serde_json::Error),
+    #[error("cannot encode {} as JSON", path.display())]
+    EncodeJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error("cannot read the triplets in {}", dir.display())]
     ReadTriplets {
         dir: PathBuf,
@@ -194,6 +200,21 @@ pub enum Error {
         path: PathBuf,
         #[source]
         source: Box<episode::EpisodeError>,
+    },
+    /// A demo under `root` that a crash cut short: evaluated, it would count as a shorter demo.
+    #[error(
+        "{}: {status}, not a whole demo ({frame_sets} frame-sets, {duration_s:.1} s of {seconds} s); move it out of {} to record seed {seed} again",
+        dir.display(),
+        root.display()
+    )]
+    CutDemo {
+        dir: PathBuf,
+        status: String,
+        frame_sets: u64,
+        duration_s: f64,
+        seconds: f64,
+        root: PathBuf,
+        seed: u64,
     },
     /// The episode in `path` tracks none of the task objects.
     #[error("episode {} tracks no task object (bottle, bowl, book)", path.display())]

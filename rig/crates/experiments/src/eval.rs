@@ -751,55 +751,20 @@ pub fn run_jobs(
     workers: usize,
     done: &mut dyn FnMut(&Done<'_>) -> Result<()>,
 ) -> Result<Vec<EpisodeResult>> {
-    let n = jobs.len();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let (sender, receiver) = std::sync::mpsc::channel();
-    std::thread::scope(|scope| {
-        for w in 0..workers.clamp(1, n.max(1)) {
-            let (sender, next) = (sender.clone(), &next);
-            let spawned = std::thread::Builder::new()
-                .name(format!("eval-{w}"))
-                .spawn_scoped(scope, move || {
-                    loop {
-                        let i = next.fetch_add(1, Ordering::SeqCst);
-                        let Some(job) = jobs.get(i) else {
-                            break;
-                        };
-                        let started = Instant::now();
-                        let result = run_episode(job.demo, job.config);
-                        if sender.send((i, result, started.elapsed())).is_err() {
-                            break;
-                        }
-                    }
-                });
-            if let Err(e) = spawned {
-                return Err(Error::Progress(e));
-            }
-        }
-        drop(sender);
-        let mut results: Vec<Option<EpisodeResult>> = (0..n).map(|_| None).collect();
-        let mut first_error = None;
-        for (index, result, wall) in receiver {
-            let outcome = result.and_then(|result| {
-                done(&Done {
-                    index,
-                    result: &result,
-                    wall,
-                })?;
-                results[index] = Some(result);
-                Ok(())
-            });
-            if let Err(e) = outcome {
-                // No new episode starts; those under way end.
-                next.store(n, Ordering::SeqCst);
-                first_error.get_or_insert(e);
-            }
-        }
-        match first_error {
-            Some(e) => Err(e),
-            None => Ok(results.into_iter().flatten().collect()),
-        }
-    })
+    crate::pool::run_ordered(
+        jobs,
+        workers,
+        "eval",
+        &|job: &Job<'_>| run_episode(job.demo, job.config),
+        &mut |index, result, wall| {
+            done(&Done {
+                index,
+                result,
+                wall,
+            })
+        },
+        Error::Progress,
+    )
 }
 
 /// The line of an evaluated episode: `[index/of] method episode: verdict, errors (wall time;

@@ -1,13 +1,17 @@
 #![doc = include_str!("../README.md")]
 
+pub mod demos;
 mod error;
 pub mod eval;
 pub mod intervals;
 pub mod kinematic;
 pub mod learned;
+pub mod loss_plot;
 pub mod method;
 pub mod paper;
 pub mod pipeline;
+pub mod pool;
+pub mod report;
 pub mod table;
 pub mod table_plot;
 

@@ -5,7 +5,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use capture::{Control, RecordSettings};
+use capture::Control;
+/// How a demo's episode is written (the capture's settings, which [`record_mocap`] takes).
+pub use capture::RecordSettings;
 use sim::objects::ObjectKind;
 
 use crate::Error;
@@ -25,23 +27,49 @@ pub fn demo_name(kind: ObjectKind, demonstrator: &str, seed: u64) -> String {
     format!("{}-{demonstrator}-{seed:04}", kind.name())
 }
 
-/// Which robot teleop demos to record, where, and how they are filmed.
+/// A run of demos of one task: which seeds, and how each is filmed.
 #[derive(Debug, Clone, PartialEq)]
-pub struct TeleopDemosOptions {
+pub struct DemoSet {
     /// The task's object.
     pub kind: ObjectKind,
-    /// The directory of episodes.
-    pub out: PathBuf,
     /// Demos to record, seeds `first_seed`, `first_seed + 1`, …
     pub count: u64,
     pub first_seed: u64,
-    /// Cameras filming each demo (none: the object's pose is the engine's).
+    /// Cameras filming each demo (none, for a robot demo: the object's pose is the engine's).
     pub cameras: usize,
     pub width: u32,
     pub height: u32,
     pub fps: f64,
     /// Seconds of each demonstration.
     pub seconds: f64,
+}
+
+impl DemoSet {
+    /// Each demo's place in the run (from 1) and its seed.
+    pub fn seeds(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+        (0..self.count).map(|i| (i + 1, self.first_seed + i))
+    }
+
+    /// The mocap demo of `seed`, filmed as this run's.
+    pub fn mocap(&self, seed: u64) -> MocapDemoOptions {
+        MocapDemoOptions {
+            kind: self.kind,
+            seed,
+            cameras: self.cameras,
+            width: self.width,
+            height: self.height,
+            fps: self.fps,
+            seconds: self.seconds,
+        }
+    }
+}
+
+/// Which robot teleop demos to record, where, and how they are filmed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TeleopDemosOptions {
+    pub set: DemoSet,
+    /// The directory of episodes.
+    pub out: PathBuf,
     /// Seconds the physics world runs on after the demo (the object comes to rest).
     pub settle: f64,
     /// Free disk space an episode needs to start, bytes.
@@ -98,23 +126,23 @@ pub fn teleop_demos(
         wall_s: 0.0,
         tracked_shares: Vec::new(),
     };
-    for i in 0..options.count {
-        let seed = options.first_seed + i;
-        let name = demo_name(options.kind, "teleop", seed);
+    let set = &options.set;
+    for (index, seed) in set.seeds() {
+        let name = demo_name(set.kind, "teleop", seed);
         if options.out.join(&name).join("episode.json").exists() {
             progress(&DemoEvent::Kept { name: &name }).map_err(Error::Progress)?;
             continue;
         }
         let one = Instant::now();
-        let demo = Demonstration::for_task(options.kind, seed, options.seconds);
+        let demo = Demonstration::for_task(set.kind, seed, set.seconds);
         let r = crate::robot_demo::record(
             &demo,
             &name,
             &options.out,
-            options.fps,
+            set.fps,
             options.settle,
             options.min_free_bytes,
-            crate::pipeline::sim_cameras(options.cameras, options.width, options.height),
+            crate::pipeline::sim_cameras(set.cameras, set.width, set.height),
         )?;
         let wall_s = one.elapsed().as_secs_f64();
         report.recorded += 1;
@@ -126,7 +154,7 @@ pub fn teleop_demos(
             .map(|(tracked, sets)| tracked as f64 / sets.max(1) as f64);
         report.tracked_shares.extend(tracked_share);
         progress(&DemoEvent::Recorded {
-            index: i + 1,
+            index,
             name: &name,
             demo: &r,
             tracked_share,

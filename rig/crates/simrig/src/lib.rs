@@ -11,6 +11,7 @@ pub mod scene;
 pub mod teleop_capture;
 pub mod tour;
 pub mod video_bench;
+pub mod vision_tour;
 
 pub use error::{Error, Result};
 pub use rig::{PhysicalWorld, SimRig};

@@ -121,6 +121,31 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// The deadman pendant's listener or the simulated rig's pendant emulator.
+    #[error("the deadman pendant: {what}")]
+    Pendant {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The deadman pendant's key (its file unreadable or not a key).
+    #[error(transparent)]
+    PendantKey(#[from] drivers::deadman::PendantKeyError),
+    /// The episode a replay is recorded into (its log, metadata).
+    #[error(transparent)]
+    Episode(Box<episode::EpisodeError>),
+    #[error("cannot create the episode directory {}", .path.display())]
+    CreateEpisodeDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("finishing the replay episode {}", .dir.display())]
+    FinishEpisode {
+        dir: PathBuf,
+        #[source]
+        source: Box<episode::EpisodeError>,
+    },
     /// A file's contents could not be serialised as JSON.
     #[error(transparent)]
     Json(#[from] serde_json::Error),

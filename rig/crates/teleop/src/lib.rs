@@ -1,10 +1,12 @@
 #![doc = include_str!("../README.md")]
 
+pub mod deadman;
 pub mod devices;
 pub mod emulated;
 mod error;
 pub mod recording;
 pub mod replay;
+pub mod replay_log;
 pub mod session;
 pub mod summary;
 pub mod wrist;

@@ -22,6 +22,7 @@ mod glove;
 pub mod report;
 pub mod settings;
 mod shared;
+pub mod summary;
 mod trigger;
 
 pub use crate::error::is_disk_full;

@@ -1,0 +1,218 @@
+//! What an evaluation writes: per group (task and method) its plot, its row of the table and
+//! an entry per episode; then a total row per method over the tasks; then the table as Markdown,
+//! CSV and a plot, and the episodes as JSON. Every file but `timing.json` (the wall-clock side
+//! of each episode) is a function of the demos and the seeds.
+
+use std::path::Path;
+use std::time::Duration;
+
+use dataset::export::EpisodeFrames;
+use serde::Serialize;
+
+use crate::eval::{EpisodeResult, EvalConfig};
+use crate::intervals::Interval;
+use crate::table::{self, TableRow};
+use crate::{Error, Result};
+
+/// An episode's entry of `episodes.json` (the fields in the file's order).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeEntry {
+    pub com_error_m: f64,
+    pub episode: String,
+    /// The replay's failure, or the task's.
+    pub failure: Option<String>,
+    pub method: &'static str,
+    pub noise: f64,
+    pub orientation_error_rad: f64,
+    pub palm_error_m: f64,
+    pub paper_success: bool,
+    pub place_error_m: f64,
+    pub replay_speed: f64,
+    pub subtasks: u32,
+    pub success: bool,
+    pub task: &'static str,
+    pub tcdm_success: f64,
+}
+
+impl EpisodeEntry {
+    pub fn of(config: &EvalConfig, r: &EpisodeResult) -> Self {
+        Self {
+            com_error_m: r.com_error,
+            episode: r.episode.clone(),
+            failure: r
+                .failure
+                .clone()
+                .or_else(|| r.outcome.as_ref().and_then(|o| o.failure.clone())),
+            method: config.method.name(),
+            noise: config.noise,
+            orientation_error_rad: r.orientation_error,
+            palm_error_m: r.palm_error,
+            paper_success: r.paper_success,
+            place_error_m: r.place_error,
+            replay_speed: r.speed,
+            subtasks: r.outcome.as_ref().map_or(0, |o| o.subtasks()),
+            success: r.success,
+            task: config.task.name(),
+            tcdm_success: r.tcdm_success,
+        }
+    }
+}
+
+/// An episode's entry of `timing.json`: what no seed reproduces.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TimingEntry {
+    pub episode: String,
+    pub method: &'static str,
+    pub task: &'static str,
+    pub wall_s: f64,
+    pub world_rate: f64,
+}
+
+impl TimingEntry {
+    pub fn of(config: &EvalConfig, r: &EpisodeResult, wall: Duration) -> Self {
+        Self {
+            episode: r.episode.clone(),
+            method: config.method.name(),
+            task: config.task.name(),
+            wall_s: wall.as_secs_f64(),
+            world_rate: r.world_rate,
+        }
+    }
+}
+
+/// A 95 % interval for scripts: `[lo, hi]`.
+fn pair(i: Interval) -> [f64; 2] {
+    [i.lo, i.hi]
+}
+
+/// The 95 % intervals of [`RowSummary`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RowIntervalsSummary {
+    pub com_error_m: [f64; 2],
+    pub orientation_error_rad: [f64; 2],
+    pub paper_success_rate: [f64; 2],
+    pub subtasks: [f64; 2],
+    pub success_rate: [f64; 2],
+}
+
+/// One row of the table for scripts (`rig eval --json`; NaN, where a cell has no value, is
+/// null).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RowSummary {
+    pub com_error_all_m: f64,
+    pub com_error_m: f64,
+    pub episodes: usize,
+    pub intervals_95: RowIntervalsSummary,
+    pub method: String,
+    pub noise_m: f64,
+    pub orientation_error_rad: f64,
+    pub paper_success_rate: f64,
+    pub subtasks: f64,
+    pub succeeded: usize,
+    pub success_rate: f64,
+    pub task: String,
+    pub tcdm_frobenius: f64,
+    pub tcdm_success: f64,
+}
+
+impl From<&TableRow> for RowSummary {
+    fn from(row: &TableRow) -> Self {
+        let i = &row.intervals;
+        Self {
+            com_error_all_m: row.com_error_all,
+            com_error_m: row.com_error,
+            episodes: row.episodes,
+            intervals_95: RowIntervalsSummary {
+                com_error_m: pair(i.com_error),
+                orientation_error_rad: pair(i.orientation_error),
+                paper_success_rate: pair(i.paper_success_rate),
+                subtasks: pair(i.subtasks),
+                success_rate: pair(i.success_rate),
+            },
+            method: row.method.clone(),
+            noise_m: row.noise,
+            orientation_error_rad: row.orientation_error,
+            paper_success_rate: row.paper_success_rate,
+            subtasks: row.subtasks,
+            succeeded: row.succeeded,
+            success_rate: row.success_rate,
+            task: row.task.clone(),
+            tcdm_frobenius: row.tcdm_frobenius,
+            tcdm_success: row.tcdm_success,
+        }
+    }
+}
+
+/// Each group's plot into `dir`, its row of the table and its episodes' entries; with more than
+/// one task, a total row per method (`methods`, in order) after them. `seed` seeds the
+/// intervals' bootstrap.
+pub fn tabulate(
+    groups: &[(EvalConfig, &[EpisodeFrames])],
+    results: &[Vec<EpisodeResult>],
+    methods: &[&'static str],
+    seed: u64,
+    dir: &Path,
+) -> Result<(Vec<TableRow>, Vec<EpisodeEntry>)> {
+    let mut rows = Vec::new();
+    let mut entries = Vec::new();
+    for ((config, _), results) in groups.iter().zip(results) {
+        let (task, method) = (config.task.name(), config.method.name());
+        crate::eval::plot(
+            results,
+            &format!("{task}: {method} (dashed: the demo's object, solid: the physics world's)"),
+            &dir.join(format!("{task}-{method}.png")),
+        )?;
+        entries.extend(results.iter().map(|r| EpisodeEntry::of(config, r)));
+        rows.push(table::summarize(task, method, config.noise, results, seed));
+    }
+    // The groups are every task with every method, task by task.
+    if groups.len() / methods.len().max(1) > 1 {
+        let noise = groups.first().map_or(0.0, |(c, _)| c.noise);
+        for method in methods {
+            let strata: Vec<&[EpisodeResult]> = groups
+                .iter()
+                .zip(results)
+                .filter(|((config, _), _)| config.method.name() == *method)
+                .map(|(_, r)| r.as_slice())
+                .collect();
+            rows.extend(table::total(method, noise, &strata, seed));
+        }
+    }
+    Ok((rows, entries))
+}
+
+/// Writes `name` into `dir`; the error names the file.
+fn write(dir: &Path, name: &str, text: &str) -> Result<()> {
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|source| Error::Write { path, source })
+}
+
+/// Writes a serialisable value as pretty JSON.
+pub fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> Result<()> {
+    let path = dir.join(name);
+    let text =
+        serde_json::to_string_pretty(value).map_err(|source| Error::EncodeJson { path, source })?;
+    write(dir, name, &text)
+}
+
+/// The table (`table.png`, `table.md`, `table.csv`) and the episodes (`episodes.json`) into
+/// `dir`; the Markdown table comes back for the caller to show.
+pub fn write_table(
+    dir: &Path,
+    rows: &[TableRow],
+    entries: &[EpisodeEntry],
+    noise: f64,
+) -> Result<String> {
+    crate::table_plot::plot_table(
+        rows,
+        &format!(
+            "input noise σ = {noise} m: ours with 95 % intervals, the paper's numbers as crosses"
+        ),
+        &dir.join("table.png"),
+    )?;
+    let markdown = table::markdown(rows);
+    write(dir, "table.md", &markdown)?;
+    write(dir, "table.csv", &table::csv(rows))?;
+    write_json(dir, "episodes.json", &entries)?;
+    Ok(markdown)
+}
