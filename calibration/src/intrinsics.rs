@@ -1,15 +1,35 @@
 //! Intrinsic calibration of one camera from board views (OpenCV's `calibrateCamera`), with
 //! outlier views rejected and the reprojection RMS reported per view and for the camera.
+//!
+//! Honest on few views: each parameter comes with its standard deviation (OpenCV's extended
+//! calibration), the corners' coverage of the image is measured, and the distortion model
+//! follows the evidence. Where the corners never reach the outer image, k3 (then k2) is held at
+//! zero, but only when the focal length is then as well determined as with the coefficient free
+//! (within [`SIGMA_SLACK`]): on four near-frontal real photos, holding k3 doubles fx's
+//! uncertainty, and the full model stays. Warnings say when the focal length or the principal point is
+//! uncertain beyond the stated bounds, and what to do about it.
 
 use nalgebra::Isometry3;
 use opencv::calib3d;
 use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
 use opencv::prelude::*;
+use serde::Serialize;
 
 use crate::CalibrationError;
 use crate::camera::{Distortion, Intrinsics};
 use crate::markers::{BoardPoints, cv_error};
 use crate::pnp::{pose_from_cv, reprojection_rms};
+
+/// Corners reaching less than this share of the half-diagonal leave k3 (an r⁶ term) to
+/// extrapolation: the model without it is tried.
+pub const REACH_FOR_K3: f64 = 0.7;
+/// ... and less than this, k2 as well.
+pub const REACH_FOR_K2: f64 = 0.45;
+/// Holding a coefficient at zero is taken when the focal length's standard deviation grows by no
+/// more than this factor (fewer free parameters usually make it smaller).
+pub const SIGMA_SLACK: f64 = 1.1;
+/// The coverage grid: columns and rows of cells over the image.
+pub const COVERAGE_GRID: (usize, usize) = (8, 6);
 
 /// One view's outcome.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,6 +51,85 @@ pub struct IntrinsicsReport {
     /// Over the views used, pixels (per point).
     pub rms: f64,
     pub views: Vec<ViewReport>,
+    /// The standard deviation of each parameter (0 for a coefficient held at zero).
+    pub sigma: IntrinsicsSigma,
+    /// Where the corners of the views used fell.
+    pub coverage: Coverage,
+    /// The distortion coefficients solved for, and why.
+    pub model: ModelChoice,
+    /// What a person should know before trusting the result (empty when nothing).
+    pub warnings: Vec<String>,
+}
+
+/// Standard deviations of the intrinsics, from OpenCV's `calibrateCameraExtended` (pixels for
+/// the camera matrix).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct IntrinsicsSigma {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub p1: f64,
+    pub p2: f64,
+    pub k3: f64,
+}
+
+impl IntrinsicsSigma {
+    /// The focal lengths' larger relative standard deviation.
+    pub fn focal_share(&self, k: &Intrinsics) -> f64 {
+        (self.fx / k.fx).max(self.fy / k.fy)
+    }
+}
+
+/// Where a camera's board corners fell in its image.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Coverage {
+    /// The farthest corner from the image centre, as a share of the half-diagonal.
+    pub reach: f64,
+    /// Cells of the [`COVERAGE_GRID`] with at least one corner...
+    pub cells: usize,
+    /// ... of this many.
+    pub of_cells: usize,
+    /// Every corner of the views used, pixels.
+    #[serde(skip)]
+    pub corners: Vec<[f64; 2]>,
+}
+
+impl Coverage {
+    /// The coverage of `views` (those `used`) in a `width × height` image.
+    pub fn of(width: u32, height: u32, views: &[(String, BoardPoints)], used: &[bool]) -> Self {
+        let (w, h) = (f64::from(width), f64::from(height));
+        let (columns, rows) = COVERAGE_GRID;
+        let mut covered = vec![false; columns * rows];
+        let mut corners = Vec::new();
+        let mut reach: f64 = 0.0;
+        for ((_, points), _) in views.iter().zip(used).filter(|(_, u)| **u) {
+            for (_, p) in points {
+                corners.push([p.x, p.y]);
+                reach = reach.max((p.x - w / 2.0).hypot(p.y - h / 2.0) / (w / 2.0).hypot(h / 2.0));
+                let c = ((p.x / w * columns as f64).floor().max(0.0) as usize).min(columns - 1);
+                let r = ((p.y / h * rows as f64).floor().max(0.0) as usize).min(rows - 1);
+                covered[r * columns + c] = true;
+            }
+        }
+        Self {
+            reach,
+            cells: covered.iter().filter(|c| **c).count(),
+            of_cells: columns * rows,
+            corners,
+        }
+    }
+}
+
+/// The distortion coefficients a calibration solved for (k1, p1 and p2 always; the others held
+/// at zero when not), and the evidence that chose them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelChoice {
+    pub k2: bool,
+    pub k3: bool,
+    pub reason: String,
 }
 
 /// Settings of [`calibrate`].
@@ -44,6 +143,13 @@ pub struct IntrinsicsOptions {
     pub outlier_floor_px: f64,
     /// Estimate k3 (needs views reaching the image corners).
     pub k3: bool,
+    /// Hold k3, then k2, at zero where the corners do not reach the outer image and the focal
+    /// length is as certain without them ([`REACH_FOR_K3`], [`REACH_FOR_K2`], [`SIGMA_SLACK`]).
+    pub follow_evidence: bool,
+    /// A warning when a focal length's standard deviation exceeds this share of it...
+    pub max_focal_sigma: f64,
+    /// ... or the principal point's exceeds this many pixels.
+    pub max_centre_sigma_px: f64,
     /// At most this many views enter the solve, spread evenly over those given (OpenCV's
     /// dense solver grows with the cube of the view count: 100 views take minutes).
     pub max_views: usize,
@@ -56,6 +162,9 @@ impl Default for IntrinsicsOptions {
             outlier_factor: 3.0,
             outlier_floor_px: 0.5,
             k3: true,
+            follow_evidence: true,
+            max_focal_sigma: 0.01,
+            max_centre_sigma_px: 5.0,
             max_views: 40,
         }
     }
@@ -71,34 +180,22 @@ pub fn calibrate(
     views: &[(String, BoardPoints)],
     options: &IntrinsicsOptions,
 ) -> Result<IntrinsicsReport, CalibrationError> {
+    let problem = Problem {
+        camera,
+        size: (width, height),
+        board,
+        views,
+    };
     let mut used = initial_selection(board, views, options);
     let mut flags = 0;
     if !options.k3 {
         flags |= calib3d::CALIB_FIX_K3;
     }
     for _round in 0..4 {
-        let chosen: Vec<usize> = (0..views.len()).filter(|&i| used[i]).collect();
-        if chosen.len() < 3 {
-            return Err(camera_error(
-                camera,
-                format!(
-                    "{} usable board views (with at least {} points); intrinsics need 3 or more, 15+ for a good result",
-                    chosen.len(),
-                    options.min_points
-                ),
-            ));
-        }
-        let (object, image) = cv_points(board, views, &chosen);
-        let solution = CvCalibration::run(camera, (width, height), &object, &image, flags)?;
-        let intrinsics = solution.intrinsics(camera, width, height)?;
-        let fit = ViewFit::of(board, views, &chosen, &used, &intrinsics, &solution)?;
-        let outliers = fit.outliers(&chosen, options);
+        let round = problem.solve(&used, flags, options)?;
+        let outliers = round.fit.outliers(&round.chosen, options);
         if outliers.is_empty() {
-            return Ok(IntrinsicsReport {
-                intrinsics,
-                rms: (fit.sq / fit.count as f64).sqrt(),
-                views: fit.reports,
-            });
+            return problem.report(round, &used, flags, options);
         }
         for i in outliers {
             used[i] = false;
@@ -108,6 +205,189 @@ pub fn calibrate(
         camera,
         "outlier views kept appearing after four rounds of rejection; check the detections".into(),
     ))
+}
+
+/// One camera's calibration problem: its name (for errors), image size, board and views.
+struct Problem<'a> {
+    camera: &'a str,
+    size: (u32, u32),
+    board: &'a [nalgebra::Point3<f64>],
+    views: &'a [(String, BoardPoints)],
+}
+
+/// One solve over the views used: what OpenCV found and how each view fits it.
+struct Round {
+    chosen: Vec<usize>,
+    intrinsics: Intrinsics,
+    sigma: IntrinsicsSigma,
+    fit: ViewFit,
+}
+
+impl Problem<'_> {
+    /// Solves over the `used` views with OpenCV's `flags`.
+    fn solve(
+        &self,
+        used: &[bool],
+        flags: i32,
+        options: &IntrinsicsOptions,
+    ) -> Result<Round, CalibrationError> {
+        let chosen: Vec<usize> = (0..self.views.len()).filter(|&i| used[i]).collect();
+        if chosen.len() < 3 {
+            return Err(camera_error(
+                self.camera,
+                format!(
+                    "{} usable board views (with at least {} points); intrinsics need 3 or more, 15+ for a good result",
+                    chosen.len(),
+                    options.min_points
+                ),
+            ));
+        }
+        let (object, image) = cv_points(self.board, self.views, &chosen);
+        let solution = CvCalibration::run(self.camera, self.size, &object, &image, flags)?;
+        let (width, height) = self.size;
+        let intrinsics = solution.intrinsics(self.camera, width, height)?;
+        let fit = ViewFit::of(
+            self.board,
+            self.views,
+            &chosen,
+            used,
+            &intrinsics,
+            &solution,
+        )?;
+        Ok(Round {
+            sigma: solution.sigma()?,
+            chosen,
+            intrinsics,
+            fit,
+        })
+    }
+
+    /// The report of the final views: the distortion model chosen on them (from `round`, solved
+    /// with `flags`), its standard deviations and the warnings.
+    fn report(
+        &self,
+        round: Round,
+        used: &[bool],
+        flags: i32,
+        options: &IntrinsicsOptions,
+    ) -> Result<IntrinsicsReport, CalibrationError> {
+        let (width, height) = self.size;
+        let coverage = Coverage::of(width, height, self.views, used);
+        let (round, model) = self.choose_model(round, used, flags, &coverage, options)?;
+        let warnings = warnings(&round, &coverage, options);
+        Ok(IntrinsicsReport {
+            intrinsics: round.intrinsics,
+            rms: (round.fit.sq / round.fit.count as f64).sqrt(),
+            views: round.fit.reports,
+            sigma: round.sigma,
+            coverage,
+            model,
+            warnings,
+        })
+    }
+
+    /// Holds k3, then k2, at zero where the corners stay short of the outer image, as long as
+    /// the focal length comes out as certain as with the coefficient free.
+    fn choose_model(
+        &self,
+        mut round: Round,
+        used: &[bool],
+        mut flags: i32,
+        coverage: &Coverage,
+        options: &IntrinsicsOptions,
+    ) -> Result<(Round, ModelChoice), CalibrationError> {
+        let reach = format!(
+            "the corners reach {:.0} % of the half-diagonal",
+            coverage.reach * 100.0
+        );
+        let mut model = ModelChoice {
+            k2: true,
+            k3: options.k3,
+            reason: if options.k3 {
+                format!("k1, k2, p1, p2, k3 free: {reach}")
+            } else {
+                "k3 held at zero as asked".into()
+            },
+        };
+        if !options.follow_evidence {
+            return Ok((round, model));
+        }
+        let steps = [
+            (REACH_FOR_K3, calib3d::CALIB_FIX_K3, "k3"),
+            (REACH_FOR_K2, calib3d::CALIB_FIX_K2, "k2"),
+        ];
+        let mut held_names: Vec<&str> = Vec::new();
+        for (needed, fix, name) in steps {
+            if coverage.reach >= needed {
+                break;
+            }
+            let short = format!("{reach}, short of the {:.0} % {name} needs", needed * 100.0);
+            if flags & fix == 0 {
+                let held = self.solve(used, flags | fix, options)?;
+                let (free_share, held_share) = (
+                    round.sigma.focal_share(&round.intrinsics),
+                    held.sigma.focal_share(&held.intrinsics),
+                );
+                if held_share > free_share * SIGMA_SLACK {
+                    let kept = format!(
+                        "{name} kept: {short}, but holding it at zero leaves the focal length less certain (σ {:.1} % against {:.1} %)",
+                        held_share * 100.0,
+                        free_share * 100.0
+                    );
+                    model.reason = if held_names.is_empty() {
+                        format!("k1, k2, p1, p2, k3 free; {kept}")
+                    } else {
+                        format!("{} held at zero; {kept}", held_names.join(", "))
+                    };
+                    break;
+                }
+                flags |= fix;
+                round = held;
+            }
+            held_names.push(name);
+            if name == "k3" {
+                model.k3 = false;
+            } else {
+                model.k2 = false;
+            }
+            model.reason = format!(
+                "{} held at zero: {short}; the focal length is as certain without it",
+                held_names.join(" and ")
+            );
+        }
+        Ok((round, model))
+    }
+}
+
+/// What a person should know about a result before trusting it.
+fn warnings(round: &Round, coverage: &Coverage, options: &IntrinsicsOptions) -> Vec<String> {
+    let (k, sigma) = (&round.intrinsics, &round.sigma);
+    let mut warnings = Vec::new();
+    if sigma.focal_share(k) > options.max_focal_sigma {
+        warnings.push(format!(
+            "the focal length is uncertain: fx {:.1} ± {:.1}, fy {:.1} ± {:.1} px (over {:.0} %); add views with the board tilted 30–45° at several distances",
+            k.fx,
+            sigma.fx,
+            k.fy,
+            sigma.fy,
+            options.max_focal_sigma * 100.0
+        ));
+    }
+    if sigma.cx.max(sigma.cy) > options.max_centre_sigma_px {
+        warnings.push(format!(
+            "the principal point is uncertain: cx {:.1} ± {:.1}, cy {:.1} ± {:.1} px (over {} px); add tilted views all over the image",
+            k.cx, sigma.cx, k.cy, sigma.cy, options.max_centre_sigma_px
+        ));
+    }
+    if coverage.reach < REACH_FOR_K3 {
+        warnings.push(format!(
+            "the corners cover {} of {} cells and reach {:.0} % of the half-diagonal: the distortion is extrapolated beyond; add views with the board near the image's edges and corners",
+            coverage.cells,
+            coverage.of_cells,
+            coverage.reach * 100.0
+        ));
+    }
+    warnings
 }
 
 /// A calibration error that names `camera`.
@@ -192,6 +472,8 @@ struct CvCalibration {
     dist: Mat,
     rvecs: Vector<Mat>,
     tvecs: Vector<Mat>,
+    /// The intrinsics' standard deviations (fx, fy, cx, cy, k1, k2, p1, p2, k3, …).
+    sigma: Mat,
 }
 
 impl CvCalibration {
@@ -208,7 +490,9 @@ impl CvCalibration {
         let mut dist = Mat::default();
         let mut rvecs: Vector<Mat> = Vector::new();
         let mut tvecs: Vector<Mat> = Vector::new();
-        calib3d::calibrate_camera(
+        let mut sigma = Mat::default();
+        let (mut sigma_extrinsics, mut per_view) = (Mat::default(), Mat::default());
+        calib3d::calibrate_camera_extended(
             object,
             image,
             Size::new(width as i32, height as i32),
@@ -216,6 +500,9 @@ impl CvCalibration {
             &mut dist,
             &mut rvecs,
             &mut tvecs,
+            &mut sigma,
+            &mut sigma_extrinsics,
+            &mut per_view,
             flags,
             TermCriteria::new(3, 60, 1e-10).map_err(cv_error("criteria"))?,
         )
@@ -225,6 +512,28 @@ impl CvCalibration {
             dist,
             rvecs,
             tvecs,
+            sigma,
+        })
+    }
+
+    /// The intrinsics' standard deviations.
+    fn sigma(&self) -> Result<IntrinsicsSigma, CalibrationError> {
+        let s = |i: i32| {
+            self.sigma
+                .at::<f64>(i)
+                .copied()
+                .map_err(cv_error("standard deviations"))
+        };
+        Ok(IntrinsicsSigma {
+            fx: s(0)?,
+            fy: s(1)?,
+            cx: s(2)?,
+            cy: s(3)?,
+            k1: s(4)?,
+            k2: s(5)?,
+            p1: s(6)?,
+            p2: s(7)?,
+            k3: s(8)?,
         })
     }
 

@@ -49,6 +49,8 @@ pub enum IntrinsicsRefinement {
     /// fx, fy, cx, cy, k1, k2, p1, p2.
     Standard,
     /// All nine, k3 included.
+    ///
+    /// Under both, a camera's k2 or k3 that its initial intrinsics hold at zero stays there.
     Full,
 }
 
@@ -167,7 +169,7 @@ pub fn calibrate(
         intrinsics: initial.iter().map(|(_, k)| *k).collect(),
         boards: starts.poses,
     };
-    let active = active_parameters(n_cams, tree.root, options.intrinsics);
+    let active = active_parameters(initial, tree.root, options.intrinsics);
     let initial_rms = rms(&state, &observations);
     // 3. Robust pass, outlier rejection, final pass.
     let iterations = adjust(&mut state, &mut observations, &active, options, progress)?;
@@ -450,18 +452,22 @@ fn observations_of(
 }
 
 /// Which of each camera's parameters the solver moves: the pose of all but the root, and the
-/// intrinsics that `refinement` names.
+/// intrinsics that `refinement` names, less k2 and k3 where the camera's initial intrinsics hold
+/// them at zero exactly (a fit never lands there: [`crate::intrinsics`] held them, as its views'
+/// corners did not reach far enough out, and the same views cannot free them here).
 fn active_parameters(
-    n_cams: usize,
+    initial: &[(String, Intrinsics)],
     root: usize,
     refinement: IntrinsicsRefinement,
 ) -> Vec<[bool; CAM]> {
-    let mut active = vec![[true; CAM]; n_cams];
+    let mut active = vec![[true; CAM]; initial.len()];
     for (c, mask) in active.iter_mut().enumerate() {
+        let distortion = initial[c].1.distortion;
         for (j, a) in mask.iter_mut().enumerate() {
             *a = match j {
                 0..6 => c != root,
-                14 => refinement == IntrinsicsRefinement::Full,
+                11 => refinement != IntrinsicsRefinement::Fixed && distortion.k2 != 0.0,
+                14 => refinement == IntrinsicsRefinement::Full && distortion.k3 != 0.0,
                 _ => refinement != IntrinsicsRefinement::Fixed,
             };
         }

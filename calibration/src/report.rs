@@ -1,4 +1,5 @@
-//! Calibration reports: the residual histogram and per-camera RMS as a PNG, and a text summary.
+//! Calibration reports: the residual histogram and per-camera RMS as a PNG, a text summary, and
+//! where one camera's board corners fell (its coverage map).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -6,6 +7,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use crate::CalibrationError;
+use crate::intrinsics::{COVERAGE_GRID, Coverage, REACH_FOR_K3};
 use crate::multicam::Calibration;
 
 fn plot_error(path: &Path) -> impl Fn(String) -> CalibrationError + '_ {
@@ -128,4 +130,91 @@ pub fn summary(calibration: &Calibration) -> String {
         calibration.iterations
     );
     out
+}
+
+/// Writes the coverage map of `camera` (a `width × height` image): every corner of the views
+/// used as a dot, the cells of the coverage grid with corners shaded, and the circle at
+/// [`REACH_FOR_K3`] of the half-diagonal beyond which k3 is the data's to fix.
+pub fn write_coverage(
+    camera: &str,
+    (width, height): (u32, u32),
+    coverage: &Coverage,
+    path: &Path,
+) -> Result<(), CalibrationError> {
+    let fail = plot_error(path);
+    let (w, h) = (f64::from(width), f64::from(height));
+    let scale = 900.0 / w.max(h);
+    let size = ((w * scale) as u32 + 80, (h * scale) as u32 + 110);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "{camera}: {} corners; {} of {} cells, reach {:.0} % of the half-diagonal",
+                coverage.corners.len(),
+                coverage.cells,
+                coverage.of_cells,
+                coverage.reach * 100.0
+            ),
+            ("sans-serif", 20),
+        )
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(45)
+        // Image rows grow downwards.
+        .build_cartesian_2d(0.0..w, h..0.0)
+        .map_err(|e| fail(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("u, px")
+        .y_desc("v, px")
+        .draw()
+        .map_err(|e| fail(e.to_string()))?;
+    let (columns, rows) = COVERAGE_GRID;
+    let (cw, ch) = (w / columns as f64, h / rows as f64);
+    let covered = |c: usize, r: usize| {
+        coverage.corners.iter().any(|p| {
+            (p[0] / cw).floor() as usize == c.min(columns - 1)
+                && (p[1] / ch).floor() as usize == r.min(rows - 1)
+        })
+    };
+    chart
+        .draw_series(
+            (0..rows)
+                .flat_map(|r| (0..columns).map(move |c| (c, r)))
+                .map(|(c, r)| {
+                    let style = if covered(c, r) {
+                        GREEN.mix(0.25).filled()
+                    } else {
+                        RED.mix(0.08).filled()
+                    };
+                    let (x, y) = (c as f64 * cw, r as f64 * ch);
+                    Rectangle::new([(x, y), (x + cw, y + ch)], style)
+                }),
+        )
+        .map_err(|e| fail(e.to_string()))?;
+    let radius = REACH_FOR_K3 * (w / 2.0).hypot(h / 2.0);
+    let circle: Vec<(f64, f64)> = (0..=180)
+        .map(|i| {
+            let a = f64::from(i) / 180.0 * std::f64::consts::TAU;
+            (
+                (w / 2.0 + radius * a.cos()).clamp(0.0, w),
+                (h / 2.0 + radius * a.sin()).clamp(0.0, h),
+            )
+        })
+        .collect();
+    chart
+        .draw_series(LineSeries::new(circle, BLACK.mix(0.5)))
+        .map_err(|e| fail(e.to_string()))?;
+    chart
+        .draw_series(
+            coverage
+                .corners
+                .iter()
+                .map(|p| Circle::new((p[0], p[1]), 2, BLUE.filled())),
+        )
+        .map_err(|e| fail(e.to_string()))?;
+    root.present().map_err(|e| fail(e.to_string()))?;
+    Ok(())
 }

@@ -17,7 +17,9 @@ use crate::board::Board;
 use crate::camera::{Camera, Intrinsics};
 use crate::images::{self, ImageSet};
 use crate::interop::{self, CameraExport};
-use crate::intrinsics::{self, IntrinsicsOptions, IntrinsicsReport};
+use crate::intrinsics::{
+    self, Coverage, IntrinsicsOptions, IntrinsicsReport, IntrinsicsSigma, ModelChoice,
+};
 use crate::markers::{BoardPoints, DetectorConfig, MarkerDetector, detector};
 use crate::multicam::{self, IntrinsicsRefinement};
 use crate::tracking::{ObjectModel, Track, TrackerOptions};
@@ -158,7 +160,8 @@ impl From<&Camera> for CameraSummary {
 pub struct IntrinsicsRun {
     pub camera: Camera,
     pub report: IntrinsicsReport,
-    /// The aniposelib file first, then the OpenCV and ROS files beside it.
+    /// The aniposelib file first, then the OpenCV and ROS files beside it, then the coverage
+    /// map (`.coverage.png`).
     pub files: Vec<PathBuf>,
 }
 
@@ -168,6 +171,11 @@ pub struct IntrinsicsSummary {
     pub camera: CameraSummary,
     pub rms_px: f64,
     pub views_used: usize,
+    /// Each parameter's standard deviation.
+    pub sigma: IntrinsicsSigma,
+    pub coverage: Coverage,
+    pub model: ModelChoice,
+    pub warnings: Vec<String>,
     pub files: Vec<PathBuf>,
 }
 
@@ -181,6 +189,10 @@ impl IntrinsicsRun {
             camera: (&self.camera).into(),
             rms_px: self.report.rms,
             views_used: self.views_used(),
+            sigma: self.report.sigma,
+            coverage: self.report.coverage.clone(),
+            model: self.report.model.clone(),
+            warnings: self.report.warnings.clone(),
             files: self.files.clone(),
         }
     }
@@ -219,6 +231,16 @@ impl fmt::Display for IntrinsicsRun {
             self.report.rms,
             self.views_used()
         )?;
+        let s = &self.report.sigma;
+        writeln!(
+            f,
+            "  σ: fx {:.2} fy {:.2} cx {:.2} cy {:.2} k1 {:.5} k2 {:.5} p1 {:.6} p2 {:.6} k3 {:.5}",
+            s.fx, s.fy, s.cx, s.cy, s.k1, s.k2, s.p1, s.p2, s.k3
+        )?;
+        writeln!(f, "  distortion model: {}", self.report.model.reason)?;
+        for w in &self.report.warnings {
+            writeln!(f, "warning: {}: {w}", self.camera.name)?;
+        }
         for path in &self.files {
             writeln!(f, "wrote {}", path.display())?;
         }
@@ -228,7 +250,8 @@ impl fmt::Display for IntrinsicsRun {
 
 /// Calibrates the camera `name` from every image in `images` showing `board` (read from
 /// `board_file`, named in errors) and writes `out` (aniposelib) with its OpenCV and ROS files
-/// beside it. Calibrated alone, the camera is its own world frame: no pose in those files.
+/// beside it, and the coverage map of its corners (`.coverage.png`). Calibrated alone, the
+/// camera is its own world frame: no pose in those files.
 pub fn calibrate_intrinsics(
     board: &Board,
     board_file: &Path,
@@ -281,8 +304,11 @@ pub fn calibrate_intrinsics(
         rms_px: Some(report.rms),
         with_pose: false,
     }];
+    let coverage = out.with_extension("coverage.png");
+    crate::report::write_coverage(name, size, &report.coverage, &coverage)?;
     let files = std::iter::once(out.to_owned())
         .chain(interop::write_beside(out, &exports)?)
+        .chain(std::iter::once(coverage))
         .collect();
     Ok(IntrinsicsRun {
         camera,
@@ -435,10 +461,16 @@ pub fn calibrate_rig(
     {
         let report = report?;
         note(format!(
-            "{name}: {} board views, initial intrinsics RMS {:.3} px",
+            "{name}: {} board views, initial intrinsics RMS {:.3} px, fx {:.1} ± {:.1}; {}",
             own.iter().filter(|(_, p)| !p.is_empty()).count(),
-            report.rms
+            report.rms,
+            report.intrinsics.fx,
+            report.sigma.fx,
+            report.model.reason
         ));
+        for w in &report.warnings {
+            note(format!("warning: {name}: {w}"));
+        }
         initial.push((name.clone(), report.intrinsics));
     }
     let adjustment = multicam::Options {

@@ -197,11 +197,18 @@ fn intrinsics_are_calibrated_from_a_folder() {
         .unwrap_or_else(|e| panic!("stdout is not JSON ({e}): {}", ok(&output)));
     assert_eq!(summary["camera"]["name"], "left", "{summary}");
     assert_eq!(summary["camera"]["intrinsics"]["fx"].as_f64(), Some(k.fx));
+    // The aniposelib file, the OpenCV and ROS files, the coverage map.
     assert_eq!(
         summary["files"].as_array().map(Vec::len),
-        Some(3),
+        Some(4),
         "{summary}"
     );
+    assert!(out.with_extension("coverage.png").is_file());
+    // Each parameter with its standard deviation, and what chose the distortion model.
+    let sigma_fx = summary["sigma"]["fx"].as_f64().unwrap_or(f64::NAN);
+    assert!(sigma_fx > 0.0 && sigma_fx < 0.01 * k.fx, "{summary}");
+    assert!(summary["model"]["reason"].is_string(), "{summary}");
+    assert!(summary["warnings"].is_array(), "{summary}");
     assert!(String::from_utf8_lossy(&output.stderr).contains("left: fx"));
     // An empty folder and a folder of blank images are named.
     let empty = dir.path().join("empty");

@@ -91,7 +91,8 @@ fn a_rig_calibrated_from_images_loads_in_aniposelib() {
         "kind = \"charuco\"\nsquares_x = 5\nsquares_y = 7\nsquare_length = 0.08\nmarker_length = 0.06\ndictionary = \"DICT_4X4_50\"\n",
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let out = dir.path().join("calibration.toml");
+    // In a folder that does not exist yet: it is made before the work.
+    let out = dir.path().join("calibrated").join("calibration.toml");
     let board = calibration::board::Board::load(&board_file).unwrap_or_else(|e| panic!("{e}"));
     let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
     let options = calibration::workflow::RigOptions {
