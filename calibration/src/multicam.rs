@@ -94,6 +94,12 @@ pub struct CameraStats {
     pub outliers: usize,
     /// Over its inlier observations, pixels (per point).
     pub rms: f64,
+    /// The standard deviation of its centre (m) and of its orientation (rad) from the bundle
+    /// adjustment, relative to the spanning tree's root camera (zero for the root itself, whose
+    /// pose fixes the gauge): the cameras with the largest need more views shared with the
+    /// others.
+    pub sigma_centre: f64,
+    pub sigma_angle: f64,
 }
 
 /// The calibrated rig.
@@ -178,7 +184,14 @@ pub fn calibrate(
     let t_world_root = options.t_world_board * state.boards[world].inverse();
     let cameras = cameras_in_world(initial, &state, t_world_root.inverse());
     let board_poses = boards_in_world(&state, &starts.frames, t_world_root, n_frames);
-    let fit = InlierFit::of(initial, views, &t_cam_board, &observations, &lengths);
+    let mut fit = InlierFit::of(initial, views, &t_cam_board, &observations, &lengths);
+    for (s, (centre, angle)) in fit.stats.iter_mut().zip(pose_uncertainty(
+        &state,
+        &observations,
+        &Layout::of(&active),
+    )) {
+        (s.sigma_centre, s.sigma_angle) = (centre, angle);
+    }
     Ok(Calibration {
         cameras,
         board_poses,
@@ -590,6 +603,8 @@ impl InlierFit {
                 observations: 0,
                 outliers: 0,
                 rms: 0.0,
+                sigma_centre: 0.0,
+                sigma_angle: 0.0,
             })
             .collect();
         let mut residuals = Vec::new();
@@ -615,6 +630,46 @@ impl InlierFit {
             rms: (sq / n.max(1) as f64).sqrt(),
         }
     }
+}
+
+/// Each camera's (σ centre, m; σ orientation, rad) at the solution `state`: the camera block of
+/// the inverse Gauss–Newton matrix with the board poses eliminated (the Schur complement,
+/// undamped), scaled by the residuals' variance per degree of freedom. A pose step is a left
+/// update (ω in the camera's frame, then v added to its translation), so to first order the
+/// centre moves by −Rᵀv: its σ is that of v, and the orientation's that of ω. NaN where the
+/// system does not invert.
+fn pose_uncertainty(
+    state: &State,
+    observations: &[Observation],
+    layout: &Layout,
+) -> Vec<(f64, f64)> {
+    let n_cams = state.poses.len();
+    let normal = NormalEquations::of(state, observations, None);
+    let ReducedSystem { s, .. } = ReducedSystem::of(&normal, layout, 0.0);
+    let inliers: Vec<&Observation> = observations.iter().filter(|o| o.inlier).collect();
+    let sq: f64 = inliers
+        .iter()
+        .filter_map(|o| residual(state, o))
+        .map(|r| r.norm_squared())
+        .sum();
+    let unknowns = layout.dim + 6 * state.boards.len();
+    let variance = sq / (2 * inliers.len()).saturating_sub(unknowns).max(1) as f64;
+    let Some(inverse) = s.cholesky().map(|c| c.inverse()) else {
+        return vec![(f64::NAN, f64::NAN); n_cams];
+    };
+    (0..n_cams)
+        .map(|c| {
+            let sum = |range: std::ops::Range<usize>| -> f64 {
+                layout.index[c]
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, j)| range.contains(j))
+                    .map(|(a, _)| inverse[(layout.offset[c] + a, layout.offset[c] + a)])
+                    .sum()
+            };
+            ((variance * sum(3..6)).sqrt(), (variance * sum(0..3)).sqrt())
+        })
+        .collect()
 }
 
 /// Residual (projected − observed) of one observation; `None` behind the camera.

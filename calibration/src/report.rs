@@ -111,14 +111,23 @@ pub fn summary(calibration: &Calibration) -> String {
     }
     let _ = writeln!(
         out,
-        "camera     views  points  outliers  RMS px   centre (world, m)"
+        "camera     views  points  outliers  RMS px   σ centre mm  σ angle °   centre (world, m)"
     );
     for (s, cam) in calibration.stats.iter().zip(&calibration.cameras) {
         let c = cam.centre();
         let _ = writeln!(
             out,
-            "{:<10} {:>5}  {:>6}  {:>8}  {:>6.3}   [{:+.3}, {:+.3}, {:+.3}]",
-            s.name, s.views, s.observations, s.outliers, s.rms, c.x, c.y, c.z
+            "{:<10} {:>5}  {:>6}  {:>8}  {:>6.3}   {:>11.3}  {:>9.4}   [{:+.3}, {:+.3}, {:+.3}]",
+            s.name,
+            s.views,
+            s.observations,
+            s.outliers,
+            s.rms,
+            s.sigma_centre * 1e3,
+            s.sigma_angle.to_degrees(),
+            c.x,
+            c.y,
+            c.z
         );
     }
     let _ = writeln!(

@@ -352,6 +352,9 @@ pub struct RigCameraSummary {
     pub rms_px: Option<f64>,
     pub views: Option<usize>,
     pub outliers: Option<usize>,
+    /// σ of the camera's centre (m) and orientation (rad) relative to the root camera.
+    pub sigma_centre_m: Option<f64>,
+    pub sigma_angle_rad: Option<f64>,
 }
 
 /// [`RigRun`] for `--json`.
@@ -384,6 +387,8 @@ impl RigRun {
                         rms_px: stats.map(|s| s.rms),
                         views: stats.map(|s| s.views),
                         outliers: stats.map(|s| s.outliers),
+                        sigma_centre_m: stats.map(|s| s.sigma_centre),
+                        sigma_angle_rad: stats.map(|s| s.sigma_angle),
                     }
                 })
                 .collect(),

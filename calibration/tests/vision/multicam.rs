@@ -87,8 +87,14 @@ fn sixteen_cameras_from_noisy_corners() -> Result<(), CalibrationError> {
     );
     for s in &result.stats {
         println!(
-            "  {}: {} views, {} points, {} outliers, RMS {:.4}",
-            s.name, s.views, s.observations, s.outliers, s.rms
+            "  {}: {} views, {} points, {} outliers, RMS {:.4}, σ centre {:.3} mm, σ angle {:.4}°",
+            s.name,
+            s.views,
+            s.observations,
+            s.outliers,
+            s.rms,
+            s.sigma_centre * 1e3,
+            s.sigma_angle.to_degrees()
         );
     }
     assert!(centre < 3e-3, "camera centres within 3 mm: {centre}");
@@ -102,6 +108,49 @@ fn sixteen_cameras_from_noisy_corners() -> Result<(), CalibrationError> {
         "RMS {} vs floor {floor}",
         result.rms
     );
+    Ok(())
+}
+
+#[test]
+fn the_camera_with_fewest_views_reports_the_largest_uncertainty() -> Result<(), CalibrationError> {
+    let truth = ring_rig(8, 1.8, 1280, 800, 900.0, 7);
+    let board = rig_board();
+    let poses = board_motion(80, (0.4, 0.56), (1.2, 0.8), 0.8, 11);
+    let all = project_views(&truth, &board.points(), &poses, 0.3, 8, 13);
+    // cam05 keeps one view in six.
+    let mut kept = 0;
+    let views: Vec<View> = all
+        .into_iter()
+        .filter(|v| {
+            v.camera != 5 || {
+                kept += 1;
+                kept % 6 == 0
+            }
+        })
+        .collect();
+    let result = calibrate(&truth, &board, &views, poses[0])?;
+    for s in &result.stats {
+        println!(
+            "  {}: {} views, σ centre {:.3} mm, σ angle {:.4}°",
+            s.name,
+            s.views,
+            s.sigma_centre * 1e3,
+            s.sigma_angle.to_degrees()
+        );
+    }
+    let stats = &result.stats;
+    assert!(
+        stats
+            .iter()
+            .all(|s| s.sigma_centre.is_finite() && s.sigma_angle.is_finite())
+    );
+    // One camera is the gauge (zero); every other has a positive σ.
+    assert_eq!(stats.iter().filter(|s| s.sigma_angle <= 1e-12).count(), 1);
+    let most = stats
+        .iter()
+        .max_by(|a, b| a.sigma_angle.total_cmp(&b.sigma_angle))
+        .map(|s| s.name.as_str());
+    assert_eq!(most, Some("cam05"), "{stats:?}");
     Ok(())
 }
 
