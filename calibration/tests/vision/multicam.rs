@@ -85,18 +85,7 @@ fn sixteen_cameras_from_noisy_corners() -> Result<(), CalibrationError> {
         angle.to_degrees(),
         result.iterations
     );
-    for s in &result.stats {
-        println!(
-            "  {}: {} views, {} points, {} outliers, RMS {:.4}, σ centre {:.3} mm, σ angle {:.4}°",
-            s.name,
-            s.views,
-            s.observations,
-            s.outliers,
-            s.rms,
-            s.sigma_centre * 1e3,
-            s.sigma_angle.to_degrees()
-        );
-    }
+    print!("{}", calibration::report::summary(&result));
     assert!(centre < 3e-3, "camera centres within 3 mm: {centre}");
     assert!(
         angle < 0.2f64.to_radians(),
