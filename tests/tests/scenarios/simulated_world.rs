@@ -335,6 +335,16 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
                 assert_eq!(simulated[key], wall[key], "{key}: {what}");
             }
         }
+        // Knocked off the table on both clocks, within a tick of each other: where it comes to
+        // rest on the floor is chaos (0.67 and 0.83 m of COM error on one run), not the clock.
+        let fell = |v: &serde_json::Value| {
+            v["failure"]
+                .as_str()
+                .is_some_and(|f| f.contains("left the table"))
+        };
+        if fell(simulated) && fell(&wall) {
+            continue;
+        }
         let com = |v: &serde_json::Value| v["com_error_m"].as_f64().unwrap_or(f64::NAN);
         let (a, b) = (com(simulated), com(&wall));
         assert!(
