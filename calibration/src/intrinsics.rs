@@ -77,9 +77,14 @@ pub struct IntrinsicsSigma {
 }
 
 impl IntrinsicsSigma {
-    /// The focal lengths' larger relative standard deviation.
+    /// The focal lengths' larger relative standard deviation (NaN when either is).
     pub fn focal_share(&self, k: &Intrinsics) -> f64 {
-        (self.fx / k.fx).max(self.fy / k.fy)
+        let (x, y) = (self.fx / k.fx, self.fy / k.fy);
+        if x.is_nan() || y.is_nan() {
+            f64::NAN
+        } else {
+            x.max(y)
+        }
     }
 }
 
@@ -328,7 +333,11 @@ impl Problem<'_> {
                     round.sigma.focal_share(&round.intrinsics),
                     held.sigma.focal_share(&held.intrinsics),
                 );
-                if held_share > free_share * SIGMA_SLACK {
+                // A σ that is not a number keeps the free model.
+                if held_share.is_nan()
+                    || free_share.is_nan()
+                    || held_share > free_share * SIGMA_SLACK
+                {
                     let kept = format!(
                         "{name} kept: {short}, but holding it at zero leaves the focal length less certain (σ {:.1} % against {:.1} %)",
                         held_share * 100.0,
@@ -363,7 +372,9 @@ impl Problem<'_> {
 fn warnings(round: &Round, coverage: &Coverage, options: &IntrinsicsOptions) -> Vec<String> {
     let (k, sigma) = (&round.intrinsics, &round.sigma);
     let mut warnings = Vec::new();
-    if sigma.focal_share(k) > options.max_focal_sigma {
+    // A σ that is not a number warns too.
+    let focal = sigma.focal_share(k);
+    if focal.is_nan() || focal > options.max_focal_sigma {
         warnings.push(format!(
             "the focal length is uncertain: fx {:.1} ± {:.1}, fy {:.1} ± {:.1} px (over {:.0} %); add views with the board tilted 30–45° at several distances",
             k.fx,
@@ -373,7 +384,8 @@ fn warnings(round: &Round, coverage: &Coverage, options: &IntrinsicsOptions) -> 
             options.max_focal_sigma * 100.0
         ));
     }
-    if sigma.cx.max(sigma.cy) > options.max_centre_sigma_px {
+    let centre = sigma.cx.max(sigma.cy);
+    if sigma.cx.is_nan() || sigma.cy.is_nan() || centre > options.max_centre_sigma_px {
         warnings.push(format!(
             "the principal point is uncertain: cx {:.1} ± {:.1}, cy {:.1} ± {:.1} px (over {} px); add tilted views all over the image",
             k.cx, sigma.cx, k.cy, sigma.cy, options.max_centre_sigma_px
@@ -727,4 +739,41 @@ pub fn calibrate_many(
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_standard_deviation_that_is_not_a_number_warns() {
+        let intrinsics = Intrinsics::ideal(640, 480, 500.0);
+        let round = Round {
+            chosen: Vec::new(),
+            intrinsics,
+            sigma: IntrinsicsSigma {
+                fx: 0.5,
+                fy: f64::NAN,
+                cx: 0.5,
+                cy: f64::NAN,
+                ..IntrinsicsSigma::default()
+            },
+            fit: ViewFit {
+                reports: Vec::new(),
+                sq: 0.0,
+                count: 0,
+                rms_used: Vec::new(),
+            },
+        };
+        assert!(round.sigma.focal_share(&intrinsics).is_nan());
+        let coverage = Coverage {
+            reach: 0.9,
+            cells: 48,
+            of_cells: 48,
+            corners: Vec::new(),
+        };
+        let warnings = warnings(&round, &coverage, &IntrinsicsOptions::default());
+        assert_eq!(warnings.len(), 2, "{warnings:?}");
+        assert!(warnings[0].contains("focal length") && warnings[1].contains("principal point"));
+    }
 }
