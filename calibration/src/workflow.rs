@@ -163,6 +163,8 @@ pub struct IntrinsicsRun {
     /// The aniposelib file first, then the OpenCV and ROS files beside it, then the coverage
     /// map (`.coverage.png`).
     pub files: Vec<PathBuf>,
+    /// Why the coverage map could not be drawn, if it could not.
+    pub plot_warning: Option<String>,
 }
 
 /// [`IntrinsicsRun`] for `--json`.
@@ -192,7 +194,10 @@ impl IntrinsicsRun {
             sigma: self.report.sigma,
             coverage: self.report.coverage.clone(),
             model: self.report.model.clone(),
-            warnings: self.report.warnings.clone(),
+            warnings: (self.report.warnings.iter())
+                .chain(&self.plot_warning)
+                .cloned()
+                .collect(),
             files: self.files.clone(),
         }
     }
@@ -238,7 +243,7 @@ impl fmt::Display for IntrinsicsRun {
             s.fx, s.fy, s.cx, s.cy, s.k1, s.k2, s.p1, s.p2, s.k3
         )?;
         writeln!(f, "  distortion model: {}", self.report.model.reason)?;
-        for w in &self.report.warnings {
+        for w in self.report.warnings.iter().chain(&self.plot_warning) {
             writeln!(f, "warning: {}: {w}", self.camera.name)?;
         }
         for path in &self.files {
@@ -304,16 +309,24 @@ pub fn calibrate_intrinsics(
         rms_px: Some(report.rms),
         with_pose: false,
     }];
-    let coverage = out.with_extension("coverage.png");
-    crate::report::write_coverage(name, size, &report.coverage, &coverage)?;
-    let files = std::iter::once(out.to_owned())
+    let mut files: Vec<PathBuf> = std::iter::once(out.to_owned())
         .chain(interop::write_beside(out, &exports)?)
-        .chain(std::iter::once(coverage))
         .collect();
+    // A machine without the plot's fonts still gets its calibration.
+    let coverage = out.with_extension("coverage.png");
+    let plot_warning = match crate::report::write_coverage(name, size, &report.coverage, &coverage)
+    {
+        Ok(()) => {
+            files.push(coverage);
+            None
+        }
+        Err(e) => Some(format!("no coverage map: {e}")),
+    };
     Ok(IntrinsicsRun {
         camera,
         report,
         files,
+        plot_warning,
     })
 }
 
