@@ -100,6 +100,9 @@ pub struct Coverage {
     /// Every corner of the views used, pixels.
     #[serde(skip)]
     pub corners: Vec<[f64; 2]>,
+    /// Per cell of the grid, row by row: whether a corner fell in it.
+    #[serde(skip)]
+    pub covered: Vec<bool>,
 }
 
 impl Coverage {
@@ -124,6 +127,7 @@ impl Coverage {
             cells: covered.iter().filter(|c| **c).count(),
             of_cells: columns * rows,
             corners,
+            covered,
         }
     }
 }
@@ -354,16 +358,13 @@ impl Problem<'_> {
                 round = held;
             }
             held_names.push(name);
-            if name == "k3" {
-                model.k3 = false;
-            } else {
-                model.k2 = false;
-            }
             model.reason = format!(
                 "{} held at zero: {short}; the focal length is as certain without it",
                 held_names.join(" and ")
             );
         }
+        model.k3 &= !held_names.contains(&"k3");
+        model.k2 = !held_names.contains(&"k2");
         Ok((round, model))
     }
 }
@@ -771,6 +772,7 @@ mod tests {
             cells: 48,
             of_cells: 48,
             corners: Vec::new(),
+            covered: vec![true; 48],
         };
         let warnings = warnings(&round, &coverage, &IntrinsicsOptions::default());
         assert_eq!(warnings.len(), 2, "{warnings:?}");

@@ -182,18 +182,12 @@ pub fn write_coverage(
         .map_err(|e| fail(e.to_string()))?;
     let (columns, rows) = COVERAGE_GRID;
     let (cw, ch) = (w / columns as f64, h / rows as f64);
-    let covered = |c: usize, r: usize| {
-        coverage.corners.iter().any(|p| {
-            (p[0] / cw).floor() as usize == c.min(columns - 1)
-                && (p[1] / ch).floor() as usize == r.min(rows - 1)
-        })
-    };
     chart
         .draw_series(
             (0..rows)
                 .flat_map(|r| (0..columns).map(move |c| (c, r)))
                 .map(|(c, r)| {
-                    let style = if covered(c, r) {
+                    let style = if coverage.covered.get(r * columns + c) == Some(&true) {
                         GREEN.mix(0.25).filled()
                     } else {
                         RED.mix(0.08).filled()

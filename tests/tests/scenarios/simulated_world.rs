@@ -67,9 +67,7 @@ fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
     let worst = loop {
         std::thread::sleep(Duration::from_millis(100));
         let (q, _) = physics
-            .world
             .lock()
-            .unwrap_or_else(|p| p.into_inner())
             .hand_joints()
             .unwrap_or_else(|e| panic!("{e}"));
         let worst = q
@@ -104,12 +102,7 @@ fn the_drivers_pd_moves_the_physical_fingers_and_the_arm_carries_the_palm() {
         })
         .unwrap_or_else(|e| panic!("{e}"));
     std::thread::sleep(Duration::from_millis(50));
-    let palm = physics
-        .world
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .palm_pose()
-        .unwrap_or_else(|e| panic!("{e}"));
+    let palm = physics.lock().palm_pose().unwrap_or_else(|e| panic!("{e}"));
     let arm = XArm6::builtin().unwrap_or_else(|e| panic!("{e}"));
     let q = rig.arm_emulator.joint_reader()();
     let expected = scene.t_world_robot_base()
@@ -158,12 +151,7 @@ fn replay_on_the_simulated_clock() -> Ending {
         &teleop::session::EStop::default(),
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
-    let palm = physics
-        .world
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .palm_pose()
-        .unwrap_or_else(|e| panic!("{e}"));
+    let palm = physics.lock().palm_pose().unwrap_or_else(|e| panic!("{e}"));
     let q = palm.rotation.quaternion().coords;
     let t = palm.translation.vector;
     let ending = (

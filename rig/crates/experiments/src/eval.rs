@@ -325,13 +325,7 @@ impl Stage {
     fn replay(&self, plan: &Plan, replay_config: &ReplayConfig, settle: f64) -> Replayed {
         let sampler = Sampler::start(self.physics.world.clone(), self.clock.clone());
         let (sender, receiver) = std::sync::mpsc::channel();
-        let world_time = || {
-            self.physics
-                .world
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .time()
-        };
+        let world_time = || self.physics.lock().time();
         let (wall_start, world_start) = (Instant::now(), world_time());
         let executed: Result<_> = replay::execute(
             self.rig.runtime.handle(),

@@ -165,8 +165,9 @@ pub fn tabulate(
         entries.extend(results.iter().map(|r| EpisodeEntry::of(config, r)));
         rows.push(table::summarize(task, method, config.noise, results, seed));
     }
-    // The groups are every task with every method, task by task.
-    if groups.len() / methods.len().max(1) > 1 {
+    let tasks: std::collections::BTreeSet<&str> =
+        groups.iter().map(|(c, _)| c.task.name()).collect();
+    if tasks.len() > 1 {
         let noise = groups.first().map_or(0.0, |(c, _)| c.noise);
         for method in methods {
             let strata: Vec<&[EpisodeResult]> = groups

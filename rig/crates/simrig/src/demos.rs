@@ -17,9 +17,7 @@ use crate::scene::Demonstration;
 
 /// The median of `values` (the upper one of an even count), NaN when there are none.
 pub fn median(values: &[f64]) -> f64 {
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    capture::pipeline::summary::median(values).unwrap_or(f64::NAN)
 }
 
 /// The episode name of the demo of `kind` by `demonstrator` ("teleop", "mocap") for `seed`.

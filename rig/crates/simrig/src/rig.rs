@@ -224,6 +224,12 @@ pub struct PhysicalWorld {
 }
 
 impl PhysicalWorld {
+    /// The world, locked; a thread that panicked holding it leaves it as it was (the physics
+    /// has no invariant a half-done step breaks).
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, World> {
+        self.world.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// `world` holds the objects; the Allegro hand is added where the arm at `arm_joints`
     /// carries it, at the home pose.
     pub fn new(

@@ -66,7 +66,8 @@ pub struct CaptureSummary {
     pub objects: Vec<ObjectSummary>,
 }
 
-fn median(values: &[f64]) -> Option<f64> {
+/// The median of `values` (the upper one of an even count), `None` when there are none.
+pub fn median(values: &[f64]) -> Option<f64> {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     sorted.get(sorted.len() / 2).copied()
