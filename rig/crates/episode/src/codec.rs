@@ -1,13 +1,15 @@
 //! How the cameras' videos are encoded: Motion-JPEG by default, lossless FFV1 or H.264 by choice.
 //!
-//! Every codec goes into the same `camNN.avi` container through OpenCV's `VideoWriter`, so every
+//! Every codec goes into the same `camNN.avi` container (FFV1 and H.264 through OpenCV's
+//! `VideoWriter`, Motion-JPEG through our own writer), so every
 //! reader of an episode (the exporter, recovery, the vision commands) opens them alike and a
 //! video says its own codec (its FourCC). The trade-off, measured with `rig bench video` and given
 //! in docs/episodes.md:
 //!
-//! - **Motion-JPEG** (default): every frame is a JPEG of its own, handed to the operating system
-//!   as it is written by OpenCV's built-in writer, so a crash loses no frame that was written; the
-//!   cheapest on the CPU, and the largest files.
+//! - **Motion-JPEG** (default): every frame is a JPEG of its own (libjpeg-turbo, quality 90; a
+//!   grey camera's frames as grey JPEGs), handed to the operating system as it is written, so a
+//!   crash loses no frame that was written; the cheapest on the CPU, and the largest files. The
+//!   AVI around them is written by the `mjpeg` module (OpenCV's writers: see there why not).
 //! - **FFV1**: lossless (every pixel as the camera gave it), intra-only; through FFmpeg.
 //! - **H.264** (libx264 through FFmpeg): the smallest files, the most CPU per frame; the encoder
 //!   holds frames back for its look-ahead, so a crash loses those, and a seek decodes from the
@@ -15,14 +17,14 @@
 
 use std::fmt;
 
-use opencv::videoio::{CAP_FFMPEG, CAP_OPENCV_MJPEG, VideoWriter};
+use opencv::videoio::{CAP_FFMPEG, VideoWriter};
 use serde::{Deserialize, Serialize};
 
 /// A camera video's codec.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum VideoCodec {
-    /// Motion-JPEG, OpenCV's own writer.
+    /// Motion-JPEG: libjpeg-turbo's frames in our AVI writer.
     #[default]
     Mjpeg,
     /// FFV1, lossless, through FFmpeg.
@@ -77,12 +79,9 @@ impl VideoCodec {
         VideoWriter::fourcc(a, b, c, d)
     }
 
-    /// The OpenCV back-end that writes it.
+    /// The OpenCV back-end that writes it (FFV1, H.264; Motion-JPEG has its own writer).
     pub(crate) fn backend(self) -> i32 {
-        match self {
-            VideoCodec::Mjpeg => CAP_OPENCV_MJPEG,
-            VideoCodec::Ffv1 | VideoCodec::H264 => CAP_FFMPEG,
-        }
+        CAP_FFMPEG
     }
 }
 

@@ -1102,21 +1102,7 @@ mod tests {
     }
 
     fn noise(seed: i32) -> Mat {
-        let mut image = Mat::new_rows_cols_with_default(
-            48,
-            64,
-            opencv::core::CV_8UC3,
-            opencv::core::Scalar::all(0.0),
-        )
-        .unwrap_or_else(|e| panic!("image: {e}"));
-        opencv::core::set_rng_seed(seed).unwrap_or_else(|e| panic!("seed: {e}"));
-        opencv::core::randu(
-            &mut image,
-            &opencv::core::Scalar::all(0.0),
-            &opencv::core::Scalar::all(255.0),
-        )
-        .unwrap_or_else(|e| panic!("noise: {e}"));
-        image
+        crate::tests::noise_image(48, 64, opencv::core::CV_8UC3, seed)
     }
 
     /// Images at the rate asked for, each with its frame-set's time and its markers, survive a

@@ -23,6 +23,7 @@
 
 mod codec;
 pub mod foxglove;
+mod mjpeg;
 mod robot;
 
 pub use codec::VideoCodec;
@@ -911,11 +912,57 @@ impl EpisodeWriter {
     }
 }
 
+/// What writes a video: ours for Motion-JPEG, OpenCV's FFmpeg back-end for the others.
+enum Writer {
+    Mjpeg(mjpeg::MjpegWriter),
+    OpenCv(VideoWriter),
+}
+
+impl Writer {
+    fn open(
+        path: &Path,
+        codec: VideoCodec,
+        fps: f64,
+        size: Size,
+        colour: bool,
+    ) -> Result<Self, EpisodeError> {
+        Ok(match codec {
+            VideoCodec::Mjpeg => Writer::Mjpeg(mjpeg::MjpegWriter::create(
+                path,
+                fps,
+                size.width as u32,
+                size.height as u32,
+            )?),
+            VideoCodec::Ffv1 | VideoCodec::H264 => {
+                Writer::OpenCv(open_writer(path, codec, fps, size, colour)?)
+            }
+        })
+    }
+
+    fn write(&mut self, path: &Path, frame: &Mat) -> Result<(), EpisodeError> {
+        match self {
+            Writer::Mjpeg(w) => w.write(frame),
+            Writer::OpenCv(w) => w.write(frame).map_err(video_error(path)),
+        }
+    }
+
+    fn finish(self, path: &Path) -> Result<(), EpisodeError> {
+        match self {
+            Writer::Mjpeg(w) => w.finish(),
+            Writer::OpenCv(mut w) => w.release().map_err(video_error(path)),
+        }
+    }
+}
+
 /// One camera's video, written by its worker.
 pub struct VideoRecorder {
     path: PathBuf,
-    writer: VideoWriter,
+    writer: Writer,
+    codec: VideoCodec,
+    fps: f64,
     size: Size,
+    /// The video holds colour frames (it is grey until its first frame is colour).
+    colour: bool,
     frames: u64,
     /// Some frames also go to the log as images, under this camera's name.
     images: Option<(ImageSink, String)>,
@@ -937,14 +984,43 @@ fn video_error(path: &Path) -> impl FnOnce(opencv::Error) -> EpisodeError + '_ {
     }
 }
 
+/// A writer of `codec` at `path`, grey or colour, opened or an error that says why not.
+fn open_writer(
+    path: &Path,
+    codec: VideoCodec,
+    fps: f64,
+    size: Size,
+    colour: bool,
+) -> Result<VideoWriter, EpisodeError> {
+    let fourcc = codec.fourcc().map_err(video_error(path))?;
+    let writer = VideoWriter::new_with_backend(
+        path.to_string_lossy().as_ref(),
+        codec.backend(),
+        fourcc,
+        fps,
+        size,
+        colour,
+    )
+    .map_err(video_error(path))?;
+    if !writer.is_opened().map_err(video_error(path))? {
+        return Err(EpisodeError::Video {
+            path: path.to_owned(),
+            detail: format!(
+                "OpenCV could not open it for writing {codec} (does the directory exist, is it writable; has OpenCV's FFmpeg back-end this encoder?)"
+            ),
+        });
+    }
+    Ok(writer)
+}
+
 impl VideoRecorder {
-    /// A Motion-JPEG AVI through OpenCV's own writer (no codec library needed; every frame
-    /// reaches the operating system as it is written).
+    /// A Motion-JPEG AVI (libjpeg-turbo's frames, each handed to the system as it is written).
     pub fn create(path: &Path, fps: f64, width: u32, height: u32) -> Result<Self, EpisodeError> {
         Self::create_with(path, fps, width, height, VideoCodec::Mjpeg)
     }
 
-    /// An AVI in `codec` ([`VideoCodec`]: what a crash costs with each).
+    /// An AVI in `codec` ([`VideoCodec`]: what a crash costs with each). The video is grey, as
+    /// the cameras of a marker rig are, unless its first frame is colour.
     pub fn create_with(
         path: &Path,
         fps: f64,
@@ -953,33 +1029,14 @@ impl VideoRecorder {
         codec: VideoCodec,
     ) -> Result<Self, EpisodeError> {
         let size = Size::new(width as i32, height as i32);
-        let fourcc = codec.fourcc().map_err(video_error(path))?;
-        let writer = VideoWriter::new_with_backend(
-            path.to_string_lossy().as_ref(),
-            codec.backend(),
-            fourcc,
-            fps,
-            size,
-            true,
-        )
-        .map_err(video_error(path))?;
-        if !writer.is_opened().map_err(video_error(path))? {
-            return Err(EpisodeError::Video {
-                path: path.to_owned(),
-                detail: format!(
-                    "OpenCV could not open it for writing {codec} (does the directory exist, is it writable{}?)",
-                    if codec == VideoCodec::Mjpeg {
-                        ""
-                    } else {
-                        "; has OpenCV's FFmpeg back-end this encoder"
-                    }
-                ),
-            });
-        }
+        let writer = Writer::open(path, codec, fps, size, false)?;
         Ok(Self {
             path: path.to_owned(),
             writer,
+            codec,
+            fps,
             size,
+            colour: false,
             frames: 0,
             images: None,
         })
@@ -992,7 +1049,9 @@ impl VideoRecorder {
         self
     }
 
-    /// Writes a frame (grey or BGR, of the video's size); returns its index.
+    /// Writes a frame (grey or BGR, of the video's size); returns its index. A grey video
+    /// takes a colour frame's luminance; a colour video (one whose first frame was colour, not
+    /// grey in three equal channels as a grey video decodes) takes a grey frame as grey BGR.
     pub fn write(&mut self, image: &Mat) -> Result<u64, EpisodeError> {
         let path = self.path.clone();
         if image.size().map_err(video_error(&path))? != self.size {
@@ -1005,17 +1064,31 @@ impl VideoRecorder {
                 ),
             });
         }
-        let colour;
-        let frame = if image.channels() == 1 {
-            let mut bgr = Mat::default();
-            opencv::imgproc::cvt_color_def(image, &mut bgr, opencv::imgproc::COLOR_GRAY2BGR)
-                .map_err(video_error(&path))?;
-            colour = bgr;
-            &colour
-        } else {
+        let is_colour = image.channels() == 3;
+        if self.frames == 0 && is_colour && !self.colour && !is_grey_bgr(image) {
+            // Nothing is written yet: OpenCV's writer is opened again, in colour (a JPEG
+            // says its own).
+            if let Writer::OpenCv(w) = &mut self.writer {
+                w.release().map_err(video_error(&path))?;
+                self.writer = Writer::open(&path, self.codec, self.fps, self.size, true)?;
+            }
+            self.colour = true;
+        }
+        let converted;
+        let frame = if is_colour == self.colour {
             image
+        } else {
+            let mut other = Mat::default();
+            let code = if self.colour {
+                opencv::imgproc::COLOR_GRAY2BGR
+            } else {
+                opencv::imgproc::COLOR_BGR2GRAY
+            };
+            opencv::imgproc::cvt_color_def(image, &mut other, code).map_err(video_error(&path))?;
+            converted = other;
+            &converted
         };
-        self.writer.write(frame).map_err(video_error(&path))?;
+        self.writer.write(&path, frame)?;
         if let Some((sink, camera)) = &self.images {
             sink.offer(camera, self.frames, frame)
                 .map_err(video_error(&path))?;
@@ -1029,11 +1102,27 @@ impl VideoRecorder {
     }
 
     /// Writes the index and closes the file.
-    pub fn finish(mut self) -> Result<u64, EpisodeError> {
-        let path = self.path.clone();
-        self.writer.release().map_err(video_error(&path))?;
+    pub fn finish(self) -> Result<u64, EpisodeError> {
+        self.writer.finish(&self.path)?;
         Ok(self.frames)
     }
+}
+
+/// Whether a BGR image's three channels are the same (a grey video decodes so).
+fn is_grey_bgr(image: &Mat) -> bool {
+    let mut channels = opencv::core::Vector::<Mat>::new();
+    if opencv::core::split(image, &mut channels).is_err() || channels.len() != 3 {
+        return false;
+    }
+    let differs = |a: usize, b: usize| {
+        let (Ok(x), Ok(y)) = (channels.get(a), channels.get(b)) else {
+            return true;
+        };
+        let mut diff = Mat::default();
+        opencv::core::absdiff(&x, &y, &mut diff).is_err()
+            || opencv::core::count_non_zero(&diff).map_or(true, |n| n > 0)
+    };
+    !differs(0, 1) && !differs(1, 2)
 }
 
 /// Reads a video's frames (also one cut short by a crash, through FFmpeg).
@@ -1858,6 +1947,119 @@ mod tests {
         assert_eq!((found.recovered.len(), found.busy.len()), (1, 0));
     }
 
+    /// An image of uniform noise (OpenCV's generator, seeded).
+    pub(crate) fn noise_image(rows: i32, cols: i32, typ: i32, seed: i32) -> Mat {
+        let mut image =
+            Mat::new_rows_cols_with_default(rows, cols, typ, opencv::core::Scalar::all(0.0))
+                .unwrap_or_else(|e| panic!("image: {e}"));
+        opencv::core::set_rng_seed(seed).unwrap_or_else(|e| panic!("seed: {e}"));
+        opencv::core::randu(
+            &mut image,
+            &opencv::core::Scalar::all(0.0),
+            &opencv::core::Scalar::all(255.0),
+        )
+        .unwrap_or_else(|e| panic!("noise: {e}"));
+        image
+    }
+
+    /// The frames ffprobe counts in a video (the FFmpeg tools, not our reader).
+    fn ffprobe_frames(video: &Path) -> u64 {
+        let output = std::process::Command::new("ffprobe")
+            .args(["-v", "error", "-select_streams", "v:0", "-count_frames"])
+            .args(["-show_entries", "stream=nb_read_frames", "-of", "csv=p=0"])
+            .arg(video)
+            .output()
+            .unwrap_or_else(|e| panic!("ffprobe (scripts/setup.sh installs ffmpeg): {e}"));
+        assert!(output.status.success(), "{output:?}");
+        let text = String::from_utf8_lossy(&output.stdout).trim().to_owned();
+        text.parse()
+            .unwrap_or_else(|e| panic!("ffprobe said {text:?}: {e}"))
+    }
+
+    #[test]
+    fn grey_frames_make_a_grey_video_and_colour_ones_a_colour_video_that_ffmpeg_reads() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let grey = noise_image(120, 160, opencv::core::CV_8UC1, 3);
+        let mut grey_bgr = Mat::default();
+        opencv::imgproc::cvt_color_def(&grey, &mut grey_bgr, opencv::imgproc::COLOR_GRAY2BGR)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut colour = grey_bgr.clone();
+        opencv::imgproc::rectangle(
+            &mut colour,
+            opencv::core::Rect::new(10, 10, 40, 40),
+            opencv::core::Scalar::new(255.0, 0.0, 0.0, 0.0),
+            -1,
+            opencv::imgproc::LINE_8,
+            0,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        // (first frame, then the rest, whether the video is colour)
+        let cases = [
+            ("grey", &grey, &grey_bgr, false),
+            ("grey-bgr", &grey_bgr, &grey, false),
+            ("colour", &colour, &grey, true),
+        ];
+        for (name, first, rest, colour) in cases {
+            for codec in VideoCodec::ALL {
+                let path = root.path().join(format!("{name}-{codec}.avi"));
+                let mut video = VideoRecorder::create_with(&path, 30.0, 160, 120, codec)
+                    .unwrap_or_else(|e| panic!("{e}"));
+                video.write(first).unwrap_or_else(|e| panic!("{e}"));
+                for _ in 0..4 {
+                    video.write(rest).unwrap_or_else(|e| panic!("{e}"));
+                }
+                assert_eq!(video.finish().unwrap_or_else(|e| panic!("{e}")), 5);
+                assert_eq!(ffprobe_frames(&path), 5, "{name} {codec}");
+                let frames = read_video(&path).unwrap_or_else(|e| panic!("{e}"));
+                assert_eq!(frames.len(), 5, "{name} {codec}");
+                // The blue square survives in colour; a grey video decodes to equal channels.
+                assert_eq!(!is_grey_bgr(&frames[0]), colour, "{name} {codec}");
+            }
+        }
+    }
+
+    /// A Motion-JPEG video whose recorder died (no index, no sizes in its header) still holds,
+    /// for FFmpeg and for OpenCV, every frame that was written.
+    #[test]
+    fn a_motion_jpeg_video_never_finished_reads_to_its_last_frame() {
+        let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+        let path = root.path().join("cut.avi");
+        let mut frame = Mat::new_rows_cols_with_default(
+            120,
+            160,
+            opencv::core::CV_8UC1,
+            opencv::core::Scalar::all(90.0),
+        )
+        .unwrap_or_else(|e| panic!("image: {e}"));
+        let mut video =
+            VideoRecorder::create(&path, 30.0, 160, 120).unwrap_or_else(|e| panic!("{e}"));
+        for k in 0..7 {
+            opencv::imgproc::circle(
+                &mut frame,
+                opencv::core::Point::new(20 + 15 * k, 60),
+                6,
+                opencv::core::Scalar::all(250.0),
+                -1,
+                opencv::imgproc::LINE_8,
+                0,
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
+            video.write(&frame).unwrap_or_else(|e| panic!("{e}"));
+            // Each frame is in the file as soon as it is written.
+            assert_eq!(count_frames(&path), k as u64 + 1);
+        }
+        // The recorder dies: no index, the header's sizes still 0.
+        drop(video);
+        assert_eq!(ffprobe_frames(&path), 7);
+        let frames = read_video(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(frames.len(), 7);
+        let mut grey = Mat::default();
+        opencv::imgproc::cvt_color_def(&frames[6], &mut grey, opencv::imgproc::COLOR_BGR2GRAY)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let psnr = opencv::core::psnr(&frame, &grey, 255.0).unwrap_or_else(|e| panic!("{e}"));
+        assert!(psnr > 35.0, "the last frame decodes at {psnr:.1} dB");
+    }
+
     #[test]
     fn a_disk_without_room_is_refused_before_anything_is_written() {
         let root = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
@@ -1878,22 +2080,8 @@ mod tests {
         let dir = writer.dir().to_owned();
         let mut video = VideoRecorder::create(&video_path(&dir, "cam00"), 30.0, 320, 240)
             .unwrap_or_else(|e| panic!("video: {e}"));
-        // Noise, as a camera's JPEG frames are tens of kilobytes (OpenCV's writer passes its
-        // buffer to the system every 32 KB or so).
-        let mut image = Mat::new_rows_cols_with_default(
-            240,
-            320,
-            opencv::core::CV_8UC3,
-            opencv::core::Scalar::all(0.0),
-        )
-        .unwrap_or_else(|e| panic!("image: {e}"));
-        opencv::core::set_rng_seed(7).unwrap_or_else(|e| panic!("seed: {e}"));
-        opencv::core::randu(
-            &mut image,
-            &opencv::core::Scalar::all(0.0),
-            &opencv::core::Scalar::all(255.0),
-        )
-        .unwrap_or_else(|e| panic!("noise: {e}"));
+        // Noise, as a camera's JPEG frames are tens of kilobytes.
+        let image = noise_image(240, 320, opencv::core::CV_8UC3, 7);
         let log = dir.join(LOG);
         let mut lengths = Vec::new();
         for k in 0..20 {
