@@ -14,6 +14,7 @@ pub mod pnp;
 pub mod registration;
 pub mod render;
 pub mod report;
+pub mod roi;
 pub mod synthetic;
 pub mod tracking;
 pub mod views;

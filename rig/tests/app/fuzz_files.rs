@@ -323,6 +323,11 @@ impl RigFixture {
             get("sync_tolerance_ms", "10.0")
         );
         let _ = writeln!(text, "replay = {}", get("replay", "\"in-step\""));
+        let _ = writeln!(
+            text,
+            "full_detection_every = {}",
+            get("full_detection_every", "10")
+        );
         if overrides.iter().any(|(k, _)| k == "trigger.port") {
             let _ = writeln!(text, "\n[trigger]\nport = {}", get("trigger.port", ""));
         }
@@ -375,13 +380,14 @@ impl RigFixture {
     }
 }
 
-const RIG_KEYS: [&str; 14] = [
+const RIG_KEYS: [&str; 15] = [
     "calibration",
     "objects",
     "task",
     "fps",
     "sync_tolerance_ms",
     "replay",
+    "full_detection_every",
     "trigger.port",
     "glove.listen",
     "glove.source",

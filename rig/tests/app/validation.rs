@@ -374,7 +374,7 @@ fn bad_rig_file_values_are_refused_naming_the_file_and_the_key() {
     let good = rig_file(
         dir.path(),
         "30.0",
-        "sync_tolerance_ms = 10.0",
+        "sync_tolerance_ms = 10.0\nfull_detection_every = 300",
         "width = 64\nexposure = 50",
     );
     if let Err(e) = rigfile::load(&good, Some(1.0)) {
@@ -388,6 +388,10 @@ fn bad_rig_file_values_are_refused_naming_the_file_and_the_key() {
     }
     for v in ["-1", "0", "nan", "inf", "1e300", "1000"] {
         cases.push(("fps", v.into(), String::new(), String::new()));
+    }
+    for v in ["0", "301", "4294967295"] {
+        let line = format!("full_detection_every = {v}");
+        cases.push(("full_detection_every", "30.0".into(), line, String::new()));
     }
     for (key, v) in [
         ("width", "0"),

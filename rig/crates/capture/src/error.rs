@@ -115,6 +115,9 @@ pub enum Error {
     /// A capture thread (a camera's, the trigger's) could not start.
     #[error(transparent)]
     Thread(std::io::Error),
+    /// A frame of camera `camera` that cannot be made grey for detection.
+    #[error("camera {camera}: {detail}")]
+    CameraFrame { camera: String, detail: String },
     /// The trigger thread panicked.
     #[error("the trigger thread panicked")]
     TriggerPanicked,

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use calibration::camera::Camera;
+pub use calibration::roi::RoiOptions;
 use calibration::tracking::{ObjectModel, TrackerOptions};
 use drivers::capture::{Device, DeviceSettings, FolderSource, FrameSource, VideoCaptureSource};
 use drivers::glove::SourceFilter;
@@ -81,6 +82,9 @@ pub struct CaptureSetup {
     pub cameras: Vec<CameraSetup>,
     /// Where the hand comes from; `None`: no hand.
     pub glove: Option<GloveStream>,
+    /// Where the cameras' markers are searched for (around the tracked ones, the whole frame
+    /// at intervals).
+    pub detection: RoiOptions,
 }
 
 /// The calibrated cameras and the tracked objects' models of a setup, every object on one
@@ -194,6 +198,7 @@ impl CaptureSetup {
             t_world_pelvis: None,
             kind: episode::EpisodeKind::Mocap,
             tracker: TrackerOptions::default(),
+            detection: self.detection,
             robot: None,
         })
     }
@@ -318,6 +323,7 @@ mod tests {
                 external_trigger: None,
             }],
             glove: None,
+            detection: RoiOptions::default(),
         }
     }
 

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use capture::Pipeline;
-use capture::setup::{CameraSetup, CaptureSetup, GloveStream, Models, Replay};
+use capture::setup::{CameraSetup, CaptureSetup, GloveStream, Models, Replay, RoiOptions};
 use drivers::allegro::driver::HandConfig;
 use drivers::allegro::settings::PdSettings;
 use drivers::glove::hands::PositionUnits;
@@ -41,6 +41,10 @@ struct Sections {
     fps: Option<f64>,
     #[serde(default)]
     sync_tolerance_ms: Option<f64>,
+    /// Markers are searched for around the tracked ones, and in the whole frame every this
+    /// many frames (1: every frame whole); 10 by default.
+    #[serde(default)]
+    full_detection_every: Option<u32>,
     /// Folder replays: "in-step" (image k of every folder is frame-set k, as fast as the machine
     /// allows) or "realtime" (each folder at `fps`, grouped by timestamp like live cameras).
     #[serde(default)]
@@ -334,6 +338,13 @@ impl RigFile {
             trigger: self.sections.trigger.as_ref().map(|t| t.port.clone()),
             cameras: keys.cameras.iter().map(CameraSection::setup).collect(),
             glove,
+            detection: RoiOptions {
+                full_every: self
+                    .sections
+                    .full_detection_every
+                    .unwrap_or(RoiOptions::default().full_every),
+                ..RoiOptions::default()
+            },
         };
         Ok(setup.open_with(models, seconds)?)
     }
@@ -513,6 +524,15 @@ fn check_values(
         return Err(Error::invalid(format!(
             "{what}: sync_tolerance_ms = {t}: must be more than 0 and at most {frame_ms:.1} (one frame at {} fps)",
             fps
+        )));
+    }
+    // A new marker is found within this many frames: at most 10 s of them.
+    let most = (fps * 10.0).ceil().max(1.0) as u32;
+    if let Some(n) = file.full_detection_every
+        && !(1..=most).contains(&n)
+    {
+        return Err(Error::invalid(format!(
+            "{what}: full_detection_every = {n}: must be at least 1 (every frame searched whole) and at most {most} (10 s at {fps} fps): a marker that comes into view is found within that many frames"
         )));
     }
     if let Some(t) = &file.trigger

@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use calibration::camera::Camera;
 use calibration::render::RenderSettings;
+use calibration::roi::RoiOptions;
 use calibration::tracking::TrackerOptions;
 use capture::{
     CameraInput, CaptureReport, Clock, Control, GloveInput, Pipeline, Progress, RecordSettings, run,
@@ -190,6 +191,7 @@ pub fn sim_pipeline(
             min_cameras: if config.task.is_some() { 2 } else { 1 },
             ..TrackerOptions::default()
         },
+        detection: RoiOptions::default(),
         robot: None,
     };
     Ok((pipeline, emulator))

@@ -9,6 +9,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use calibration::render::RenderSettings;
+use calibration::roi::RoiOptions;
 use calibration::tracking::TrackerOptions;
 use capture::{CameraInput, Clock, GloveInput, Pipeline};
 use drivers::arm::Arm;
@@ -251,6 +252,7 @@ impl TeleopCapture {
                 min_cameras: 2,
                 ..TrackerOptions::default()
             },
+            detection: RoiOptions::default(),
             robot: None,
         }
     }

@@ -138,9 +138,32 @@ pub(super) struct Tracking {
     pub(super) options: TrackerOptions,
     /// Each object's pose in the last set, while tracked.
     pub(super) previous: Vec<Option<Isometry3<f64>>>,
+    /// Tell the camera workers where the tracked objects are (they search for markers around
+    /// what they track, not in every whole frame).
+    pub(super) hint_cameras: bool,
 }
 
 impl Tracking {
+    /// Gives each camera's worker the boxes where the objects tracked in the last set fall in
+    /// its image.
+    fn hint(&self, shared: &Shared) {
+        if !self.hint_cameras {
+            return;
+        }
+        for (camera, hints) in self.cameras.iter().zip(&shared.hints) {
+            let boxes: Vec<_> = self
+                .objects
+                .iter()
+                .zip(&self.previous)
+                .filter_map(|(model, pose)| {
+                    pose.as_ref()
+                        .and_then(|pose| calibration::roi::projected_box(camera, model, pose))
+                })
+                .collect();
+            *hints.lock().unwrap_or_else(|e| e.into_inner()) = boxes;
+        }
+    }
+
     /// Every object's pose in the set with these `detections` (per camera), counted in `reports`
     /// and measured against `truth` when known.
     fn track(
@@ -376,6 +399,7 @@ impl Assembly<'_> {
         let poses =
             self.tracking
                 .track(&detections, truth_now.as_deref(), &mut self.report.objects)?;
+        self.tracking.hint(&self.shared);
         self.report.stages.track += thread_cpu().saturating_sub(tracking);
         self.report.stages.sets += 1;
         // The glove: every sample up to this set's time, then the hand at it.

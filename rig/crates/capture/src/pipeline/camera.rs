@@ -7,11 +7,13 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use calibration::board::Dictionary;
-use calibration::markers::{DetectorConfig, Marker, MarkerDetector};
+use calibration::markers::{DetectorConfig, Marker};
+use calibration::roi::{RoiDetector, RoiOptions};
 use drivers::capture::queue::DropOldest;
 use drivers::capture::sync::Frame;
 use drivers::capture::{CapturedFrame, FrameSource};
 use episode::VideoRecorder;
+use opencv::prelude::MatTraitConst;
 
 use super::report::thread_cpu;
 use super::settings::CameraInput;
@@ -30,6 +32,8 @@ pub(super) struct WorkerSettings {
     pub(super) fps: f64,
     /// The markers' dictionary (the task object's).
     pub(super) dictionary: Dictionary,
+    /// Where the markers are searched for.
+    pub(super) detection: RoiOptions,
 }
 
 /// One camera's worker thread and what it owns.
@@ -80,16 +84,22 @@ impl CameraWorker {
     /// Takes frames until the pulses end, the capture stops or the source ends, then closes the
     /// video; an error of the camera, the video or the detector ends the worker with it.
     fn run(mut self) -> Result<()> {
-        let mut detector =
+        let full =
             calibration::markers::detector(self.settings.dictionary, &DetectorConfig::default())?;
+        let mut detector = RoiDetector::new(full, self.settings.detection)?;
         let mut taken = 0u64;
         while let Some(pulse) = self.next_pulse(taken) {
             taken += 1;
-            if !self.take_frame(pulse, detector.as_mut())? {
+            if !self.take_frame(pulse, &mut detector)? {
                 // A replay ended.
                 break;
             }
         }
+        self.shared
+            .stages
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .add_search(detector.counts());
         self.finish()
     }
 
@@ -115,16 +125,16 @@ impl CameraWorker {
     }
 
     /// Reads, records and detects one frame and queues its detections; false when the source
-    /// has ended.
-    fn take_frame(
-        &mut self,
-        pulse: Option<u64>,
-        detector: &mut dyn MarkerDetector,
-    ) -> Result<bool> {
+    /// has ended. A colour camera's frame is made grey first: markers are found in grey, and
+    /// the video keeps what detection saw.
+    fn take_frame(&mut self, pulse: Option<u64>, detector: &mut RoiDetector) -> Result<bool> {
         let started = thread_cpu();
-        let Some(frame) = self.source.next_frame()? else {
+        let Some(mut frame) = self.source.next_frame()? else {
             return Ok(false);
         };
+        if frame.image.channels() != 1 {
+            frame.image = self.grey(&frame.image)?;
+        }
         let rendered = thread_cpu();
         // The video frame is written before its detection can reach the log.
         let video_frame = match self.video.as_mut() {
@@ -132,7 +142,11 @@ impl CameraWorker {
             None => None,
         };
         let written = thread_cpu();
-        let markers = detector.detect(&frame.image)?;
+        let hints = self.shared.hints[self.index]
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        let markers = detector.detect_with(&frame.image, &hints)?;
         self.show(pulse, &frame, &markers);
         self.shared
             .stages
@@ -155,6 +169,26 @@ impl CameraWorker {
             },
         });
         Ok(true)
+    }
+
+    /// The grey image of a BGR (or BGRA) camera frame.
+    fn grey(&self, image: &opencv::core::Mat) -> Result<opencv::core::Mat> {
+        let code = match image.channels() {
+            3 => opencv::imgproc::COLOR_BGR2GRAY,
+            4 => opencv::imgproc::COLOR_BGRA2GRAY,
+            n => {
+                return Err(Error::CameraFrame {
+                    camera: self.camera_name.clone(),
+                    detail: format!("a frame of {n} channels (grey, BGR or BGRA expected)"),
+                });
+            }
+        };
+        let mut grey = opencv::core::Mat::default();
+        opencv::imgproc::cvt_color_def(image, &mut grey, code).map_err(|e| Error::CameraFrame {
+            camera: self.camera_name.clone(),
+            detail: format!("making the frame grey: {e}"),
+        })?;
+        Ok(grey)
     }
 
     /// Shows the frame and its markers in the live view, if there is one.

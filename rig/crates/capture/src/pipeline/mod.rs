@@ -89,6 +89,7 @@ pub fn run(
         t_world_pelvis,
         kind: _,
         tracker,
+        detection,
         robot,
     } = pipeline;
     let count = cameras.len();
@@ -100,6 +101,7 @@ pub fn run(
         pulses_total,
         fps,
         dictionary: objects[0].dictionary,
+        detection,
     };
     let workers = camera::spawn_workers(inputs, videos, &view, settings, &shared)?;
     let (sent_tx, sent) = std::sync::mpsc::channel::<(u64, Instant)>();
@@ -125,6 +127,7 @@ pub fn run(
         tracking: Tracking {
             cameras,
             previous: vec![None; objects.len()],
+            hint_cameras: detection.full_every > 1,
             objects,
             options: tracker,
         },

@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use calibration::roi::RoiCounts;
 use calibration::tracking::ObjectModel;
 use drivers::capture::sync::CameraCounts;
 use episode::EpisodeMeta;
@@ -110,6 +111,8 @@ pub struct StageTimes {
     /// Main thread: the episode log.
     pub log: Duration,
     pub sets: u64,
+    /// Camera workers: what marker detection searched.
+    pub search: RoiCounts,
 }
 
 impl StageTimes {
@@ -119,6 +122,14 @@ impl StageTimes {
         self.video += video;
         self.detect += detect;
         self.frames += 1;
+    }
+
+    /// Adds a camera worker's search counts.
+    pub(super) fn add_search(&mut self, counts: RoiCounts) {
+        self.search.frames += counts.frames;
+        self.search.full_frames += counts.full_frames;
+        self.search.searched_px += counts.searched_px;
+        self.search.frame_px += counts.frame_px;
     }
 
     /// The camera workers' stages (`workers`) beside the main thread's own (`self`).
@@ -240,7 +251,7 @@ pub fn print(
         + st.track.as_secs_f64() / st.sets.max(1) as f64;
     writeln!(
         out,
-        "  where the time goes (CPU per camera frame): render {:.2} ms, video {:.2} ms, detect {:.2} ms; per frame-set: track {:.2} ms, glove {:.2} ms, log {:.2} ms\n  CPU shares: rendering {:.0} %, detection {:.0} %, video {:.0} %, tracking + glove + log {:.0} %; detection + tracking alone would sustain {:.1} frame-sets/s on {cores} cores",
+        "  where the time goes (CPU per camera frame): render {:.2} ms, video {:.2} ms, detect {:.2} ms; per frame-set: track {:.2} ms, glove {:.2} ms, log {:.2} ms\n  CPU shares: rendering {:.0} %, detection {:.0} %, video {:.0} %, tracking + glove + log {:.0} %; detection + tracking alone would sustain {:.1} frame-sets/s on {cores} cores\n  detection searched {:.1} % of the pixels ({} of {} frames whole, the rest around the tracked markers)",
         per(st.render, st.frames),
         per(st.video, st.frames),
         per(st.detect, st.frames),
@@ -252,6 +263,9 @@ pub fn print(
         100.0 * st.video.as_secs_f64() / total,
         100.0 * main / total,
         cores as f64 / per_set.max(1e-9),
+        100.0 * st.search.searched_share(),
+        st.search.full_frames,
+        st.search.frames,
     )?;
     if let Some(meta) = &report.episode {
         writeln!(

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use calibration::camera::Camera;
+use calibration::roi::RoiOptions;
 use calibration::tracking::TrackerOptions;
 use drivers::capture::FrameSource;
 use drivers::glove::emulator::HandModelSource;
@@ -124,6 +125,9 @@ pub struct Pipeline {
     /// A human demo, or a teleop episode whose robot records arrive on `robot`.
     pub kind: EpisodeKind,
     pub tracker: TrackerOptions,
+    /// Where the camera workers search for markers: around the tracked ones, the whole frame
+    /// every `full_every` frames ([`calibration::roi`]).
+    pub detection: RoiOptions,
     pub robot: Option<std::sync::mpsc::Receiver<RobotRecord>>,
 }
 

@@ -9,6 +9,7 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use calibration::markers::Marker;
+use calibration::roi::PixelBox;
 use drivers::capture::queue::DropOldest;
 use drivers::capture::sync::Frame;
 
@@ -35,6 +36,9 @@ pub(super) struct Shared {
     /// ahead of them, so that the results queue (which drops the oldest) never fills.
     pub(super) handled: Arc<AtomicU64>,
     pub(super) stages: Arc<Mutex<StageTimes>>,
+    /// Per camera: where the objects tracked in the last frame-set fall in its image, for its
+    /// worker to search there too.
+    pub(super) hints: Vec<Mutex<Vec<PixelBox>>>,
     /// Host time of each pulse, for the timeline.
     pub(super) pulse_times: Arc<Mutex<HashMap<u64, Instant>>>,
 }
@@ -51,6 +55,7 @@ impl Shared {
             handled: Arc::new(AtomicU64::new(0)),
             stages: Arc::default(),
             pulse_times: Arc::default(),
+            hints: (0..count).map(|_| Mutex::default()).collect(),
         }
     }
 
