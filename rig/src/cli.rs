@@ -113,6 +113,35 @@ pub enum BenchCommand {
     /// The recording codecs on one simulated camera's frames: bytes per frame, Mbit/s, GB per
     /// minute for 16 cameras, the writer's CPU time per frame and the decode time.
     Video(BenchVideoArgs),
+    /// The capture replaying recorded camera videos (no rendering in the loop): the CPU time
+    /// per camera frame all in (decode, record, detect, track, log), the frame-sets per second
+    /// sustained and the stages, with markers searched in the whole frame and around the
+    /// tracked markers, medians of several runs.
+    Capture(BenchCaptureArgs),
+}
+
+/// `rig bench capture`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchCaptureArgs {
+    /// Cameras replayed, 1–16.
+    #[arg(long, default_value_t = 16, value_parser = cli_values::cameras, allow_hyphen_values = true)]
+    pub cameras: usize,
+    /// Frame width, px.
+    #[arg(long, default_value_t = 640, value_parser = cli_values::image_size, allow_hyphen_values = true)]
+    pub width: u32,
+    /// Frame height, px.
+    #[arg(long, default_value_t = 480, value_parser = cli_values::image_size, allow_hyphen_values = true)]
+    pub height: u32,
+    /// Frame-sets replayed per run (the videos' length).
+    #[arg(long, default_value_t = 150)]
+    pub frame_sets: u64,
+    /// Runs per detection mode.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// The detection modes to compare: the whole frame searched every N frames (1: every frame
+    /// whole).
+    #[arg(long, value_delimiter = ',', default_values_t = [1, 10])]
+    pub full_every: Vec<u32>,
 }
 
 /// `rig bench video`.

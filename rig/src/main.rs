@@ -82,6 +82,9 @@ fn main() -> ExitCode {
         Command::Bench(BenchCommand::Video(args)) => {
             commands::bench::video(&args, &mut std::io::stdout().lock())
         }
+        Command::Bench(BenchCommand::Capture(args)) => {
+            commands::bench::capture(&args, &mut std::io::stdout().lock())
+        }
         Command::Completions(args) => {
             commands::manual::completions(&args, &mut std::io::stdout().lock())
         }

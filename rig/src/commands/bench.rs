@@ -2,6 +2,7 @@
 //! records the simulated cameras ([`simrig::bench`]), the medians side by side. `rig bench
 //! retarget`: the hand retargeters on a smooth and a noisy human hand sequence
 //! ([`retarget::smoothness`]). `rig bench video`: the recording codecs ([`simrig::video_bench`]).
+//! `rig bench capture`: the capture replaying recorded videos ([`simrig::capture_bench`]).
 
 use std::io::Write;
 
@@ -15,7 +16,9 @@ use retarget::hand::{HandShape, HumanHand};
 use retarget::robots::{AllegroHand, HandSide};
 use retarget::smoothness::{self, SEQUENCE_RATE_HZ};
 
-use crate::cli::{BenchRetargetArgs, BenchTeleopArgs, BenchVideoArgs, MappingArg};
+use crate::cli::{
+    BenchCaptureArgs, BenchRetargetArgs, BenchTeleopArgs, BenchVideoArgs, MappingArg,
+};
 use crate::cli_values::RetargeterArg;
 
 pub fn teleop(args: &BenchTeleopArgs, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -182,5 +185,52 @@ pub fn video(args: &BenchVideoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(&dir);
     let rows = rows?;
     write!(out, "{}", simrig::video_bench::markdown(&config, &rows))?;
+    Ok(())
+}
+
+pub fn capture(args: &BenchCaptureArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=100_000).contains(&args.frame_sets),
+        "--frame-sets {} must be from 1 to 100000",
+        args.frame_sets
+    );
+    anyhow::ensure!(
+        (1..=100).contains(&args.runs),
+        "--runs {} must be from 1 to 100",
+        args.runs
+    );
+    anyhow::ensure!(
+        !args.full_every.is_empty() && args.full_every.iter().all(|&n| (1..=300).contains(&n)),
+        "--full-every {:?}: each from 1 (every frame searched whole) to 300",
+        args.full_every
+    );
+    let config = simrig::capture_bench::CaptureBenchConfig {
+        cameras: args.cameras,
+        width: args.width,
+        height: args.height,
+        frame_sets: args.frame_sets,
+        runs: args.runs,
+        full_every: args.full_every.clone(),
+        ..simrig::capture_bench::CaptureBenchConfig::default()
+    };
+    let dir = std::env::temp_dir().join(format!("rig-bench-capture-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    eprintln!(
+        "filming {} cameras' videos ({} frame-sets) into {}",
+        config.cameras,
+        config.frame_sets,
+        dir.display()
+    );
+    let rows = simrig::capture_bench::run(&config, &dir, &mut |full_every, k, run| {
+        eprintln!(
+            "  whole frame every {full_every}, run {}: {:.2} ms per camera frame, {:.1} frame-sets/s",
+            k + 1,
+            run.cpu_ms_per_frame,
+            run.frame_sets_per_s
+        );
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    let rows = rows?;
+    write!(out, "{}", simrig::capture_bench::markdown(&config, &rows))?;
     Ok(())
 }

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod cameras;
+pub mod capture_bench;
 pub mod demos;
 pub mod error;
 pub mod pipeline;

@@ -50,7 +50,7 @@ pub struct VideoBenchRow {
 }
 
 /// The process's CPU time so far (user + system, all threads).
-fn cpu_time() -> Duration {
+pub(crate) fn cpu_time() -> Duration {
     let usage = nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF);
     usage.map_or(Duration::ZERO, |u| {
         let tv = |t: nix::sys::time::TimeVal| {
