@@ -123,7 +123,7 @@ pub enum BenchCommand {
 /// `rig bench capture`.
 #[derive(Debug, Clone, Args)]
 pub struct BenchCaptureArgs {
-    /// Cameras replayed, 1–16.
+    /// Cameras replayed, 1 to 64 (the simulated ring).
     #[arg(long, default_value_t = 16, value_parser = cli_values::cameras, allow_hyphen_values = true)]
     pub cameras: usize,
     /// Frame width, px.
