@@ -113,7 +113,9 @@ impl MjpegWriter {
         width: u32,
         height: u32,
     ) -> Result<Self, EpisodeError> {
-        if !(fps.is_finite() && fps > 0.0) || width == 0 || height == 0 || width > 65_535 {
+        // The header's frame rectangle holds 16-bit sides.
+        let sides = 1..=65_535;
+        if !(fps.is_finite() && fps > 0.0 && sides.contains(&width) && sides.contains(&height)) {
             return Err(EpisodeError::Video {
                 path: path.to_owned(),
                 detail: format!("a video of {width} × {height} at {fps} fps cannot be written"),
@@ -200,6 +202,24 @@ impl MjpegWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_video_the_header_cannot_describe_is_refused_naming_it() {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let path = dir.path().join("bad.avi");
+        for (fps, width, height) in [
+            (f64::NAN, 640, 480),
+            (0.0, 640, 480),
+            (30.0, 0, 480),
+            (30.0, 640, 70_000),
+        ] {
+            let Err(error) = MjpegWriter::create(&path, fps, width, height) else {
+                panic!("{width} × {height} at {fps} fps was accepted");
+            };
+            assert!(error.to_string().contains("bad.avi"), "{error}");
+        }
+        assert!(!path.exists());
+    }
 
     #[test]
     fn the_header_fields_sit_where_finish_patches_them() {

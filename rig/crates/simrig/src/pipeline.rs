@@ -191,7 +191,17 @@ pub fn sim_pipeline(
             min_cameras: if config.task.is_some() { 2 } else { 1 },
             ..TrackerOptions::default()
         },
-        detection: RoiOptions::default(),
+        // In step, the whole frame is searched: the boxes the tracker gives the cameras arrive
+        // when the threads' timing has it, and a stepped capture must give the same bytes for
+        // the same seed. Paced by the trigger, as a real rig, around the tracked markers.
+        detection: if config.realtime {
+            RoiOptions::default()
+        } else {
+            RoiOptions {
+                full_every: 1,
+                ..RoiOptions::default()
+            }
+        },
         robot: None,
     };
     Ok((pipeline, emulator))

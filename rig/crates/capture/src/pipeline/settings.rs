@@ -126,7 +126,9 @@ pub struct Pipeline {
     pub kind: EpisodeKind,
     pub tracker: TrackerOptions,
     /// Where the camera workers search for markers: around the tracked ones, the whole frame
-    /// every `full_every` frames ([`calibration::roi`]).
+    /// every `full_every` frames ([`calibration::roi`]). With `full_every` > 1 the detections
+    /// depend on the threads' timing (the tracker's boxes reach a camera when they do): a capture
+    /// that must be reproducible searches every whole frame (`full_every` 1).
     pub detection: RoiOptions,
     pub robot: Option<std::sync::mpsc::Receiver<RobotRecord>>,
 }
