@@ -143,6 +143,16 @@ pub struct RoiCounts {
     pub frame_px: u64,
 }
 
+impl std::ops::AddAssign for RoiCounts {
+    /// Another detector's counts added (a capture's cameras together).
+    fn add_assign(&mut self, other: Self) {
+        self.frames += other.frames;
+        self.full_frames += other.full_frames;
+        self.searched_px += other.searched_px;
+        self.frame_px += other.frame_px;
+    }
+}
+
 impl RoiCounts {
     /// The share of the frames' pixels that was searched (1 for full-frame detection).
     pub fn searched_share(&self) -> f64 {

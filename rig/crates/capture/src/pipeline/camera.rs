@@ -99,7 +99,7 @@ impl CameraWorker {
             .stages
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .add_search(detector.counts());
+            .search += detector.counts();
         self.finish()
     }
 

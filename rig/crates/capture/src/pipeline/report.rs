@@ -124,14 +124,6 @@ impl StageTimes {
         self.frames += 1;
     }
 
-    /// Adds a camera worker's search counts.
-    pub(super) fn add_search(&mut self, counts: RoiCounts) {
-        self.search.frames += counts.frames;
-        self.search.full_frames += counts.full_frames;
-        self.search.searched_px += counts.searched_px;
-        self.search.frame_px += counts.frame_px;
-    }
-
     /// The camera workers' stages (`workers`) beside the main thread's own (`self`).
     pub(super) fn with_workers(self, workers: StageTimes) -> Self {
         StageTimes {
