@@ -37,33 +37,41 @@ fn corners_side(corners: &[Point2<f64>; 4]) -> f64 {
         / 4.0
 }
 
-/// Bilinear grey level at a sub-pixel position (OpenCV convention); `None` outside the image.
-fn sample(image: &Mat, x: f64, y: f64) -> Result<Option<f64>, CalibrationError> {
-    let (x0, y0) = (x.floor(), y.floor());
-    if x0 < 0.0
-        || y0 < 0.0
-        || x0 + 1.0 >= f64::from(image.cols())
-        || y0 + 1.0 >= f64::from(image.rows())
-    {
-        return Ok(None);
+/// An 8-bit grey image's rows as slices, read without a call into OpenCV per pixel (the edge
+/// refinement samples a few thousand points per marker).
+struct GreyRows<'a> {
+    rows: Vec<&'a [u8]>,
+}
+
+impl<'a> GreyRows<'a> {
+    fn of(image: &'a Mat) -> Result<Self, CalibrationError> {
+        let rows = (0..image.rows())
+            .map(|r| image.at_row::<u8>(r).map_err(cv_error("image rows")))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { rows })
     }
-    let (fx, fy) = (x - x0, y - y0);
-    let (c, r) = (x0 as i32, y0 as i32);
-    let at = |r: i32, c: i32| {
-        image
-            .at_2d::<u8>(r, c)
-            .map(|v| f64::from(*v))
-            .map_err(cv_error("image sample"))
-    };
-    let top = at(r, c)? * (1.0 - fx) + at(r, c + 1)? * fx;
-    let bottom = at(r + 1, c)? * (1.0 - fx) + at(r + 1, c + 1)? * fx;
-    Ok(Some(top * (1.0 - fy) + bottom * fy))
+
+    /// Bilinear grey level at a sub-pixel position (OpenCV convention); `None` outside the image.
+    fn sample(&self, x: f64, y: f64) -> Option<f64> {
+        let (x0, y0) = (x.floor(), y.floor());
+        // NaN fails the comparisons and reads as outside.
+        if !(x0 >= 0.0 && y0 >= 0.0) {
+            return None;
+        }
+        let (c, r) = (x0 as usize, y0 as usize);
+        let (top, bottom) = (self.rows.get(r)?, self.rows.get(r + 1)?);
+        let at = |row: &[u8], c: usize| row.get(c).map(|v| f64::from(*v));
+        let (fx, fy) = (x - x0, y - y0);
+        let upper = at(top, c)? * (1.0 - fx) + at(top, c + 1)? * fx;
+        let lower = at(bottom, c)? * (1.0 - fx) + at(bottom, c + 1)? * fx;
+        Some(upper * (1.0 - fy) + lower * fy)
+    }
 }
 
 /// Edge-line refinement of a marker quad (see [`CornerRefinement::Edges`]); `None` when an edge
 /// cannot be measured (too close to the image border, too little contrast).
 fn refine_edges(
-    image: &Mat,
+    image: &GreyRows<'_>,
     corners: &[Point2<f64>; 4],
     module: f64,
 ) -> Result<Option<[Point2<f64>; 4]>, CalibrationError> {
@@ -100,7 +108,7 @@ fn refine_edges(
             let mut profile = Vec::with_capacity(n + 1);
             for j in 0..=n {
                 let p = base + normal * (-reach + j as f64 * step);
-                let Some(v) = sample(image, p.x, p.y)? else {
+                let Some(v) = image.sample(p.x, p.y) else {
                     return Ok(None);
                 };
                 profile.push(v);
@@ -364,6 +372,11 @@ impl MarkerDetector for ArucoDetector {
     fn detect(&mut self, image: &Mat) -> Result<Vec<Marker>, CalibrationError> {
         check_grey(image)?;
         let (corners, ids) = self.detect_raw(image)?;
+        let rows = if self.config.refinement == CornerRefinement::Edges && !ids.is_empty() {
+            Some(GreyRows::of(image)?)
+        } else {
+            None
+        };
         let mut out = Vec::with_capacity(ids.len());
         for (quad, id) in corners.iter().zip(ids.iter()) {
             let mut quad = quad;
@@ -398,10 +411,10 @@ impl MarkerDetector for ArucoDetector {
                 Point2::new(f64::from(c.x), f64::from(c.y))
             };
             let mut corners = [p(0), p(1), p(2), p(3)];
-            if self.config.refinement == CornerRefinement::Edges {
+            if let Some(rows) = &rows {
                 let module = corners_side(&corners) / self.cells;
                 for _ in 0..2 {
-                    if let Some(refined) = refine_edges(image, &corners, module)? {
+                    if let Some(refined) = refine_edges(rows, &corners, module)? {
                         corners = refined;
                     }
                 }
