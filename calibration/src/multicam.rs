@@ -62,7 +62,10 @@ pub struct Options {
     pub robust_px: f64,
     /// Outliers: beyond this many times the 75th percentile of the residuals...
     pub outlier_factor: f64,
-    /// ... and beyond this many pixels.
+    /// ... and beyond this many pixels: 0.5, as for one camera's intrinsics. Clean corners put
+    /// the 75th percentile near 0.1 px, where a floor of 1 px kept the few corners the detector
+    /// misplaced by 0.5–1 px in the final squared-loss pass: on a rendered 16-camera rig they
+    /// alone took the worst camera from 0.075° to 0.120° off.
     pub outlier_floor_px: f64,
     pub max_iterations: usize,
     /// The frame whose board defines the world frame...
@@ -77,7 +80,7 @@ impl Default for Options {
             intrinsics: IntrinsicsRefinement::Standard,
             robust_px: 1.0,
             outlier_factor: 5.0,
-            outlier_floor_px: 1.0,
+            outlier_floor_px: 0.5,
             max_iterations: 100,
             world_frame: 0,
             t_world_board: Isometry3::identity(),
@@ -100,7 +103,20 @@ pub struct CameraStats {
     /// others.
     pub sigma_centre: f64,
     pub sigma_angle: f64,
+    /// The farthest inlier corner from the image centre, as a share of the half-diagonal: below
+    /// [`REACH_FOR_ORIENTATION`] the camera's principal point and its orientation trade off.
+    pub reach: f64,
 }
+
+/// The reach ([`CameraStats::reach`]) under which a camera's corners stay too near the image
+/// centre to tell a shift of its principal point from a turn of the camera: over the middle of
+/// the image both move every corner alike, and only the corners far out tell them apart. On a
+/// rendered 16-camera rig (`rig bench calibration`) with the board over a 1.2 × 0.8 m patch of
+/// the table and up to 0.8 m above it, the corners of 14 of the 16 cameras reached 41–54 %,
+/// their orientation σ were 0.029–0.043° and the worst camera was off by 0.075°; over the whole
+/// 1.6 × 1.2 m table and up to 1 m above it, one camera's reached 53 % and the others' 55–80 %,
+/// the σ were 0.016–0.024° and the worst camera was off by 0.050°.
+pub const REACH_FOR_ORIENTATION: f64 = 0.55;
 
 /// The calibrated rig.
 #[derive(Debug, Clone)]
@@ -118,6 +134,61 @@ pub struct Calibration {
     /// The spanning tree: (parent, child, shared corners).
     pub tree: Vec<(usize, usize, usize)>,
     pub iterations: usize,
+}
+
+impl Calibration {
+    /// What a person should know before trusting the cameras' poses, each camera named with what
+    /// to do: those whose corners stay near the image centre ([`REACH_FOR_ORIENTATION`]), and
+    /// those whose orientation σ is not a number or stands out (over twice the rig's median).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut sigmas: Vec<f64> = self
+            .stats
+            .iter()
+            .map(|s| s.sigma_angle)
+            .filter(|s| s.is_finite() && *s > 0.0)
+            .collect();
+        sigmas.sort_by(f64::total_cmp);
+        let median = sigmas.get(sigmas.len() / 2).copied();
+        let mut out = Vec::new();
+        let near: Vec<&CameraStats> = self
+            .stats
+            .iter()
+            .filter(|s| s.reach.is_nan() || s.reach < REACH_FOR_ORIENTATION)
+            .collect();
+        if !near.is_empty() {
+            let largest = near
+                .iter()
+                .map(|s| s.sigma_angle)
+                .fold(0.0, f64::max)
+                .to_degrees();
+            out.push(format!(
+                "{}: the board's corners reach less than the {:.0} % of the half-diagonal that tells a camera's principal point from its orientation (their orientation σ up to {largest:.3}°); show {} the board nearer the image's edges and corners",
+                near.iter()
+                    // Whole percent, rounded down: 54.6 % is short of 55 %.
+                    .map(|s| format!("{} ({:.0} %)", s.name, (s.reach * 100.0).floor()))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                REACH_FOR_ORIENTATION * 100.0,
+                if near.len() == 1 { "it" } else { "them" }
+            ));
+        }
+        for s in &self.stats {
+            if s.sigma_angle.is_nan() {
+                out.push(format!(
+                    "{}: its orientation's σ is not a number: the views it shares with the others do not fix its pose",
+                    s.name
+                ));
+            } else if let Some(m) = median.filter(|m| s.sigma_angle > 2.0 * m) {
+                out.push(format!(
+                    "{}: its orientation's σ {:.3}° is over twice the rig's median ({:.3}°); give it more board views shared with its neighbours",
+                    s.name,
+                    s.sigma_angle.to_degrees(),
+                    m.to_degrees()
+                ));
+            }
+        }
+        out
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -605,6 +676,7 @@ impl InlierFit {
                 rms: 0.0,
                 sigma_centre: 0.0,
                 sigma_angle: 0.0,
+                reach: 0.0,
             })
             .collect();
         let mut residuals = Vec::new();
@@ -612,6 +684,12 @@ impl InlierFit {
         for (o, l) in observations.iter().zip(lengths) {
             let s = &mut stats[o.camera];
             if o.inlier {
+                let k = &initial[o.camera].1;
+                let (w, h) = (f64::from(k.width) / 2.0, f64::from(k.height) / 2.0);
+                let reach = (o.pixel.x - w).hypot(o.pixel.y - h) / w.hypot(h);
+                if reach.is_finite() {
+                    s.reach = s.reach.max(reach);
+                }
                 s.observations += 1;
                 s.rms += l * l;
                 sq += l * l;

@@ -111,20 +111,22 @@ pub fn summary(calibration: &Calibration) -> String {
     }
     let _ = writeln!(
         out,
-        "camera     views  points  outliers  RMS px   σ centre mm  σ angle °   centre (world, m)"
+        "camera     views  points  outliers  RMS px   σ centre mm  σ angle °  reach %   centre (world, m)"
     );
     for (s, cam) in calibration.stats.iter().zip(&calibration.cameras) {
         let c = cam.centre();
         let _ = writeln!(
             out,
-            "{:<10} {:>5}  {:>6}  {:>8}  {:>6.3}   {:>11.3}  {:>9.4}   [{:+.3}, {:+.3}, {:+.3}]",
+            "{:<10} {:>5}  {:>6}  {:>8}  {:>6.3}   {:>11.3}  {:>9.4}  {:>7.0}   [{:+.3}, {:+.3}, {:+.3}]",
             s.name,
             s.views,
             s.observations,
             s.outliers,
             s.rms,
-            s.sigma_centre * 1e3,
-            s.sigma_angle.to_degrees(),
+            // The root's σ are zero (it fixes the gauge): no minus sign.
+            (s.sigma_centre * 1e3).abs(),
+            s.sigma_angle.to_degrees().abs(),
+            s.reach * 100.0,
             c.x,
             c.y,
             c.z
@@ -138,6 +140,9 @@ pub fn summary(calibration: &Calibration) -> String {
         calibration.initial_rms,
         calibration.iterations
     );
+    for w in calibration.warnings() {
+        let _ = writeln!(out, "warning: {w}");
+    }
     out
 }
 

@@ -343,6 +343,16 @@ pub struct RigOptions {
     pub fix_intrinsics: bool,
 }
 
+impl RigOptions {
+    /// Views per camera for its initial intrinsics when the bundle adjustment refines them with
+    /// every view: they only start it. With 12 instead of 25 a 16-camera rig's starts took 2 s
+    /// instead of 10 s on two cores, and the worst camera's errors moved by under 0.01° and
+    /// 0.1 mm.
+    pub const SEED_INTRINSICS_VIEWS: usize = 12;
+    /// ... and when they are kept as they are (`fix_intrinsics`): they are the result.
+    pub const FINAL_INTRINSICS_VIEWS: usize = 25;
+}
+
 /// A rig's cameras in one world frame, as written.
 #[derive(Debug, Clone)]
 pub struct RigRun {
@@ -356,6 +366,20 @@ pub struct RigRun {
     /// The OpenCV files, then the ROS files, one of each per camera.
     pub exports: Vec<PathBuf>,
     pub seconds: f64,
+    pub stages: RigStages,
+}
+
+/// Where a rig calibration's time went, seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct RigStages {
+    /// Reading the images and finding the board in them.
+    pub detection: f64,
+    /// Each camera's initial intrinsics.
+    pub intrinsics: f64,
+    /// The bundle adjustment.
+    pub adjustment: f64,
+    /// The files and the report.
+    pub writing: f64,
 }
 
 /// One camera of [`RigSummary`].
@@ -368,6 +392,8 @@ pub struct RigCameraSummary {
     /// σ of the camera's centre (m) and orientation (rad) relative to the root camera.
     pub sigma_centre_m: Option<f64>,
     pub sigma_angle_rad: Option<f64>,
+    /// How far out its corners reach, a share of its half-diagonal.
+    pub reach: Option<f64>,
 }
 
 /// [`RigRun`] for `--json`.
@@ -380,6 +406,9 @@ pub struct RigSummary {
     pub cameras: Vec<RigCameraSummary>,
     pub files: Vec<PathBuf>,
     pub seconds: f64,
+    pub stages: RigStages,
+    /// [`multicam::Calibration::warnings`].
+    pub warnings: Vec<String>,
 }
 
 impl RigRun {
@@ -402,6 +431,7 @@ impl RigRun {
                         outliers: stats.map(|s| s.outliers),
                         sigma_centre_m: stats.map(|s| s.sigma_centre),
                         sigma_angle_rad: stats.map(|s| s.sigma_angle),
+                        reach: stats.map(|s| s.reach),
                     }
                 })
                 .collect(),
@@ -411,6 +441,8 @@ impl RigRun {
                 .cloned()
                 .collect(),
             seconds: self.seconds,
+            stages: self.stages,
+            warnings: c.warnings(),
         }
     }
 }
@@ -420,12 +452,16 @@ impl fmt::Display for RigRun {
         write!(f, "{}", crate::report::summary(&self.calibration))?;
         writeln!(
             f,
-            "world frame: the board at {}; wrote {}, {} and {} in {:.1} s",
+            "world frame: the board at {}; wrote {}, {} and {} in {:.1} s (detection {:.1}, intrinsics {:.1}, adjustment {:.1}, files {:.1})",
             self.world_frame,
             self.out.display(),
             self.plot.display(),
             self.text.display(),
-            self.seconds
+            self.seconds,
+            self.stages.detection,
+            self.stages.intrinsics,
+            self.stages.adjustment,
+            self.stages.writing,
         )?;
         let folder = |p: Option<&PathBuf>| {
             p.and_then(|p| p.parent())
@@ -467,6 +503,11 @@ pub fn calibrate_rig(
     };
     let points_of_board = board.points();
     let RigViews { jobs, views } = crate::views::detect_rig(board, &set, bar)?;
+    let mut stages = RigStages {
+        detection: started.elapsed().as_secs_f64(),
+        ..RigStages::default()
+    };
+    let lap = Instant::now();
     let mut initial = Vec::new();
     let intrinsics_options = IntrinsicsOptions {
         max_views: options.intrinsics_views.max(3),
@@ -486,19 +527,27 @@ pub fn calibrate_rig(
             report.sigma.fx,
             report.model.reason
         ));
-        for w in &report.warnings {
-            note(format!("warning: {name}: {w}"));
+        // Refined with every view, the starts' own doubts are the adjustment's to settle (its
+        // warnings follow the result); kept as they are, they are the result's.
+        if options.fix_intrinsics {
+            for w in &report.warnings {
+                note(format!("warning: {name}: {w}"));
+            }
         }
         initial.push((name.clone(), report.intrinsics));
     }
+    stages.intrinsics = lap.elapsed().as_secs_f64();
+    let lap = Instant::now();
     let adjustment = multicam::Options {
         t_world_board: options
             .t_world_board
             .unwrap_or_else(|| Isometry3::rotation(nalgebra::Vector3::x() * std::f64::consts::PI)),
+        // k3 too where the camera's start has it free (its corners reached far enough out):
+        // otherwise the start's k3, from a few views, would stay as it is.
         intrinsics: if options.fix_intrinsics {
             IntrinsicsRefinement::Fixed
         } else {
-            IntrinsicsRefinement::Standard
+            IntrinsicsRefinement::Full
         },
         world_frame,
         ..multicam::Options::default()
@@ -507,6 +556,8 @@ pub fn calibrate_rig(
     let calibration =
         multicam::calibrate(&points_of_board, &initial, &views, &adjustment, &progress)?;
     progress.finish_and_clear();
+    stages.adjustment = lap.elapsed().as_secs_f64();
+    let lap = Instant::now();
     aniposelib::save(
         out,
         &calibration.cameras,
@@ -526,7 +577,6 @@ pub fn calibrate_rig(
             source,
         }
     })?;
-    let seconds = started.elapsed().as_secs_f64();
     let exports: Vec<CameraExport<'_>> = calibration
         .cameras
         .iter()
@@ -541,13 +591,15 @@ pub fn calibrate_rig(
         })
         .collect();
     let exports = interop::write_beside(out, &exports)?;
+    stages.writing = lap.elapsed().as_secs_f64();
     Ok(RigRun {
         world_frame: set.frames[world_frame].clone(),
         out: out.to_owned(),
         plot,
         text,
         exports,
-        seconds,
+        seconds: started.elapsed().as_secs_f64(),
+        stages,
         calibration,
     })
 }

@@ -118,6 +118,48 @@ pub enum BenchCommand {
     /// sustained and the stages, with markers searched in the whole frame and around the
     /// tracked markers, medians of several runs.
     Capture(BenchCaptureArgs),
+    /// `rig calibrate cameras` on a rendered rig with known truth: each camera's centre and
+    /// orientation error (in the board's world frame and after the best rigid alignment) beside
+    /// the bundle adjustment's σ and how far its corners reach, and the time of each stage,
+    /// medians of several runs.
+    Calibration(BenchCalibrationArgs),
+}
+
+/// `rig bench calibration`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchCalibrationArgs {
+    /// Cameras on the ring, 1 to 64.
+    #[arg(long, default_value_t = 16, value_parser = cli_values::cameras, allow_hyphen_values = true)]
+    pub cameras: usize,
+    /// Image width, px.
+    #[arg(long, default_value_t = 1280, value_parser = cli_values::image_size, allow_hyphen_values = true)]
+    pub width: u32,
+    /// Image height, px.
+    #[arg(long, default_value_t = 800, value_parser = cli_values::image_size, allow_hyphen_values = true)]
+    pub height: u32,
+    /// Board poses (instants), 2 to 1000.
+    #[arg(long, default_value_t = 60, value_parser = cli_values::poses, allow_hyphen_values = true)]
+    pub poses: usize,
+    /// Where the board's centre goes over the table, `x,y` in metres [default: the simulated
+    /// table, 1.6,1.2].
+    #[arg(long, value_parser = cli_values::area, allow_hyphen_values = true)]
+    pub area: Option<(f64, f64)>,
+    /// How high above the table the board goes, m (0.1 to 3).
+    #[arg(long, default_value_t = 1.0, value_parser = cli_values::board_height, allow_hyphen_values = true)]
+    pub max_height: f64,
+    /// Calibrations of the same images, 1 to 20 (the times are their medians).
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Views per camera for its initial intrinsics.
+    #[arg(long, default_value_t = calibration::workflow::RigOptions::SEED_INTRINSICS_VIEWS, value_parser = cli_values::views, allow_hyphen_values = true)]
+    pub intrinsics_views: usize,
+    /// Seeds the cameras and the board's motion.
+    #[arg(long, default_value_t = 21)]
+    pub seed: u64,
+    /// Keep the rendered images and the calibrations in this folder (default: a temporary one,
+    /// removed at the end).
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
 }
 
 /// `rig bench capture`.
@@ -1220,14 +1262,11 @@ pub struct CamerasArgs {
     /// Keep each camera's own intrinsics instead of refining them in the bundle adjustment.
     #[arg(long)]
     pub fix_intrinsics: bool,
-    /// Views per camera for its initial intrinsics.
-    #[arg(
-        long,
-        default_value_t = 25,
-        value_parser = cli_values::views,
-        allow_hyphen_values = true,
-    )]
-    pub intrinsics_views: usize,
+    /// Views per camera for its initial intrinsics [default: 12, which only start the bundle
+    /// adjustment that refines them with every view; 25 with --fix-intrinsics, where they are
+    /// the result].
+    #[arg(long, value_parser = cli_values::views, allow_hyphen_values = true)]
+    pub intrinsics_views: Option<usize>,
     #[command(flatten)]
     pub output: JsonArgs,
 }

@@ -333,6 +333,44 @@ pub fn views(text: &str) -> Result<usize, String> {
     whole(text, "the views", 3, 10_000, "")
 }
 
+/// Board poses of `rig bench calibration` (`--poses`): 2 to 1000.
+pub fn poses(text: &str) -> Result<usize, String> {
+    whole(text, "the board poses", 2, 1000, "")
+}
+
+/// How high above the table a benchmark's board goes (`--max-height`): 0.1 to 3 m.
+pub fn board_height(text: &str) -> Result<f64, String> {
+    Real {
+        what: "the height",
+        min: 0.1,
+        min_included: true,
+        max: 3.0,
+        note: "metres above the table",
+    }
+    .parse(text)
+}
+
+/// Where a benchmark's board goes over the table, `x,y` (`--area`): two numbers of 0.1 to 5 m.
+pub fn area(text: &str) -> Result<(f64, f64), String> {
+    let side = |v: &str| {
+        Real {
+            what: "each side",
+            min: 0.1,
+            min_included: true,
+            max: 5.0,
+            note: "metres",
+        }
+        .parse(v.trim())
+    };
+    match text.split(',').collect::<Vec<_>>()[..] {
+        [x, y] => Ok((side(x)?, side(y)?)),
+        ref parts => Err(format!(
+            "expected two comma-separated numbers x,y (metres), got {}",
+            parts.len()
+        )),
+    }
+}
+
 /// Trigger outputs an emulated box reports (`--outputs`): 1 to 64.
 pub fn outputs(text: &str) -> Result<u32, String> {
     whole(text, "the outputs", 1, 64, "")

@@ -85,6 +85,9 @@ fn main() -> ExitCode {
         Command::Bench(BenchCommand::Capture(args)) => {
             commands::bench::capture(&args, &mut std::io::stdout().lock())
         }
+        Command::Bench(BenchCommand::Calibration(args)) => {
+            commands::bench::calibration(&args, &mut std::io::stdout().lock())
+        }
         Command::Completions(args) => {
             commands::manual::completions(&args, &mut std::io::stdout().lock())
         }

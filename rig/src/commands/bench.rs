@@ -3,6 +3,8 @@
 //! retarget`: the hand retargeters on a smooth and a noisy human hand sequence
 //! ([`retarget::smoothness`]). `rig bench video`: the recording codecs ([`simrig::video_bench`]).
 //! `rig bench capture`: the capture replaying recorded videos ([`simrig::capture_bench`]).
+//! `rig bench calibration`: the rig calibration against a rendering's truth
+//! ([`simrig::calibration_bench`]).
 
 use std::io::Write;
 
@@ -17,7 +19,8 @@ use retarget::robots::{AllegroHand, HandSide};
 use retarget::smoothness::{self, SEQUENCE_RATE_HZ};
 
 use crate::cli::{
-    BenchCaptureArgs, BenchRetargetArgs, BenchTeleopArgs, BenchVideoArgs, MappingArg,
+    BenchCalibrationArgs, BenchCaptureArgs, BenchRetargetArgs, BenchTeleopArgs, BenchVideoArgs,
+    MappingArg,
 };
 use crate::cli_values::RetargeterArg;
 
@@ -232,5 +235,45 @@ pub fn capture(args: &BenchCaptureArgs, out: &mut dyn Write) -> anyhow::Result<(
     let _ = std::fs::remove_dir_all(&dir);
     let rows = rows?;
     write!(out, "{}", simrig::capture_bench::markdown(&config, &rows))?;
+    Ok(())
+}
+
+pub fn calibration(args: &BenchCalibrationArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=20).contains(&args.runs),
+        "--runs {} must be from 1 to 20",
+        args.runs
+    );
+    let defaults = simrig::calibration_bench::CalibrationBenchConfig::default();
+    let config = simrig::calibration_bench::CalibrationBenchConfig {
+        cameras: args.cameras,
+        width: args.width,
+        height: args.height,
+        poses: args.poses,
+        area: args.area.unwrap_or(defaults.area),
+        max_height: args.max_height,
+        runs: args.runs,
+        intrinsics_views: args.intrinsics_views,
+        seed: args.seed,
+    };
+    let dir = match &args.keep {
+        Some(dir) => dir.clone(),
+        None => std::env::temp_dir().join(format!("rig-bench-calibration-{}", std::process::id())),
+    };
+    eprintln!(
+        "rendering {} cameras' views of {} board poses into {}",
+        config.cameras,
+        config.poses,
+        dir.display()
+    );
+    let bench = simrig::calibration_bench::run(&config, &dir, &mut |line| eprintln!("  {line}"));
+    if args.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    write!(
+        out,
+        "{}",
+        simrig::calibration_bench::markdown(&config, &bench?)
+    )?;
     Ok(())
 }

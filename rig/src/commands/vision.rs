@@ -64,7 +64,11 @@ pub fn calibrate_cameras(
 ) -> anyhow::Result<serde_json::Value> {
     let board = load_board(&args.board)?;
     let options = RigOptions {
-        intrinsics_views: args.intrinsics_views,
+        intrinsics_views: args.intrinsics_views.unwrap_or(if args.fix_intrinsics {
+            RigOptions::FINAL_INTRINSICS_VIEWS
+        } else {
+            RigOptions::SEED_INTRINSICS_VIEWS
+        }),
         world_frame: args.world_frame.clone(),
         t_world_board: args.board_pose,
         fix_intrinsics: args.fix_intrinsics,

@@ -25,6 +25,15 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    #[error("{}: cannot write the benchmark's files", .path.display())]
+    BenchFiles {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A benchmark's folder that already holds images: stale ones would join the new.
+    #[error("{}: already holds a benchmark's images; give an empty or new folder", .path.display())]
+    BenchFolderInUse { path: std::path::PathBuf },
     #[error("cannot start a camera thread")]
     CameraThread {
         camera: String,

@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 pub mod bench;
+pub mod calibration_bench;
 pub mod cameras;
 pub mod capture_bench;
 pub mod demos;

@@ -24,7 +24,11 @@ pub fn vision(out: &mut dyn Write) -> Result<()> {
             include_str!("../../../../assets/boards/charuco_5x7_80mm.toml"),
         )?;
         let board = calibration::board::Board::load(&board_file)?;
-        let poses = calibration::synthetic::board_motion(40, (0.4, 0.56), (1.2, 0.8), 0.8, 22);
+        // Carried over the whole table and up to 1 m above it, the board reaches far enough
+        // out in every camera's image to tell its principal point from its orientation.
+        let table = sim::WorldConfig::default().table_size;
+        let poses =
+            calibration::synthetic::board_motion(40, (0.4, 0.56), (table[0], table[1]), 1.0, 22);
         let started = std::time::Instant::now();
         let written = calibration::synthetic::write_board_images(
             &truth,
@@ -45,7 +49,7 @@ pub fn vision(out: &mut dyn Write) -> Result<()> {
         let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
         let calibration_file = dir.join("calibration.toml");
         let options = RigOptions {
-            intrinsics_views: 25,
+            intrinsics_views: RigOptions::SEED_INTRINSICS_VIEWS,
             world_frame: None,
             // The pose as `--board-pose` spells it: translation and rotation vector.
             t_world_board: Some(nalgebra::Isometry3::new(t, r)),
