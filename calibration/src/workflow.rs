@@ -346,8 +346,7 @@ pub struct RigOptions {
 impl RigOptions {
     /// Views per camera for its initial intrinsics when the bundle adjustment refines them with
     /// every view: they only start it. With 12 instead of 25 a 16-camera rig's starts took 2 s
-    /// instead of 10 s on two cores, and the worst camera's errors moved by under 0.01° and
-    /// 0.1 mm.
+    /// instead of 10 s on two cores, and the worst camera's errors moved by 0.001° and 0.1 mm.
     pub const SEED_INTRINSICS_VIEWS: usize = 12;
     /// ... and when they are kept as they are (`fix_intrinsics`): they are the result.
     pub const FINAL_INTRINSICS_VIEWS: usize = 25;
