@@ -158,7 +158,7 @@ pub fn run(
         (0.4, 0.56),
         config.area,
         config.max_height,
-        config.seed + 1,
+        config.seed.wrapping_add(1),
     );
     let started = Instant::now();
     let images = calibration::synthetic::write_board_images(
