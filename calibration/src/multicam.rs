@@ -114,8 +114,8 @@ pub struct CameraStats {
 /// rendered 16-camera rig (`rig bench calibration`) with the board over a 1.2 × 0.8 m patch of
 /// the table and up to 0.8 m above it, the corners of 14 of the 16 cameras reached 41–54 %,
 /// their orientation σ were 0.029–0.043° and the worst camera was off by 0.075°; over the whole
-/// 1.6 × 1.2 m table and up to 1 m above it, one camera's reached 53 % and the others' 55–80 %,
-/// the σ were 0.016–0.024° and the worst camera was off by 0.050°.
+/// 1.6 × 1.2 m table and up to 1 m above it, two cameras' reached 53 and 54 % and the others'
+/// 55–80 %, the σ were 0.016–0.024° and the worst camera was off by 0.050°.
 pub const REACH_FOR_ORIENTATION: f64 = 0.55;
 
 /// The calibrated rig.
