@@ -350,6 +350,15 @@ impl RigOptions {
     pub const SEED_INTRINSICS_VIEWS: usize = 12;
     /// ... and when they are kept as they are (`fix_intrinsics`): they are the result.
     pub const FINAL_INTRINSICS_VIEWS: usize = 25;
+
+    /// The views per camera for its initial intrinsics when none are asked for.
+    pub fn default_intrinsics_views(fix_intrinsics: bool) -> usize {
+        if fix_intrinsics {
+            Self::FINAL_INTRINSICS_VIEWS
+        } else {
+            Self::SEED_INTRINSICS_VIEWS
+        }
+    }
 }
 
 /// A rig's cameras in one world frame, as written.

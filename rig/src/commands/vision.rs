@@ -64,11 +64,9 @@ pub fn calibrate_cameras(
 ) -> anyhow::Result<serde_json::Value> {
     let board = load_board(&args.board)?;
     let options = RigOptions {
-        intrinsics_views: args.intrinsics_views.unwrap_or(if args.fix_intrinsics {
-            RigOptions::FINAL_INTRINSICS_VIEWS
-        } else {
-            RigOptions::SEED_INTRINSICS_VIEWS
-        }),
+        intrinsics_views: args
+            .intrinsics_views
+            .unwrap_or_else(|| RigOptions::default_intrinsics_views(args.fix_intrinsics)),
         world_frame: args.world_frame.clone(),
         t_world_board: args.board_pose,
         fix_intrinsics: args.fix_intrinsics,

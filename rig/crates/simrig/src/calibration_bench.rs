@@ -77,6 +77,17 @@ pub struct CameraError {
     pub stats: CameraStats,
 }
 
+/// One calibration of the images.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationRun {
+    /// The whole calibration's wall time, s...
+    pub wall_s: f64,
+    /// ... its stages...
+    pub stages: RigStages,
+    /// ... and the process's CPU time (every thread), s.
+    pub cpu_s: f64,
+}
+
 /// The benchmark's result.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrationBench {
@@ -88,8 +99,7 @@ pub struct CalibrationBench {
     pub world_mm: f64,
     pub world_deg: f64,
     pub rms_px: f64,
-    /// Per run: the wall time of the whole calibration, its stages and the process's CPU time.
-    pub runs: Vec<(f64, RigStages, f64)>,
+    pub runs: Vec<CalibrationRun>,
     /// [`calibration::multicam::Calibration::warnings`].
     pub warnings: Vec<String>,
 }
@@ -104,31 +114,64 @@ impl CalibrationBench {
         )
     }
 
-    /// The median over the runs of the whole time, each stage and the CPU time, s.
-    pub fn median_times(&self) -> (f64, RigStages, f64) {
-        let m = |f: &dyn Fn(&(f64, RigStages, f64)) -> f64| {
+    /// The field-by-field median of the runs.
+    pub fn median_run(&self) -> CalibrationRun {
+        let m = |f: fn(&CalibrationRun) -> f64| {
             crate::capture_bench::median(self.runs.iter().map(f).collect())
         };
-        (
-            m(&|r| r.0),
-            RigStages {
-                detection: m(&|r| r.1.detection),
-                intrinsics: m(&|r| r.1.intrinsics),
-                adjustment: m(&|r| r.1.adjustment),
-                writing: m(&|r| r.1.writing),
+        CalibrationRun {
+            wall_s: m(|r| r.wall_s),
+            stages: RigStages {
+                detection: m(|r| r.stages.detection),
+                intrinsics: m(|r| r.stages.intrinsics),
+                adjustment: m(|r| r.stages.adjustment),
+                writing: m(|r| r.stages.writing),
             },
-            m(&|r| r.2),
-        )
+            cpu_s: m(|r| r.cpu_s),
+        }
     }
 }
 
-/// Renders the board images into `dir/board` and calibrates them `config.runs` times into
-/// `dir/run-<k>`; `progress` hears what is done as it happens.
-pub fn run(
-    config: &CalibrationBenchConfig,
-    dir: &Path,
-    progress: &mut dyn FnMut(String),
-) -> Result<CalibrationBench> {
+/// A rendered board capture with its truth: what `rig calibrate cameras` is given, and what its
+/// result is held to.
+#[derive(Debug, Clone)]
+pub struct BoardCapture {
+    /// The cameras as they are.
+    pub truth: Vec<Camera>,
+    pub board: calibration::board::Board,
+    /// The board's file, as a user gives it (`--board`).
+    pub board_file: std::path::PathBuf,
+    /// T_world_board per instant, the first flat in the middle of the table.
+    pub poses: Vec<Isometry3<f64>>,
+    /// One folder per camera (`--images`).
+    pub images_dir: std::path::PathBuf,
+    /// Images rendered and the seconds it took.
+    pub images: usize,
+    pub render_s: f64,
+}
+
+impl BoardCapture {
+    /// The calibration's options, with the world where the first board lies (as `--board-pose`
+    /// spells it: translation and rotation vector).
+    pub fn rig_options(&self, intrinsics_views: usize) -> RigOptions {
+        let first = self
+            .poses
+            .first()
+            .copied()
+            .unwrap_or_else(Isometry3::identity);
+        let (t, r) = (first.translation.vector, first.rotation.scaled_axis());
+        RigOptions {
+            intrinsics_views,
+            world_frame: None,
+            t_world_board: Some(Isometry3::new(t, r)),
+            fix_intrinsics: false,
+        }
+    }
+}
+
+/// Renders `config`'s ring of cameras filming the board into `dir` (the board's file, and the
+/// images in `dir/board`); a `dir/board` that already holds images is refused.
+pub fn render_capture(config: &CalibrationBenchConfig, dir: &Path) -> Result<BoardCapture> {
     let truth = calibration::synthetic::ring_rig(
         config.cameras,
         1.8,
@@ -137,10 +180,6 @@ pub fn run(
         900.0 * f64::from(config.width) / 1280.0,
         config.seed,
     );
-    let files = |path: &Path| {
-        let path = path.to_owned();
-        move |source| Error::BenchFiles { path, source }
-    };
     let images_dir = dir.join("board");
     if std::fs::read_dir(&images_dir).is_ok_and(|mut entries| entries.next().is_some()) {
         return Err(Error::BenchFolderInUse { path: images_dir });
@@ -168,40 +207,61 @@ pub fn run(
         &calibration::render::RenderSettings::default(),
         &images_dir,
     )?;
-    let render_s = started.elapsed().as_secs_f64();
+    Ok(BoardCapture {
+        truth,
+        board,
+        board_file,
+        poses,
+        images_dir,
+        images,
+        render_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The error of a benchmark file or folder that cannot be written.
+fn files(path: &Path) -> impl FnOnce(std::io::Error) -> Error + use<> {
+    let path = path.to_owned();
+    move |source| Error::BenchFiles { path, source }
+}
+
+/// Renders the board images into `dir/board` and calibrates them `config.runs` times into
+/// `dir/run-<k>`; `progress` hears what is done as it happens.
+pub fn run(
+    config: &CalibrationBenchConfig,
+    dir: &Path,
+    progress: &mut dyn FnMut(String),
+) -> Result<CalibrationBench> {
+    let capture = render_capture(config, dir)?;
     progress(format!(
-        "rendered {images} images of {} cameras in {render_s:.1} s",
-        config.cameras
+        "rendered {} images of {} cameras in {:.1} s",
+        capture.images, config.cameras, capture.render_s
     ));
-    let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
-    let options = RigOptions {
-        intrinsics_views: config.intrinsics_views,
-        world_frame: None,
-        t_world_board: Some(Isometry3::new(t, r)),
-        fix_intrinsics: false,
-    };
+    let options = capture.rig_options(config.intrinsics_views);
     let mut runs = Vec::new();
     let mut calibrate = |k: usize| -> Result<calibration::workflow::RigRun> {
         let run_dir = dir.join(format!("run-{k}"));
         std::fs::create_dir_all(&run_dir).map_err(files(&run_dir))?;
         let (cpu0, wall0) = (cpu_time(), Instant::now());
         let rig = calibration::workflow::calibrate_rig(
-            &board,
-            &images_dir,
+            &capture.board,
+            &capture.images_dir,
             &options,
             &run_dir.join("calibration.toml"),
             &mut |_| {},
         )?;
-        let (wall, cpu) = (
-            wall0.elapsed().as_secs_f64(),
-            (cpu_time() - cpu0).as_secs_f64(),
-        );
+        let run = CalibrationRun {
+            wall_s: wall0.elapsed().as_secs_f64(),
+            stages: rig.stages,
+            cpu_s: (cpu_time() - cpu0).as_secs_f64(),
+        };
         progress(format!(
-            "calibration {} of {}: {wall:.1} s (CPU {cpu:.1} s)",
+            "calibration {} of {}: {:.1} s (CPU {:.1} s)",
             k + 1,
-            config.runs.max(1)
+            config.runs.max(1),
+            run.wall_s,
+            run.cpu_s
         ));
-        runs.push((wall, rig.stages, cpu));
+        runs.push(run);
         Ok(rig)
     };
     // Every run calibrates the same images alike; the first one's cameras are compared.
@@ -210,10 +270,11 @@ pub fn run(
         calibrate(k)?;
     }
     let calibration = &rig.calibration;
-    let (world_mm, world_deg, cameras) = compare(&calibration.cameras, &truth, &calibration.stats);
+    let (world_mm, world_deg, cameras) =
+        compare(&calibration.cameras, &capture.truth, &calibration.stats);
     Ok(CalibrationBench {
-        images,
-        render_s,
+        images: capture.images,
+        render_s: capture.render_s,
         cameras,
         world_mm,
         world_deg,
@@ -266,7 +327,8 @@ fn compare(
 
 /// The result as Markdown: the per-camera table, the worst, the times.
 pub fn markdown(config: &CalibrationBenchConfig, bench: &CalibrationBench) -> String {
-    let (total, stages, cpu) = bench.median_times();
+    let median = bench.median_run();
+    let (total, stages, cpu) = (median.wall_s, median.stages, median.cpu_s);
     let ((wc, wa), (ac, aa)) = bench.worst();
     let mut out = format!(
         "{} cameras of {}×{} on a 1.8 m ring, {} board poses over {:.2} × {:.2} m of the table and up to {:.2} m above it: \

@@ -8,6 +8,7 @@ use calibration::workflow::RigOptions;
 use nalgebra::Vector3;
 
 use crate::Result;
+use crate::calibration_bench::CalibrationBenchConfig;
 
 /// Synthetic cameras: calibrate a ring of eight from rendered board images (the same path as
 /// `rig calibrate cameras`), then track the marker cube with the result.
@@ -16,48 +17,34 @@ pub fn vision(out: &mut dyn Write) -> Result<()> {
     use calibration::tracking::{ObjectModel, Track, TrackerOptions};
     let dir = std::env::temp_dir().join(format!("rig-demo-vision-{}", std::process::id()));
     let result = (|| -> Result<()> {
-        let truth = calibration::synthetic::ring_rig(8, 1.8, 1280, 800, 900.0, 21);
-        std::fs::create_dir_all(&dir)?;
-        let board_file = dir.join("charuco_5x7_80mm.toml");
-        std::fs::write(
-            &board_file,
-            include_str!("../../../../assets/boards/charuco_5x7_80mm.toml"),
+        // Eight cameras, the board carried over the whole table and up to 1 m above it (far
+        // enough out in every camera's image to tell its principal point from its
+        // orientation): `rig bench calibration`'s capture, smaller.
+        let capture = crate::calibration_bench::render_capture(
+            &CalibrationBenchConfig {
+                cameras: 8,
+                poses: 40,
+                ..CalibrationBenchConfig::default()
+            },
+            &dir,
         )?;
-        let board = calibration::board::Board::load(&board_file)?;
-        // Carried over the whole table and up to 1 m above it, the board reaches far enough
-        // out in every camera's image to tell its principal point from its orientation.
-        let table = sim::WorldConfig::default().table_size;
-        let poses =
-            calibration::synthetic::board_motion(40, (0.4, 0.56), (table[0], table[1]), 1.0, 22);
-        let started = std::time::Instant::now();
-        let written = calibration::synthetic::write_board_images(
-            &truth,
-            &board,
-            &poses,
-            &RenderSettings::default(),
-            &dir.join("board"),
-        )?;
+        let truth = &capture.truth[..];
         writeln!(
             out,
-            "Vision: {written} synthetic 1280 × 800 images of {} from 8 cameras on a 1.8 m ring, rendered in {:.1} s; calibrating:",
-            board_file
+            "Vision: {} synthetic 1280 × 800 images of {} from 8 cameras on a 1.8 m ring, rendered in {:.1} s; calibrating:",
+            capture.images,
+            capture
+                .board_file
                 .file_name()
                 .map(|n| n.to_string_lossy())
                 .unwrap_or_default(),
-            started.elapsed().as_secs_f64()
+            capture.render_s
         )?;
-        let (t, r) = (poses[0].translation.vector, poses[0].rotation.scaled_axis());
         let calibration_file = dir.join("calibration.toml");
-        let options = RigOptions {
-            intrinsics_views: RigOptions::SEED_INTRINSICS_VIEWS,
-            world_frame: None,
-            // The pose as `--board-pose` spells it: translation and rotation vector.
-            t_world_board: Some(nalgebra::Isometry3::new(t, r)),
-            fix_intrinsics: false,
-        };
+        let options = capture.rig_options(RigOptions::SEED_INTRINSICS_VIEWS);
         let run = calibration::workflow::calibrate_rig(
-            &board,
-            &dir.join("board"),
+            &capture.board,
+            &capture.images_dir,
             &options,
             &calibration_file,
             &mut |line| tracing::info!("{line}"),
@@ -69,12 +56,12 @@ pub fn vision(out: &mut dyn Write) -> Result<()> {
         let (cameras, _) = calibration::aniposelib::load(&calibration_file)?;
         let worst = cameras
             .iter()
-            .zip(&truth)
+            .zip(truth)
             .map(|(c, t)| (c.centre() - t.centre()).norm())
             .fold(0.0, f64::max);
         let worst_angle = cameras
             .iter()
-            .zip(&truth)
+            .zip(truth)
             .map(|(c, t)| c.t_cam_world.rotation.angle_to(&t.t_cam_world.rotation))
             .fold(0.0, f64::max);
         writeln!(
@@ -101,7 +88,7 @@ pub fn vision(out: &mut dyn Write) -> Result<()> {
             );
             let scene = calibration::synthetic::object_surfaces(&model, 0.1, &pose)?;
             let mut detections = Vec::new();
-            for cam in &truth {
+            for cam in truth {
                 detections.push(det.detect(&renderer.render(
                     cam,
                     &scene,
