@@ -174,6 +174,31 @@ fn an_interrupted_training_resumes_where_it_stopped() -> Result<(), Error> {
             b.train
         );
     }
+    // A run with another training seed does not take that checkpoint for its own: the card
+    // would name the new seed for weights the old one began.
+    let Err(other) = ManifoldModel::fit(
+        None,
+        &data,
+        &small_manifold(),
+        &TrainConfig {
+            seed: quick(6).seed + 1,
+            ..quick(6)
+        },
+        8,
+        resumed.path(),
+        &mut |_| {},
+    ) else {
+        return Err("a checkpoint of another seed was resumed".into());
+    };
+    let message = other.to_string();
+    assert!(
+        message.contains(&format!(
+            "a checkpoint of a run with training seed {}, not {}",
+            quick(6).seed,
+            quick(6).seed + 1
+        )),
+        "{message}"
+    );
     Ok(())
 }
 

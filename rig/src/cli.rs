@@ -307,9 +307,9 @@ pub enum TrainCommand {
     #[command(after_help = cli_help::TRAIN_MANIFOLD_OH)]
     ManifoldOh(TrainManifoldArgs),
     /// Ψ: the (O, H, R) motion manifold of a task, on E's triplets (MODELS/TASK/triplets); into
-    /// MODELS/TASK/manifold-ohr.
+    /// MODELS/TASK/manifold-ohr (with --seeds K, seeds 1 … K−1 into manifold-ohr-seed-K).
     #[command(after_help = cli_help::TRAIN_MANIFOLD_OHR)]
-    ManifoldOhr(TrainManifoldArgs),
+    ManifoldOhr(TrainManifoldOhrArgs),
 }
 
 /// What every training takes.
@@ -419,6 +419,19 @@ pub struct TrainManifoldArgs {
         allow_hyphen_values = true,
     )]
     pub offset: usize,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainManifoldOhrArgs {
+    #[command(flatten)]
+    pub manifold: TrainManifoldArgs,
+    /// Train Ψ K times, with training seeds 0 … K−1 (the initial weights, the split, the
+    /// batches' order): seed 0 into MODELS/TASK/manifold-ohr, seed K into
+    /// MODELS/TASK/manifold-ohr-seed-K; `rig eval --seeds K` evaluates them all. A seed whose
+    /// training finished is resumed at its end (nothing to do) unless --fresh; a directory whose
+    /// checkpoint another seed wrote is refused.
+    #[arg(long, conflicts_with = "seed", value_parser = cli_values::seeds)]
+    pub seeds: Option<u64>,
 }
 
 /// How E and F optimise the latent.
@@ -700,6 +713,11 @@ pub struct EvalArgs {
     /// whatever the number (on the simulated clock).
     #[arg(long, value_parser = cli_values::jobs)]
     pub jobs: Option<usize>,
+    /// Evaluate the learned method on the Ψs of training seeds 0 … K−1 (`rig train
+    /// manifold-ohr --seeds K`): a row per seed (`learned-seed-K`) and their spread between the
+    /// seeds (mean ± sd [min, max]) in seeds.md and seeds.csv. Needs --method learned.
+    #[arg(long, default_value_t = 1, value_parser = cli_values::seeds)]
+    pub seeds: u64,
 }
 
 #[derive(Debug, Subcommand)]

@@ -116,7 +116,10 @@ Examples:
   # One replay at a time on the machine's clock, as the robot runs it (about 11 s per 10-s demo)
   rig eval --task bottle --method oracle --episodes held-out --realtime --out results-wall
   # Every task, two episodes at once: 100 demos per task is scripts/eval-at-scale.sh
-  rig eval --task bottle,bowl,book --method fingertip,fingertip-midjoint,oracle --episodes held-out --jobs 2 --out results";
+  rig eval --task bottle,bowl,book --method fingertip,fingertip-midjoint,oracle --episodes held-out --jobs 2 --out results
+  # The learned method on Ψs of 3 training seeds (rig train manifold-ohr --seeds 3): a row per
+  # seed, and their spread in results/seeds.md
+  rig eval --task bowl --method fingertip,learned --models models --seeds 3 --episodes held-out --out results";
 
 /// `rig train regressor`.
 pub const TRAIN_REGRESSOR: &str = "\
@@ -135,7 +138,10 @@ Examples:
 pub const TRAIN_MANIFOLD_OHR: &str = "\
 Examples:
   # On the triplets `rig synthesize` wrote into models/bottle/triplets
-  rig train manifold-ohr --task bottle --models models";
+  rig train manifold-ohr --task bottle --models models
+  # Three trainings with seeds 0, 1, 2 (models/bowl/manifold-ohr, manifold-ohr-seed-1, -seed-2),
+  # for rig eval --seeds 3
+  rig train manifold-ohr --task bowl --models models --width 64 --epochs 30 --seeds 3";
 
 /// `rig completions`.
 pub const COMPLETIONS: &str = "\

@@ -297,6 +297,11 @@ pub fn limit(text: &str) -> Result<usize, String> {
     whole(text, "the limit", 1, 1_000_000, "")
 }
 
+/// Training seeds of Ψ (`--seeds`): 1 to 100 (each is a training run of minutes).
+pub fn seeds(text: &str) -> Result<u64, String> {
+    whole(text, "the number of seeds", 1, 100, "")
+}
+
 /// Episodes run at once (`--jobs`): 1 to 256.
 pub fn jobs(text: &str) -> Result<usize, String> {
     whole(text, "the number of jobs", 1, 256, "")

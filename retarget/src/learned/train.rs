@@ -180,6 +180,11 @@ pub struct Checkpoint {
 struct CheckpointState {
     epochs_done: usize,
     history: Vec<EpochLoss>,
+    /// The run's training seed: a run with another seed does not resume it (the model's card
+    /// would give the new seed for weights the old one began). Absent from checkpoints written
+    /// before it was kept.
+    #[serde(default)]
+    seed: Option<u64>,
 }
 
 impl Checkpoint {
@@ -283,6 +288,17 @@ where
     let mut first = 0;
     if let Some(ck) = checkpoint.filter(|c| c.exists()) {
         let (m, o, state) = ck.load(model, optimiser)?;
+        if let Some(seed) = state.seed
+            && seed != config.seed
+        {
+            return Err(LearnedError::File {
+                path: ck.dir.clone(),
+                detail: format!(
+                    "a checkpoint of a run with training seed {seed}, not {}: resume it with that seed, or start over with --fresh",
+                    config.seed
+                ),
+            });
+        }
         model = m;
         optimiser = o;
         first = state.epochs_done;
@@ -348,6 +364,7 @@ where
                 &CheckpointState {
                     epochs_done: epoch + 1,
                     history: history.clone(),
+                    seed: Some(config.seed),
                 },
             )?;
         }

@@ -230,6 +230,7 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 accept_damaged: false,
                 realtime: false,
                 jobs: None,
+                seeds: 1,
             },
             out,
         )

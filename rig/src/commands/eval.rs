@@ -9,6 +9,7 @@ use crate::cli_values::MethodArg;
 use dataset::export::EpisodeFrames;
 use experiments::eval::{self, EvalConfig, Method};
 use experiments::report::{self, RowSummary, TimingEntry};
+use experiments::seed_spread::SeedSpreadRow;
 use experiments::table::TableRow;
 use indicatif::{ProgressBar, ProgressStyle};
 use sim::objects::ObjectKind;
@@ -19,11 +20,22 @@ pub fn command(args: &EvalCommandArgs, out: &mut dyn Write) -> anyhow::Result<()
     if !args.output.json {
         return eval(&args.eval, out);
     }
-    let rows = evaluate(&args.eval, &mut std::io::stderr().lock())?;
+    let evaluation = evaluate(&args.eval, &mut std::io::stderr().lock())?;
+    let mut files = vec![
+        "table.md",
+        "table.csv",
+        "table.png",
+        "episodes.json",
+        "timing.json",
+    ];
+    if !evaluation.spread.is_empty() {
+        files.extend(["seeds.md", "seeds.csv"]);
+    }
     let summary = serde_json::json!({
         "out": args.eval.out,
-        "files": ["table.md", "table.csv", "table.png", "episodes.json", "timing.json"],
-        "rows": rows.iter().map(RowSummary::from).collect::<Vec<_>>(),
+        "files": files,
+        "rows": evaluation.rows.iter().map(RowSummary::from).collect::<Vec<_>>(),
+        "seed_spread": evaluation.spread,
     });
     writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
     Ok(())
@@ -35,22 +47,28 @@ pub fn eval(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     evaluate(args, out).map(|_| ())
 }
 
-/// As [`eval`], returning the table's rows: the demos loaded, every episode run (in parallel),
-/// the results tabulated and written.
-fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Vec<TableRow>> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+/// As [`eval`], returning the table's rows and the seeds' spread: the methods and demos loaded
+/// (and the learned method's models), every episode run (in parallel), the results tabulated
+/// and written.
+fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Evaluation> {
     anyhow::ensure!(
         args.noise.is_finite() && args.noise >= 0.0,
         "--noise {} must be a standard deviation in metres (0 or more)",
         args.noise
     );
-    let methods = args
-        .method
-        .iter()
-        .map(|m| method(m, args.models.as_deref(), &args.latent))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let methods = methods(args)?;
     let demos_by_task = load_demos(args)?;
+    // Every Ψ the learned rows need, loaded (and its seed checked) before any replay runs.
+    for method in &methods {
+        if let Method::Learned(learned) = method {
+            for (task, _) in &demos_by_task {
+                learned.model(*task)?;
+            }
+        }
+    }
+    // Nothing is written until every input is known good.
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     // One configuration per task and method (task-major), each over its task's demos.
     let groups: Vec<(EvalConfig, &[EpisodeFrames])> = demos_by_task
         .iter()
@@ -80,16 +98,59 @@ fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Vec<TableRow
         args.noise
     )?;
     let results = run(args, &groups, out)?;
-    let names: Vec<&'static str> = methods.iter().map(Method::name).collect();
+    let names: Vec<String> = methods.iter().map(Method::name).collect();
     let (rows, entries) = report::tabulate(&groups, &results, &names, args.seed, &args.out)?;
     let markdown = report::write_table(&args.out, &rows, &entries, args.noise)?;
     writeln!(out, "\n{markdown}")?;
+    let (spread, spread_markdown) = report::write_seed_spread(&args.out, &rows)?;
+    if !spread.is_empty() {
+        writeln!(
+            out,
+            "The learned method between its {} Ψ seeds (mean ± sd [min, max] of the seeds' rows):\n\n{spread_markdown}",
+            args.seeds
+        )?;
+    }
     writeln!(
         out,
-        "wrote {}/table.md, table.csv, table.png, episodes.json, timing.json and a plot per task and method",
-        args.out.display()
+        "wrote {}/table.md, table.csv, table.png, episodes.json, timing.json{} and a plot per task and method",
+        args.out.display(),
+        if spread.is_empty() {
+            ""
+        } else {
+            ", seeds.md, seeds.csv"
+        }
     )?;
-    Ok(rows)
+    Ok(Evaluation { rows, spread })
+}
+
+/// What an evaluation tabulated: the table's rows and, with `--seeds`, the learned method's
+/// spread between the seeds.
+struct Evaluation {
+    rows: Vec<TableRow>,
+    spread: Vec<SeedSpreadRow>,
+}
+
+/// The methods `--method` names, the learned one once per Ψ seed with `--seeds K` (K > 1).
+fn methods(args: &EvalArgs) -> anyhow::Result<Vec<Method>> {
+    anyhow::ensure!(
+        args.seeds == 1 || args.method.iter().any(|m| matches!(m, MethodArg::Learned)),
+        "--seeds {} evaluates the learned method on Ψs of {} training seeds: add learned to --method",
+        args.seeds,
+        args.seeds
+    );
+    let mut methods = Vec::new();
+    for m in &args.method {
+        match m {
+            MethodArg::Learned if args.seeds > 1 => {
+                for seed in 0..args.seeds {
+                    let l = learned(args.models.as_deref(), &args.latent)?.with_psi_seed(seed);
+                    methods.push(Method::Learned(std::sync::Arc::new(l)));
+                }
+            }
+            _ => methods.push(method(m, args.models.as_deref(), &args.latent)?),
+        }
+    }
+    Ok(methods)
 }
 
 /// Every task's demos (at most `--limit` each): a task without any is an error before anything
@@ -190,17 +251,25 @@ pub fn method(
 ) -> anyhow::Result<Method> {
     match method {
         MethodArg::Oracle => Ok(Method::Oracle),
-        MethodArg::Learned => {
-            let models = models
-                .context("--method learned needs --models DIR (the models `rig train` wrote)")?;
-            let mut learned = experiments::learned::Learned::new(models, latent.config());
-            learned.decoded_wrist = latent.decoded_wrist;
-            learned.wrist_smoothing_s = latent.wrist_smoothing;
-            Ok(Method::Learned(std::sync::Arc::new(learned)))
-        }
+        MethodArg::Learned => Ok(Method::Learned(std::sync::Arc::new(learned(
+            models, latent,
+        )?))),
         MethodArg::Retarget(retargeter) => Ok(Method::Retarget(
             retargeter.config(),
             retarget::fit::HandFit::default(),
         )),
     }
+}
+
+/// The learned method on the Ψs under `models`, its latent optimised as `latent` says.
+fn learned(
+    models: Option<&std::path::Path>,
+    latent: &crate::cli::LatentOptions,
+) -> anyhow::Result<experiments::learned::Learned> {
+    let models =
+        models.context("--method learned needs --models DIR (the models `rig train` wrote)")?;
+    let mut learned = experiments::learned::Learned::new(models, latent.config());
+    learned.decoded_wrist = latent.decoded_wrist;
+    learned.wrist_smoothing_s = latent.wrist_smoothing;
+    Ok(learned)
 }

@@ -8,8 +8,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use retarget::learned::Progress;
 
 use crate::cli::{
-    HandScaleArg, HumanInitArg, RetargetArgs, SynthesizeArgs, TrainManifoldArgs, TrainOptions,
-    TrainRegressorArgs,
+    HandScaleArg, HumanInitArg, RetargetArgs, SynthesizeArgs, TrainManifoldArgs,
+    TrainManifoldOhrArgs, TrainOptions, TrainRegressorArgs,
 };
 use experiments::learned::HumanInit;
 use experiments::method::Method;
@@ -155,7 +155,7 @@ fn train_manifold(
     what: &str,
     data: &ManifoldData,
     out: &mut dyn Write,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<TrainingReport> {
     writeln!(
         out,
         "{what} over {} of the {} task on {} sequences ({} frames) into {}",
@@ -167,19 +167,60 @@ fn train_manifold(
     )?;
     prepare(&data.dir, options.train.fresh, out)?;
     let report = pipeline::train_manifold(options, data, &mut training_progress(out, what))?;
-    report_training(&data.dir, what, &report, out)
+    report_training(&data.dir, what, &report, out)?;
+    Ok(report)
 }
 
 pub fn train_manifold_oh(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let options = manifold_options(args);
     let data = pipeline::manifold_oh_data(&options)?;
-    train_manifold(&options, "ψ", &data, out)
+    train_manifold(&options, "ψ", &data, out).map(|_| ())
 }
 
-pub fn train_manifold_ohr(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyhow::Result<()> {
-    let options = manifold_options(args);
+/// `rig train manifold-ohr`: Ψ of `--seed`, or with `--seeds K` one Ψ per training seed
+/// 0 … K−1, each into its directory (`experiments::learned::manifold_ohr_seed_dir`), and a line
+/// per seed at the end.
+pub fn train_manifold_ohr(args: &TrainManifoldOhrArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    let options = manifold_options(&args.manifold);
     let data = pipeline::manifold_ohr_data(&options)?;
-    train_manifold(&options, "Ψ", &data, out)
+    let Some(seeds) = args.seeds else {
+        return train_manifold(&options, "Ψ", &data, out).map(|_| ());
+    };
+    let mut summary = Vec::new();
+    for seed in 0..seeds {
+        let options = ManifoldOptions {
+            train: pipeline::TrainOptions {
+                seed,
+                ..options.train.clone()
+            },
+            ..options.clone()
+        };
+        let data = ManifoldData {
+            dir: experiments::learned::manifold_ohr_seed_dir(
+                &options.train.models,
+                options.task,
+                seed,
+            ),
+            ..data.clone()
+        };
+        let what = format!("Ψ seed {seed} ({} of {seeds})", seed + 1);
+        let report = train_manifold(&options, &what, &data, out)?;
+        summary.push((seed, data.dir, report));
+    }
+    writeln!(out, "{seeds} Ψs of the {} task:", options.task.name())?;
+    for (seed, dir, report) in summary {
+        let last = report.history.last();
+        writeln!(
+            out,
+            "  seed {seed}: final train loss {}, validation loss {}, {:.0} s, in {}",
+            last.map_or("-".into(), |e| format!("{:.5}", e.train)),
+            last.and_then(|e| e.validation)
+                .map_or("-".into(), |v| format!("{v:.5}")),
+            report.seconds,
+            dir.display()
+        )?;
+    }
+    Ok(())
 }
 
 pub fn synthesize(args: &SynthesizeArgs, out: &mut dyn Write) -> anyhow::Result<()> {

@@ -316,7 +316,7 @@ fn eval_and_simulate_name_what_they_refuse() {
     let out = dir.path().join("eval");
     let episodes = dir.path().to_string_lossy().to_string();
     let out = out.to_string_lossy().to_string();
-    let cases: [(Vec<&str>, &str); 4] = [
+    let cases: [(Vec<&str>, &str); 6] = [
         (
             vec![
                 "eval",
@@ -373,6 +373,35 @@ fn eval_and_simulate_name_what_they_refuse() {
             ],
             "--method learned needs --models",
         ),
+        (
+            vec![
+                "eval",
+                "--task",
+                "bowl",
+                "--method",
+                "fingertip",
+                "--seeds",
+                "3",
+                "--episodes",
+                &episodes,
+                "--out",
+                &out,
+            ],
+            "--seeds 3 evaluates the learned method on Ψs of 3 training seeds: add learned to --method",
+        ),
+        (
+            vec![
+                "train",
+                "manifold-ohr",
+                "--task",
+                "bowl",
+                "--models",
+                &episodes,
+                "--seeds",
+                "0",
+            ],
+            "the number of seeds must be a whole number from 1 to 100",
+        ),
     ];
     for (args, message) in cases {
         let output = rig(&args);
@@ -380,4 +409,6 @@ fn eval_and_simulate_name_what_they_refuse() {
         let err = String::from_utf8_lossy(&output.stderr);
         assert!(err.contains(message), "{args:?}: {err}");
     }
+    // Each refused before anything was written.
+    assert!(!dir.path().join("eval").exists());
 }

@@ -176,7 +176,7 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
         &rl::manifold_ohr_dir(&models, ObjectKind::Bottle),
         &mut |_| {},
     )?;
-    let method = Method::Learned(std::sync::Arc::new(Learned::new(&models, latent)));
+    let method = Method::Learned(std::sync::Arc::new(Learned::new(&models, latent.clone())));
     let r = eval::retarget_demo(first, ObjectKind::Bottle, &method, 0.0, 0)?;
     assert_eq!(r.len(), first.len());
     let file = dir.path().join("r.json");
@@ -188,6 +188,52 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
         .iter()
         .all(|a: &RobotActionFrame| a.wrist.translation().norm() < 2.0);
     assert!(in_limits, "R's wrist stays within reach of the arm's base");
+
+    // Ψ of another training seed where `rig train manifold-ohr --seeds` puts it: the learned
+    // method on it (`rig eval --seeds`) is its own row, and a directory whose card gives another
+    // seed than its name is refused, as is a seed never trained.
+    ManifoldModel::fit(
+        Some("bottle"),
+        &ohr,
+        &tiny_manifold(Layout::object_human_robot()),
+        &TrainConfig {
+            seed: 1,
+            ..tiny_training(3)
+        },
+        10,
+        &rl::manifold_ohr_seed_dir(&models, ObjectKind::Bottle, 1),
+        &mut |_| {},
+    )?;
+    assert!(models.join("bottle/manifold-ohr-seed-1/card.json").exists());
+    let seeded = |seed| {
+        Method::Learned(std::sync::Arc::new(
+            Learned::new(&models, latent.clone()).with_psi_seed(seed),
+        ))
+    };
+    assert_eq!(seeded(1).name(), "learned-seed-1");
+    let r1 = eval::retarget_demo(first, ObjectKind::Bottle, &seeded(1), 0.0, 0)?;
+    assert_eq!(r1.len(), first.len());
+    assert_ne!(
+        r1.frames()[0].hand.0,
+        r.frames()[0].hand.0,
+        "another seed's Ψ decodes another hand"
+    );
+    let Err(wrong) = eval::retarget_demo(first, ObjectKind::Bottle, &seeded(0), 0.0, 0) else {
+        return Err("manifold-ohr holds Ψ of seed 3, taken for seed 0".into());
+    };
+    let message = format!("{wrong:#}");
+    assert!(
+        message.contains("manifold-ohr holds a Ψ of training seed 3, not 0"),
+        "{message}"
+    );
+    let Err(untrained) = eval::retarget_demo(first, ObjectKind::Bottle, &seeded(2), 0.0, 0) else {
+        return Err("no Ψ of seed 2 was trained".into());
+    };
+    let message = format!("{untrained:#}");
+    assert!(
+        message.contains("Ψ of training seed 2") && message.contains("--seeds 3"),
+        "{message}"
+    );
 
     // Without Ψ for a task the method says which model is missing and how to train it.
     let Err(missing) = eval::retarget_demo(first, ObjectKind::Bowl, &method, 0.0, 0) else {

@@ -232,6 +232,7 @@ fn scripted_task_demos_are_recorded_and_evaluated_through_the_physics_world() {
         accept_damaged: false,
         realtime,
         jobs,
+        seeds: 1,
     };
     let results = dir.path().join("eval");
     let mut out = Vec::new();

@@ -121,16 +121,30 @@ pub enum Error {
     /// H_init = Ω(R) was asked for without Ω.
     #[error("H_init = Ω(R) needs Ω (rig train regressor)")]
     NoRegressor,
-    /// The `task`'s Ψ under `models` cannot be loaded (not trained, or damaged).
+    /// The `task`'s Ψ (of training seed `seed`, where one was asked for) under `models` cannot
+    /// be loaded (not trained, or damaged).
     #[error(
-        "the {task} task's Ψ (train it with `rig train manifold-ohr --task {task} --models {}`)",
-        models.display()
+        "the {task} task's Ψ{} (train it with `rig train manifold-ohr --task {task} --models {}{}`)",
+        seed.map_or(String::new(), |s| format!(" of training seed {s}")),
+        models.display(),
+        seed.map_or(String::new(), |s| format!(" --seeds {}", s + 1)),
     )]
     Manifold {
         task: &'static str,
         models: PathBuf,
+        seed: Option<u64>,
         #[source]
         source: Box<retarget::learned::LearnedError>,
+    },
+    /// A Ψ's card gives another training seed than the one its directory stands for.
+    #[error(
+        "{} holds a Ψ of training seed {found}, not {expected}: retrain it with `rig train manifold-ohr --seeds` (which trains seed 0 into manifold-ohr and seed K into manifold-ohr-seed-K), or evaluate it without --seeds",
+        dir.display()
+    )]
+    PsiSeed {
+        dir: PathBuf,
+        expected: u64,
+        found: u64,
     },
     /// `--fresh` cannot delete a model's checkpoint.
     #[error("cannot delete {}", path.display())]

@@ -8,7 +8,8 @@
 //! MODELS/regressor/                Ω (shared by the tasks)
 //! MODELS/<task>/manifold-oh/       ψ
 //! MODELS/<task>/triplets/          E's synthetic (O, H, R) triplets, one JSON file per teleop demo
-//! MODELS/<task>/manifold-ohr/      Ψ
+//! MODELS/<task>/manifold-ohr/      Ψ (of training seed 0 when trained with --seeds)
+//! MODELS/<task>/manifold-ohr-seed-K/  Ψ of training seed K ≥ 1 (`rig train manifold-ohr --seeds`)
 //! ```
 
 use std::collections::HashMap;
@@ -50,6 +51,32 @@ pub fn manifold_oh_dir(models: &Path, task: ObjectKind) -> PathBuf {
 /// Ψ's directory of a task.
 pub fn manifold_ohr_dir(models: &Path, task: ObjectKind) -> PathBuf {
     models.join(task.name()).join("manifold-ohr")
+}
+
+/// Ψ's directory of a task for training seed `seed` (`rig train manifold-ohr --seeds`): seed 0's
+/// is [`manifold_ohr_dir`], the one every single-seed command uses; the others have their own.
+pub fn manifold_ohr_seed_dir(models: &Path, task: ObjectKind, seed: u64) -> PathBuf {
+    if seed == 0 {
+        manifold_ohr_dir(models, task)
+    } else {
+        models
+            .join(task.name())
+            .join(format!("manifold-ohr-seed-{seed}"))
+    }
+}
+
+/// The learned method's name in the tables for Ψ of training seed `seed`; `None`: the Ψ in
+/// `manifold-ohr` whatever its seed.
+pub fn learned_name(psi_seed: Option<u64>) -> String {
+    match psi_seed {
+        None => "learned".into(),
+        Some(seed) => format!("learned-seed-{seed}"),
+    }
+}
+
+/// The training seed of Ψ in a method's name as [`learned_name`] writes it (`learned-seed-K`).
+pub fn learned_seed(name: &str) -> Option<u64> {
+    name.strip_prefix("learned-seed-")?.parse().ok()
 }
 
 /// E's triplets of a task.
@@ -443,6 +470,9 @@ pub struct Learned {
     /// With `decoded_wrist`: σ (s) of the Gaussian that low-passes Ψ's correction of the wrist
     /// (decoded less R_init's); 0 keeps the decoded wrist as it is.
     pub wrist_smoothing_s: f64,
+    /// The training seed of the Ψs to use ([`manifold_ohr_seed_dir`]), checked against each
+    /// model's card; `None`: the Ψ in `manifold-ohr`, whatever seed trained it.
+    psi_seed: Option<u64>,
     loaded: Mutex<HashMap<ObjectKind, Arc<ManifoldModel>>>,
 }
 
@@ -454,8 +484,22 @@ impl Learned {
             latent,
             decoded_wrist: false,
             wrist_smoothing_s: WRIST_SMOOTHING_S,
+            psi_seed: None,
             loaded: Mutex::new(HashMap::new()),
         }
+    }
+
+    /// The same method on the Ψs of training seed `seed` (`rig train manifold-ohr --seeds`).
+    pub fn with_psi_seed(self, seed: u64) -> Self {
+        Self {
+            psi_seed: Some(seed),
+            ..self
+        }
+    }
+
+    /// The method's name in the tables: `learned`, or `learned-seed-K` for Ψ of seed K.
+    pub fn name(&self) -> String {
+        learned_name(self.psi_seed)
     }
 
     /// The task's Ψ.
@@ -467,12 +511,26 @@ impl Learned {
         if let Some(m) = loaded.get(&task) {
             return Ok(m.clone());
         }
-        let dir = manifold_ohr_dir(&self.models, task);
+        let dir = match self.psi_seed {
+            None => manifold_ohr_dir(&self.models, task),
+            Some(seed) => manifold_ohr_seed_dir(&self.models, task, seed),
+        };
         let model = Arc::new(ManifoldModel::load(&dir).map_err(|source| Error::Manifold {
             task: task.name(),
             models: self.models.clone(),
+            seed: self.psi_seed,
             source: Box::new(source),
         })?);
+        // A directory's name is not proof of what trained it: its card is.
+        if let Some(seed) = self.psi_seed
+            && model.train.seed != seed
+        {
+            return Err(Error::PsiSeed {
+                dir,
+                expected: seed,
+                found: model.train.seed,
+            });
+        }
         loaded.insert(task, model.clone());
         Ok(model)
     }

@@ -12,6 +12,7 @@ pub mod paper;
 pub mod pipeline;
 pub mod pool;
 pub mod report;
+pub mod seed_spread;
 pub mod table;
 pub mod table_plot;
 

@@ -28,12 +28,13 @@ pub enum Method {
 }
 
 impl Method {
-    /// The method's name in the tables and the progress lines.
-    pub fn name(&self) -> &'static str {
+    /// The method's name in the tables and the progress lines (`learned-seed-K` for the learned
+    /// method on Ψ of training seed K).
+    pub fn name(&self) -> String {
         match self {
-            Method::Retarget(r, _) => r.name(),
-            Method::Oracle => "oracle",
-            Method::Learned(_) => "learned",
+            Method::Retarget(r, _) => r.name().into(),
+            Method::Oracle => "oracle".into(),
+            Method::Learned(learned) => learned.name(),
         }
     }
 }

@@ -24,9 +24,15 @@ const fn row(com_error: f64, orientation_error: f64, subtasks: f64, success_rate
 }
 
 /// The paper's row for `task` ("bottle", "bowl", "book", "total") and `method` (ours:
-/// "fingertip", "fingertip-midjoint", "learned"), with input noise `noise` (m): none where the
-/// paper has no such row (another method, or a noise level it did not run).
+/// "fingertip", "fingertip-midjoint", "learned"; the learned method on Ψ of one training seed,
+/// "learned-seed-K", is set beside the paper's "Ours" too), with input noise `noise` (m): none
+/// where the paper has no such row (another method, or a noise level it did not run).
 pub fn reported(task: &str, method: &str, noise: f64) -> Option<PaperRow> {
+    let method = if crate::learned::learned_seed(method).is_some() {
+        "learned"
+    } else {
+        method
+    };
     let noisy = if noise == 0.0 {
         false
     } else if (noise - 0.001).abs() < 1e-9 {
@@ -72,5 +78,11 @@ mod tests {
         assert_eq!(reported("bowl", "learned", 0.002), None);
         assert_eq!(reported("bottle", "oracle", 0.0), None);
         assert_eq!(reported("bowl", "fingertip", f64::NAN), None);
+        // Each training seed's row of the learned method stands beside the paper's Ours.
+        assert_eq!(
+            reported("bowl", "learned-seed-2", 0.0).map(|r| r.success_rate),
+            Some(0.8)
+        );
+        assert_eq!(reported("bowl", "learned-seed-x", 0.0), None);
     }
 }

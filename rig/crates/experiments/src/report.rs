@@ -21,7 +21,7 @@ pub struct EpisodeEntry {
     pub episode: String,
     /// The replay's failure, or the task's.
     pub failure: Option<String>,
-    pub method: &'static str,
+    pub method: String,
     pub noise: f64,
     pub orientation_error_rad: f64,
     pub palm_error_m: f64,
@@ -62,7 +62,7 @@ impl EpisodeEntry {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TimingEntry {
     pub episode: String,
-    pub method: &'static str,
+    pub method: String,
     pub task: &'static str,
     pub wall_s: f64,
     pub world_rate: f64,
@@ -149,7 +149,7 @@ impl From<&TableRow> for RowSummary {
 pub fn tabulate(
     groups: &[(EvalConfig, &[EpisodeFrames])],
     results: &[Vec<EpisodeResult>],
-    methods: &[&'static str],
+    methods: &[String],
     seed: u64,
     dir: &Path,
 ) -> Result<(Vec<TableRow>, Vec<EpisodeEntry>)> {
@@ -157,6 +157,7 @@ pub fn tabulate(
     let mut entries = Vec::new();
     for ((config, _), results) in groups.iter().zip(results) {
         let (task, method) = (config.task.name(), config.method.name());
+        let method = method.as_str();
         crate::eval::plot(
             results,
             &format!("{task}: {method} (dashed: the demo's object, solid: the physics world's)"),
@@ -216,4 +217,21 @@ pub fn write_table(
     write(dir, "table.csv", &table::csv(rows))?;
     write_json(dir, "episodes.json", &entries)?;
     Ok(markdown)
+}
+
+/// The learned method's spread between Ψ seeds (`seeds.md`, `seeds.csv`) into `dir`, where the
+/// rows hold two seeds or more of a task; the rows and the Markdown come back (none and empty
+/// otherwise, and no file is written).
+pub fn write_seed_spread(
+    dir: &Path,
+    rows: &[TableRow],
+) -> Result<(Vec<crate::seed_spread::SeedSpreadRow>, String)> {
+    let spread = crate::seed_spread::spread(rows);
+    if spread.is_empty() {
+        return Ok((spread, String::new()));
+    }
+    let markdown = crate::seed_spread::markdown(&spread);
+    write(dir, "seeds.md", &markdown)?;
+    write(dir, "seeds.csv", &crate::seed_spread::csv(&spread))?;
+    Ok((spread, markdown))
 }
