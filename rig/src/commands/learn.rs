@@ -182,7 +182,7 @@ pub fn train_manifold_oh(args: &TrainManifoldArgs, out: &mut dyn Write) -> anyho
 /// per seed at the end.
 pub fn train_manifold_ohr(args: &TrainManifoldOhrArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let options = manifold_options(&args.manifold);
-    let data = pipeline::manifold_ohr_data(&options)?;
+    let mut data = pipeline::manifold_ohr_data(&options)?;
     let Some(seeds) = args.seeds else {
         return train_manifold(&options, "Ψ", &data, out).map(|_| ());
     };
@@ -195,17 +195,12 @@ pub fn train_manifold_ohr(args: &TrainManifoldOhrArgs, out: &mut dyn Write) -> a
             },
             ..options.clone()
         };
-        let data = ManifoldData {
-            dir: experiments::learned::manifold_ohr_seed_dir(
-                &options.train.models,
-                options.task,
-                seed,
-            ),
-            ..data.clone()
-        };
+        // The same triplets each time; only where the model goes changes.
+        data.dir =
+            experiments::learned::manifold_ohr_seed_dir(&options.train.models, options.task, seed);
         let what = format!("Ψ seed {seed} ({} of {seeds})", seed + 1);
         let report = train_manifold(&options, &what, &data, out)?;
-        summary.push((seed, data.dir, report));
+        summary.push((seed, data.dir.clone(), report));
     }
     writeln!(out, "{seeds} Ψs of the {} task:", options.task.name())?;
     for (seed, dir, report) in summary {

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::eval::cell;
 use crate::learned::learned_seed;
-use crate::table::TableRow;
+use crate::table::{TableRow, csv_number, markdown_table};
 
 /// One cell's spread over the seeds' rows: over the seeds where the cell is defined (the
 /// errors over successes are not where a seed had no success).
@@ -164,32 +164,24 @@ pub const MARKDOWN_HEADER: [&str; 10] = [
 
 /// The spread as Markdown: each cell `mean ± sd [min, max]` over the seeds.
 pub fn markdown(rows: &[SeedSpreadRow]) -> String {
-    let mut out = format!("| {} |\n|", MARKDOWN_HEADER.join(" | "));
-    out.push_str(&"---|".repeat(MARKDOWN_HEADER.len()));
-    out.push('\n');
-    for r in rows {
-        let mut cells = vec![
-            r.task.clone(),
-            cell(r.noise_m, 3),
-            r.seeds_list(),
-            r.episodes.to_string(),
-        ];
-        cells.extend(r.cells().iter().map(|(_, s, digits)| s.markdown(*digits)));
-        out.push_str(&format!("| {} |\n", cells.join(" | ")));
-    }
-    out
+    markdown_table(
+        &MARKDOWN_HEADER,
+        rows.iter().map(|r| {
+            let mut cells = vec![
+                r.task.clone(),
+                cell(r.noise_m, 3),
+                r.seeds_list(),
+                r.episodes.to_string(),
+            ];
+            cells.extend(r.cells().iter().map(|(_, s, digits)| s.markdown(*digits)));
+            cells
+        }),
+    )
 }
 
 /// The spread as CSV: per cell its mean, sd, min, max and the seeds where it is defined (the
 /// errors in m and rad), an empty cell where there is no value.
 pub fn csv(rows: &[SeedSpreadRow]) -> String {
-    let number = |v: f64| {
-        if v.is_finite() {
-            format!("{v:.6}")
-        } else {
-            String::new()
-        }
-    };
     let mut header = vec![
         "task".to_string(),
         "noise_m".into(),
@@ -208,16 +200,16 @@ pub fn csv(rows: &[SeedSpreadRow]) -> String {
     for r in rows {
         let mut cells = vec![
             r.task.clone(),
-            number(r.noise_m),
+            csv_number(r.noise_m),
             r.seeds_list(),
             r.episodes.to_string(),
         ];
         for (_, s, _) in r.cells() {
             cells.extend([
-                number(s.mean),
-                number(s.sd),
-                number(s.min),
-                number(s.max),
+                csv_number(s.mean),
+                csv_number(s.sd),
+                csv_number(s.min),
+                csv_number(s.max),
                 s.seeds.to_string(),
             ]);
         }

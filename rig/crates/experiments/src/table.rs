@@ -231,15 +231,29 @@ fn markdown_cells(r: &TableRow) -> Vec<String> {
     ]
 }
 
-/// The table as Markdown.
-pub fn markdown(rows: &[TableRow]) -> String {
-    let mut out = format!("| {} |\n|", MARKDOWN_HEADER.join(" | "));
-    out.push_str(&"---|".repeat(MARKDOWN_HEADER.len()));
+/// A Markdown table of `header` and a line of cells per row.
+pub(crate) fn markdown_table(header: &[&str], rows: impl Iterator<Item = Vec<String>>) -> String {
+    let mut out = format!("| {} |\n|", header.join(" | "));
+    out.push_str(&"---|".repeat(header.len()));
     out.push('\n');
-    for r in rows {
-        out.push_str(&format!("| {} |\n", markdown_cells(r).join(" | ")));
+    for cells in rows {
+        out.push_str(&format!("| {} |\n", cells.join(" | ")));
     }
     out
+}
+
+/// The table as Markdown.
+pub fn markdown(rows: &[TableRow]) -> String {
+    markdown_table(&MARKDOWN_HEADER, rows.iter().map(markdown_cells))
+}
+
+/// A CSV cell: six decimals, empty where there is no value.
+pub(crate) fn csv_number(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.6}")
+    } else {
+        String::new()
+    }
 }
 
 /// The CSV table's columns: every value in a column of its own (no units in the names: the
@@ -275,31 +289,25 @@ pub const CSV_HEADER: [&str; 27] = [
 ];
 
 fn csv_cells(r: &TableRow) -> Vec<String> {
-    let number = |v: f64| {
-        if v.is_finite() {
-            format!("{v:.6}")
-        } else {
-            String::new()
-        }
-    };
-    let with = |v: f64, i: Interval| [number(v), number(i.lo), number(i.hi)];
+    let with = |v: f64, i: Interval| [csv_number(v), csv_number(i.lo), csv_number(i.hi)];
     let i = &r.intervals;
-    let paper = |f: fn(&PaperRow) -> f64| r.paper.as_ref().map_or(String::new(), |p| number(f(p)));
+    let paper =
+        |f: fn(&PaperRow) -> f64| r.paper.as_ref().map_or(String::new(), |p| csv_number(f(p)));
     let mut cells = vec![
         r.task.clone(),
         r.method.clone(),
-        number(r.noise),
+        csv_number(r.noise),
         r.episodes.to_string(),
         r.succeeded.to_string(),
     ];
     cells.extend(with(r.com_error, i.com_error));
     cells.extend(with(r.orientation_error, i.orientation_error));
-    cells.push(number(r.com_error_all));
+    cells.push(csv_number(r.com_error_all));
     cells.extend(with(r.subtasks, i.subtasks));
     cells.extend(with(r.success_rate, i.success_rate));
     cells.extend(with(r.paper_success_rate, i.paper_success_rate));
-    cells.push(number(r.tcdm_success));
-    cells.push(number(r.tcdm_frobenius));
+    cells.push(csv_number(r.tcdm_success));
+    cells.push(csv_number(r.tcdm_frobenius));
     cells.push(paper(|p| p.com_error));
     cells.push(paper(|p| p.orientation_error));
     cells.push(paper(|p| p.subtasks));
