@@ -11,7 +11,7 @@ mod world;
 
 pub use dynamics::{PalmSource, PhysicsJointDynamics};
 pub use error::Error;
-pub use world::{HandPart, World, WorldConfig};
+pub use world::{HandContact, HandPart, PartKind, World, WorldConfig};
 
 /// Results of this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -60,6 +60,30 @@ pub enum HandPart {
     Tip { centre: Point3<f64>, radius: f64 },
 }
 
+/// Which of the hand's parts a contact is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PartKind {
+    /// The palm's boxes (carried by the arm).
+    Palm,
+    /// A finger link's box.
+    Link,
+    /// A fingertip's ball.
+    Tip,
+}
+
+/// Where the hand touches an object at the end of the last step, as the engine resolved it: one
+/// per touching pair of a hand collider and the object.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandContact {
+    pub part: PartKind,
+    /// The hand's collider (the same for the world's life): tells two fingertips apart.
+    pub collider: u32,
+    /// How far the part is inside the object at its deepest point, m (0 where it only touches).
+    pub depth: f64,
+    /// The normal force the contact applied over the step, N (the solver's impulse / dt).
+    pub force: f64,
+}
+
 /// The simulated tabletop. Nothing in it reads the wall clock: its time is `steps × dt`.
 pub struct World {
     physics: PhysicsWorld,
@@ -290,6 +314,71 @@ impl World {
     pub fn hand_joints(&self) -> Result<([f64; 16], [f64; 16])> {
         let hand = self.hand.as_ref().ok_or(Error::NoHand)?;
         Ok(hand.measure(&self.physics.bodies))
+    }
+
+    /// Where the hand touches object `index` at the end of the last step (none without a hand).
+    pub fn hand_contacts(&self, index: usize) -> Result<Vec<HandContact>> {
+        let object = self.object(index)?;
+        let Some(hand) = &self.hand else {
+            return Ok(Vec::new());
+        };
+        let mut contacts = Vec::new();
+        for &mine in object.colliders() {
+            for pair in self.physics.contact_pairs_with(mine) {
+                if !pair.has_any_active_contact() {
+                    continue;
+                }
+                let other = if pair.collider1 == mine {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                let Some(collider) = self.physics.colliders.get(other) else {
+                    continue;
+                };
+                let part = match collider.parent() {
+                    Some(body) if body == hand.palm() => PartKind::Palm,
+                    Some(body) if hand.links().contains(&body) => {
+                        if collider.shape().as_ball().is_some() {
+                            PartKind::Tip
+                        } else {
+                            PartKind::Link
+                        }
+                    }
+                    // The table, another object.
+                    _ => continue,
+                };
+                // The deepest point; a NaN distance stays NaN (a fault, not a touch).
+                let deepest = pair
+                    .manifolds()
+                    .iter()
+                    .flat_map(|m| m.points.iter())
+                    .map(|p| f64::from(p.dist))
+                    .fold(f64::INFINITY, |a, d| {
+                        if a.is_nan() || d.is_nan() {
+                            f64::NAN
+                        } else {
+                            a.min(d)
+                        }
+                    });
+                contacts.push(HandContact {
+                    part,
+                    collider: other.into_raw_parts().0,
+                    depth: if deepest.is_nan() {
+                        f64::NAN
+                    } else {
+                        (-deepest).max(0.0)
+                    },
+                    force: f64::from(pair.total_impulse_magnitude()) / self.config.dt,
+                });
+            }
+        }
+        Ok(contacts)
+    }
+
+    /// The motors' torques of the next step (N·m, CAN order), as last set.
+    pub fn hand_torques(&self) -> [f64; 16] {
+        self.torques
     }
 
     /// The motors' torques (N·m, CAN order), held until changed.

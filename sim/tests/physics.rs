@@ -6,7 +6,7 @@ use retarget::robots::{AllegroJoints, HandSide};
 use sim::grasp::{Grasp, ScriptedHand};
 use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::tilt;
-use sim::{World, WorldConfig};
+use sim::{PartKind, World, WorldConfig};
 
 struct Trial {
     world: World,
@@ -125,6 +125,41 @@ fn an_allegro_power_grasp_lifts_the_bottle_and_holds_it_for_5_s() -> sim::Result
         "the bottle hangs at {} rad",
         tilt(&end)
     );
+    Ok(())
+}
+
+/// What the engine reports of the hand's touches: nothing while the open hand waits 2 cm off
+/// the bottle; in the closed power grasp, lifted, several fingertips and other parts pressing
+/// with a grip that carries the bottle's weight, none of them far inside it.
+#[test]
+fn the_grasp_touches_the_bottle_with_its_fingertips_and_holds_its_weight() -> sim::Result<()> {
+    let bottle = ObjectSpec::bottle();
+    let grasp = Grasp::for_object(&bottle);
+    let mut trial = Trial::new(&bottle, &grasp, 1.0)?;
+    trial.world.advance(0.05, None);
+    assert_eq!(trial.world.hand_contacts(0)?, Vec::new());
+    trial.grasp_and_lift(&bottle, &grasp, 0.14, 0.5)?;
+    let contacts = trial.world.hand_contacts(0)?;
+    let tips: std::collections::BTreeSet<u32> = contacts
+        .iter()
+        .filter(|c| c.part == PartKind::Tip)
+        .map(|c| c.collider)
+        .collect();
+    assert!(tips.len() >= 2, "{contacts:?}");
+    let force: f64 = contacts.iter().map(|c| c.force).sum();
+    let weight = bottle.mass * 9.81;
+    assert!(
+        force > weight,
+        "grip {force} N for a {weight} N bottle: {contacts:?}"
+    );
+    for c in &contacts {
+        assert!(c.depth.is_finite() && c.depth < 0.005, "{c:?}");
+        assert!(c.force.is_finite() && c.force >= 0.0, "{c:?}");
+    }
+    // The torques the hand's PD last set are what the world applies.
+    assert!(trial.world.hand_torques().iter().any(|t| t.abs() > 0.01));
+    // No such object.
+    assert!(trial.world.hand_contacts(1).is_err());
     Ok(())
 }
 

@@ -25,6 +25,8 @@ pub fn command(args: &EvalCommandArgs, out: &mut dyn Write) -> anyhow::Result<()
         "table.md",
         "table.csv",
         "table.png",
+        "diagnosis.md",
+        "diagnosis.csv",
         "episodes.json",
         "timing.json",
     ];
@@ -36,6 +38,7 @@ pub fn command(args: &EvalCommandArgs, out: &mut dyn Write) -> anyhow::Result<()
         "files": files,
         "rows": evaluation.rows.iter().map(RowSummary::from).collect::<Vec<_>>(),
         "seed_spread": evaluation.spread,
+        "diagnosis": evaluation.diagnoses,
     });
     writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
     Ok(())
@@ -99,9 +102,18 @@ fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Evaluation> 
     )?;
     let results = run(args, &groups, out)?;
     let names: Vec<String> = methods.iter().map(Method::name).collect();
-    let (rows, entries) = report::tabulate(&groups, &results, &names, args.seed, &args.out)?;
+    let report::Tabulated {
+        rows,
+        entries,
+        diagnoses,
+    } = report::tabulate(&groups, &results, &names, args.seed, &args.out)?;
     let markdown = report::write_table(&args.out, &rows, &entries, args.noise)?;
     writeln!(out, "\n{markdown}")?;
+    let diagnosis_markdown = report::write_diagnosis(&args.out, &diagnoses)?;
+    writeln!(
+        out,
+        "How the replays ended, and what the physics engine saw while the robot moved (means over\nthe executed replays of each one's share of its 5-ms samples; docs/simulation.md, \"Why\nmethods fail\"):\n\n{diagnosis_markdown}"
+    )?;
     let (spread, spread_markdown) = report::write_seed_spread(&args.out, &rows)?;
     if !spread.is_empty() {
         writeln!(
@@ -112,7 +124,7 @@ fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Evaluation> 
     }
     writeln!(
         out,
-        "wrote {}/table.md, table.csv, table.png, episodes.json, timing.json{} and a plot per task and method",
+        "wrote {}/table.md, table.csv, table.png, diagnosis.md, diagnosis.csv, episodes.json, timing.json{} and a plot per task and method",
         args.out.display(),
         if spread.is_empty() {
             ""
@@ -120,14 +132,19 @@ fn evaluate(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<Evaluation> 
             ", seeds.md, seeds.csv"
         }
     )?;
-    Ok(Evaluation { rows, spread })
+    Ok(Evaluation {
+        rows,
+        spread,
+        diagnoses,
+    })
 }
 
-/// What an evaluation tabulated: the table's rows and, with `--seeds`, the learned method's
-/// spread between the seeds.
+/// What an evaluation tabulated: the table's rows, with `--seeds` the learned method's spread
+/// between the seeds, and the failure analysis.
 struct Evaluation {
     rows: Vec<TableRow>,
     spread: Vec<SeedSpreadRow>,
+    diagnoses: Vec<experiments::failures::DiagnosisRow>,
 }
 
 /// The methods `--method` names, the learned one once per Ψ seed with `--seeds K` (K > 1).
@@ -256,6 +273,10 @@ pub fn method(
         )?))),
         MethodArg::Retarget(retargeter) => Ok(Method::Retarget(
             retargeter.config(),
+            retarget::fit::HandFit::default(),
+        )),
+        MethodArg::Variant(retargeter, variant) => Ok(Method::Retarget(
+            variant.apply(retargeter.config()),
             retarget::fit::HandFit::default(),
         )),
     }

@@ -388,6 +388,7 @@ fn plotted_episode(name: &str, phase: f64) -> experiments::eval::EpisodeResult {
         palm_error: 0.01,
         place_error: 0.01,
         lost_messages: 0,
+        diagnosis: None,
     }
 }
 

@@ -31,6 +31,7 @@ use sim::objects::{ObjectKind, ObjectSpec};
 use sim::tasks::{Criteria, TaskOutcome};
 use sim::{World, WorldConfig};
 
+use crate::diagnosis::{Diagnosis, Sample};
 use crate::error::{Error, Result, chain};
 pub use crate::method::{Method, retarget_demo};
 use dataset::export::EpisodeFrames;
@@ -95,6 +96,8 @@ pub struct EpisodeResult {
     /// On the simulated clock: messages between the devices that never arrived (see
     /// [`drivers::lockstep::Lockstep::lost`]); a replay with any is not reproducible.
     pub lost_messages: u64,
+    /// What the engine saw while the robot moved (contacts, torques, slip), if it moved.
+    pub diagnosis: Option<Diagnosis>,
 }
 
 /// The object's target trajectory of a demo (world).
@@ -117,8 +120,12 @@ fn target_poses(frames: &EpisodeFrames) -> Result<Vec<Isometry3<f64>>> {
         .collect()
 }
 
-/// The object's and the palm's poses and when they were read.
-type Samples = Vec<(Instant, Isometry3<f64>, Isometry3<f64>)>;
+/// What the sampler read, and when: the object's and the palm's poses, where the hand touched
+/// the object and the motors' torques.
+type Samples = Vec<(Instant, Isometry3<f64>, Isometry3<f64>, Touch)>;
+
+/// The hand's contacts with the object and the motors' torques at a sample.
+type Touch = (Vec<sim::HandContact>, [f64; 16]);
 
 /// The object's and the palm's poses from the first streamed command on: (s since it, object,
 /// palm).
@@ -169,6 +176,7 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> Result<Episod
     };
     result.lost_messages = replayed.lost_messages;
     let streamed = streamed_since(&replayed.samples, t0);
+    result.diagnosis = Some(diagnose(&replayed.samples, t0, &spec)?);
     let trajectory: Vec<(f64, Isometry3<f64>)> = streamed
         .iter()
         .map(|(t, object, _)| (*t, *object))
@@ -214,6 +222,7 @@ impl EpisodeResult {
             palm_error: f64::NAN,
             place_error: f64::NAN,
             lost_messages: 0,
+            diagnosis: None,
         }
     }
 
@@ -439,17 +448,22 @@ impl Sampler {
                     if stop.load(Ordering::SeqCst) {
                         break;
                     }
-                    let poses = {
+                    let read = {
                         let world = world.lock().unwrap_or_else(|p| p.into_inner());
-                        world
-                            .object_pose(0)
-                            .and_then(|o| Ok((o, world.palm_pose()?)))
+                        world.object_pose(0).and_then(|o| {
+                            Ok((
+                                o,
+                                world.palm_pose()?,
+                                (world.hand_contacts(0)?, world.hand_torques()),
+                            ))
+                        })
                     };
-                    if let Ok((object, palm)) = poses {
+                    if let Ok((object, palm, touch)) = read {
                         samples.lock().unwrap_or_else(|p| p.into_inner()).push((
                             clock.now(),
                             object,
                             palm,
+                            touch,
                         ));
                     }
                     next = match &clock {
@@ -496,9 +510,38 @@ struct Replayed {
 fn streamed_since(samples: &Samples, t0: Instant) -> Streamed {
     samples
         .iter()
-        .filter(|(at, _, _)| *at >= t0)
-        .map(|(at, object, palm)| (at.duration_since(t0).as_secs_f64(), *object, *palm))
+        .filter(|(at, ..)| *at >= t0)
+        .map(|(at, object, palm, _)| (at.duration_since(t0).as_secs_f64(), *object, *palm))
         .collect()
+}
+
+/// The counters of the samples from `t0` on ([`Diagnosis`]): the Allegro V4's torque limits
+/// (its drivers' PWM clamps at the simulated motor's torque per unit duty), the task's lift.
+fn diagnose(samples: &Samples, t0: Instant, spec: &ObjectSpec) -> Result<Diagnosis> {
+    let profile = drivers::allegro::codec::HandProfile::v4();
+    let per_unit =
+        drivers::allegro::emulator::DynamicsConfig::allegro_v4(retarget::robots::HandSide::Right)?
+            .torque_per_unit;
+    let limits: [f64; 16] = std::array::from_fn(|j| {
+        f64::from(profile.pwm_limits[j]) / profile.pwm_full_scale * per_unit
+    });
+    let read: Vec<Sample> = samples
+        .iter()
+        .filter(|(at, ..)| *at >= t0)
+        .map(|(at, object, palm, (contacts, torques))| Sample {
+            t: at.duration_since(t0).as_secs_f64(),
+            object: *object,
+            palm: *palm,
+            clearance: spec.lowest_point(object),
+            contacts: contacts.clone(),
+            torques: *torques,
+        })
+        .collect();
+    Ok(Diagnosis::of(
+        &read,
+        &limits,
+        Criteria::default().lift_clearance,
+    ))
 }
 
 /// The streamed samples on the demo's clock: demo frame k is replayed at k / fps / speed s.

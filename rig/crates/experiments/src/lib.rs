@@ -1,8 +1,10 @@
 #![doc = include_str!("../README.md")]
 
 pub mod demos;
+pub mod diagnosis;
 mod error;
 pub mod eval;
+pub mod failures;
 pub mod intervals;
 pub mod kinematic;
 pub mod learned;

@@ -9,7 +9,9 @@ use std::time::Duration;
 use dataset::export::EpisodeFrames;
 use serde::Serialize;
 
+use crate::diagnosis::Diagnosis;
 use crate::eval::{EpisodeResult, EvalConfig};
+use crate::failures::{self, DiagnosisRow, Ending};
 use crate::intervals::Interval;
 use crate::table::{self, TableRow};
 use crate::{Error, Result};
@@ -18,6 +20,10 @@ use crate::{Error, Result};
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EpisodeEntry {
     pub com_error_m: f64,
+    /// What the engine saw while the robot moved (null where it did not).
+    pub diagnosis: Option<Diagnosis>,
+    /// How it ended, by kind.
+    pub ending: Ending,
     pub episode: String,
     /// The replay's failure, or the task's.
     pub failure: Option<String>,
@@ -38,6 +44,8 @@ impl EpisodeEntry {
     pub fn of(config: &EvalConfig, r: &EpisodeResult) -> Self {
         Self {
             com_error_m: r.com_error,
+            diagnosis: r.diagnosis.clone(),
+            ending: Ending::of(r),
             episode: r.episode.clone(),
             failure: r
                 .failure
@@ -152,9 +160,10 @@ pub fn tabulate(
     methods: &[String],
     seed: u64,
     dir: &Path,
-) -> Result<(Vec<TableRow>, Vec<EpisodeEntry>)> {
+) -> Result<Tabulated> {
     let mut rows = Vec::new();
     let mut entries = Vec::new();
+    let mut diagnoses = Vec::new();
     for ((config, _), results) in groups.iter().zip(results) {
         let (task, method) = (config.task.name(), config.method.name());
         let method = method.as_str();
@@ -165,6 +174,7 @@ pub fn tabulate(
         )?;
         entries.extend(results.iter().map(|r| EpisodeEntry::of(config, r)));
         rows.push(table::summarize(task, method, config.noise, results, seed));
+        diagnoses.push(failures::row(task, method, results));
     }
     let tasks: std::collections::BTreeSet<&str> =
         groups.iter().map(|(c, _)| c.task.name()).collect();
@@ -180,7 +190,28 @@ pub fn tabulate(
             rows.extend(table::total(method, noise, &strata, seed));
         }
     }
-    Ok((rows, entries))
+    Ok(Tabulated {
+        rows,
+        entries,
+        diagnoses,
+    })
+}
+
+/// What [`tabulate`] gives: the table's rows, the episodes' entries and a row of counters per
+/// task and method.
+#[derive(Debug, Clone)]
+pub struct Tabulated {
+    pub rows: Vec<TableRow>,
+    pub entries: Vec<EpisodeEntry>,
+    pub diagnoses: Vec<DiagnosisRow>,
+}
+
+/// The failure analysis (`diagnosis.md`, `diagnosis.csv`) into `dir`; the Markdown comes back.
+pub fn write_diagnosis(dir: &Path, rows: &[DiagnosisRow]) -> Result<String> {
+    let markdown = failures::markdown(rows);
+    write(dir, "diagnosis.md", &markdown)?;
+    write(dir, "diagnosis.csv", &failures::csv(rows))?;
+    Ok(markdown)
 }
 
 /// Writes `name` into `dir`; the error names the file.

@@ -351,6 +351,7 @@ pub(crate) mod tests {
             palm_error: 0.0,
             place_error: 0.0,
             lost_messages: 0,
+            diagnosis: None,
         }
     }
 
