@@ -165,7 +165,16 @@ pub struct IkConfig {
     /// Refuses a frame beyond `max_residual` with [`Error::RetargetFailed`] instead of returning
     /// its best fit.
     pub strict: bool,
+    /// Moves each fingertip target this far (m) away from the centroid of the four matched
+    /// human fingertips, so that the surface of the Allegro's tip ball, not its centre, lands
+    /// where the human's fingertip is (around an object the centroid is inside it): the
+    /// practitioners' variant, [`ALLEGRO_TIP_RADIUS`] for the rows `*-surface`. 0, the
+    /// default and the paper's baselines: the tip centres on the (scaled) human fingertips.
+    pub tip_offset: f64,
 }
+
+/// The radius of the Allegro V4's rounded fingertips, m (the physics world's tip balls).
+pub const ALLEGRO_TIP_RADIUS: f64 = 0.012;
 
 impl Default for IkConfig {
     fn default() -> Self {
@@ -180,6 +189,7 @@ impl Default for IkConfig {
             max_iterations: 30,
             max_residual: 0.05,
             strict: false,
+            tip_offset: 0.0,
         }
     }
 }
@@ -219,7 +229,15 @@ impl IkConfig {
         let a = self.low_pass;
         check(method, "low_pass", a, low_pass_alpha(a), "in (0, 1]")?;
         let m = self.max_residual;
-        check(method, "max_residual", m, positive(m), "> 0 (m)")
+        check(method, "max_residual", m, positive(m), "> 0 (m)")?;
+        let o = self.tip_offset;
+        check(
+            method,
+            "tip_offset",
+            o,
+            non_negative(o) && o <= 0.05,
+            "in [0, 0.05] (m)",
+        )
     }
 }
 
@@ -386,6 +404,25 @@ fn low_pass(previous: Option<&AllegroJoints>, current: AllegroJoints, alpha: f64
             prev.0[j] + alpha * (current.0[j] - prev.0[j])
         })),
         _ => current,
+    }
+}
+
+/// Moves each matched fingertip `offset` m away from the centroid of the four (a tip at the
+/// centroid stays where it is).
+fn offset_tips(points: &mut [Vector3<f64>; 24], offset: f64) {
+    if offset == 0.0 {
+        return;
+    }
+    let centroid = MATCHED
+        .iter()
+        .map(|(tip, _)| points[*tip as usize])
+        .sum::<Vector3<f64>>()
+        / MATCHED.len() as f64;
+    for (tip, _) in MATCHED {
+        let p = &mut points[tip as usize];
+        if let Some(away) = (*p - centroid).try_normalize(1e-9) {
+            *p += away * offset;
+        }
     }
 }
 
@@ -681,7 +718,8 @@ impl Retargeter for PositionIk {
 
     fn retarget(&mut self, human: &HandPoints) -> Result<RetargetOutput> {
         let human = self.fit.normalise(human);
-        let points = human_in_palm(self.hand.side(), &human, self.config.scale);
+        let mut points = human_in_palm(self.hand.side(), &human, self.config.scale);
+        offset_tips(&mut points, self.config.tip_offset);
         let (start, bounds, lambda) = self.frame_start();
         let mut q = start.0;
         let mut total_iterations = 0;
@@ -1143,6 +1181,89 @@ mod tests {
     }
 
     #[test]
+    fn the_tip_offset_moves_each_target_away_from_the_fingertips_centroid() {
+        let mut points = [Vector3::zeros(); 24];
+        let tips = [
+            Vector3::new(0.1, 0.0, 0.0),
+            Vector3::new(-0.1, 0.0, 0.0),
+            Vector3::new(0.0, 0.1, 0.0),
+            Vector3::new(0.0, -0.1, 0.0),
+        ];
+        for ((tip, _), p) in MATCHED.iter().zip(tips) {
+            points[*tip as usize] = p + Vector3::new(0.0, 0.0, 0.2);
+        }
+        // A middle joint is not moved.
+        points[HandPoint::SecondPip as usize] = Vector3::new(0.05, 0.0, 0.0);
+        let before = points;
+        offset_tips(&mut points, 0.012);
+        for ((tip, _), p) in MATCHED.iter().zip(tips) {
+            let expected = p * (0.112 / 0.1) + Vector3::new(0.0, 0.0, 0.2);
+            assert!(
+                (points[*tip as usize] - expected).norm() < 1e-12,
+                "{tip:?}: {}",
+                points[*tip as usize]
+            );
+        }
+        assert_eq!(
+            points[HandPoint::SecondPip as usize],
+            before[HandPoint::SecondPip as usize]
+        );
+        // No offset leaves every point; a tip at the centroid has no "away" and stays.
+        let mut same = before;
+        offset_tips(&mut same, 0.0);
+        assert_eq!(same, before);
+        let mut collapsed = [Vector3::new(0.01, 0.02, 0.03); 24];
+        offset_tips(&mut collapsed, 0.012);
+        assert_eq!(collapsed, [Vector3::new(0.01, 0.02, 0.03); 24]);
+    }
+
+    #[test]
+    fn the_surface_variant_opens_the_allegro_fingertips_by_the_tip_radius() -> Result<()> {
+        let truth = AllegroJoints::home();
+        let human = reachable(&truth, 1.2);
+        let tips = |config: IkConfig| -> Result<Vec<Vector3<f64>>> {
+            let h = hand();
+            let mut ik = PositionIk::new(
+                h.clone(),
+                IkConfig {
+                    max_iterations: 200,
+                    ..config
+                },
+                false,
+            )?;
+            let q = ik.retarget(&human)?.joints;
+            let tree = h.tree();
+            AllegroHand::TIP_LINKS
+                .iter()
+                .map(|link| {
+                    Ok(tree
+                        .link_pose(&q.0, tree.link_id(link)?)?
+                        .translation
+                        .vector)
+                })
+                .collect()
+        };
+        let centred = tips(IkConfig::without_temporal_terms())?;
+        let surface = tips(IkConfig {
+            tip_offset: ALLEGRO_TIP_RADIUS,
+            ..IkConfig::without_temporal_terms()
+        })?;
+        let centroid = |t: &[Vector3<f64>]| t.iter().sum::<Vector3<f64>>() / t.len() as f64;
+        let spread = |t: &[Vector3<f64>]| {
+            let c = centroid(t);
+            t.iter().map(|p| (p - c).norm()).sum::<f64>() / t.len() as f64
+        };
+        // The home pose's tips are reached; offset, they open by about the radius (what the
+        // fingers' reach allows: at least half of it on average).
+        let opened = spread(&surface) - spread(&centred);
+        assert!(
+            opened > 0.5 * ALLEGRO_TIP_RADIUS && opened < 1.5 * ALLEGRO_TIP_RADIUS,
+            "{opened}"
+        );
+        Ok(())
+    }
+
+    #[test]
     fn fingertip_ik_recovers_reachable_fingertips() -> Result<()> {
         let truth = AllegroJoints::home();
         let human = reachable(&truth, 1.2);
@@ -1302,6 +1423,20 @@ mod tests {
                 "scale",
                 IkConfig {
                     scale: f64::INFINITY,
+                    ..IkConfig::default()
+                },
+            ),
+            (
+                "tip_offset",
+                IkConfig {
+                    tip_offset: f64::NAN,
+                    ..IkConfig::default()
+                },
+            ),
+            (
+                "tip_offset",
+                IkConfig {
+                    tip_offset: -0.001,
                     ..IkConfig::default()
                 },
             ),

@@ -460,6 +460,44 @@ mod tests {
     }
 
     #[test]
+    fn the_baselines_variants_parse_and_name_their_rows_as_they_are_asked_for() {
+        for name in [
+            "fingertip",
+            "fingertip-midjoint",
+            "fingertip-surface",
+            "fingertip-midjoint-surface",
+            "fingertip-human-scale",
+            "fingertip-midjoint-human-scale",
+        ] {
+            let config = match method(name) {
+                Ok(MethodArg::Retarget(r)) => r.config(),
+                Ok(MethodArg::Variant(r, v)) => v.apply(r.config()),
+                other => panic!("{name}: {other:?}"),
+            };
+            assert_eq!(experiments::method::retargeter_name(&config), name);
+            assert!(config.validate().is_ok(), "{name}");
+        }
+        let Ok(MethodArg::Variant(_, BaselineVariant::Surface)) = method("fingertip-surface")
+        else {
+            panic!("fingertip-surface");
+        };
+        // Only the position baselines have variants; an unknown name lists what there is.
+        for bad in [
+            "dexpilot-surface",
+            "direct-human-scale",
+            "learned-surface",
+            "-surface",
+            "tip",
+        ] {
+            let e = method(bad).err().unwrap_or_default();
+            assert!(
+                e.contains("fingertip-midjoint") && e.contains("-surface"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
     fn a_board_pose_must_be_six_finite_numbers() {
         assert!(board_pose("0,0,0,3.141592653589793,0,0").is_ok());
         assert!(board_pose("0,0,0,nan,0,0").is_err());
@@ -519,24 +557,87 @@ impl RetargeterArg {
     }
 }
 
-/// What `--method` names: the scripted grasp, the learned method, or a retargeter.
+/// What `--method` names: the scripted grasp, the learned method, a retargeter, or a
+/// practitioners' variant of a position baseline.
 #[derive(Debug, Clone)]
 pub enum MethodArg {
     Oracle,
     Learned,
     Retarget(RetargeterArg),
+    Variant(RetargeterArg, BaselineVariant),
 }
 
-/// `--method`: `oracle`, `learned` or a retargeter's name.
+/// The practitioners' variants of the two position baselines (`fingertip`,
+/// `fingertip-midjoint`), evaluated as rows of their own beside the paper's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BaselineVariant {
+    /// `-surface`: the tip targets moved out by the Allegro's tip radius, so that the tip ball's
+    /// surface, not its centre, lands on the human's fingertip.
+    Surface,
+    /// `-human-scale`: the human's fingertips at their own size (scale 1), not enlarged to the
+    /// Allegro's (1.2).
+    HumanScale,
+}
+
+impl BaselineVariant {
+    pub const ALL: [BaselineVariant; 2] = [BaselineVariant::Surface, BaselineVariant::HumanScale];
+
+    /// The suffix of the method's name.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            BaselineVariant::Surface => "-surface",
+            BaselineVariant::HumanScale => "-human-scale",
+        }
+    }
+
+    /// `config` with the variant's settings.
+    pub fn apply(self, config: RetargeterConfig) -> RetargeterConfig {
+        match config {
+            RetargeterConfig::Fingertip(c) => RetargeterConfig::Fingertip(self.apply_ik(c)),
+            RetargeterConfig::FingertipMidjoint(c) => {
+                RetargeterConfig::FingertipMidjoint(self.apply_ik(c))
+            }
+            other => other,
+        }
+    }
+
+    fn apply_ik(self, c: retarget::retargeting::IkConfig) -> retarget::retargeting::IkConfig {
+        match self {
+            BaselineVariant::Surface => retarget::retargeting::IkConfig {
+                tip_offset: retarget::retargeting::ALLEGRO_TIP_RADIUS,
+                ..c
+            },
+            BaselineVariant::HumanScale => retarget::retargeting::IkConfig { scale: 1.0, ..c },
+        }
+    }
+}
+
+/// `--method`: `oracle`, `learned`, a retargeter's name, or `fingertip` / `fingertip-midjoint`
+/// with `-surface` or `-human-scale`.
 pub fn method(value: &str) -> Result<MethodArg, String> {
+    let unknown = || {
+        format!(
+            "no method called {value:?}: oracle, learned, direct, fingertip, fingertip-midjoint, dexpilot, or fingertip / fingertip-midjoint with -surface or -human-scale"
+        )
+    };
     Ok(match value {
         "oracle" => MethodArg::Oracle,
         "learned" => MethodArg::Learned,
-        name => MethodArg::Retarget(RetargeterArg::from_str(name, false).map_err(|_| {
-            format!(
-                "no retargeter called {name:?}: direct, fingertip, fingertip-midjoint or dexpilot"
-            )
-        })?),
+        name => match RetargeterArg::from_str(name, false) {
+            Ok(r) => MethodArg::Retarget(r),
+            Err(_) => {
+                let (base, variant) = BaselineVariant::ALL
+                    .iter()
+                    .find_map(|v| name.strip_suffix(v.suffix()).map(|base| (base, *v)))
+                    .ok_or_else(unknown)?;
+                match RetargeterArg::from_str(base, false) {
+                    Ok(r @ (RetargeterArg::Fingertip | RetargeterArg::FingertipMidjoint)) => {
+                        MethodArg::Variant(r, variant)
+                    }
+                    _ => return Err(unknown()),
+                }
+            }
+        },
     })
 }
 

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use retarget::fit::HandFit;
 use retarget::repr::{RobotActionFrame, Trajectory};
-use retarget::retargeting::RetargeterConfig;
+use retarget::retargeting::{ALLEGRO_TIP_RADIUS, IkConfig, RetargeterConfig};
 use sim::objects::ObjectKind;
 
 use crate::error::Result;
@@ -32,11 +32,32 @@ impl Method {
     /// method on Ψ of training seed K).
     pub fn name(&self) -> String {
         match self {
-            Method::Retarget(r, _) => r.name().into(),
+            Method::Retarget(r, _) => retargeter_name(r),
             Method::Oracle => "oracle".into(),
             Method::Learned(learned) => learned.name(),
         }
     }
+}
+
+/// A retargeter's row name: its own, and for a position baseline off the paper's settings, what
+/// differs: `-human-scale` (scale 1) or `-scale-S`, then `-surface` (tips offset by the Allegro's
+/// tip radius) or `-offset-Dmm`.
+pub fn retargeter_name(r: &RetargeterConfig) -> String {
+    let mut name = r.name().to_string();
+    if let RetargeterConfig::Fingertip(c) | RetargeterConfig::FingertipMidjoint(c) = r {
+        let paper = IkConfig::default();
+        if c.scale == 1.0 {
+            name.push_str("-human-scale");
+        } else if c.scale != paper.scale {
+            name.push_str(&format!("-scale-{}", c.scale));
+        }
+        if c.tip_offset == ALLEGRO_TIP_RADIUS {
+            name.push_str("-surface");
+        } else if c.tip_offset != paper.tip_offset {
+            name.push_str(&format!("-offset-{}mm", c.tip_offset * 1e3));
+        }
+    }
+    name
 }
 
 /// Maps a demo's H to R: the palm where the absolute teleop mapping puts it, the fingers by the
