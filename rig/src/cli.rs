@@ -528,7 +528,8 @@ pub struct SynthesizeArgs {
 
 #[derive(Debug, Args)]
 pub struct RetargetArgs {
-    /// learned, fingertip or fingertip-midjoint (or dexpilot, direct, oracle).
+    /// learned, fingertip or fingertip-midjoint (or dexpilot, direct, oracle; fingertip and
+    /// fingertip-midjoint with -surface or -human-scale, as `rig eval --method`).
     #[arg(long, value_parser = cli_values::method)]
     pub method: MethodArg,
     /// The models directory (learned: MODELS/TASK/manifold-ohr).
@@ -669,8 +670,12 @@ pub struct EvalArgs {
     /// The tasks (bottle, bowl, book), comma-separated.
     #[arg(long, value_delimiter = ',', required = true, value_parser = cli_values::task)]
     pub task: Vec<ObjectKind>,
-    /// The methods (fingertip, fingertip-midjoint, dexpilot, direct; oracle: the scripted
-    /// Allegro grasp of the object on the demo's wrist path, no retargeting), comma-separated.
+    /// The methods (fingertip, fingertip-midjoint, dexpilot, direct; learned; oracle: the
+    /// scripted Allegro grasp of the object on the demo's wrist path, no retargeting),
+    /// comma-separated. The practitioners' variants of the two position baselines are rows of
+    /// their own: fingertip-surface and fingertip-midjoint-surface (the tip targets moved out by
+    /// the Allegro's 12-mm tip radius), fingertip-human-scale and fingertip-midjoint-human-scale
+    /// (the human's fingertips at their own size, not enlarged 1.2×).
     #[arg(long, value_delimiter = ',', required = true, value_parser = cli_values::method)]
     pub method: Vec<MethodArg>,
     /// Directories of held-out mocap episodes (each task takes the episodes of its object).
@@ -1430,6 +1435,11 @@ pub struct DemoArgs {
     /// directory; without it they go to a temporary one that is removed at the end.
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// The learned method's models for the physics world's replay (MODELS/bottle/manifold-ohr,
+    /// as `rig train` writes them); without it, the small ones that ship with rig
+    /// (assets/models, reproduced by scripts/train-shipped-models.sh).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

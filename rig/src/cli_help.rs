@@ -25,7 +25,9 @@ Examples:
   # Run it all in a temporary directory, removed at the end
   rig demo
   # Keep the episode, its LeRobot dataset and the training arrays
-  rig demo --keep demo-out";
+  rig demo --keep demo-out
+  # The learned method on models of your own (rig train … --models models)
+  rig demo --models models";
 
 /// `rig record mocap`.
 pub const RECORD_MOCAP: &str = "\

@@ -10,6 +10,8 @@
 
 use std::io::Write;
 
+use anyhow::Context as _;
+
 use crate::cli::DemoArgs;
 use crate::cli_values::{MethodArg, RetargeterArg};
 
@@ -183,8 +185,9 @@ fn record_and_export(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()>
     result
 }
 
-/// A scripted task demo recorded on the simulated rig, retargeted by the two baselines and
-/// replayed in the physics world through the emulators: the evaluation table for one episode.
+/// A scripted task demo recorded on the simulated rig, retargeted by the two baselines and by the
+/// learned method (the bottle's Ψ shipped in `assets/models`, or `--models`), and replayed in the
+/// physics world through the emulators: the evaluation table for one held-out episode.
 fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let root = match &args.keep {
         Some(dir) => dir.join("physics"),
@@ -193,8 +196,13 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let result = (|| -> anyhow::Result<()> {
         writeln!(
             out,
-            "\nThe physics world (rapier3d): the bottle task demonstrated by the scripted human (4 cameras,\nthe glove), then retargeted by the Fingertip and Fingertip + Midjoint baselines and replayed\nthrough the xArm and Allegro emulators, whose fingers are the world's bodies:"
+            "\nThe physics world (rapier3d): the bottle task demonstrated by the scripted human (4 cameras,\nthe glove; seed 0, held out from the learned method's training demos), then retargeted by the\nFingertip and Fingertip + Midjoint baselines and by the learned method (F on Ψ), and replayed\nthrough the xArm and Allegro emulators, whose fingers are the world's bodies:"
         )?;
+        let models = match &args.models {
+            Some(dir) => dir.clone(),
+            None => write_shipped_models(&root.join("models"))?,
+        };
+        writeln!(out, "  the learned method's models: {}", models.display())?;
         let demos = root.join("demos");
         crate::commands::simulate::demos(
             &crate::cli::SimulateDemosArgs {
@@ -219,10 +227,11 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 method: vec![
                     MethodArg::Retarget(RetargeterArg::Fingertip),
                     MethodArg::Retarget(RetargeterArg::FingertipMidjoint),
+                    MethodArg::Learned,
                 ],
                 episodes: vec![demos],
                 noise: 0.0,
-                models: None,
+                models: Some(models),
                 limit: None,
                 seed: 0,
                 out: root.join("eval"),
@@ -239,6 +248,31 @@ fn physics_world(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&root);
     }
     result
+}
+
+/// The bottle's Ψ that ships in `assets/models` (`scripts/train-shipped-models.sh` reproduces
+/// it), built into the binary so that `rig demo` runs from any folder.
+const SHIPPED_PSI: [(&str, &[u8]); 2] = [
+    (
+        "card.json",
+        include_bytes!("../../../assets/models/bottle/manifold-ohr/card.json"),
+    ),
+    (
+        "model.safetensors",
+        include_bytes!("../../../assets/models/bottle/manifold-ohr/model.safetensors"),
+    ),
+];
+
+/// Writes the shipped Ψ into a models directory at `models`, laid out as `rig train` writes it.
+fn write_shipped_models(models: &std::path::Path) -> anyhow::Result<std::path::PathBuf> {
+    let dir = experiments::learned::manifold_ohr_dir(models, sim::objects::ObjectKind::Bottle);
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("creating the shipped models' folder {}", dir.display()))?;
+    for (name, bytes) in SHIPPED_PSI {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(models.to_path_buf())
 }
 
 fn tempfile_dir(prefix: &str) -> anyhow::Result<std::path::PathBuf> {

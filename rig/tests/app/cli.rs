@@ -195,6 +195,8 @@ fn demo_runs_to_the_end() {
     assert!(text.contains("[0.2070, 0.0000, 0.1120]"), "{text}");
     assert!(text.contains("O|H|R stacked 30 x 115"), "{text}");
     assert!(text.contains("| bottle | fingertip-midjoint |"), "{text}");
+    // The learned method on the shipped Ψ, beside the baselines.
+    assert!(text.contains("| bottle | learned |"), "{text}");
     assert!(text.trim_end().ends_with("demo finished"), "{text}");
 }
 

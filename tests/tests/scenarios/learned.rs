@@ -247,6 +247,116 @@ fn robot_demos_train_the_learned_retargeter_which_then_retargets_a_demo() -> Res
     Ok(())
 }
 
+/// The models that ship in `assets/models` (`scripts/train-shipped-models.sh`): each loads with
+/// the network its card describes (a wrong shape in the file would fail the load), Ω turns a robot
+/// hand into a human one, and F (Ψ's latent optimised on a short held-out bottle demo) gives a
+/// trajectory as long as the demo with finite joints within the Allegro's limits.
+#[test]
+fn the_shipped_models_load_and_retarget_a_short_held_out_demo() -> Result<(), Error> {
+    use retarget::learned::regressor::{HUMAN_FINGER_CHANNELS, ROBOT_FEATURES};
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models");
+
+    let omega = RegressorModel::load(&rl::regressor_dir(&models))?;
+    assert_eq!(
+        (omega.config.width, omega.config.layers, omega.config.heads),
+        (64, 2, 4)
+    );
+    assert_eq!(omega.input.channels(), ROBOT_FEATURES);
+    assert_eq!(omega.output.channels(), HUMAN_FINGER_CHANNELS);
+    let human = omega.predict(&[omega_input(&omega)])?;
+    assert!(human[0].iter().all(|v| v.is_finite()), "{:?}", human[0]);
+
+    for (dir, layout) in [
+        (
+            rl::manifold_oh_dir(&models, ObjectKind::Bottle),
+            Layout::object_human(),
+        ),
+        (
+            rl::manifold_ohr_dir(&models, ObjectKind::Bottle),
+            Layout::object_human_robot(),
+        ),
+    ] {
+        let m = ManifoldModel::load(&dir)?;
+        let what = dir.display();
+        assert_eq!(m.config.layout, layout, "{what}");
+        assert_eq!(m.config.width, 64, "{what}");
+        assert_eq!(m.normaliser.channels(), layout.channels(), "{what}");
+        assert_eq!(m.info.task.as_deref(), Some("bottle"), "{what}");
+        assert!(
+            m.info.train_episodes.iter().all(|e| !held_out(e)),
+            "{what} trained on a held-out demo: {:?}",
+            m.info.train_episodes
+        );
+        let zeros = vec![0.0; layout.channels() * m.config.window];
+        let out = m.reconstruct(&zeros)?;
+        assert_eq!(out.len(), zeros.len(), "{what}");
+        assert!(out.iter().all(|v| v.is_finite()), "{what}");
+    }
+
+    let dir = tempfile::tempdir()?;
+    let demos = dir.path().join("demos");
+    rig::commands::simulate::demos(
+        &SimulateDemosArgs {
+            task: ObjectKind::Bottle,
+            kind: DemoKind::Mocap,
+            count: 1,
+            out: demos.clone(),
+            first_seed: 0,
+            // As `rig demo` films it (with 2 cameras the bottle was never tracked).
+            cameras: 4,
+            width: 640,
+            height: 480,
+            fps: 30.0,
+            seconds: 4.0,
+            no_rehearsal: true,
+            jobs: None,
+        },
+        &mut Vec::new(),
+    )?;
+    let demo = eval::demos_of_kind(
+        &[demos],
+        ObjectKind::Bottle,
+        episode::EpisodeKind::Mocap,
+        true,
+    )?
+    .into_iter()
+    .next()
+    .ok_or("one mocap demo")?;
+    assert!(held_out(&demo.name), "{}", demo.name);
+    let latent = LatentConfig {
+        iterations: 10,
+        ..LatentConfig::default()
+    };
+    let method = Method::Learned(std::sync::Arc::new(Learned::new(&models, latent)));
+    let r = eval::retarget_demo(&demo, ObjectKind::Bottle, &method, 0.0, 0)?;
+    assert_eq!(r.len(), demo.len());
+    let hand = AllegroHand::builtin(HandSide::Right)?;
+    for (t, frame) in r.frames().iter().enumerate() {
+        hand.check_limits(&frame.hand)
+            .map_err(|e| format!("frame {t} of {}: {e}", demo.name))?;
+    }
+    Ok(())
+}
+
+/// Ω's input for a robot hand at its card's mean (a plausible hand in the wrist frame).
+fn omega_input(omega: &RegressorModel) -> [f32; retarget::learned::regressor::ROBOT_FEATURES] {
+    let mut x = [0.0; retarget::learned::regressor::ROBOT_FEATURES];
+    for (x, m) in x.iter_mut().zip(&omega.input.mean) {
+        *x = *m;
+    }
+    x
+}
+
+/// Whether an episode is one of the held-out demos (seeds 0 … 99) that `rig eval` and `rig demo`
+/// replay, not one the shipped models trained on (seeds 100 and up).
+fn held_out(episode: &str) -> bool {
+    episode
+        .rsplit('-')
+        .next()
+        .and_then(|seed| seed.parse::<u32>().ok())
+        .is_some_and(|seed| seed < 100)
+}
+
 /// `--decoded-wrist`: Ψ's correction of the wrist is kept where it is slow (a hand held 5 cm
 /// and 0.1 rad off the human's) and its frame-to-frame jitter (±1 cm, ±0.05 rad on alternate
 /// frames) is averaged away; without jitter the correction comes through unchanged.

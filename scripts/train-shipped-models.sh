@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Reproduces the small trained models that ship in assets/models (docs/learned.md, "Shipped
+# models"): the bottle task's whole learned stack, on demos disjoint from the held-out seeds
+# 0 … 99 that `rig demo` and `rig eval` replay.
+#
+#   scripts/train-shipped-models.sh [OUT]
+#
+# 10 mocap demos (seeds 100 … 109, 6 cameras) and 20 robot demos (seeds 100 … 119), then Ω (64
+# wide, 2 layers × 4 heads, 5 epochs, on the bottle's mocap demos only), ψ (64 wide, 60 epochs),
+# E (60 latent iterations) and Ψ (64 wide, 30 epochs). OUT (default assets/models) receives each
+# model's card.json and model.safetensors: regressor/, bottle/manifold-oh/, bottle/manifold-ohr/.
+# The demos, the triplets, the checkpoints and the loss plots stay in a temporary folder, which
+# the script names at the end. Every step is timed (/usr/bin/time).
+set -euo pipefail
+out=${1:-assets/models}
+rig=${RIG:-target/release/rig}
+[[ -x $rig ]] || cargo build --release --locked -p rig
+work=$(mktemp -d -t rig-shipped-models.XXXXXX)
+models=$work/models
+time=(/usr/bin/time -f "%e s wall, %U s user, %M KB")
+"${time[@]}" "$rig" simulate demos --task bottle --count 10 --first-seed 100 --cameras 6 \
+  --no-rehearsal --out "$work/mocap"
+"${time[@]}" "$rig" simulate demos --task bottle --kind teleop --count 20 --first-seed 100 \
+  --cameras 0 --out "$work/teleop"
+"${time[@]}" "$rig" train regressor --episodes "$work/mocap" --models "$models" --epochs 5 \
+  --width 64 --layers 2 --heads 4
+"${time[@]}" "$rig" train manifold-oh --task bottle --episodes "$work/mocap" --models "$models" \
+  --width 64 --epochs 60
+"${time[@]}" "$rig" synthesize --task bottle --episodes "$work/teleop" --models "$models" \
+  --iterations 60
+"${time[@]}" "$rig" train manifold-ohr --task bottle --models "$models" --width 64 --epochs 30
+for model in regressor bottle/manifold-oh bottle/manifold-ohr; do
+  mkdir -p "$out/$model"
+  cp "$models/$model/card.json" "$models/$model/model.safetensors" "$out/$model/"
+done
+echo "models in $out; demos, triplets and checkpoints in $work"
