@@ -16,6 +16,14 @@ use crate::cli::DemoArgs;
 use crate::cli_values::{MethodArg, RetargeterArg};
 
 pub fn run(args: &DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    // Models of the user's are checked before the first step, not after minutes of the others.
+    if let Some(models) = &args.models {
+        experiments::learned::Learned::new(models, Default::default())
+            .model(sim::objects::ObjectKind::Bottle)
+            .context(
+                "rig demo --models: the physics world's learned replay needs the bottle's Ψ",
+            )?;
+    }
     writeln!(out, "rig demo: the simulated rig")?;
     writeln!(
         out,

@@ -183,6 +183,26 @@ fn every_command_has_help() {
     }
 }
 
+/// Models without the bottle's Ψ are refused before the demo's first step, with the folder and
+/// how to train it.
+#[test]
+fn the_demo_refuses_models_without_the_bottles_psi_before_it_starts() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let output = rig(&["demo", "--models", &dir.path().display().to_string()]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        String::from_utf8_lossy(&output.stdout).is_empty(),
+        "the demo started: {}",
+        String::from_utf8_lossy(&output.stdout)
+    );
+    assert!(
+        stderr.contains("rig demo --models")
+            && stderr.contains("rig train manifold-ohr --task bottle"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn demo_runs_to_the_end() {
     let output = rig(&["demo"]);
