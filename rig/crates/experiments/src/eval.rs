@@ -522,9 +522,7 @@ fn diagnose(samples: &Samples, t0: Instant, spec: &ObjectSpec) -> Result<Diagnos
     let per_unit =
         drivers::allegro::emulator::DynamicsConfig::allegro_v4(retarget::robots::HandSide::Right)?
             .torque_per_unit;
-    let limits: [f64; 16] = std::array::from_fn(|j| {
-        f64::from(profile.pwm_limits[j]) / profile.pwm_full_scale * per_unit
-    });
+    let limits: [f64; 16] = std::array::from_fn(|j| profile.torque_limit(j) * per_unit);
     let read: Vec<Sample> = samples
         .iter()
         .filter(|(at, ..)| *at >= t0)

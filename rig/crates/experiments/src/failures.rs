@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::diagnosis::Diagnosis;
-use crate::eval::EpisodeResult;
+use crate::eval::{EpisodeResult, cell};
 
 /// How a replay ended, by kind (the first that applies).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
@@ -125,11 +125,6 @@ pub fn row(task: &str, method: &str, results: &[EpisodeResult]) -> DiagnosisRow 
             slip_share: m(|x| x.slip_share),
         },
     }
-}
-
-/// A number with `digits` decimals, `–` for none.
-fn cell(v: f64, digits: usize) -> String {
-    crate::eval::cell(v, digits)
 }
 
 /// The columns of the table.
