@@ -570,6 +570,56 @@ fn guard(clock: Weak<Lockstep>) {
     }
 }
 
+/// The calling thread kept on one CPU while this lives, and with it every thread it starts
+/// meanwhile (a thread starts with its creator's CPUs): the actors of one lockstep rig, which run
+/// one at a time and hand the turn over thousands of times a simulated second. On one CPU each
+/// hand-over is a switch on that CPU; spread over two, each was a cross-CPU wake-up, and on this
+/// project's 2-vCPU VM a replay ran at 3.0–3.6× real time spread and 4.1–4.9× on one CPU (the
+/// same bytes either way: the schedule is the lockstep's, not the OS's). Dropping it gives the
+/// thread back its former CPUs; the threads it started keep the one.
+#[derive(Debug)]
+pub struct OneCpu {
+    saved: nix::sched::CpuSet,
+    cpu: usize,
+    /// Affinity is the thread's: the guard stays on it.
+    _thread: std::marker::PhantomData<*const ()>,
+}
+
+impl OneCpu {
+    /// Keeps the calling thread on the `slot`-th of the CPUs it may run on (modulo their number:
+    /// the workers of a pool take `slot` 0, 1, … and share the CPUs evenly). `None` where the OS
+    /// refuses: the threads then run where the scheduler puts them, slower, with the same results.
+    pub fn pin(slot: usize) -> Option<Self> {
+        use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
+        use nix::unistd::Pid;
+        let this_thread = Pid::from_raw(0);
+        let saved = sched_getaffinity(this_thread).ok()?;
+        let allowed: Vec<usize> = (0..CpuSet::count())
+            .filter(|&cpu| saved.is_set(cpu).unwrap_or(false))
+            .collect();
+        let cpu = *allowed.get(slot % allowed.len().max(1))?;
+        let mut one = CpuSet::new();
+        one.set(cpu).ok()?;
+        sched_setaffinity(this_thread, &one).ok()?;
+        Some(Self {
+            saved,
+            cpu,
+            _thread: std::marker::PhantomData,
+        })
+    }
+
+    /// The CPU the thread is kept on.
+    pub fn cpu(&self) -> usize {
+        self.cpu
+    }
+}
+
+impl Drop for OneCpu {
+    fn drop(&mut self) {
+        let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &self.saved);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -714,5 +764,42 @@ mod tests {
         task.await.unwrap_or_else(|e| panic!("{e}"));
         assert!(woke.load(std::sync::atomic::Ordering::SeqCst));
         assert_eq!(clock.elapsed(), Duration::from_millis(1));
+    }
+
+    /// The CPUs the calling thread may run on.
+    fn cpus() -> Vec<usize> {
+        let set = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))
+            .unwrap_or_else(|e| panic!("sched_getaffinity: {e}"));
+        (0..nix::sched::CpuSet::count())
+            .filter(|&c| set.is_set(c).unwrap_or(false))
+            .collect()
+    }
+
+    #[test]
+    fn one_cpu_keeps_the_thread_and_those_it_starts_on_one_cpu_and_gives_the_rest_back() {
+        // On a thread of its own: the test harness's threads are left as they were.
+        std::thread::spawn(|| {
+            let before = cpus();
+            for slot in [0, 1, before.len(), before.len() + 1] {
+                let Some(pinned) = OneCpu::pin(slot) else {
+                    panic!("slot {slot}: the OS refused to pin the thread");
+                };
+                let cpu = before[slot % before.len()];
+                assert_eq!(pinned.cpu(), cpu, "slot {slot}");
+                assert_eq!(cpus(), vec![cpu], "slot {slot}: this thread");
+                let started = std::thread::spawn(cpus)
+                    .join()
+                    .unwrap_or_else(|_| panic!("the started thread panicked"));
+                assert_eq!(
+                    started,
+                    vec![cpu],
+                    "slot {slot}: a thread started meanwhile"
+                );
+                drop(pinned);
+                assert_eq!(cpus(), before, "slot {slot}: given back");
+            }
+        })
+        .join()
+        .unwrap_or_else(|_| panic!("the test's thread panicked"));
     }
 }

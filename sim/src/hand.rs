@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rapier3d::prelude::{
     ColliderBuilder, ColliderSet, GenericJoint, GenericJointBuilder, Group, ImpulseJointHandle,
     ImpulseJointSet, InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis,
-    MassProperties, MotorModel, RigidBodyBuilder, RigidBodyHandle, RigidBodySet, SharedShape,
+    MassProperties, RigidBodyBuilder, RigidBodyHandle, RigidBodySet, SharedShape,
 };
 use retarget::robots::{
     ALLEGRO_LEFT_URDF, ALLEGRO_RIGHT_URDF, AllegroHand, AllegroJoints, HandSide,
@@ -58,7 +58,6 @@ struct FingerJoint {
     origin: UnitQuaternion<f64>,
     /// The rotation axis in the child's frame.
     axis: Unit<Vector3<f64>>,
-    #[allow(dead_code)]
     handle: ImpulseJointHandle,
 }
 
@@ -70,6 +69,8 @@ pub struct PhysicalHand {
     links: Vec<RigidBodyHandle>,
     /// CAN order.
     joints: Vec<FingerJoint>,
+    /// Viscous damping in each joint, N·m·s/rad ([`HandPhysics::damping`]).
+    damping: f64,
 }
 
 fn urdf_pose(pose: &urdf_rs::Pose) -> Isometry3<f64> {
@@ -120,6 +121,7 @@ impl PhysicalHand {
             palm,
             links: builder.finger_links,
             joints,
+            damping: physics.damping,
         })
     }
 
@@ -137,7 +139,13 @@ impl PhysicalHand {
     }
 
     /// Applies joint torques (N·m, CAN order) for the next step: `+τ` on each child link about
-    /// the joint axis, `−τ` on its parent.
+    /// the joint axis, `−τ` on its parent, with the gearbox's viscous damping `−c·q̇` (q̇ at the
+    /// step's start) added to each, as the emulator's joint model has it
+    /// (`drivers::allegro::emulator`). The damping is applied here rather than as the joint's
+    /// velocity motor, whose constraint row the solver built and solved at every substep (half
+    /// the step's cost is the joints; the motor's row was about a tenth of the step). With the
+    /// link's 2·10⁻⁴ kg·m² and 0.012 N·m·s/rad, c·dt/J = 0.06 per 1-ms step: far inside the
+    /// explicit form's stability bound of 2.
     pub(crate) fn apply_torques(&self, torques: &[f64; 16], bodies: &mut RigidBodySet) {
         for &link in &self.links {
             if let Some(body) = bodies.get_mut(link) {
@@ -145,11 +153,14 @@ impl PhysicalHand {
             }
         }
         for (joint, &tau) in self.joints.iter().zip(torques) {
-            let Some(child) = bodies.get(joint.child) else {
+            let (Some(parent), Some(child)) = (bodies.get(joint.parent), bodies.get(joint.child))
+            else {
                 continue;
             };
             let axis = convert::unit_quaternion(child.rotation()) * joint.axis.into_inner();
-            let torque = convert::vector(&(axis * tau));
+            let rate =
+                (convert::vector3(child.angvel()) - convert::vector3(parent.angvel())).dot(&axis);
+            let torque = convert::vector(&(axis * (tau - self.damping * rate)));
             if let Some(child) = bodies.get_mut(joint.child) {
                 child.add_torque(torque, true);
             }
@@ -159,6 +170,36 @@ impl PhysicalHand {
                 parent.add_torque(-torque, true);
             }
         }
+    }
+
+    /// How far apart the two sides of the finger joints are, m, the largest over the joints:
+    /// the joint's point on the parent and on the child, which coincide in an exact revolute
+    /// joint. The solver's error (its joints are constraints between free bodies, corrected over
+    /// the step's substeps): the measure of whether the world's solver settings hold the hand
+    /// together under a grasp's load. NaN when a body or joint is missing.
+    pub(crate) fn joint_gap(&self, bodies: &RigidBodySet, joints: &ImpulseJointSet) -> f64 {
+        let mut largest = 0.0f64;
+        for joint in &self.joints {
+            let (Some(parent), Some(child), Some(constraint)) = (
+                bodies.get(joint.parent),
+                bodies.get(joint.child),
+                joints.get(joint.handle),
+            ) else {
+                return f64::NAN;
+            };
+            let on_parent = parent
+                .position()
+                .transform_point(constraint.data.local_anchor1());
+            let on_child = child
+                .position()
+                .transform_point(constraint.data.local_anchor2());
+            let gap = convert::vector3(on_parent - on_child).norm();
+            largest = if gap.is_nan() { gap } else { largest.max(gap) };
+            if largest.is_nan() {
+                return largest;
+            }
+        }
+        largest
     }
 
     /// Joint angles (rad) and velocities (rad/s), CAN order, measured from the bodies.
@@ -389,7 +430,7 @@ impl<'a> HandBuilder<'a> {
         let body = self.insert_finger_body(&world);
         self.attach(child, body, &Isometry3::identity(), false);
         let frame1_in_parent = parent_in_body * origin;
-        let generic = revolute_joint(joint, &frame1_in_parent, &axis, self.physics.damping);
+        let generic = revolute_joint(joint, &frame1_in_parent, &axis);
         let handle = self.joints.insert(parent_body, body, generic, true);
         self.finger_joints.insert(
             joint.name.clone(),
@@ -436,12 +477,12 @@ impl<'a> HandBuilder<'a> {
 }
 
 /// The revolute joint model: its frame (x along `axis`) at `frame1_in_parent` on the parent
-/// body and at the child body's origin, the URDF's limits, and the gearbox's viscous damping.
+/// body and at the child body's origin, and the URDF's limits. No motor: the damping is a torque
+/// ([`PhysicalHand::apply_torques`]).
 fn revolute_joint(
     joint: &urdf_rs::Joint,
     frame1_in_parent: &Isometry3<f64>,
     axis: &Unit<Vector3<f64>>,
-    damping: f64,
 ) -> GenericJoint {
     // The joint frame's x is the rotation axis.
     let align = UnitQuaternion::rotation_between(&Vector3::x(), axis).unwrap_or_else(|| {
@@ -456,8 +497,6 @@ fn revolute_joint(
             JointAxis::AngX,
             [joint.limit.lower as f32, joint.limit.upper as f32],
         )
-        .motor_model(JointAxis::AngX, MotorModel::ForceBased)
-        .motor_velocity(JointAxis::AngX, 0.0, damping as f32)
         .contacts_enabled(false)
         .build()
 }

@@ -16,7 +16,10 @@ use crate::{Error, Result, convert};
 pub struct WorldConfig {
     /// The fixed step, s (1 ms: the Allegro emulator's tick, 1 kHz).
     pub dt: f64,
-    /// Velocity-solver iterations per step.
+    /// The solver's substeps per step (rapier's `num_solver_iterations`: each substep solves the
+    /// joints and contacts once and integrates). 8 by default: the finger joints part by at most
+    /// 0.2 mm under a grasp ([`World::hand_joint_gap`]; 16 gave 0.06 mm at twice the cost, and
+    /// the same outcome in 87 of 90 evaluated replays: docs/simulation.md).
     pub solver_iterations: usize,
     /// The table top's extents (x, y), m, centred on the world origin; its surface is z = 0.
     pub table_size: [f64; 2],
@@ -32,7 +35,7 @@ impl Default for WorldConfig {
     fn default() -> Self {
         Self {
             dt: 0.001,
-            solver_iterations: 16,
+            solver_iterations: 8,
             table_size: [1.6, 1.2],
             table_friction: 0.5,
             floor_depth: 0.75,
@@ -314,6 +317,13 @@ impl World {
     pub fn hand_joints(&self) -> Result<([f64; 16], [f64; 16])> {
         let hand = self.hand.as_ref().ok_or(Error::NoHand)?;
         Ok(hand.measure(&self.physics.bodies))
+    }
+
+    /// The largest gap between the two sides of a finger joint, m (the solver's error: see
+    /// [`WorldConfig::solver_iterations`]); NaN when it cannot be measured.
+    pub fn hand_joint_gap(&self) -> Result<f64> {
+        let hand = self.hand.as_ref().ok_or(Error::NoHand)?;
+        Ok(hand.joint_gap(&self.physics.bodies, &self.physics.impulse_joints))
     }
 
     /// Where the hand touches object `index` at the end of the last step (none without a hand).

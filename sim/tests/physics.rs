@@ -13,12 +13,23 @@ struct Trial {
     hand: ScriptedHand,
     /// The object's trajectory (t, T_world_object).
     trajectory: Vec<(f64, Isometry3<f64>)>,
+    /// The largest gap in a finger joint so far, m ([`World::hand_joint_gap`]).
+    joint_gap: f64,
 }
 
 impl Trial {
     fn new(spec: &ObjectSpec, grasp: &Grasp, strength: f64) -> sim::Result<Self> {
+        Self::in_world(WorldConfig::default(), spec, grasp, strength)
+    }
+
+    fn in_world(
+        config: WorldConfig,
+        spec: &ObjectSpec,
+        grasp: &Grasp,
+        strength: f64,
+    ) -> sim::Result<Self> {
         let rest = spec.resting_at(0.0, 0.0, 0.0);
-        let mut world = World::new(WorldConfig::default(), &[(spec.clone(), rest)])?;
+        let mut world = World::new(config, &[(spec.clone(), rest)])?;
         let palm = rest * grasp.t_object_palm * Translation3::from(-grasp.approach);
         world.add_hand(HandSide::Right, &palm, &grasp.open)?;
         Ok(Self {
@@ -28,6 +39,7 @@ impl Trial {
                 ..ScriptedHand::allegro(HandSide::Right)
             },
             trajectory: Vec::new(),
+            joint_gap: 0.0,
         })
     }
 
@@ -46,6 +58,12 @@ impl Trial {
             self.hand.control(&mut self.world, target, &palm)?;
             self.trajectory
                 .push((self.world.time(), self.world.object_pose(0)?));
+            let gap = self.world.hand_joint_gap()?;
+            self.joint_gap = if gap.is_nan() {
+                gap
+            } else {
+                self.joint_gap.max(gap)
+            };
         }
         Ok(())
     }
@@ -160,6 +178,43 @@ fn the_grasp_touches_the_bottle_with_its_fingertips_and_holds_its_weight() -> si
     assert!(trial.world.hand_torques().iter().any(|t| t.abs() > 0.01));
     // No such object.
     assert!(trial.world.hand_contacts(1).is_err());
+    Ok(())
+}
+
+/// The solver's substeps hold the hand's joints together: over the bottle's power grasp and a
+/// 2-s hold, lifted, no finger joint's two sides part by more than 0.25 mm (each link is a free
+/// body that the joint constrains; the gap is the error the substeps leave: measured 61 µm with
+/// 16, 77 µm with 12, 202 µm with the default 8, 607 µm with 6, 1.0 mm with 4). Fewer substeps
+/// part them further.
+#[test]
+fn the_finger_joints_hold_together_under_the_grasp() -> sim::Result<()> {
+    let bottle = ObjectSpec::bottle();
+    let grasp = Grasp::for_object(&bottle);
+    let gap = |solver_iterations| -> sim::Result<f64> {
+        let config = WorldConfig {
+            solver_iterations,
+            ..WorldConfig::default()
+        };
+        let mut trial = Trial::in_world(config, &bottle, &grasp, 1.0)?;
+        trial.grasp_and_lift(&bottle, &grasp, 0.14, 2.0)?;
+        assert!(
+            trial.rise() > 0.1,
+            "{solver_iterations} substeps: not lifted"
+        );
+        Ok(trial.joint_gap)
+    };
+    let default = gap(WorldConfig::default().solver_iterations)?;
+    let few = gap(4)?;
+    eprintln!(
+        "largest joint gap: {:.1} µm (4 substeps: {:.1} µm)",
+        default * 1e6,
+        few * 1e6
+    );
+    assert!(default < 2.5e-4, "a finger joint parted by {default} m");
+    assert!(
+        few > default,
+        "4 substeps: {few} m, the default: {default} m"
+    );
     Ok(())
 }
 

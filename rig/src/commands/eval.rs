@@ -242,6 +242,10 @@ fn run(
     })?
     .into_iter();
     bar.finish_and_clear();
+    let timing: Vec<TimingEntry> = timing.into_iter().flatten().collect();
+    if let Some(pace) = report::Pace::of(&timing) {
+        writeln!(out, "{pace}")?;
+    }
     report::write_json(&args.out, "timing.json", &timing)?;
     Ok(groups
         .iter()

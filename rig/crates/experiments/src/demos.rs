@@ -124,7 +124,7 @@ pub fn mocap_demos(
         &todo,
         options.jobs,
         "demo",
-        &|(_, seed, name)| record_one(options, *seed, name),
+        &|_, (_, seed, name)| record_one(options, *seed, name),
         &mut |i, (demo, rehearsal), _| {
             let (index, _, name) = &todo[i];
             progress(&MocapEvent::Recorded {

@@ -214,7 +214,7 @@ fn slip(samples: &[Sample], lift: f64) -> (f64, usize, usize) {
 }
 
 /// The median, NaN of none (NaNs sort last and are counted).
-fn median(values: &mut [f64]) -> f64 {
+pub(crate) fn median(values: &mut [f64]) -> f64 {
     if values.is_empty() {
         return f64::NAN;
     }

@@ -35,7 +35,7 @@ use crate::diagnosis::{Diagnosis, Sample};
 use crate::error::{Error, Result, chain};
 pub use crate::method::{Method, retarget_demo};
 use dataset::export::EpisodeFrames;
-use drivers::lockstep::{DeviceClock, Lockstep, Role};
+use drivers::lockstep::{DeviceClock, Lockstep, OneCpu, Role};
 use episode::RobotRecord;
 use episode::{Damaged, EpisodeKind};
 use simrig::rig::{PhysicalWorld, SimRig};
@@ -131,8 +131,14 @@ type Touch = (Vec<sim::HandContact>, [f64; 16]);
 /// palm).
 type Streamed = Vec<(f64, Isometry3<f64>, Isometry3<f64>)>;
 
-/// Retargets and executes one demo in a fresh physics world.
-pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> Result<EpisodeResult> {
+/// Retargets and executes one demo in a fresh physics world. On the simulated clock the rig's
+/// threads run on one CPU, the `worker`-th this process may use (modulo their number: see
+/// [`OneCpu`]); the retargeting before it, on all of them.
+pub fn run_episode(
+    frames: &EpisodeFrames,
+    config: &EvalConfig,
+    worker: usize,
+) -> Result<EpisodeResult> {
     let spec = ObjectSpec::of(config.task);
     let targets = target_poses(frames)?;
     let mut result = EpisodeResult::unexecuted(frames, &targets);
@@ -150,7 +156,8 @@ pub fn run_episode(frames: &EpisodeFrames, config: &EvalConfig) -> Result<Episod
         }
     };
     // On the simulated clock this thread is its application actor from before the rig starts:
-    // nothing moves until the replay waits.
+    // nothing moves until the replay waits. The rig's threads start on this one's CPU.
+    let _one_cpu = (!config.realtime).then(|| OneCpu::pin(worker)).flatten();
     let clock = (!config.realtime).then(Lockstep::new);
     let _entered = clock.as_ref().map(|c| c.enter(Role::Application));
     let device_clock = clock.map_or(DeviceClock::Wall, DeviceClock::Lockstep);
@@ -790,7 +797,7 @@ pub fn run_jobs(
         jobs,
         workers,
         "eval",
-        &|job: &Job<'_>| run_episode(job.demo, job.config),
+        &|worker, job: &Job<'_>| run_episode(job.demo, job.config, worker),
         &mut |index, result, wall| {
             done(&Done {
                 index,

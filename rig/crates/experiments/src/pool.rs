@@ -7,15 +7,15 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 /// Runs `work` over `jobs` on `workers` threads (at least one, at most one per job), named
-/// `name-0`, `name-1`, …. `done` hears of each job as it ends, in the order they end: its
-/// index, its result and the wall time it took. The first error (of a job or of `done`) stops
-/// the run: no job starts after it, those under way end, and it is returned. A worker that
-/// cannot be started is `spawn_error`'s error.
+/// `name-0`, `name-1`, …; `work` hears which worker runs the job (0, 1, …) and the job. `done`
+/// hears of each job as it ends, in the order they end: its index, its result and the wall time
+/// it took. The first error (of a job or of `done`) stops the run: no job starts after it, those
+/// under way end, and it is returned. A worker that cannot be started is `spawn_error`'s error.
 pub fn run_ordered<J, R, E>(
     jobs: &[J],
     workers: usize,
     name: &str,
-    work: &(dyn Fn(&J) -> Result<R, E> + Sync),
+    work: &(dyn Fn(usize, &J) -> Result<R, E> + Sync),
     done: &mut dyn FnMut(usize, &R, Duration) -> Result<(), E>,
     spawn_error: fn(std::io::Error) -> E,
 ) -> Result<Vec<R>, E>
@@ -39,7 +39,7 @@ where
                             break;
                         };
                         let started = Instant::now();
-                        let result = work(job);
+                        let result = work(w, job);
                         if sender.send((index, result, started.elapsed())).is_err() {
                             break;
                         }

@@ -88,6 +88,49 @@ impl TimingEntry {
     }
 }
 
+/// How fast a run's replays went: the world's pace while the robot moved (simulated seconds per
+/// wall second) and the wall time per replay, over the replays that moved the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pace {
+    pub replays: usize,
+    pub median_rate: f64,
+    pub min_rate: f64,
+    pub max_rate: f64,
+    pub median_wall_s: f64,
+}
+
+impl Pace {
+    /// `None` when no replay moved the robot (every one refused before it, or none run).
+    pub fn of(timing: &[TimingEntry]) -> Option<Self> {
+        let moved: Vec<&TimingEntry> = timing
+            .iter()
+            .filter(|t| t.world_rate.is_finite() && t.world_rate > 0.0)
+            .collect();
+        if moved.is_empty() {
+            return None;
+        }
+        let mut rates: Vec<f64> = moved.iter().map(|t| t.world_rate).collect();
+        let mut walls: Vec<f64> = moved.iter().map(|t| t.wall_s).collect();
+        Some(Self {
+            replays: moved.len(),
+            median_rate: crate::diagnosis::median(&mut rates),
+            min_rate: rates[0],
+            max_rate: rates[rates.len() - 1],
+            median_wall_s: crate::diagnosis::median(&mut walls),
+        })
+    }
+}
+
+impl std::fmt::Display for Pace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "pace: the world at a median {:.2}× real time [{:.2}, {:.2}] while the robot moved, {:.2} s of wall time per replay (median of {})",
+            self.median_rate, self.min_rate, self.max_rate, self.median_wall_s, self.replays
+        )
+    }
+}
+
 /// A 95 % interval for scripts: `[lo, hi]`.
 fn pair(i: Interval) -> [f64; 2] {
     [i.lo, i.hi]
@@ -265,4 +308,44 @@ pub fn write_seed_spread(
     write(dir, "seeds.md", &markdown)?;
     write(dir, "seeds.csv", &crate::seed_spread::csv(&spread))?;
     Ok((spread, markdown))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(world_rate: f64, wall_s: f64) -> TimingEntry {
+        TimingEntry {
+            episode: "bottle-mocap-0000".into(),
+            method: "fingertip".into(),
+            task: "bottle",
+            wall_s,
+            world_rate,
+        }
+    }
+
+    #[test]
+    fn the_pace_is_over_the_replays_that_moved_the_robot() {
+        let timing = [
+            entry(6.0, 2.0),
+            entry(f64::NAN, 0.1),
+            entry(2.0, 5.0),
+            entry(4.0, 3.0),
+        ];
+        let Some(pace) = Pace::of(&timing) else {
+            panic!("three replays moved the robot");
+        };
+        assert_eq!(pace.replays, 3);
+        assert_eq!(
+            (pace.median_rate, pace.min_rate, pace.max_rate),
+            (4.0, 2.0, 6.0)
+        );
+        assert_eq!(pace.median_wall_s, 3.0);
+        assert!(
+            pace.to_string()
+                .contains("median 4.00× real time [2.00, 6.00]")
+        );
+        assert_eq!(Pace::of(&[entry(f64::NAN, 0.1)]), None);
+        assert_eq!(Pace::of(&[]), None);
+    }
 }
