@@ -157,9 +157,7 @@ impl PhysicalHand {
             else {
                 continue;
             };
-            let axis = convert::unit_quaternion(child.rotation()) * joint.axis.into_inner();
-            let rate =
-                (convert::vector3(child.angvel()) - convert::vector3(parent.angvel())).dot(&axis);
+            let (axis, rate) = joint_rate(joint, parent, child);
             let torque = convert::vector(&(axis * (tau - self.damping * rate)));
             if let Some(child) = bodies.get_mut(joint.child) {
                 child.add_torque(torque, true);
@@ -194,10 +192,10 @@ impl PhysicalHand {
                 .position()
                 .transform_point(constraint.data.local_anchor2());
             let gap = convert::vector3(on_parent - on_child).norm();
-            largest = if gap.is_nan() { gap } else { largest.max(gap) };
-            if largest.is_nan() {
-                return largest;
+            if gap.is_nan() {
+                return gap;
             }
+            largest = largest.max(gap);
         }
         largest
     }
@@ -223,12 +221,22 @@ impl PhysicalHand {
                 angle += 2.0 * std::f64::consts::PI;
             }
             positions[i] = angle;
-            let axis = child_rotation * joint.axis.into_inner();
-            velocities[i] =
-                (convert::vector3(child.angvel()) - convert::vector3(parent.angvel())).dot(&axis);
+            velocities[i] = joint_rate(joint, parent, child).1;
         }
         (positions, velocities)
     }
+}
+
+/// A finger joint's axis in the world and its rate, rad/s (the child's spin about it relative to
+/// the parent's), as the encoder and the gearbox see it.
+fn joint_rate(
+    joint: &FingerJoint,
+    parent: &rapier3d::prelude::RigidBody,
+    child: &rapier3d::prelude::RigidBody,
+) -> (Vector3<f64>, f64) {
+    let axis = convert::unit_quaternion(child.rotation()) * joint.axis.into_inner();
+    let rate = (convert::vector3(child.angvel()) - convert::vector3(parent.angvel())).dot(&axis);
+    (axis, rate)
 }
 
 /// The hand's URDF, parsed.

@@ -59,11 +59,14 @@ impl Trial {
             self.trajectory
                 .push((self.world.time(), self.world.object_pose(0)?));
             let gap = self.world.hand_joint_gap()?;
-            self.joint_gap = if gap.is_nan() {
-                gap
-            } else {
-                self.joint_gap.max(gap)
-            };
+            // A NaN stays: f64::max would drop it.
+            if !self.joint_gap.is_nan() {
+                self.joint_gap = if gap.is_nan() {
+                    gap
+                } else {
+                    self.joint_gap.max(gap)
+                };
+            }
         }
         Ok(())
     }

@@ -157,8 +157,11 @@ pub fn run_episode(
     };
     // On the simulated clock this thread is its application actor from before the rig starts:
     // nothing moves until the replay waits. The rig's threads start on this one's CPU.
-    let _one_cpu = (!config.realtime).then(|| OneCpu::pin(worker)).flatten();
-    let clock = (!config.realtime).then(Lockstep::new);
+    let (_one_cpu, clock) = if config.realtime {
+        (None, None)
+    } else {
+        (OneCpu::pin(worker), Some(Lockstep::new()))
+    };
     let _entered = clock.as_ref().map(|c| c.enter(Role::Application));
     let device_clock = clock.map_or(DeviceClock::Wall, DeviceClock::Lockstep);
     let stage = Stage::build(frames, &spec, &targets, &robot, device_clock)?;

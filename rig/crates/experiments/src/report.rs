@@ -113,9 +113,9 @@ impl Pace {
         let mut walls: Vec<f64> = moved.iter().map(|t| t.wall_s).collect();
         Some(Self {
             replays: moved.len(),
+            min_rate: rates.iter().copied().fold(f64::INFINITY, f64::min),
+            max_rate: rates.iter().copied().fold(f64::NEG_INFINITY, f64::max),
             median_rate: crate::diagnosis::median(&mut rates),
-            min_rate: rates[0],
-            max_rate: rates[rates.len() - 1],
             median_wall_s: crate::diagnosis::median(&mut walls),
         })
     }
