@@ -8,7 +8,8 @@
 # OUT: where the demos (OUT/demos) and the tables (OUT/table-noise-0, OUT/table-noise-1mm) go;
 # COUNT: demos per task (default 100, seeds 0 … COUNT-1: the held-out seeds, disjoint from the
 # training demos' 100 … of docs/learned.md); MODELS: the learned method's models (rig train's
-# --models), which adds the learned method's rows; SEEDS: with MODELS, the learned method on Ψs of
+# --models), which adds the learned method's rows (every task's: scripts/train-models.sh MODELS
+# SEEDS; assets/models has the bottle's only); SEEDS: with MODELS, the learned method on Ψs of
 # training seeds 0 … SEEDS-1 (`rig train manifold-ohr --seeds SEEDS`), a row per seed and their
 # spread in OUT/table-*/seeds.md (default 1). Demos already in OUT/demos are kept, so an
 # interrupted run goes on where it stopped. Every step is timed (/usr/bin/time).
