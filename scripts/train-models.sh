@@ -12,7 +12,9 @@
 # `scripts/eval-at-scale.sh OUT 100 MODELS SEEDS`. The demos go to MODELS/demos (disjoint from
 # the held-out seeds 0 … 99). Every step is timed (/usr/bin/time). Demos already recorded are
 # kept and a training whose checkpoint is there resumes from it, so an interrupted run goes on
-# where it stopped. Measured: 52 minutes on a 2-vCPU VM beside a recording job (docs/simulation.md).
+# where it stopped. TASKS (default "bowl book bottle") picks the tasks; with MODELS/regressor
+# already there (scripts/train-shipped-models.sh trains Ω there first) it is kept. Measured: 52
+# minutes on a 2-vCPU VM beside a recording job (docs/simulation.md).
 set -euo pipefail
 models=${1:?usage: scripts/train-models.sh MODELS [SEEDS]}
 seeds=${2:-3}
@@ -21,7 +23,7 @@ rig=${RIG:-target/release/rig}
 mkdir -p "$models"
 [[ -d $models/regressor ]] || cp -r assets/models/regressor "$models/"
 time=(/usr/bin/time -f "%e s wall, %U s user, %M KB")
-for task in bowl book bottle; do
+for task in ${TASKS:-bowl book bottle}; do
   "${time[@]}" "$rig" simulate demos --task "$task" --count 10 --first-seed 100 --cameras 6 \
     --no-rehearsal --out "$models/demos/mocap/$task"
   "${time[@]}" "$rig" simulate demos --task "$task" --kind teleop --count 20 --first-seed 100 \

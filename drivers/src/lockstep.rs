@@ -572,11 +572,11 @@ fn guard(clock: Weak<Lockstep>) {
 
 /// The calling thread kept on one CPU while this lives, and with it every thread it starts
 /// meanwhile (a thread starts with its creator's CPUs): the actors of one lockstep rig, which run
-/// one at a time and hand the turn over at each of their ticks (1 kHz, 333 Hz, 250 Hz, …). On one CPU each
-/// hand-over is a switch on that CPU; spread over two, each was a cross-CPU wake-up, and on this
-/// project's 2-vCPU VM a replay ran at 3.0–3.6× real time spread and 4.1–4.9× on one CPU (the
-/// same bytes either way: the schedule is the lockstep's, not the OS's). Dropping it gives the
-/// thread back its former CPUs; the threads it started keep the one.
+/// one at a time and hand the turn over at each of their ticks (1 kHz, 333 Hz, 250 Hz, …). On
+/// one CPU each hand-over is a switch on that CPU; spread over two, each was a cross-CPU wake-up,
+/// and on this project's 2-vCPU VM a replay ran at 3.0–3.6× real time spread and 4.1–4.9× on one
+/// CPU (the same bytes either way: the schedule is the lockstep's, not the OS's). Dropping it
+/// gives the thread back its former CPUs; the threads it started keep the one.
 #[derive(Debug)]
 pub struct OneCpu {
     saved: nix::sched::CpuSet,

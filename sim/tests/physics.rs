@@ -60,13 +60,11 @@ impl Trial {
                 .push((self.world.time(), self.world.object_pose(0)?));
             let gap = self.world.hand_joint_gap()?;
             // A NaN stays: f64::max would drop it.
-            if !self.joint_gap.is_nan() {
-                self.joint_gap = if gap.is_nan() {
-                    gap
-                } else {
-                    self.joint_gap.max(gap)
-                };
-            }
+            self.joint_gap = if self.joint_gap.is_nan() || gap.is_nan() {
+                f64::NAN
+            } else {
+                self.joint_gap.max(gap)
+            };
         }
         Ok(())
     }
