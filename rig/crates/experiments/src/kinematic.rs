@@ -5,13 +5,13 @@
 //! The learned method ([`crate::learned`]) starts from these (its R_init is the Fingertip IK of
 //! H); [`crate::method`] dispatches between them.
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use retarget::fit::HandFit;
 use retarget::geometry::{Pelvis, Transform, Wrist};
-use retarget::hand::HandPoints;
+use retarget::hand::{HandPoint, HandPoints, HandPose, HumanHand};
 use retarget::repr::{FrameRecord, HumanHandFrame, RobotActionFrame, Trajectory};
 use retarget::retargeting::RetargeterConfig;
 use retarget::robots::{AllegroHand, HandSide};
@@ -22,41 +22,71 @@ use dataset::export::EpisodeFrames;
 use simrig::scene::Scene;
 use teleop::wrist::{MappingConfig, MappingMode, WristMapping};
 
-/// How closed the human's fingers are, 0 (flat) … 1 (the power grasp of a task demo), from the
-/// index, middle and ring fingers' tip-to-knuckle distances.
+/// How closed the human's hand is in a demo, 0 (flat) … 1 (the demo's own tightest grip): the
+/// mean distance of the five fingertips (in the wrist frame) from where the flat hand has them,
+/// over the 90th percentile of that distance in the demo (the grip is held for a good part of
+/// every task demo; the percentile keeps a noisy frame's outlier from setting the scale).
+///
+/// The scale is each demo's own because the grasps differ in which digits close: the bowl's rim
+/// pinch moves the thumb and hardly the fingers (their tip-to-knuckle spans change by 0.4 mm),
+/// so a fixed scale (that of a power grasp, on the fingers alone) read its held pinch as 1 %
+/// closed, and the oracle never closed the Allegro's pinch on the rim.
 struct Closure {
-    open: f64,
-    closed: f64,
+    flat: [Point3<f64>; 5],
+    /// The fingertips' mean distance from the flat hand's at full closure, m; infinite for a
+    /// hand that never closes.
+    full: f64,
 }
 
+/// The fingertips, thumb first.
+const TIPS: [HandPoint; 5] = [
+    HandPoint::FirstTip,
+    HandPoint::SecondTip,
+    HandPoint::ThirdTip,
+    HandPoint::FourthTip,
+    HandPoint::FifthTip,
+];
+
+/// Below this mean fingertip travel a demo's hand is taken never to close, m.
+const LEAST_CLOSING: f64 = 0.005;
+
 impl Closure {
-    /// The spans of the flat hand and of the task grasp, the ends of the scale.
-    fn new() -> Self {
-        let hand = retarget::hand::HumanHand::new(HandSide::Right, Default::default());
-        let of = |pose: &retarget::hand::HandPose| Self::span(&hand.points(pose));
-        Self {
-            open: of(&retarget::hand::HandPose::flat()),
-            closed: of(&retarget::hand::HandPose::power_grasp(0.75)),
+    /// The scale of the demo whose hands are `hands` (finger points in the wrist frame).
+    fn of_demo(hands: &[HandPoints]) -> Self {
+        let model = HumanHand::new(HandSide::Right, Default::default());
+        let flat_points = model.points(&HandPose::flat());
+        let flat = TIPS.map(|k| *flat_points.get(k));
+        let mut scale = Self {
+            flat,
+            full: f64::INFINITY,
+        };
+        let mut travel: Vec<f64> = hands
+            .iter()
+            .map(|h| scale.travel(h))
+            .filter(|d| d.is_finite())
+            .collect();
+        travel.sort_by(f64::total_cmp);
+        if let Some(&top) = travel.get((0.9 * travel.len() as f64) as usize)
+            && top >= LEAST_CLOSING
+        {
+            scale.full = top;
         }
+        scale
     }
 
-    /// The mean tip-to-knuckle distance of the index, middle and ring fingers, m.
-    fn span(points: &HandPoints) -> f64 {
-        use retarget::hand::HandPoint as P;
-        [
-            (P::SecondTip, P::SecondMcp),
-            (P::ThirdTip, P::ThirdMcp),
-            (P::FourthTip, P::FourthMcp),
-        ]
-        .iter()
-        .map(|(tip, mcp)| (points.get(*tip) - points.get(*mcp)).norm())
-        .sum::<f64>()
-            / 3.0
+    /// The fingertips' mean distance from the flat hand's, m.
+    fn travel(&self, points: &HandPoints) -> f64 {
+        TIPS.iter()
+            .zip(&self.flat)
+            .map(|(&k, flat)| (points.get(k) - flat).norm())
+            .sum::<f64>()
+            / TIPS.len() as f64
     }
 
-    /// The closure of a hand, 0 … 1.
+    /// The closure of a hand, 0 … 1 (0 for a NaN point: the hand is left open).
     fn of(&self, points: &HandPoints) -> f64 {
-        ((self.open - Self::span(points)) / (self.open - self.closed)).clamp(0.0, 1.0)
+        let c = self.travel(points) / self.full;
+        if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) }
     }
 }
 
@@ -145,8 +175,8 @@ pub fn fingertip() -> RetargeterConfig {
 
 /// Maps a demo's H to R by a kinematic method: the palm where the absolute teleop mapping puts
 /// it, the fingers by `retargeter`, or with none by the oracle (the scripted grasp of the task's
-/// object closed as far as the human's fingers are); noise (σ `noise` m) added to the human
-/// input first.
+/// object closed as far as the human's hand is, on the demo's own scale: [`Closure`]); noise
+/// (σ `noise` m) added to the human input first.
 pub fn retarget_kinematic(
     frames: &EpisodeFrames,
     task: ObjectKind,
@@ -166,15 +196,21 @@ pub fn retarget_kinematic(
         None => None,
     };
     let grasp = sim::grasp::Grasp::for_object(&ObjectSpec::of(task));
-    let closure = Closure::new();
+    let humans = hand_input(frames, noise, seed)?
+        .iter()
+        .enumerate()
+        .map(|(k, values)| {
+            HumanHandFrame::from_channels(values).map_err(|source| Error::Frame {
+                episode: frames.name.clone(),
+                frame: k,
+                record: "H",
+                source: Box::new(source),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let closure = Closure::of_demo(&humans.iter().map(|h| h.fingers).collect::<Vec<_>>());
     let mut out = Vec::with_capacity(frames.len());
-    for (k, values) in hand_input(frames, noise, seed)?.iter().enumerate() {
-        let human = HumanHandFrame::from_channels(values).map_err(|source| Error::Frame {
-            episode: frames.name.clone(),
-            frame: k,
-            record: "H",
-            source: Box::new(source),
-        })?;
+    for (k, human) in humans.iter().enumerate() {
         let flange = flange_of(&mapping, &human.wrist);
         let fingers: HandPoints = human.fingers;
         let hand = match built.as_mut() {
@@ -212,17 +248,52 @@ pub fn retarget_kinematic(
 mod tests {
     use super::*;
 
+    fn points(pose: &HandPose) -> HandPoints {
+        HumanHand::new(HandSide::Right, Default::default()).points(pose)
+    }
+
+    /// A demo's hands: `open` frames flat, then `held` frames at `grip`, then flat again.
+    fn demo(grip: &HandPose, open: usize, held: usize) -> Vec<HandPoints> {
+        let mut hands = vec![points(&HandPose::flat()); open];
+        hands.extend(vec![points(grip); held]);
+        hands.extend(vec![points(&HandPose::flat()); open]);
+        hands
+    }
+
     #[test]
-    fn the_closure_of_a_flat_hand_is_0_and_of_the_task_grasp_1() {
-        let closure = Closure::new();
-        let hand = retarget::hand::HumanHand::new(HandSide::Right, Default::default());
-        let flat = closure.of(&hand.points(&retarget::hand::HandPose::flat()));
-        let grasp = closure.of(&hand.points(&retarget::hand::HandPose::power_grasp(0.75)));
-        let half = closure.of(&hand.points(&retarget::hand::HandPose::power_grasp(0.4)));
+    fn a_demos_closure_is_0_flat_and_1_at_its_grip() {
+        let grasp = HandPose::power_grasp(0.75);
+        let closure = Closure::of_demo(&demo(&grasp, 30, 40));
+        let flat = closure.of(&points(&HandPose::flat()));
+        let held = closure.of(&points(&grasp));
+        let half = closure.of(&points(&HandPose::power_grasp(0.4)));
         assert!(
-            flat.abs() < 1e-9 && (grasp - 1.0).abs() < 1e-9,
-            "{flat} {grasp}"
+            flat.abs() < 1e-9 && (held - 1.0).abs() < 1e-9,
+            "{flat} {held}"
         );
         assert!(half > 0.1 && half < 0.9, "{half}");
+    }
+
+    #[test]
+    fn a_pinch_that_moves_the_thumb_closes_fully() {
+        // The bowl's rim pinch: the thumb toward the index, the fingers barely flexed. On the
+        // fingers' spans alone (the old scale) it read as hardly closed.
+        let pinch = HandPose {
+            thumb: HandPose::pinch().thumb,
+            ..HandPose::flat()
+        };
+        let closure = Closure::of_demo(&demo(&pinch, 30, 40));
+        assert!((closure.of(&points(&pinch)) - 1.0).abs() < 1e-9);
+        assert!(closure.of(&points(&HandPose::flat())).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_hand_that_never_closes_stays_open_and_nan_reads_open() {
+        let closure = Closure::of_demo(&demo(&HandPose::flat(), 30, 40));
+        assert_eq!(closure.of(&points(&HandPose::power_grasp(0.75))), 0.0);
+        let closure = Closure::of_demo(&demo(&HandPose::power_grasp(0.75), 30, 40));
+        let mut broken = points(&HandPose::power_grasp(0.75));
+        broken.0[HandPoint::SecondTip as usize] = Point3::new(f64::NAN, 0.0, 0.0);
+        assert_eq!(closure.of(&broken), 0.0);
     }
 }
