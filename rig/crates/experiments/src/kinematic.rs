@@ -13,7 +13,7 @@ use retarget::fit::HandFit;
 use retarget::geometry::{Pelvis, Transform, Wrist};
 use retarget::hand::{HandPoint, HandPoints, HandPose, HumanHand};
 use retarget::repr::{FrameRecord, HumanHandFrame, RobotActionFrame, Trajectory};
-use retarget::retargeting::RetargeterConfig;
+use retarget::retargeting::{Retargeter, RetargeterConfig};
 use retarget::robots::{AllegroHand, HandSide};
 use sim::objects::{ObjectKind, ObjectSpec};
 
@@ -52,7 +52,7 @@ const LEAST_CLOSING: f64 = 0.005;
 
 impl Closure {
     /// The scale of the demo whose hands are `hands` (finger points in the wrist frame).
-    fn of_demo(hands: &[HandPoints]) -> Self {
+    fn of_demo<'a>(hands: impl IntoIterator<Item = &'a HandPoints>) -> Self {
         let model = HumanHand::new(HandSide::Right, Default::default());
         let flat_points = model.points(&HandPose::flat());
         let flat = TIPS.map(|k| *flat_points.get(k));
@@ -61,7 +61,7 @@ impl Closure {
             full: f64::INFINITY,
         };
         let mut travel: Vec<f64> = hands
-            .iter()
+            .into_iter()
             .map(|h| scale.travel(h))
             .filter(|d| d.is_finite())
             .collect();
@@ -173,6 +173,29 @@ pub fn fingertip() -> RetargeterConfig {
     RetargeterConfig::Fingertip(Default::default())
 }
 
+/// Where a kinematic method's finger targets come from: a retargeter (and its name), or the
+/// oracle's scripted grasp closed on the demo's own scale. One per retargeted demo: its size is
+/// of no account.
+#[allow(clippy::large_enum_variant)]
+enum Fingers {
+    Retargeter(Box<dyn Retargeter>, &'static str),
+    Oracle(sim::grasp::Grasp, Closure),
+}
+
+/// Frame `k` of `frames`' H, from its channels `values`.
+pub(crate) fn human_frame(
+    frames: &EpisodeFrames,
+    k: usize,
+    values: &[f32],
+) -> Result<HumanHandFrame> {
+    HumanHandFrame::from_channels(values).map_err(|source| Error::Frame {
+        episode: frames.name.clone(),
+        frame: k,
+        record: "H",
+        source: Box::new(source),
+    })
+}
+
 /// Maps a demo's H to R by a kinematic method: the palm where the absolute teleop mapping puts
 /// it, the fingers by `retargeter`, or with none by the oracle (the scripted grasp of the task's
 /// object closed as far as the human's hand is, on the demo's own scale: [`Closure`]); noise
@@ -185,37 +208,29 @@ pub fn retarget_kinematic(
     seed: u64,
 ) -> Result<Trajectory<RobotActionFrame>> {
     let mapping = demo_wrist_mapping();
-    let mut built = match retargeter {
+    let humans = hand_input(frames, noise, seed)?
+        .iter()
+        .enumerate()
+        .map(|(k, values)| human_frame(frames, k, values))
+        .collect::<Result<Vec<_>>>()?;
+    let mut fingers = match retargeter {
         Some((r, fit)) => {
             // The velocity bound is per frame: at the episode's rate, not the glove's.
             let config = r.clone().with_frame_rate_hz(frames.fps);
             let mut built = config.build(AllegroHand::builtin(HandSide::Right)?)?;
             built.set_hand_fit(fit)?;
-            Some((built, r.name()))
+            Fingers::Retargeter(built, r.name())
         }
-        None => None,
+        None => Fingers::Oracle(
+            sim::grasp::Grasp::for_object(&ObjectSpec::of(task)),
+            Closure::of_demo(humans.iter().map(|h| &h.fingers)),
+        ),
     };
-    let grasp = sim::grasp::Grasp::for_object(&ObjectSpec::of(task));
-    let humans = hand_input(frames, noise, seed)?
-        .iter()
-        .enumerate()
-        .map(|(k, values)| {
-            HumanHandFrame::from_channels(values).map_err(|source| Error::Frame {
-                episode: frames.name.clone(),
-                frame: k,
-                record: "H",
-                source: Box::new(source),
-            })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let closure = Closure::of_demo(&humans.iter().map(|h| h.fingers).collect::<Vec<_>>());
     let mut out = Vec::with_capacity(frames.len());
     for (k, human) in humans.iter().enumerate() {
-        let flange = flange_of(&mapping, &human.wrist);
-        let fingers: HandPoints = human.fingers;
-        let hand = match built.as_mut() {
-            Some((r, name)) => {
-                r.retarget(&fingers)
+        let hand = match &mut fingers {
+            Fingers::Retargeter(r, name) => {
+                r.retarget(&human.fingers)
                     .map_err(|source| Error::Retargeting {
                         episode: frames.name.clone(),
                         frame: k,
@@ -224,14 +239,14 @@ pub fn retarget_kinematic(
                     })?
                     .joints
             }
-            None => grasp.closed_by(closure.of(&fingers)),
+            Fingers::Oracle(grasp, closure) => grasp.closed_by(closure.of(&human.fingers)),
         };
         out.push(RobotActionFrame {
-            wrist: Transform::from_isometry(flange),
+            wrist: Transform::from_isometry(flange_of(&mapping, &human.wrist)),
             hand,
         });
     }
-    if let Some((r, name)) = &built
+    if let Fingers::Retargeter(r, name) = &fingers
         && r.fit_failures() > 0
     {
         tracing::warn!(

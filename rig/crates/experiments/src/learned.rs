@@ -114,12 +114,7 @@ pub fn regressor_pairs(
     let mut human = Vec::with_capacity(frames.len());
     for (k, (action, row)) in r_ik.frames().iter().zip(&frames.hand).enumerate() {
         robot.push(robot_hand_features(hand, action)?);
-        let h = HumanHandFrame::from_channels(row).map_err(|source| Error::Frame {
-            episode: frames.name.clone(),
-            frame: k,
-            record: "H",
-            source: Box::new(source),
-        })?;
+        let h = kinematic::human_frame(frames, k, row)?;
         human.push(human_finger_channels(&h)?);
     }
     Ok(PairEpisode {

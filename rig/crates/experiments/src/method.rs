@@ -20,8 +20,8 @@ pub enum Method {
     /// A retargeting method, with the operator's hand fit.
     Retarget(RetargeterConfig, HandFit),
     /// Not retargeting: the scripted Allegro grasp of the task's object ([`sim::grasp::Grasp`]),
-    /// closed as far as the human's hand is in the demo. It tells the harness and the world apart from
-    /// the retargeting: the wrist path alone, with a hand shape known to hold the object.
+    /// closed as far as the human's hand is in the demo. It tells the harness and the world apart
+    /// from the retargeting: the wrist path alone, with a hand shape known to hold the object.
     Oracle,
     /// The paper's F: R by latent optimisation through the task's Ψ ([`crate::learned`]).
     Learned(Arc<Learned>),
